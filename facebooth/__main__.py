@@ -1,0 +1,5 @@
+import sys
+
+from facebooth._cli import main
+
+sys.exit(main())

@@ -1,0 +1,64 @@
+"""What every benchmark fixes and reports: BLAS threads, numba threads, the machine.
+
+Benchmarks measure speed as a ratio against a baseline measured in the same run. BLAS
+thread pools decide such baselines on a loaded two-core machine (an idle OpenBLAS
+thread spinning costs a 4x3 product tens of milliseconds), so every benchmark runs its
+timed code inside :func:`benchmark_environment`, which limits BLAS to one thread, and
+puts :func:`describe_environment` into its JSON.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import platform
+import time
+
+import numpy as np
+
+
+@contextlib.contextmanager
+def benchmark_environment(blas_threads: int = 1):
+    """Limit BLAS (and OpenMP) thread pools to ``blas_threads`` for the block."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=blas_threads):
+        yield
+
+
+def describe_environment(blas_threads: int = 1) -> dict:
+    """The settings a benchmark's figures depend on, for its JSON output."""
+    from threadpoolctl import threadpool_info
+
+    pools = [
+        {"api": p.get("internal_api"), "threads": p.get("num_threads"), "version": p.get("version")}
+        for p in threadpool_info()
+    ]
+    try:
+        import numba
+
+        numba_version = numba.__version__
+    except ImportError:
+        numba_version = None
+    return {
+        "blas_threads": blas_threads,
+        "thread_pools": pools,
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+        "numba": numba_version,
+        "numpy": np.__version__,
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+
+
+def median_time(func, *, repeats: int = 5, warmup: int = 1):
+    """Run ``func()`` ``warmup`` + ``repeats`` times; return (median seconds, last result)."""
+    result = None
+    for _ in range(warmup):
+        result = func()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = func()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), result

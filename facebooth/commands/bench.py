@@ -1,0 +1,19 @@
+"""``facebooth bench TARGET``: benchmarks that print figures (``--json``) measured in one run.
+
+Each target is a module ``facebooth.commands.bench_<target>`` with ``register(subparsers)``.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+BENCH_TARGETS: tuple[str, ...] = ()
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "bench", help="benchmarks (speed as ratios to a baseline measured in the same run)"
+    )
+    sub = parser.add_subparsers(dest="target", metavar="TARGET", required=True)
+    for name in BENCH_TARGETS:
+        importlib.import_module(f"facebooth.commands.bench_{name}").register(sub)

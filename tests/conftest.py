@@ -1,0 +1,26 @@
+"""Shared fixtures: where the research data sets are (skip with a reason where absent)."""
+
+from __future__ import annotations
+
+import pytest
+
+from facebooth._data import datasets_root
+
+
+@pytest.fixture(scope="session")
+def datasets():
+    """The read-only research data folder; the test is skipped when it is absent."""
+    root = datasets_root()
+    if root is None:
+        pytest.skip(
+            "research data sets not found (set FACEBOOTH_DATA or provide ../shared/datasets)"
+        )
+    return root
+
+
+def require_dataset(root, name):
+    """Return ``root / name``, skipping the test with a reason when it is missing."""
+    path = root / name
+    if not path.exists():
+        pytest.skip(f"data set {name!r} not found under {root}")
+    return path
