@@ -3,4 +3,36 @@
 Pure array-in/array-out code: no file or database access, no printing.
 """
 
-__all__: list[str] = []
+from recognition._metrics import (
+    ConfidenceInterval,
+    OperatingPoint,
+    bootstrap_ci,
+    cmc,
+    det,
+    eer,
+    evaluate_scores,
+    fnir_at_fpir,
+    fnmr_at_fmr,
+    fta,
+    mated_ranks,
+    pair_scores,
+    roc,
+    threshold_at_fmr,
+)
+
+__all__: list[str] = [
+    "ConfidenceInterval",
+    "OperatingPoint",
+    "bootstrap_ci",
+    "cmc",
+    "det",
+    "eer",
+    "evaluate_scores",
+    "fnir_at_fpir",
+    "fnmr_at_fmr",
+    "fta",
+    "mated_ranks",
+    "pair_scores",
+    "roc",
+    "threshold_at_fmr",
+]
