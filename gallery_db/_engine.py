@@ -1,0 +1,209 @@
+"""Engines from URLs, and the schema revision: Alembic run from the installed package.
+
+The gallery is a SQLite file by default (``--db`` or ``FACEBOOTH_DB``, else
+``./facebooth.sqlite``) or a PostgreSQL database (``postgresql+psycopg://user@host/db``).
+A plain path without ``://`` names a SQLite file. Code refuses a database whose schema is
+not the revision it was written for, and says to run ``facebooth db upgrade``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import sqlalchemy as sa
+from sqlalchemy.engine import URL, Engine, make_url
+from sqlalchemy.pool import StaticPool
+
+from gallery_db._errors import GalleryError, SchemaVersionError
+
+DEFAULT_DB = "facebooth.sqlite"
+"""The SQLite file used when neither ``--db`` nor ``FACEBOOTH_DB`` names a database."""
+
+_MIGRATIONS = Path(__file__).resolve().parent / "migrations"
+
+
+def resolve_url(url: str | URL | None = None) -> URL:
+    """The database URL to use: ``url``, else ``FACEBOOTH_DB``, else ``./facebooth.sqlite``.
+
+    A string without ``://`` is taken as the path of a SQLite file; ``postgresql://`` and
+    ``postgres://`` URLs without a driver use psycopg (version 3).
+    """
+    if url is None or (isinstance(url, str) and not url.strip()):
+        url = os.environ.get("FACEBOOTH_DB") or DEFAULT_DB
+    if isinstance(url, URL):
+        parsed = url
+    elif "://" not in url:
+        parsed = URL.create("sqlite", database=str(Path(url).expanduser()))
+    else:
+        try:
+            parsed = make_url(url)
+        except sa.exc.ArgumentError as exc:
+            raise ValueError(
+                f"db must be a database URL or a SQLite file path; got {url!r}"
+            ) from exc
+    if parsed.drivername in ("postgresql", "postgres"):
+        parsed = parsed.set(drivername="postgresql+psycopg")
+    backend = parsed.get_backend_name()
+    if backend not in ("sqlite", "postgresql"):
+        raise ValueError(
+            f"db must be a SQLite or PostgreSQL URL (sqlite:///PATH, postgresql+psycopg://...); "
+            f"got {describe_url(parsed)!r}"
+        )
+    return parsed
+
+
+def describe_url(url: str | URL) -> str:
+    """The URL as text with any password hidden, for messages."""
+    return (
+        make_url(url).render_as_string(hide_password=True)
+        if isinstance(url, str)
+        else (url.render_as_string(hide_password=True))
+    )
+
+
+def sqlite_path(url: URL) -> Path | None:
+    """The file of a SQLite URL, or None for an in-memory database or another backend."""
+    if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
+        return None
+    return Path(url.database)
+
+
+def make_engine(url: str | URL | None = None, *, must_exist: bool = False) -> Engine:
+    """Create an engine for ``url`` (see :func:`resolve_url`).
+
+    SQLite engines switch foreign keys on for every connection and let SQLAlchemy emit
+    ``BEGIN`` itself, so that schema changes and enrolments are real transactions.
+
+    Parameters
+    ----------
+    url : str or sqlalchemy.engine.URL, optional
+        The database; default ``FACEBOOTH_DB`` or ``./facebooth.sqlite``.
+    must_exist : bool
+        Refuse a SQLite URL whose file does not exist (instead of creating an empty one).
+    """
+    url = resolve_url(url)
+    if url.get_backend_name() == "sqlite":
+        path = sqlite_path(url)
+        if path is not None:
+            if must_exist and not path.exists():
+                raise SchemaVersionError(
+                    f"no gallery database at {path}; create it with "
+                    f"`facebooth db upgrade --db {describe_url(url)}`"
+                )
+            if not path.parent.exists():
+                raise GalleryError(
+                    f"cannot create the gallery database {path}: no folder {path.parent}"
+                )
+            engine = sa.create_engine(url, connect_args={"timeout": 30})
+        else:
+            engine = sa.create_engine(url, poolclass=StaticPool)
+        sa.event.listen(engine, "connect", _sqlite_on_connect)
+        sa.event.listen(engine, "begin", _sqlite_on_begin)
+        return engine
+    return sa.create_engine(url, pool_pre_ping=True)
+
+
+def _sqlite_on_connect(dbapi_connection, connection_record):
+    dbapi_connection.isolation_level = None  # SQLAlchemy emits BEGIN (see _sqlite_on_begin)
+    cursor = dbapi_connection.cursor()
+    cursor.execute("PRAGMA foreign_keys=ON")
+    cursor.close()
+
+
+def _sqlite_on_begin(connection):
+    connection.exec_driver_sql("BEGIN")
+
+
+def _alembic_config(connection=None):
+    from alembic.config import Config
+
+    config = Config()
+    config.set_main_option("script_location", str(_MIGRATIONS))
+    if connection is not None:
+        config.attributes["connection"] = connection
+    return config
+
+
+def _script():
+    from alembic.script import ScriptDirectory
+
+    return ScriptDirectory.from_config(_alembic_config())
+
+
+def head_revision() -> str:
+    """The schema revision this code reads and writes."""
+    return _script().get_current_head()
+
+
+def revision_history() -> list[tuple[str, str]]:
+    """``(revision, message)`` of every migration, oldest first."""
+    revisions = list(_script().walk_revisions())
+    return [(r.revision, r.doc or "") for r in reversed(revisions)]
+
+
+def current_revision(engine: Engine) -> str | None:
+    """The schema revision of the database, or None when it has none (empty database)."""
+    from alembic.runtime.migration import MigrationContext
+
+    with engine.connect() as connection:
+        return MigrationContext.configure(connection).get_current_revision()
+
+
+def upgrade(engine: Engine, revision: str = "head") -> tuple[str | None, str | None]:
+    """Migrate the database's schema to ``revision``; return ``(before, after)``.
+
+    The whole upgrade runs in one transaction on both backends (SQLite and PostgreSQL
+    have transactional DDL), so a failed migration leaves the database as it was.
+    """
+    from alembic import command
+
+    before = current_revision(engine)
+    known = {r for r, _ in revision_history()}
+    if before is not None and before not in known:
+        raise SchemaVersionError(
+            f"the database at {describe_url(engine.url)} is at schema revision {before!r}, "
+            "which this version of facebooth does not know (is it newer?)"
+        )
+    with engine.begin() as connection:
+        command.upgrade(_alembic_config(connection), revision)
+    return before, current_revision(engine)
+
+
+def downgrade(engine: Engine, revision: str) -> tuple[str | None, str | None]:
+    """Migrate the database's schema down to ``revision`` (``"base"`` drops every table)."""
+    from alembic import command
+
+    before = current_revision(engine)
+    with engine.begin() as connection:
+        command.downgrade(_alembic_config(connection), revision)
+    return before, current_revision(engine)
+
+
+def is_empty(engine: Engine) -> bool:
+    """True when the database holds no tables at all."""
+    return not sa.inspect(engine).get_table_names()
+
+
+def check_schema(engine: Engine) -> str:
+    """Return the database's revision when it is the code's; raise :class:`SchemaVersionError` otherwise."""
+    current = current_revision(engine)
+    head = head_revision()
+    where = describe_url(engine.url)
+    if current == head:
+        return current
+    if current is None:
+        raise SchemaVersionError(
+            f"the database at {where} has no facebooth schema; "
+            f"run `facebooth db upgrade --db {where}`"
+        )
+    known = [r for r, _ in revision_history()]
+    if current in known:
+        raise SchemaVersionError(
+            f"the database at {where} is at schema revision {current!r} but this version of "
+            f"facebooth needs {head!r}; run `facebooth db upgrade --db {where}`"
+        )
+    raise SchemaVersionError(
+        f"the database at {where} is at schema revision {current!r}, which this version of "
+        f"facebooth (schema {head!r}) does not know (is it newer?)"
+    )

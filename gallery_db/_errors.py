@@ -1,0 +1,40 @@
+"""Errors of the gallery store, each with a one-line message.
+
+They derive from :class:`RuntimeError` (the store could not do what was asked), so the
+``facebooth`` command line prints them as one line with exit code 1. Bad arguments
+(a template that is not float32, an unknown decision) raise :class:`ValueError`.
+"""
+
+from __future__ import annotations
+
+
+class GalleryError(RuntimeError):
+    """Base class of the gallery's errors."""
+
+
+class SchemaVersionError(GalleryError):
+    """The database has no facebooth schema, or one at another revision than the code's."""
+
+
+class UnknownSubjectError(GalleryError):
+    """No subject with the given external id is enrolled."""
+
+
+class DuplicateSubjectError(GalleryError):
+    """A subject with the given external id is already enrolled."""
+
+
+class DuplicateCaptureError(GalleryError):
+    """A capture with the same content hash is already stored."""
+
+
+class NotFoundError(GalleryError):
+    """A calibration, event, capture or setting that was asked for does not exist."""
+
+
+class TemplateShapeError(GalleryError):
+    """A template's shape differs from the stored templates of the same kind and version."""
+
+
+class StoredFileError(GalleryError):
+    """Stored files of an erased subject could not be deleted (the database is erased)."""

@@ -1,0 +1,243 @@
+"""SQLAlchemy 2 models of the gallery: subjects, captures, templates, calibrations, events.
+
+The tables (Alembic revisions in :mod:`gallery_db.migrations` create them):
+
+- ``subject``: a person, by the operator's external id, with consent time.
+- ``capture``: one reconstructed frame set of a subject (session, booth, rig, the
+  calibration used, time, quality figures, source path and content hash).
+- ``capture_file``: files the gallery stores for a capture (reconstructions, images);
+  erasure deletes them.
+- ``template``: a float32 vector or matrix made from a capture (kind, version, shape,
+  little-endian bytes).
+- ``calibration`` and ``calibration_array``: a rig's calibrations, their named arrays,
+  and which one is active (at most one per rig).
+- ``event`` and ``event_candidate``: identify, verify and failed-capture events with
+  their ranked candidates.
+- ``setting``: JSON values by key (thresholds, descriptor versions).
+
+Times are stored in UTC and come back timezone-aware.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    DateTime,
+    Double,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+    text,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+from sqlalchemy.types import TypeDecorator
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(table_name)s_%(column_0_N_name)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+class UTCDateTime(TypeDecorator):
+    """A timezone-aware datetime stored in UTC (SQLite keeps no zone; this restores it)."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value, dialect):
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError(f"times must be timezone-aware; got naive {value.isoformat()}")
+        value = value.astimezone(dt.UTC)
+        if dialect.name == "sqlite":
+            value = value.replace(tzinfo=None)
+        return value
+
+    def process_result_value(self, value, dialect):
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            return value.replace(tzinfo=dt.UTC)
+        return value.astimezone(dt.UTC)
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+class Subject(Base):
+    __tablename__ = "subject"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    external_id: Mapped[str] = mapped_column(String(128), unique=True)
+    display_name: Mapped[str | None] = mapped_column(String(256))
+    consent_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+
+    captures: Mapped[list[Capture]] = relationship(
+        back_populates="subject", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+
+class Capture(Base):
+    __tablename__ = "capture"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int] = mapped_column(
+        ForeignKey("subject.id", ondelete="CASCADE"), index=True
+    )
+    session: Mapped[str | None] = mapped_column(String(64))
+    booth_id: Mapped[str | None] = mapped_column(String(64))
+    rig: Mapped[str] = mapped_column(String(64))
+    calibration_id: Mapped[int | None] = mapped_column(
+        ForeignKey("calibration.id", ondelete="SET NULL"), index=True
+    )
+    captured_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+    quality: Mapped[dict[str, Any]] = mapped_column(JSON)
+    source_path: Mapped[str | None] = mapped_column(String(4096))
+    content_hash: Mapped[str] = mapped_column(String(128), unique=True)
+
+    subject: Mapped[Subject] = relationship(back_populates="captures")
+    templates: Mapped[list[Template]] = relationship(
+        back_populates="capture", cascade="all, delete-orphan", passive_deletes=True
+    )
+    files: Mapped[list[CaptureFile]] = relationship(
+        back_populates="capture", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+
+class CaptureFile(Base):
+    __tablename__ = "capture_file"
+    __table_args__ = (UniqueConstraint("capture_id", "role"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    capture_id: Mapped[int] = mapped_column(
+        ForeignKey("capture.id", ondelete="CASCADE"), index=True
+    )
+    role: Mapped[str] = mapped_column(String(64))
+    path: Mapped[str] = mapped_column(String(4096))
+
+    capture: Mapped[Capture] = relationship(back_populates="files")
+
+
+class Template(Base):
+    __tablename__ = "template"
+    __table_args__ = (Index("ix_template_kind_version", "kind", "version"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    capture_id: Mapped[int] = mapped_column(
+        ForeignKey("capture.id", ondelete="CASCADE"), index=True
+    )
+    kind: Mapped[str] = mapped_column(String(32))
+    version: Mapped[str] = mapped_column(String(64))
+    dims: Mapped[int] = mapped_column(Integer)
+    shape: Mapped[list[int]] = mapped_column(JSON)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+    capture: Mapped[Capture] = relationship(back_populates="templates")
+
+
+class Calibration(Base):
+    __tablename__ = "calibration"
+    __table_args__ = (
+        Index(
+            "uq_calibration_active_rig",
+            "rig",
+            unique=True,
+            sqlite_where=text("active"),
+            postgresql_where=text("active"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    rig: Mapped[str] = mapped_column(String(64), index=True)
+    degree: Mapped[int] = mapped_column(Integer)
+    meta: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+    active: Mapped[bool] = mapped_column(Boolean)
+
+    arrays: Mapped[list[CalibrationArray]] = relationship(
+        back_populates="calibration", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+
+class CalibrationArray(Base):
+    __tablename__ = "calibration_array"
+    __table_args__ = (UniqueConstraint("calibration_id", "name"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    calibration_id: Mapped[int] = mapped_column(
+        ForeignKey("calibration.id", ondelete="CASCADE"), index=True
+    )
+    name: Mapped[str] = mapped_column(String(64))
+    dtype: Mapped[str] = mapped_column(String(16))
+    shape: Mapped[list[int]] = mapped_column(JSON)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+    calibration: Mapped[Calibration] = relationship(back_populates="arrays")
+
+
+class Event(Base):
+    __tablename__ = "event"
+    __table_args__ = (Index("ix_event_kind_occurred_at", "kind", "occurred_at"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    kind: Mapped[str] = mapped_column(String(16))
+    occurred_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+    booth_id: Mapped[str | None] = mapped_column(String(64))
+    rig: Mapped[str | None] = mapped_column(String(64))
+    template_kind: Mapped[str | None] = mapped_column(String(32))
+    template_version: Mapped[str | None] = mapped_column(String(64))
+    decision: Mapped[str] = mapped_column(String(16))
+    threshold: Mapped[float | None] = mapped_column(Double)
+    score: Mapped[float | None] = mapped_column(Double)
+    capture_hash: Mapped[str | None] = mapped_column(String(128), index=True)
+    subject_id: Mapped[int | None] = mapped_column(
+        ForeignKey("subject.id", ondelete="SET NULL"), index=True
+    )
+    stage: Mapped[str | None] = mapped_column(String(32))
+    reason: Mapped[str | None] = mapped_column(Text)
+    source_path: Mapped[str | None] = mapped_column(String(4096))
+
+    candidates: Mapped[list[EventCandidate]] = relationship(
+        back_populates="event",
+        cascade="all, delete-orphan",
+        passive_deletes=True,
+        order_by="EventCandidate.rank",
+    )
+
+
+class EventCandidate(Base):
+    __tablename__ = "event_candidate"
+    __table_args__ = (UniqueConstraint("event_id", "rank"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    event_id: Mapped[int] = mapped_column(ForeignKey("event.id", ondelete="CASCADE"), index=True)
+    rank: Mapped[int] = mapped_column(Integer)
+    subject_id: Mapped[int] = mapped_column(
+        ForeignKey("subject.id", ondelete="CASCADE"), index=True
+    )
+    score: Mapped[float] = mapped_column(Double)
+
+    event: Mapped[Event] = relationship(back_populates="candidates")
+
+
+class Setting(Base):
+    __tablename__ = "setting"
+
+    key: Mapped[str] = mapped_column(String(128), primary_key=True)
+    value: Mapped[Any] = mapped_column(JSON)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())

@@ -1,0 +1,1 @@
+"""Alembic migrations of the gallery schema (run by ``facebooth db upgrade``)."""
