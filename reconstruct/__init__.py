@@ -5,4 +5,38 @@ everywhere: x to the image's right, y up, z toward the camera; the row index gro
 downward, so y = -row.
 """
 
-__all__: list[str] = []
+from reconstruct._baselines import photoface_normals, sphere_light_directions, woodham_normals
+from reconstruct._ebps import Calibration, EBPSResult, calibrate_sphere, ebps_normals
+from reconstruct._integrate import frankot_chellappa, integrate
+from reconstruct._shading import (
+    evaluate_shading,
+    fit_shading,
+    monomial_basis,
+    monomial_exponents,
+    render_virtual_sphere,
+)
+from reconstruct._signature import SignatureTable, fibonacci_hemisphere
+from reconstruct._sphere import SphereOutline, find_sphere, sphere_normals, sphere_sample_mask
+
+__all__: list[str] = [
+    "Calibration",
+    "EBPSResult",
+    "SignatureTable",
+    "SphereOutline",
+    "calibrate_sphere",
+    "ebps_normals",
+    "evaluate_shading",
+    "fibonacci_hemisphere",
+    "find_sphere",
+    "fit_shading",
+    "frankot_chellappa",
+    "integrate",
+    "monomial_basis",
+    "monomial_exponents",
+    "photoface_normals",
+    "render_virtual_sphere",
+    "sphere_light_directions",
+    "sphere_normals",
+    "sphere_sample_mask",
+    "woodham_normals",
+]
