@@ -3,6 +3,14 @@
 Pure array-in/array-out code: no file or database access, no printing.
 """
 
+from recognition._descriptors import DESCRIPTOR_VERSION, NormalMapDescriptor
+from recognition._matchers import (
+    Candidate,
+    CosineMatcher,
+    EuclideanMatcher,
+    Identification,
+    WithinScatterMatcher,
+)
 from recognition._metrics import (
     ConfidenceInterval,
     OperatingPoint,
@@ -21,8 +29,15 @@ from recognition._metrics import (
 )
 
 __all__: list[str] = [
+    "Candidate",
     "ConfidenceInterval",
+    "CosineMatcher",
+    "DESCRIPTOR_VERSION",
+    "EuclideanMatcher",
+    "Identification",
+    "NormalMapDescriptor",
     "OperatingPoint",
+    "WithinScatterMatcher",
     "bootstrap_ci",
     "cmc",
     "det",
