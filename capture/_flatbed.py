@@ -1,0 +1,552 @@
+"""Flatbed-scanner capture: read four rotated scans and register them by a checkerboard.
+
+The object sits in a clamp with a glued checkerboard and is scanned four times, turned by
+about 0, 90, 180 and 270 degrees (Pan and Skala, "Normal map acquisition of nearly flat
+objects using a flatbed scanner"). Each scan's board corners are found with sub-pixel
+refinement, matched to the first scan's, and a rigid motion is solved by the SVD
+(Procrustes) solution with the reflection guard; the scans are warped onto the first and
+cropped to a region of interest.
+
+Pixel coordinates here are (column, row) with pixel centres at integers, as OpenCV uses.
+Angles are reported in the project's geometric frame (x right, y up, so y = -row):
+``rotations_deg[k]`` is the counterclockwise turn of the clamp from the first scan to
+scan k.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "RegisteredScans",
+    "find_checkerboard",
+    "procrustes",
+    "read_scan",
+    "register_scans",
+    "write_scan",
+]
+
+_LUMA = (0.299, 0.587, 0.114)  # R, G, B
+
+
+def read_scan(path) -> np.ndarray:
+    """Read one scan as intensity in [0, 1].
+
+    Any format OpenCV reads (PNG, TIFF, JPEG, BMP, PNM, ...), 8 or 16 bits per channel.
+    Colour is converted with I = 0.299 R + 0.587 G + 0.114 B; an alpha channel is dropped.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    image : ndarray of shape (H, W)
+        float32 intensity; 1 is the format's full scale.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"scan not found: {path}")
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
+    if raw is None:
+        raise OSError(f"could not read {path} as an image (unsupported or damaged file)")
+    return _to_intensity(raw, name=str(path))
+
+
+def _to_intensity(raw: np.ndarray, *, name: str) -> np.ndarray:
+    if raw.dtype == np.uint8:
+        scale = 1.0 / 255.0
+    elif raw.dtype == np.uint16:
+        scale = 1.0 / 65535.0
+    elif raw.dtype.kind == "f":
+        scale = 1.0
+    else:
+        raise ValueError(f"{name}: unsupported pixel type {raw.dtype}")
+    img = raw.astype(np.float32) * np.float32(scale)
+    if img.ndim == 3:
+        if img.shape[2] not in (3, 4):
+            raise ValueError(f"{name}: expected 1, 3 or 4 channels; got {img.shape[2]}")
+        b, g, r = img[..., 0], img[..., 1], img[..., 2]  # OpenCV reads BGR(A)
+        img = _LUMA[0] * r + _LUMA[1] * g + _LUMA[2] * b
+    elif img.ndim != 2:
+        raise ValueError(f"{name}: expected a 2-D or colour image; got shape {img.shape}")
+    return np.ascontiguousarray(img, dtype=np.float32)
+
+
+def write_scan(path, image: np.ndarray) -> Path:
+    """Write an intensity image in [0, 1] as a 16-bit grey PNG (NaN becomes 0)."""
+    path = Path(path)
+    img = np.asarray(image, dtype=np.float64)
+    if img.ndim != 2:
+        raise ValueError(f"image must have shape (H, W); got {img.shape}")
+    img = np.where(np.isfinite(img), img, 0.0)
+    data = np.round(np.clip(img, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(".png", data)
+    if not ok:
+        raise OSError(f"could not encode PNG for {path}")
+    path.write_bytes(buf.tobytes())
+    return path
+
+
+# ---------------------------------------------------------------------------------------
+# Checkerboard corners
+
+
+def _to_uint8(image: np.ndarray) -> np.ndarray:
+    finite = np.isfinite(image)
+    lo = float(np.percentile(image[finite], 0.5))
+    hi = float(np.percentile(image[finite], 99.5))
+    scale = 255.0 / (hi - lo) if hi > lo else 1.0
+    out = np.where(finite, (image - lo) * scale, 0.0)
+    return np.clip(out, 0, 255).astype(np.uint8)
+
+
+def find_checkerboard(
+    image: np.ndarray, pattern_size=(9, 6), *, max_detect_side: int = 1200
+) -> np.ndarray:
+    """Find the inner corners of a checkerboard with sub-pixel accuracy.
+
+    The board is detected on a copy reduced to at most ``max_detect_side`` pixels (large
+    scans take seconds otherwise) by OpenCV's sector-based detector, with the classic
+    detector as the second try; every corner is then refined on the full-resolution
+    image by ``cv2.cornerSubPix``.
+
+    Parameters
+    ----------
+    image : ndarray of shape (H, W)
+        Intensity image.
+    pattern_size : tuple of int
+        Inner corners per row and per column of the board, (columns, rows).
+    max_detect_side : int
+        Longest side of the image used for the coarse detection.
+
+    Returns
+    -------
+    corners : ndarray of shape (rows, columns, 2)
+        Pixel coordinates (column, row) in the detector's order; their ordering on the
+        board is resolved by :func:`register_scans`.
+    """
+    img = np.asarray(image, dtype=np.float32)
+    if img.ndim != 2:
+        raise ValueError(f"image must have shape (H, W); got {img.shape}")
+    cols, rows = _check_pattern(pattern_size)
+    gray = _to_uint8(img)
+    H, W = gray.shape
+    factor = max(1.0, max(H, W) / float(max_detect_side))
+    small = gray
+    if factor > 1.0:
+        size = (max(1, round(W / factor)), max(1, round(H / factor)))
+        small = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    found, corners = cv2.findChessboardCornersSB(
+        small, (cols, rows), flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
+    )
+    if not found:
+        found, corners = cv2.findChessboardCorners(
+            small, (cols, rows), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
+    if not found or corners is None or len(corners) != cols * rows:
+        raise ValueError(
+            f"no checkerboard with {cols}x{rows} inner corners found in the image of shape "
+            f"{img.shape}; check pattern_size (inner corners, columns x rows) and that the "
+            "whole board with a white margin is in the scan"
+        )
+    pts = corners.reshape(-1, 2).astype(np.float64)
+    if factor > 1.0:  # pixel centres: u_full = (u_small + 0.5) * f - 0.5
+        pts = (pts + 0.5) * np.array([W / small.shape[1], H / small.shape[0]]) - 0.5
+    grid = pts.reshape(rows, cols, 2)
+    # refinement window: a third of the square's side, in full-resolution pixels
+    step = np.median(
+        np.concatenate(
+            [
+                np.linalg.norm(np.diff(grid, axis=0), axis=-1).ravel(),
+                np.linalg.norm(np.diff(grid, axis=1), axis=-1).ravel(),
+            ]
+        )
+    )
+    half = int(np.clip(step / 3.0, 3, 40))
+    refined = cv2.cornerSubPix(
+        _normalised_float(img),
+        np.ascontiguousarray(pts.reshape(-1, 1, 2), dtype=np.float32),
+        (half, half),
+        (-1, -1),
+        (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4),
+    )
+    return refined.reshape(rows, cols, 2).astype(np.float64)
+
+
+def _normalised_float(img):
+    finite = np.isfinite(img)
+    return np.ascontiguousarray(np.where(finite, img, 0.0), dtype=np.float32)
+
+
+def _check_pattern(pattern_size):
+    try:
+        cols, rows = (int(v) for v in pattern_size)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"pattern_size must be (columns, rows) of inner corners; got {pattern_size!r}"
+        ) from None
+    if cols < 2 or rows < 2:
+        raise ValueError(f"pattern_size must have at least 2 corners each way; got {pattern_size}")
+    return cols, rows
+
+
+# ---------------------------------------------------------------------------------------
+# Rigid motion
+
+
+def procrustes(source, target):
+    """The rigid motion (rotation and translation) that best maps ``source`` onto ``target``.
+
+    Least squares over the point pairs, solved by the SVD of the cross-covariance
+    (Kabsch/Procrustes). The reflection guard flips the sign of the last singular
+    direction when the best orthogonal map would be a mirror, so the result is always a
+    proper rotation; mirrored point sets therefore give a large residual instead of a
+    reflection.
+
+    Parameters
+    ----------
+    source, target : ndarray of shape (N, 2)
+        Corresponding points (N >= 2).
+
+    Returns
+    -------
+    rotation : ndarray of shape (2, 2)
+        Proper rotation (determinant +1).
+    translation : ndarray of shape (2,)
+        ``target ~ source @ rotation.T + translation``.
+    rms : float
+        Root-mean-square distance between the mapped source and the target.
+    """
+    src = np.asarray(source, dtype=np.float64)
+    dst = np.asarray(target, dtype=np.float64)
+    if src.ndim != 2 or src.shape[1] != 2:
+        raise ValueError(f"source must have shape (N, 2); got {src.shape}")
+    if dst.shape != src.shape:
+        raise ValueError(f"target must have the same shape as source {src.shape}; got {dst.shape}")
+    if src.shape[0] < 2:
+        raise ValueError(f"source must hold at least 2 points; got {src.shape[0]}")
+    if not (np.all(np.isfinite(src)) and np.all(np.isfinite(dst))):
+        raise ValueError("source and target must be finite")
+    mu_s = src.mean(axis=0)
+    mu_d = dst.mean(axis=0)
+    cov = (dst - mu_d).T @ (src - mu_s)  # sum of d s^T
+    u, _, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(u @ vt))
+    if d == 0:
+        d = 1.0
+    rotation = u @ np.diag([1.0, d]) @ vt
+    translation = mu_d - rotation @ mu_s
+    resid = src @ rotation.T + translation - dst
+    rms = float(np.sqrt(np.mean(np.sum(resid * resid, axis=1))))
+    return rotation, translation, rms
+
+
+def _pixel_angle_to_xy_deg(rotation: np.ndarray) -> float:
+    """The xy-frame counterclockwise turn (degrees) of a pixel-frame map scan k -> scan 0.
+
+    A turn by theta of the clamp (scan 0 -> scan k, xy frame) maps scan-k pixels back to
+    scan-0 pixels by the pixel-frame rotation of angle +theta (the row flip turns the
+    inverse -theta into +theta).
+    """
+    return float(np.degrees(math.atan2(rotation[1, 0], rotation[0, 0])))
+
+
+# ---------------------------------------------------------------------------------------
+# Registration
+
+
+@dataclass(frozen=True)
+class RegisteredScans:
+    """Four scans warped onto the first and cropped to the region of interest.
+
+    Attributes
+    ----------
+    scans : ndarray of shape (4, h, w)
+        float32 intensities in the first scan's frame, cropped; NaN where a scan does not
+        cover the pixel.
+    mask : ndarray of shape (h, w)
+        True where all four scans have a value and the pixel is off the checkerboard.
+    rotations_deg : ndarray of shape (4,)
+        Counterclockwise turn of the clamp from the first scan to scan k in the x-right,
+        y-up frame (degrees); this is what the photometric solve needs.
+    transforms : ndarray of shape (4, 2, 3)
+        Affine maps ``[A | b]`` from full-size pixel coordinates (column, row) of scan k to
+        those of the first scan.
+    corner_residual_px : ndarray of shape (4,)
+        RMS distance (pixels) between each scan's mapped corners and the first scan's;
+        0 for the first scan.
+    corner_residual_rms_px : float
+        RMS over the corners of scans 1-3 together.
+    roi : tuple of int
+        (x, y, w, h) of the crop in the first scan's pixels (x = column, y = row).
+    corners : ndarray of shape (4, rows, columns, 2)
+        The matched board corners of each scan in its own pixels, in the first scan's
+        order.
+    board_mask : ndarray of shape (h, w)
+        True on the checkerboard (its corners' hull grown by two squares) inside the crop.
+    """
+
+    scans: np.ndarray
+    mask: np.ndarray
+    rotations_deg: np.ndarray
+    transforms: np.ndarray
+    corner_residual_px: np.ndarray
+    corner_residual_rms_px: float
+    roi: tuple[int, int, int, int]
+    corners: np.ndarray
+    board_mask: np.ndarray
+
+
+def _grid_symmetries(grid: np.ndarray):
+    """All re-orderings of a corner grid (rows, cols, 2) that keep its shape."""
+    out = [grid, grid[::-1, ::-1], grid[::-1, :], grid[:, ::-1]]
+    if grid.shape[0] == grid.shape[1]:
+        t = grid.transpose(1, 0, 2)
+        out += [t, t[::-1, ::-1], t[::-1, :], t[:, ::-1]]
+    return [np.ascontiguousarray(g) for g in out]
+
+
+def _first_cell_is_dark(image: np.ndarray, grid: np.ndarray) -> bool:
+    """Is the board cell between the first two rows and columns of ``grid`` the darker?
+
+    Compares the mean intensity near the centre of cell (0, 0) with that of cell (0, 1)
+    (its neighbour, of the other colour).
+    """
+
+    def cell_mean(r, c):
+        quad = grid[r : r + 2, c : c + 2].reshape(4, 2)
+        centre = quad.mean(axis=0)
+        pts = centre + 0.25 * (quad - centre)  # a small quad inside the cell
+        vals = []
+        for p in np.vstack([centre[None], pts]):
+            x, y = int(round(p[0])), int(round(p[1]))
+            if 0 <= y < image.shape[0] and 0 <= x < image.shape[1]:
+                vals.append(float(image[y, x]))
+        return float(np.nanmean(vals)) if vals else np.nan
+
+    return cell_mean(0, 0) < cell_mean(0, 1)
+
+
+def _largest_rectangle(valid: np.ndarray) -> tuple[int, int, int, int]:
+    """Largest axis-aligned all-True rectangle of a boolean grid: (x, y, w, h)."""
+    rows, cols = valid.shape
+    heights = np.zeros(cols, dtype=np.int64)
+    best = (0, 0, 0, 0)
+    best_area = 0
+    for r in range(rows):
+        heights = np.where(valid[r], heights + 1, 0)
+        stack: list[int] = []
+        hs = heights.tolist() + [0]
+        for c, h in enumerate(hs):
+            while stack and hs[stack[-1]] >= h:
+                top = stack.pop()
+                height = hs[top]
+                left = stack[-1] + 1 if stack else 0
+                area = height * (c - left)
+                if area > best_area:
+                    best_area = area
+                    best = (left, r - height + 1, c - left, height)
+            stack.append(c)
+    return best
+
+
+def _auto_roi(valid: np.ndarray, block: int) -> tuple[int, int, int, int]:
+    H, W = valid.shape
+    hb, wb = H // block, W // block
+    if hb == 0 or wb == 0:
+        raise ValueError("the scans are too small to find a region of interest")
+    coarse = valid[: hb * block, : wb * block].reshape(hb, block, wb, block).all(axis=(1, 3))
+    x, y, w, h = _largest_rectangle(coarse)
+    if w * h == 0:
+        raise ValueError("no region covered by all four scans lies off the checkerboard; give roi")
+    return x * block, y * block, w * block, h * block
+
+
+def register_scans(
+    scans,
+    *,
+    pattern_size=(9, 6),
+    roi="auto",
+    interpolation: str = "cubic",
+    max_corner_residual_px: float = 1.0,
+    max_detect_side: int = 1200,
+) -> RegisteredScans:
+    """Register four scans, turned by about 0, 90, 180 and 270 degrees, onto the first.
+
+    Parameters
+    ----------
+    scans : sequence of 4 ndarrays of shape (H, W)
+        Intensity scans, all the same size, in the order of the turns (both turning
+        directions are accepted).
+    pattern_size : tuple of int
+        Inner corners of the board, (columns, rows).
+    roi : "auto", "full" or tuple of int
+        ``"auto"``: the largest axis-aligned rectangle covered by all four warped scans and
+        off the board (its corners' hull grown by two squares); ``"full"``: the whole first scan;
+        or (x, y, w, h) in the first scan's pixels.
+    interpolation : {"cubic", "linear"}
+        Resampling used by the warp.
+    max_corner_residual_px : float
+        Refuse a registration whose corner RMS exceeds this (a mirrored or bent scan,
+        or corners matched wrongly).
+    max_detect_side : int
+        See :func:`find_checkerboard`.
+
+    Returns
+    -------
+    RegisteredScans
+    """
+    if len(scans) != 4:
+        raise ValueError(f"scans must hold 4 images (0, 90, 180, 270 degrees); got {len(scans)}")
+    images = [np.asarray(s, dtype=np.float32) for s in scans]
+    for k, img in enumerate(images):
+        if img.ndim != 2:
+            raise ValueError(f"scan {k} must have shape (H, W); got {img.shape}")
+    for k, img in enumerate(images[1:], start=1):
+        if img.shape != images[0].shape:
+            raise ValueError(
+                f"scan {k} must have the same shape as scan 0 {images[0].shape}; got {img.shape} "
+                "(scan all four at the same resolution and scan area)"
+            )
+    if interpolation not in ("cubic", "linear"):
+        raise ValueError(f"interpolation must be one of 'cubic', 'linear'; got {interpolation!r}")
+    H, W = images[0].shape
+    grids = []
+    for k, img in enumerate(images):
+        try:
+            grids.append(find_checkerboard(img, pattern_size, max_detect_side=max_detect_side))
+        except ValueError as exc:
+            raise ValueError(f"scan {k}: {exc}") from None
+
+    ref = grids[0]
+    ref_dark = _first_cell_is_dark(images[0], ref)
+    ref_pts = ref.reshape(-1, 2)
+    step = float(np.median(np.linalg.norm(np.diff(ref, axis=1), axis=-1)))
+
+    # For each scan: the re-orderings that fit a rigid motion and show the same colours.
+    options: list[list[tuple[float, np.ndarray, np.ndarray, float, np.ndarray]]] = [
+        [(0.0, np.eye(2), np.zeros(2), 0.0, ref)]
+    ]
+    for k in range(1, 4):
+        cands = []
+        for g in _grid_symmetries(grids[k]):
+            if g.shape != ref.shape:
+                continue
+            rot, trans, rms = procrustes(g.reshape(-1, 2), ref_pts)
+            if rms > 0.25 * step:
+                continue  # a mirror ordering: no rigid motion fits
+            if _first_cell_is_dark(images[k], g) != ref_dark:
+                continue
+            cands.append((_pixel_angle_to_xy_deg(rot), rot, trans, rms, g))
+        if not cands:
+            raise ValueError(
+                f"scan {k}: the checkerboard corners do not match the first scan's by a rigid "
+                "motion (is the scan mirrored, or the board bent?)"
+            )
+        options.append(cands)
+
+    def deviation(angle, nominal):
+        return abs((angle - nominal + 180.0) % 360.0 - 180.0)
+
+    best = None
+    for sense in (1.0, -1.0):
+        choice, total = [options[0][0]], 0.0
+        for k in range(1, 4):
+            nominal = sense * 90.0 * k
+            c = min(options[k], key=lambda o, n=nominal: deviation(o[0], n))
+            choice.append(c)
+            total += deviation(c[0], nominal)
+        if best is None or total < best[0]:
+            best = (total, choice, sense)
+    _, choice, sense = best
+    for k in range(1, 4):
+        dev = deviation(choice[k][0], sense * 90.0 * k)
+        if dev > 30.0:
+            raise ValueError(
+                f"scan {k} is turned by {choice[k][0]:.1f} degrees from scan 0; expected about "
+                f"{sense * 90.0 * k:.0f} (give the scans in the order 0, 90, 180, 270 degrees)"
+            )
+        if choice[k][3] > max_corner_residual_px:
+            raise ValueError(
+                f"scan {k}: corner residual {choice[k][3]:.3f} px exceeds "
+                f"max_corner_residual_px={max_corner_residual_px}"
+            )
+
+    transforms = np.zeros((4, 2, 3))
+    residuals = np.zeros(4)
+    for k, (_, rot, trans, rms, _) in enumerate(choice):
+        transforms[k, :, :2] = rot
+        transforms[k, :, 2] = trans
+        residuals[k] = rms
+    # report each turn next to its nominal value (e.g. 269.8 rather than -90.2)
+    rotations = np.array(
+        [
+            sense * 90.0 * k + ((c[0] - sense * 90.0 * k + 180.0) % 360.0 - 180.0)
+            for k, c in enumerate(choice)
+        ]
+    )
+    rotations[0] = 0.0
+
+    flag = cv2.INTER_CUBIC if interpolation == "cubic" else cv2.INTER_LINEAR
+    warped = np.empty((4, H, W), dtype=np.float32)
+    warped[0] = images[0]
+    for k in range(1, 4):
+        # dst(u0) = src(M^-1 u0) with M the forward map k -> 0
+        warped[k] = cv2.warpAffine(
+            images[k],
+            transforms[k].astype(np.float64),
+            (W, H),
+            flags=flag,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=float("nan"),
+        )
+    covered = np.all(np.isfinite(warped), axis=0)
+    # the board: its inner corners' hull grown by two squares (outer squares, white margin), in the first scan's frame
+    hull = cv2.convexHull(ref_pts.astype(np.float32))
+    board = np.zeros((H, W), dtype=np.uint8)
+    cv2.fillConvexPoly(board, np.round(hull.reshape(-1, 2)).astype(np.int32), 1)
+    grow = int(math.ceil(2.0 * step))
+    board = cv2.dilate(board, np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)).astype(bool)
+
+    if isinstance(roi, str):
+        if roi == "auto":
+            x, y, w, h = _auto_roi(covered & ~board, block=max(1, int(math.ceil(max(H, W) / 256))))
+        elif roi == "full":
+            x, y, w, h = 0, 0, W, H
+        else:
+            raise ValueError(f"roi must be 'auto', 'full' or (x, y, w, h); got {roi!r}")
+    else:
+        try:
+            x, y, w, h = (int(v) for v in roi)
+        except (TypeError, ValueError):
+            raise ValueError(f"roi must be 'auto', 'full' or (x, y, w, h); got {roi!r}") from None
+        if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > W or y + h > H:
+            raise ValueError(
+                f"roi must lie inside the first scan of size {W}x{H} (width x height); "
+                f"got x={x}, y={y}, w={w}, h={h}"
+            )
+    sl = (slice(y, y + h), slice(x, x + w))
+    mask = covered[sl] & ~board[sl]
+    matched = np.stack([c[4] for c in choice])
+    mapped = [
+        matched[k].reshape(-1, 2) @ transforms[k, :, :2].T + transforms[k, :, 2] for k in (1, 2, 3)
+    ]
+    all_res = np.concatenate([m - ref_pts for m in mapped])
+    return RegisteredScans(
+        scans=np.ascontiguousarray(warped[:, sl[0], sl[1]]),
+        mask=mask,
+        rotations_deg=rotations,
+        transforms=transforms,
+        corner_residual_px=residuals,
+        corner_residual_rms_px=float(np.sqrt(np.mean(np.sum(all_res**2, axis=1)))),
+        roi=(x, y, w, h),
+        corners=matched,
+        board_mask=board[sl],
+    )

@@ -1,0 +1,260 @@
+"""Normals of nearly flat objects from four turned flatbed scans; curvature; integrability.
+
+The model (Pan and Skala, "Normal map acquisition of nearly flat objects using a flatbed
+scanner"): the scanner's lamp is a long linear source parallel to the scan line at the
+angle ``alpha`` to the platen. Along an infinitely long line the cosine law integrates to
+a single directional light in the plane perpendicular to the lamp,
+``l = (cos(alpha) cos(phi), cos(alpha) sin(phi), sin(alpha))`` (``phi``, the lamp's
+azimuth in the scan), so a Lambertian pixel of height ``z(x, y)`` with slopes
+``p = dz/dx``, ``q = dz/dy`` reads
+
+    I_k = c (-p l_k,x - q l_k,y + l_k,z),        c = rho / sqrt(1 + p^2 + q^2),
+
+where ``l_k`` is the lamp seen from the object in scan k (the lamp turned back by the
+clamp's turn ``theta_k``). Four scans give four equations linear in ``(c p, c q, c)``;
+their least-squares solution gives the slopes up to the scanner constant ``tan(alpha)``
+(which is why ``alpha`` must be given), the unit normal and the albedo ``rho`` (up to the
+lamp's brightness), and the residual of the fit says where the model does not hold
+(shadows, highlights, misregistration).
+
+Axis convention: x to the image's right, y up, z toward the scanner's sensor; the row
+index grows downward, so y = -row. Derivatives are per pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from reconstruct._checks import check_array, check_mask, check_normals, float_dtype
+
+__all__ = [
+    "FlatbedNormals",
+    "flatbed_lights",
+    "flatbed_normals",
+    "integrability",
+    "mean_curvature",
+]
+
+
+@dataclass(frozen=True)
+class FlatbedNormals:
+    """The least-squares solution of the flatbed model per pixel.
+
+    Attributes
+    ----------
+    normals : ndarray of shape (H, W, 3)
+        Unit normals (x right, y up, z toward the sensor); NaN where there is no value.
+    albedo : ndarray of shape (H, W)
+        Reflectance times the lamp's brightness (intensity units); NaN where no value.
+    residual : ndarray of shape (H, W)
+        RMS over the four scans of the least-squares residual (intensity units).
+    slopes : ndarray of shape (H, W, 2)
+        Height slopes (dz/dx, dz/dy) per pixel, with y up.
+    lights : ndarray of shape (4, 3)
+        Unit lamp directions in the first scan's frame used by the fit.
+    """
+
+    normals: np.ndarray
+    albedo: np.ndarray
+    residual: np.ndarray
+    slopes: np.ndarray
+    lights: np.ndarray
+
+
+def flatbed_lights(
+    rotations_deg=(0.0, 90.0, 180.0, 270.0), *, alpha_deg=45.0, light_azimuth_deg=90.0
+):
+    """The lamp's direction seen from the object in each scan.
+
+    Parameters
+    ----------
+    rotations_deg : array_like of shape (n_scans,)
+        Counterclockwise turn (x right, y up, degrees) of the object from the first scan to
+        each scan, as :func:`capture.register_scans` reports it.
+    alpha_deg : float
+        The lamp's elevation above the platen (degrees, in (0, 90)).
+    light_azimuth_deg : float
+        The lamp's azimuth in the scan (x right, y up; 90 means the light comes from the
+        top of the image).
+
+    Returns
+    -------
+    lights : ndarray of shape (n_scans, 3)
+        Unit vectors; scan k's lamp is the fixed lamp turned by ``-rotations_deg[k]``.
+    """
+    theta = np.deg2rad(
+        check_array("rotations_deg", rotations_deg, ndim=1, finite=True, dtype=float)
+    )
+    if not 0.0 < float(alpha_deg) < 90.0:
+        raise ValueError(f"alpha_deg must be in (0, 90); got {alpha_deg}")
+    a = np.deg2rad(float(alpha_deg))
+    phi = np.deg2rad(float(light_azimuth_deg)) - theta
+    return np.stack(
+        [np.cos(a) * np.cos(phi), np.cos(a) * np.sin(phi), np.full(theta.shape, np.sin(a))], axis=1
+    )
+
+
+def flatbed_normals(
+    scans,
+    rotations_deg=(0.0, 90.0, 180.0, 270.0),
+    *,
+    alpha_deg: float = 45.0,
+    light_azimuth_deg: float = 90.0,
+    mask=None,
+) -> FlatbedNormals:
+    """Per-pixel least-squares normals from registered, turned flatbed scans.
+
+    Parameters
+    ----------
+    scans : ndarray of shape (n_scans, H, W)
+        Intensities registered onto the first scan (n_scans >= 3; four in the method).
+        NaN marks pixels a scan does not cover.
+    rotations_deg : array_like of shape (n_scans,)
+        Counterclockwise turn of the object from the first scan to each scan (x right,
+        y up, degrees). Use the measured turns, not the nominal ones.
+    alpha_deg : float
+        The lamp's elevation above the platen (degrees). The slopes scale with
+        ``tan(alpha)``; the intensities alone cannot tell it.
+    light_azimuth_deg : float
+        The lamp's azimuth in the scan (degrees; 90: light from the top of the image).
+    mask : ndarray of shape (H, W), optional
+        Pixels to solve; the rest are NaN.
+
+    Returns
+    -------
+    FlatbedNormals
+        Pixels whose scans are not all finite, whose fitted normal faces away from the
+        sensor, or whose albedo is not positive are NaN.
+    """
+    I = check_array("scans", scans, ndim=3)
+    if I.dtype.kind not in "fiu":
+        raise ValueError(f"scans must be numeric; got dtype {I.dtype}")
+    n, H, W = I.shape
+    lights = flatbed_lights(rotations_deg, alpha_deg=alpha_deg, light_azimuth_deg=light_azimuth_deg)
+    if lights.shape[0] != n:
+        raise ValueError(f"rotations_deg must have one angle per scan ({n}); got {lights.shape[0]}")
+    if n < 3:
+        raise ValueError(f"scans must hold at least 3 images; got {n}")
+    sv = np.linalg.svd(lights, compute_uv=False)
+    if sv[-1] < 1e-3 * sv[0]:
+        raise ValueError(
+            f"the turns {list(np.round(np.asarray(rotations_deg, float), 1))} do not light the "
+            "object from enough directions (the lamp directions are nearly coplanar)"
+        )
+    m = check_mask("mask", mask, (H, W))
+    dt = float_dtype(I)
+    I = I.astype(dt, copy=False)
+    pinv = np.linalg.pinv(lights).astype(dt)  # (3, n)
+    flat = I.reshape(n, -1)
+    valid = m.ravel() & np.all(np.isfinite(flat), axis=0)
+    g = np.full((3, H * W), np.nan, dtype=dt)
+    res = np.full(H * W, np.nan, dtype=dt)
+    sub = flat[:, valid]
+    gs = pinv @ sub  # (3, N): rho * n
+    r = lights.astype(dt) @ gs - sub
+    g[:, valid] = gs
+    res[valid] = np.sqrt(np.mean(r * r, axis=0))
+    rho = np.sqrt(np.sum(g * g, axis=0))
+    good = valid & (g[2] > 0) & (rho > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nrm = np.where(good, g / rho, np.nan)
+        p = np.where(good, -g[0] / g[2], np.nan)
+        q = np.where(good, -g[1] / g[2], np.nan)
+    rho = np.where(good, rho, np.nan)
+    return FlatbedNormals(
+        normals=np.ascontiguousarray(nrm.T.reshape(H, W, 3)),
+        albedo=rho.reshape(H, W),
+        residual=res.reshape(H, W),
+        slopes=np.stack([p.reshape(H, W), q.reshape(H, W)], axis=-1),
+        lights=lights,
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# Differential geometry of the normal field
+
+
+def _slopes(normals, mask):
+    nrm = check_normals("normals", normals)
+    H, W, _ = nrm.shape
+    m = check_mask("mask", mask, (H, W))
+    nz = nrm[..., 2]
+    ok = m & np.all(np.isfinite(nrm), axis=-1) & (nz > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = np.where(ok, -nrm[..., 0] / nz, np.nan)
+        q = np.where(ok, -nrm[..., 1] / nz, np.nan)
+    return p, q
+
+
+def _d_dx(f):
+    """Centred difference along x (columns); NaN where a neighbour is missing."""
+    out = np.full_like(f, np.nan)
+    out[:, 1:-1] = 0.5 * (f[:, 2:] - f[:, :-2])
+    return out
+
+
+def _d_dy(f):
+    """Centred difference along y = -row; NaN where a neighbour is missing."""
+    out = np.full_like(f, np.nan)
+    out[1:-1, :] = -0.5 * (f[2:, :] - f[:-2, :])
+    return out
+
+
+def mean_curvature(normals, mask=None) -> np.ndarray:
+    """Mean curvature of the surface whose normals are given, per pixel.
+
+    The slopes ``p = -n_x / n_z``, ``q = -n_y / n_z`` give the first fundamental form
+    ``E = 1 + p^2``, ``F = p q``, ``G = 1 + q^2``; their centred differences give the
+    second, ``(L, M, N) = (z_xx, z_xy, z_yy) / sqrt(1 + p^2 + q^2)`` with ``z_xy`` the mean
+    of the two mixed partials, and ``H = (E N - 2 F M + G L) / (2 (E G - F^2))``, signed so
+    that a bump toward the sensor is positive (a sphere of radius R seen from outside has
+    H = 1/R) and a dimple negative.
+
+    Parameters
+    ----------
+    normals : ndarray of shape (H, W, 3)
+        Unit normals (x right, y up, z toward the sensor); NaN where there is no value.
+    mask : ndarray of shape (H, W), optional
+        Pixels to use.
+
+    Returns
+    -------
+    curvature : ndarray of shape (H, W)
+        Mean curvature in 1/pixel; NaN where a centred difference lacks a neighbour.
+    """
+    p, q = _slopes(normals, mask)
+    zxx = _d_dx(p)
+    zyy = _d_dy(q)
+    zxy = 0.5 * (_d_dy(p) + _d_dx(q))
+    E = 1.0 + p * p
+    F = p * q
+    G = 1.0 + q * q
+    w = np.sqrt(1.0 + p * p + q * q)
+    L, M, N = zxx / w, zxy / w, zyy / w
+    # with z toward the sensor, the graph's upward normal gives H < 0 for a bump: flip it
+    return -(E * N - 2.0 * F * M + G * L) / (2.0 * (E * G - F * F))
+
+
+def integrability(normals, mask=None) -> np.ndarray:
+    """Difference of the mixed partials of the height implied by the normals.
+
+    ``dp/dy - dq/dx`` with ``p = -n_x / n_z`` and ``q = -n_y / n_z`` by centred
+    differences: zero (up to discretisation) where the normals come from a surface, large
+    across depth discontinuities and where the normals are wrong.
+
+    Parameters
+    ----------
+    normals : ndarray of shape (H, W, 3)
+        Unit normals (x right, y up, z toward the sensor); NaN where there is no value.
+    mask : ndarray of shape (H, W), optional
+        Pixels to use.
+
+    Returns
+    -------
+    curl : ndarray of shape (H, W)
+        In 1/pixel; NaN where a centred difference lacks a neighbour.
+    """
+    p, q = _slopes(normals, mask)
+    return _d_dy(p) - _d_dx(q)
