@@ -1,4 +1,8 @@
-"""Frames in: frame sets, rigs, on-disk formats, capture processing, the synthetic booth."""
+"""Frames in: frame sets, rigs, on-disk formats, capture processing, the synthetic booth.
+
+Frame sets hold linear float32 frames (full scale 1.0) of shape (n_lights, H, W) in camera
+axes: x to the image's right, y up, z toward the camera; rows go down.
+"""
 
 from capture._flatbed import (
     RegisteredScans,
@@ -9,14 +13,38 @@ from capture._flatbed import (
     write_scan,
 )
 from capture._flatbed_sim import SimulatedFlatbed, simulate_flatbed
+from capture._frameset import FrameSet
+from capture._io import load_frameset, read_image, save_frameset
+from capture._manifest import ManifestEntry, read_manifest, write_manifest
+from capture._rig import DEFAULT_RIG_NAME, Rig, default_rig, load_rig, save_rig
+from capture._synth import GroundTruth, SyntheticBooth
+from capture._synth_face import PcaFaceModel
+from capture._truth_io import load_ground_truth, save_ground_truth
 
-__all__: list[str] = [
+__all__ = [
+    "DEFAULT_RIG_NAME",
+    "FrameSet",
+    "GroundTruth",
+    "ManifestEntry",
+    "PcaFaceModel",
     "RegisteredScans",
+    "Rig",
     "SimulatedFlatbed",
+    "SyntheticBooth",
+    "default_rig",
     "find_checkerboard",
+    "load_frameset",
+    "load_ground_truth",
+    "load_rig",
     "procrustes",
+    "read_image",
+    "read_manifest",
     "read_scan",
     "register_scans",
+    "save_frameset",
+    "save_ground_truth",
+    "save_rig",
     "simulate_flatbed",
+    "write_manifest",
     "write_scan",
 ]

@@ -1,0 +1,281 @@
+"""The synthetic booth's renderer: near point lights, a glossy skin BRDF, shadows, noise.
+
+Camera axes: x right, y up, z toward the viewer; the camera at the origin looks along
+-z. A pixel (column c, row r) looks along ``((c - cx) / f, -(r - cy) / f, -1)``.
+
+Per light the radiance of a surface point P with unit normal n, albedo rho, specular
+strength k and Beckmann roughness m is::
+
+    I = E / |L - P|^2 * [rho * max(n.l, 0) + k * F(v.h) / F0 * D_m(n.h) * G / (4 n.v)] * S + A
+
+with l the unit vector toward the light at L, v toward the camera, h the half vector,
+D_m the Beckmann distribution, G the Cook–Torrance masking term, F Schlick's Fresnel
+term, S the cast-shadow factor (traced over the face's height field) and A the ambient
+term, which is in every frame, the dark frame included. The sensor adds shot and read
+noise and quantises to the bit depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from capture._synth_face import NO_SURFACE, FaceGrid
+
+F0_SKIN = 0.028
+F0_PAINT = 0.045
+
+
+def rotation_matrix(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """Rotation from the face's local axes to camera axes.
+
+    Yaw turns about y (positive: the face turns toward the image's right), pitch about x
+    (positive: the face tilts up), roll about z (positive: counter-clockwise in the image).
+    """
+    y, p, r = np.deg2rad([yaw_deg, pitch_deg, roll_deg])
+    ry = np.array([[np.cos(y), 0, np.sin(y)], [0, 1, 0], [-np.sin(y), 0, np.cos(y)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
+    rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+@dataclass
+class Surface:
+    """What each pixel sees: a point, a normal and material; NaN where nothing is hit."""
+
+    point: np.ndarray  # (H, W, 3) metres
+    normal: np.ndarray  # (H, W, 3)
+    albedo: np.ndarray  # (H, W)
+    specular: np.ndarray
+    roughness: np.ndarray
+    f0: np.ndarray
+    kind: np.ndarray  # (H, W) int8: 0 background, 1 head, 2 clothes, 3 sphere
+    skin: np.ndarray  # (H, W) bool
+    local_uv: np.ndarray | None = None  # (H, W, 2) face-grid (column, row) of head pixels
+
+    @property
+    def depth_t(self):
+        return -self.point[..., 2]
+
+
+def pixel_rays(width: int, height: int, focal: float, cx: float, cy: float) -> np.ndarray:
+    """Ray directions (H, W, 3) with z = -1 for every pixel."""
+    cols, rows = np.meshgrid(
+        np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64)
+    )
+    return np.stack([(cols - cx) / focal, -(rows - cy) / focal, -np.ones_like(cols)], axis=-1)
+
+
+def _sample(grid: np.ndarray, gx: np.ndarray, gy: np.ndarray, *, border=NO_SURFACE) -> np.ndarray:
+    """Bilinear samples of ``grid`` at (column, row) coordinates ``gx, gy`` of any shape."""
+    gx = np.asarray(gx)
+    gy = np.asarray(gy)
+    if gx.ndim != 2 or max(gx.shape) >= 32767:  # cv2.remap wants 2-D maps under SHRT_MAX
+        n = gx.size
+        width = 1024
+        pad = (-n) % width
+        fx = np.concatenate([gx.ravel(), np.full(pad, -10.0)]).reshape(-1, width)
+        fy = np.concatenate([gy.ravel(), np.full(pad, -10.0)]).reshape(-1, width)
+        return _sample(grid, fx, fy, border=border).ravel()[:n].reshape(gx.shape)
+    return cv2.remap(
+        grid,
+        gx.astype(np.float32),
+        gy.astype(np.float32),
+        interpolation=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=float(border),
+    )
+
+
+def cast_head(
+    rays: np.ndarray, face: FaceGrid, rotation: np.ndarray, centre_m: np.ndarray, *, steps: int = 36
+):
+    """Ray-cast the face's height field seen through ``rays`` (only rays near the head).
+
+    Returns the ray parameter t (NaN where the ray misses) such that the hit point is
+    ``t * ray``, and the hit's face-grid coordinates.
+    """
+    h, w, _ = rays.shape
+    # Local coordinates along the ray: L(t) = R^T (t d - C) * 1000 = t * e - o.
+    rt = rotation.T
+    e = rays.reshape(-1, 3) @ rt.T * 1000.0
+    o = (rt @ centre_m) * 1000.0
+    # The ray's w decreases with t (the face looks at the camera). Walk from w = w_top to
+    # w = w_bottom and find the first crossing below the surface.
+    valid_h = face.height[face.height > NO_SURFACE / 2]
+    w_top = float(valid_h.max()) + 2.0
+    w_bot = -5.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_top = (w_top + o[2]) / e[:, 2]
+        t_bot = (w_bot + o[2]) / e[:, 2]
+    t_hit = np.full(h * w, np.nan)
+    # Only rays whose (u, v) passes through the grid's box are cast.
+    u_a, v_a = t_top * e[:, 0] - o[0], t_top * e[:, 1] - o[1]
+    u_b, v_b = t_bot * e[:, 0] - o[0], t_bot * e[:, 1] - o[1]
+    gu_max = face.u0 + face.step * (face.height.shape[1] - 1)
+    gv_min = face.v0 - face.step * (face.height.shape[0] - 1)
+    near = (
+        (np.maximum(u_a, u_b) > face.u0)
+        & (np.minimum(u_a, u_b) < gu_max)
+        & (np.maximum(v_a, v_b) > gv_min)
+        & (np.minimum(v_a, v_b) < face.v0)
+    )
+    idx = np.flatnonzero(near)
+    if idx.size == 0:
+        return t_hit.reshape(h, w), None
+    ts = np.linspace(0.0, 1.0, steps)
+    ee = e[idx]
+    ta, tb = t_top[idx], t_bot[idx]
+
+    def gap(t):  # ray height minus surface height: > 0 above the surface
+        u = t * ee[:, 0] - o[0]
+        v = t * ee[:, 1] - o[1]
+        wr = t * ee[:, 2] - o[2]
+        gx, gy = face.to_grid(u, v)
+        hs = _sample(face.height, gx, gy)
+        return wr - hs
+
+    lo = ta.copy()
+    hi = np.full(idx.size, np.nan)
+    prev = gap(ta)
+    found = np.zeros(idx.size, dtype=bool)
+    for s in ts[1:]:
+        t = ta + s * (tb - ta)
+        g = gap(t)
+        cross = ~found & (prev > 0) & (g <= 0)
+        hi[cross] = t[cross]
+        found |= cross
+        lo = np.where(found, lo, t)
+        prev = np.where(found, prev, g)
+    # Bisection on the bracket [lo, hi].
+    sel = np.flatnonzero(found)
+    lo_s, hi_s = lo[sel], hi[sel]
+    ee_all, idx_all = ee, idx
+    ee = ee_all[sel]
+    for _ in range(10):
+        mid = 0.5 * (lo_s + hi_s)
+        g = gap(mid)
+        above = g > 0
+        lo_s = np.where(above, mid, lo_s)
+        hi_s = np.where(above, hi_s, mid)
+    t_final = 0.5 * (lo_s + hi_s)
+    t_hit[idx_all[sel]] = t_final
+    ee = ee_all
+    return t_hit.reshape(h, w), o
+
+
+def head_surface(rays, face: FaceGrid, rotation, centre_m) -> dict:
+    """Hit points, normals and maps of the head for every pixel (NaN where missed)."""
+    h, w, _ = rays.shape
+    t, o = cast_head(rays, face, rotation, centre_m)
+    hit = np.isfinite(t)
+    point = rays * t[..., None]
+    rt = rotation.T
+    local = (point.reshape(-1, 3) @ rt.T - (rt @ centre_m)) * 1000.0
+    gx, gy = face.to_grid(local[:, 0], local[:, 1])
+    gx = gx.reshape(h, w)
+    gy = gy.reshape(h, w)
+    gx[~hit] = -10
+    gy[~hit] = -10
+    n_local = face.local_normals()
+    n_px = np.stack(
+        [_sample(n_local[..., k], gx, gy, border=0.0) for k in range(3)], axis=-1
+    ).astype(np.float64)
+    n_cam = n_px @ rotation.T
+    n_cam /= np.maximum(np.linalg.norm(n_cam, axis=-1, keepdims=True), 1e-12)
+    skin = _sample(face.skin.astype(np.float32), gx, gy, border=0.0) > 0.99
+    maps = {
+        "t": t,
+        "hit": hit,
+        "point": point,
+        "normal": n_cam,
+        "albedo": _sample(face.albedo, gx, gy, border=0.0),
+        "specular": _sample(face.specular, gx, gy, border=0.0),
+        "roughness": _sample(face.roughness, gx, gy, border=0.3),
+        "skin": skin & hit,
+        "grid": np.stack([gx, gy], axis=-1),
+    }
+    return maps
+
+
+def ellipsoid_hit(rays, centre, axes):
+    """Ray parameter of the first hit of an axis-aligned ellipsoid (NaN where missed)."""
+    d = rays / axes
+    c = centre / axes
+    a = np.sum(d * d, axis=-1)
+    b = -2.0 * np.sum(d * c, axis=-1)
+    cc = np.sum(c * c) - 1.0
+    disc = b * b - 4 * a * cc
+    with np.errstate(invalid="ignore"):
+        t = (-b - np.sqrt(disc)) / (2 * a)
+    t[disc < 0] = np.nan
+    return t
+
+
+def shadow_map(
+    face: FaceGrid, direction_local: np.ndarray, *, scale: int = 2, max_mm: float = 40.0
+) -> np.ndarray:
+    """Cast-shadow factor on the face grid (1 lit, 0 shadowed) for a distant light.
+
+    A grid point is in shadow when the height field rises above the ray toward the light
+    anywhere within ``max_mm`` (horizontally). Traced on a grid ``scale`` times coarser.
+    """
+    hgt = face.height[::scale, ::scale].astype(np.float32)
+    step = face.step * scale
+    dl = np.asarray(direction_local, dtype=np.float64)
+    horiz = np.hypot(dl[0], dl[1])
+    lit = np.ones(hgt.shape, dtype=np.float32)
+    if horiz < 1e-6 or dl[2] <= 0:
+        return cv2.resize(lit, face.height.shape[::-1], interpolation=cv2.INTER_LINEAR)
+    du, dv = dl[0] / horiz, dl[1] / horiz
+    rise = dl[2] / horiz  # mm of height gained per mm travelled toward the light
+    rows, cols = np.mgrid[0 : hgt.shape[0], 0 : hgt.shape[1]].astype(np.float32)
+    blocked = np.zeros(hgt.shape, dtype=bool)
+    n_steps = int(max_mm / step)
+    for k in range(1, n_steps + 1):
+        s = k * step
+        gx = cols + np.float32(du * s / step)
+        gy = rows - np.float32(dv * s / step)
+        hs = cv2.remap(
+            hgt, gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=NO_SURFACE
+        )
+        blocked |= hs > hgt + rise * s + 0.2
+    lit[blocked] = 0.0
+    lit = cv2.GaussianBlur(lit, (3, 3), 0)
+    return cv2.resize(lit, face.height.shape[::-1], interpolation=cv2.INTER_LINEAR)
+
+
+def brdf_radiance(normal, to_light, to_view, albedo, specular, roughness, f0):
+    """Per-pixel radiance factor (before irradiance) of the diffuse + Cook–Torrance BRDF."""
+    nl = np.sum(normal * to_light, axis=-1)
+    nv = np.clip(np.sum(normal * to_view, axis=-1), 1e-3, None)
+    half = to_light + to_view
+    half /= np.maximum(np.linalg.norm(half, axis=-1, keepdims=True), 1e-12)
+    nh = np.clip(np.sum(normal * half, axis=-1), 1e-6, 1.0)
+    vh = np.clip(np.sum(to_view * half, axis=-1), 1e-6, 1.0)
+    m2 = roughness**2
+    nh2 = nh * nh
+    beckmann = np.exp((nh2 - 1.0) / (m2 * nh2)) / (np.pi * m2 * nh2 * nh2)
+    geom = np.minimum(1.0, np.minimum(2 * nh * nv / vh, 2 * nh * np.clip(nl, 0, None) / vh))
+    fresnel = f0 + (1.0 - f0) * (1.0 - vh) ** 5
+    spec = specular * (fresnel / f0) * beckmann * geom / (4.0 * nv)
+    lit = nl > 0
+    return np.where(lit, albedo * nl + spec, 0.0)
+
+
+def sensor(
+    signal: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    bit_depth: int,
+    full_well: float,
+    read_noise: float,
+):
+    """Shot and read noise, clipping and quantisation; returns float32 in [0, 1]."""
+    s = np.clip(signal, 0.0, None)
+    noisy = s + rng.normal(size=s.shape) * np.sqrt(s / full_well + read_noise**2)
+    top = float(2**bit_depth - 1)
+    codes = np.rint(np.clip(noisy, 0.0, 1.0) * top)
+    return (codes / top).astype(np.float32)
