@@ -1,6 +1,93 @@
 """The gallery store: SQLAlchemy 2 models, a repository API, Alembic migrations.
 
 SQLite by default, PostgreSQL for several booths.
+
+- :class:`Gallery`: the repository (enrol, read templates as one float32 matrix,
+  calibrations, identify/verify/failed-capture events, settings, erasure).
+- :class:`CaptureData`, :class:`TemplateData`: what enrolment stores; the other
+  dataclasses are what the repository returns.
+- :func:`resolve_url`, :func:`make_engine`, :func:`upgrade`, :func:`current_revision`,
+  :func:`head_revision`, :func:`check_schema`: databases and schema revisions.
+- Errors: :class:`GalleryError` and its subclasses.
 """
 
-__all__: list[str] = []
+from gallery_db._engine import (
+    DEFAULT_DB,
+    check_schema,
+    current_revision,
+    describe_url,
+    downgrade,
+    head_revision,
+    make_engine,
+    resolve_url,
+    revision_history,
+    upgrade,
+)
+from gallery_db._errors import (
+    DuplicateCaptureError,
+    DuplicateSubjectError,
+    GalleryError,
+    NotFoundError,
+    SchemaVersionError,
+    StoredFileError,
+    TemplateShapeError,
+    UnknownSubjectError,
+)
+from gallery_db._records import (
+    CalibrationInfo,
+    Candidate,
+    CaptureData,
+    CaptureInfo,
+    Enrolment,
+    Erasure,
+    EventRecord,
+    GalleryStats,
+    StoredCalibration,
+    StoredTemplate,
+    SubjectInfo,
+    TemplateData,
+    TemplateInfo,
+    TemplateMatrix,
+    Threshold,
+)
+from gallery_db._repository import EVENT_KINDS, IDENTIFY_DECISIONS, VERIFY_DECISIONS, Gallery
+
+__all__ = [
+    "CalibrationInfo",
+    "Candidate",
+    "CaptureData",
+    "CaptureInfo",
+    "DEFAULT_DB",
+    "DuplicateCaptureError",
+    "DuplicateSubjectError",
+    "EVENT_KINDS",
+    "Enrolment",
+    "Erasure",
+    "EventRecord",
+    "Gallery",
+    "GalleryError",
+    "GalleryStats",
+    "IDENTIFY_DECISIONS",
+    "NotFoundError",
+    "SchemaVersionError",
+    "StoredCalibration",
+    "StoredFileError",
+    "StoredTemplate",
+    "SubjectInfo",
+    "TemplateData",
+    "TemplateInfo",
+    "TemplateMatrix",
+    "TemplateShapeError",
+    "Threshold",
+    "UnknownSubjectError",
+    "VERIFY_DECISIONS",
+    "check_schema",
+    "current_revision",
+    "describe_url",
+    "downgrade",
+    "head_revision",
+    "make_engine",
+    "resolve_url",
+    "revision_history",
+    "upgrade",
+]
