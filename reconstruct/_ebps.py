@@ -1,0 +1,386 @@
+"""Example-based photometric stereo: sphere calibration and the per-pixel normal look-up.
+
+Saracchini, Stolfi, Leitão, Atkinson, Smith, "Robust 3D face capture using example-based
+photometric stereo", Computers in Industry 2013, §5. A reference sphere of known albedo
+imaged under the rig's lights gives each light's shading function ``L_i(n)``; a pixel's
+normal is the one whose signature ``L(n)/||L(n)||`` is nearest its own ``S/||S||``.
+
+Axis convention: x to the image's right, y up, z toward the camera; the row index grows
+downward, so y = -row.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from reconstruct._checks import check_array, check_mask, check_option, float_dtype
+from reconstruct._shading import _check_degree, fit_shading
+from reconstruct._signature import (
+    IMPLEMENTATIONS,
+    LOOKUP_METHODS,
+    REFINE_METHODS,
+    SignatureTable,
+)
+from reconstruct._sphere import find_sphere, sphere_normals, sphere_sample_mask
+
+
+@dataclass
+class Calibration:
+    """What the reference sphere teaches about a rig: shading functions and their table.
+
+    Attributes
+    ----------
+    rig : str
+        Name of the rig the calibration was made for.
+    degree : int
+        Degree ``d`` of the monomial basis.
+    coefficients : ndarray of shape (n_lights, n_basis)
+        Shading-function coefficients; ``n_basis = (d + 1)**2``.
+    table_normals : ndarray of shape (N, 3)
+        Normals of the signature table (unit, z > 0).
+    table_signatures : ndarray of shape (N, n_lights)
+        Unit signatures ``L(n)/||L(n)||`` of the table normals.
+    residuals : ndarray of shape (n_lights,)
+        RMS residual of each light's shading fit (intensity units of the sphere frames).
+    created : str
+        ISO-8601 time of the calibration.
+    light_ids : tuple of str
+        Identifiers of the lights, in the order of the frames (may be empty).
+    sphere : dict
+        The sphere used: ``center`` (col, row), ``radius``, ``albedo``, ``n_pixels``.
+    meta : dict
+        Anything else worth keeping (JSON-serialisable).
+    """
+
+    rig: str
+    degree: int
+    coefficients: np.ndarray
+    table_normals: np.ndarray
+    table_signatures: np.ndarray
+    residuals: np.ndarray
+    created: str
+    light_ids: tuple = ()
+    sphere: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+    _table: SignatureTable | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self):
+        if not isinstance(self.rig, str):
+            raise ValueError(f"rig must be a string; got {type(self.rig).__name__}")
+        self.degree = _check_degree(self.degree)
+        n_basis = (self.degree + 1) ** 2
+        self.coefficients = check_array(
+            "coefficients", self.coefficients, ndim=2, finite=True, dtype=np.float64
+        )
+        if self.coefficients.shape[1] != n_basis:
+            raise ValueError(
+                f"coefficients must have shape (n_lights, {n_basis}) for degree {self.degree}; "
+                f"got {self.coefficients.shape}"
+            )
+        m = self.coefficients.shape[0]
+        if m < 3:
+            raise ValueError(f"coefficients must describe at least 3 lights; got {m}")
+        self.table_normals = check_array(
+            "table_normals",
+            self.table_normals,
+            ndim=2,
+            shape=(None, 3),
+            finite=True,
+            dtype=np.float64,
+        )
+        self.table_signatures = check_array(
+            "table_signatures",
+            self.table_signatures,
+            ndim=2,
+            shape=(None, m),
+            finite=True,
+            dtype=np.float64,
+        )
+        if self.table_signatures.shape[0] != self.table_normals.shape[0]:
+            raise ValueError(
+                f"table_signatures must have {self.table_normals.shape[0]} rows like "
+                f"table_normals; got {self.table_signatures.shape[0]}"
+            )
+        self.residuals = check_array("residuals", self.residuals, shape=(m,), dtype=np.float64)
+        self.light_ids = tuple(str(i) for i in self.light_ids)
+        if self.light_ids and len(self.light_ids) != m:
+            raise ValueError(f"light_ids must name {m} lights; got {len(self.light_ids)}")
+        if not isinstance(self.created, str) or not self.created:
+            raise ValueError("created must be a non-empty ISO-8601 string")
+
+    @property
+    def n_lights(self) -> int:
+        return self.coefficients.shape[0]
+
+    @property
+    def table(self) -> SignatureTable:
+        """The look-up structure over the stored table (built on first use)."""
+        if self._table is None:
+            t = SignatureTable.from_model(
+                self.coefficients, self.degree, normals=self.table_normals
+            )
+            self._table = t
+        return self._table
+
+    def check_compatible(self, *, rig=None, n_lights=None, light_ids=None) -> None:
+        """Refuse frames from another rig or with another light count, clearly."""
+        if n_lights is not None and int(n_lights) != self.n_lights:
+            raise ValueError(
+                f"frames have {n_lights} lights but the calibration was made for "
+                f"{self.n_lights} lights (rig {self.rig!r})"
+            )
+        if rig is not None and self.rig and str(rig) != self.rig:
+            raise ValueError(
+                f"frames come from rig {rig!r} but the calibration was made for rig {self.rig!r}"
+            )
+        if light_ids is not None and self.light_ids:
+            ids = tuple(str(i) for i in light_ids)
+            if ids != self.light_ids:
+                raise ValueError(
+                    f"frames have lights {list(ids)} but the calibration has {list(self.light_ids)}"
+                )
+
+
+def calibrate_sphere(
+    frames,
+    *,
+    center=None,
+    radius=None,
+    mask=None,
+    fit_mask=None,
+    albedo: float = 1.0,
+    degree: int = 6,
+    table_size: int = 10000,
+    rim: float = 0.04,
+    saturation=None,
+    dark=None,
+    robust: bool = True,
+    shadow=0.02,
+    rig: str = "",
+    light_ids=(),
+    meta=None,
+):
+    """Calibrate the rig's shading functions from frames of the reference sphere.
+
+    Parameters
+    ----------
+    frames : ndarray of shape (n_lights, H, W)
+        Sphere images, one per light, dark frame subtracted, linear intensities.
+    center, radius : optional
+        The sphere's outline ``(cx, cy)`` (column, row) and radius in pixels; found by
+        :func:`find_sphere` when omitted.
+    mask : ndarray of shape (H, W), optional
+        The sphere's silhouette, used to find the outline when ``center`` is omitted.
+    fit_mask : ndarray of shape (H, W), optional
+        Restrict the fit to these pixels (e.g. one colour of a checkerboard).
+    albedo : float
+        Albedo of the sphere.
+    degree : int
+        Degree of the monomial basis (default 6: 49 functions).
+    table_size : int
+        Number of normals of the signature table.
+    rim : float
+        Excluded rim band, as a fraction of the radius.
+    saturation : float, optional
+        Samples at or above this level are left out of their light's fit.
+    dark : float, optional
+        Pixels at or below this level in every frame are left out.
+    robust : bool
+        Tukey-reweighted fit (see :func:`fit_shading`).
+    shadow : float, optional
+        Samples below this fraction of the brightest sample are treated as shadow
+        (censored: the model only has to be dark there); ``None`` fits them as plain values.
+    rig : str
+        Rig name stored in the calibration.
+    light_ids : sequence of str
+        Light identifiers, in frame order.
+
+    Returns
+    -------
+    Calibration
+    """
+    arr = check_array("frames", frames, ndim=3)
+    if arr.shape[0] < 3:
+        raise ValueError(f"frames must have shape (n_lights >= 3, H, W); got {arr.shape}")
+    arr = arr.astype(float_dtype(arr), copy=False)
+    if not albedo > 0:
+        raise ValueError(f"albedo must be positive; got {albedo}")
+    if center is None or radius is None:
+        outline = find_sphere(arr, mask=mask)
+        center = outline.center if center is None else center
+        radius = outline.radius if radius is None else radius
+    center = (float(center[0]), float(center[1]))
+    radius = float(radius)
+    pixels, sample_ok = sphere_sample_mask(
+        arr, center, radius, rim=rim, saturation=saturation, dark=dark, mask=fit_mask
+    )
+    normals = sphere_normals(arr.shape[1:], center, radius)
+    n = normals[pixels]
+    obs = arr[:, pixels].astype(np.float64)
+    weights = sample_ok[:, pixels].astype(np.float64)
+    if shadow is not None and not 0 <= shadow < 1:
+        raise ValueError(f"shadow must be a fraction in [0, 1) or None; got {shadow}")
+    level = None
+    if shadow is not None:
+        level = float(shadow) * float(np.percentile(obs[weights > 0], 99.5))
+    coefs, resid = fit_shading(
+        n, obs, degree=degree, weights=weights, albedo=albedo, robust=robust, shadow=level
+    )
+    table = SignatureTable.from_model(coefs, degree, table_size)
+    cal = Calibration(
+        rig=str(rig),
+        degree=int(degree),
+        coefficients=coefs,
+        table_normals=table.normals,
+        table_signatures=table.signatures,
+        residuals=resid,
+        created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        light_ids=tuple(light_ids),
+        sphere={
+            "center": list(center),
+            "radius": radius,
+            "albedo": float(albedo),
+            "n_pixels": int(pixels.sum()),
+            "rim": float(rim),
+            "shadow_level": level,
+        },
+        meta=dict(meta or {}),
+    )
+    cal._table = table
+    return cal
+
+
+@dataclass
+class EBPSResult:
+    """Per-pixel output of :func:`ebps_normals`.
+
+    Attributes
+    ----------
+    normals : ndarray of shape (H, W, 3)
+        Unit normals, NaN where undefined (outside the mask, dark, too few lit frames).
+    albedo : ndarray of shape (H, W)
+        ``||S|| / ||L(n)||`` relative to the sphere's albedo; NaN where undefined.
+    residual : ndarray of shape (H, W)
+        Match residual ``||s - t(n)||``; NaN where undefined.
+    valid : ndarray of shape (H, W) of bool
+        Pixels with a normal.
+    marked : ndarray of shape (H, W) of bool
+        Pixels inside the mask refused a normal: dark in all frames or fewer than three
+        lit frames.
+    n_lit : ndarray of shape (H, W) of int
+        Number of frames above the dark threshold.
+    dark_threshold : float
+        The threshold used.
+    method, refine, implementation : str
+        What ran.
+    """
+
+    normals: np.ndarray
+    albedo: np.ndarray
+    residual: np.ndarray
+    valid: np.ndarray
+    marked: np.ndarray
+    n_lit: np.ndarray
+    dark_threshold: float
+    method: str
+    refine: str
+    implementation: str
+
+
+def default_dark_threshold(frames, fraction: float = 0.01) -> float:
+    """``fraction`` of the 99.9th percentile of the per-pixel maximum over frames.
+
+    Scales with the frames, so multiplying them by a constant changes no decision.
+    """
+    arr = np.asarray(frames)
+    peak = np.nanmax(arr, axis=0)
+    finite = peak[np.isfinite(peak)]
+    if finite.size == 0:
+        return 0.0
+    return float(fraction * np.percentile(finite, 99.9))
+
+
+def ebps_normals(
+    frames,
+    calibration: Calibration,
+    *,
+    mask=None,
+    dark_threshold=None,
+    min_lit: int = 3,
+    method: str = "grid",
+    refine: str = "affine",
+    implementation: str = "numba",
+    rig=None,
+    light_ids=None,
+) -> EBPSResult:
+    """Normals, albedo and match residual of every pixel by example-based look-up.
+
+    Parameters
+    ----------
+    frames : ndarray of shape (n_lights, H, W)
+        Linear intensities, dark frame subtracted, lights in the calibration's order.
+    calibration : Calibration
+    mask : ndarray of shape (H, W), optional
+        Pixels to reconstruct (default: all).
+    dark_threshold : float, optional
+        A frame counts as lit at a pixel above this intensity; default
+        :func:`default_dark_threshold` of the frames.
+    min_lit : int
+        Pixels with fewer lit frames (at least 3) get no normal and are marked.
+    method : {"grid", "brute"}
+    refine : {"affine", "gauss-newton", "none"}
+    implementation : {"numba", "numpy"}
+        See :meth:`SignatureTable.lookup`.
+    rig, light_ids : optional
+        Where the frames come from; checked against the calibration.
+
+    Returns
+    -------
+    EBPSResult
+    """
+    if not isinstance(calibration, Calibration):
+        raise ValueError(f"calibration must be a Calibration; got {type(calibration).__name__}")
+    arr = check_array("frames", frames, ndim=3)
+    calibration.check_compatible(rig=rig, n_lights=arr.shape[0], light_ids=light_ids)
+    check_option("method", method, LOOKUP_METHODS)
+    check_option("refine", refine, REFINE_METHODS)
+    check_option("implementation", implementation, IMPLEMENTATIONS)
+    if isinstance(min_lit, bool) or not isinstance(min_lit, int | np.integer) or min_lit < 3:
+        raise ValueError(f"min_lit must be an integer >= 3; got {min_lit!r}")
+    m, h, w = arr.shape
+    dtype = float_dtype(arr)
+    region = check_mask("mask", mask, (h, w))
+    if dark_threshold is None:
+        dark_threshold = default_dark_threshold(arr)
+    dark_threshold = float(dark_threshold)
+    finite = np.all(np.isfinite(arr), axis=0)
+    n_lit = np.sum(np.where(np.isfinite(arr), arr, 0) > dark_threshold, axis=0)
+    valid = region & finite & (n_lit >= min_lit)
+    marked = region & ~valid
+    s = arr[:, valid].T  # (P, m)
+    normals = np.full((h, w, 3), np.nan, dtype=dtype)
+    albedo = np.full((h, w), np.nan, dtype=dtype)
+    residual = np.full((h, w), np.nan, dtype=dtype)
+    if s.shape[0]:
+        n, a, r, _ = calibration.table.lookup(
+            s, method=method, refine=refine, implementation=implementation
+        )
+        normals[valid] = n
+        albedo[valid] = a
+        residual[valid] = r
+    ran = "numpy" if method == "brute" else implementation
+    return EBPSResult(
+        normals=normals,
+        albedo=albedo,
+        residual=residual,
+        valid=valid,
+        marked=marked,
+        n_lit=n_lit,
+        dark_threshold=dark_threshold,
+        method=method,
+        refine=refine,
+        implementation=ran,
+    )

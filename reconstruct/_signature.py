@@ -1,0 +1,539 @@
+"""The signature table and its fast look-up.
+
+A pixel of albedo ``rho`` and normal ``n`` shows ``S = rho * L(n)`` under the ``m``
+lights, so its *signature* ``s = S / ||S||`` depends on ``n`` only. The table holds
+normals spread uniformly over the visible hemisphere (a Fibonacci lattice) and their
+signatures ``t = L(n) / ||L(n)||``, with ``L`` the fitted shading model.
+
+Look-up (``method="grid"``)
+    The signatures form a 2-D surface in the positive orthant of R^m. They are projected
+    on the plane of their two principal directions (an orthonormal 2 x m matrix ``P``),
+    and a uniform grid of that chart holds the entries of each cell (the 2-D hashing
+    idea of Saracchini et al. 2011). Because ``P`` has orthonormal rows it shortens no
+    distance more than it is: ``|P s - P t| <= |s - t|``. So after searching the cells
+    around ``P s`` and finding a best distance ``d``, any entry closer than ``d`` must
+    project within ``d`` of ``P s``; when the searched block of cells contains that disc
+    the answer is the *exact* nearest entry, otherwise the block grows by one ring of
+    cells. Where the surface folds over in the chart (near the horizon, very different
+    normals have nearly the same chart position) the search simply visits more entries;
+    it is never wrong. ``method="brute"`` is the reference: one BLAS product with the
+    whole table.
+
+Refinement (``refine=``)
+    ``"affine"``: one Gauss-Newton step on the continuous fitted model, precomputed per
+    entry: with ``J_k`` the Jacobian of the signature with respect to two tangent
+    coordinates at the entry's normal, ``delta = pinv(J_k) (s - t_k)``. This removes the
+    table's quantization (about 0.6 degrees for 10,000 entries) at the cost of a 2 x m
+    product. ``"gauss-newton"``: iterate full Gauss-Newton steps on the model (numpy; used
+    as the "exact inverse" of the fitted model and where accuracy matters more than
+    speed). ``"none"``: the entry's normal.
+
+Axis convention: x to the image's right, y up, z toward the camera.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from reconstruct._checks import check_array, check_option
+from reconstruct._shading import _check_coefficients, _check_degree, monomial_basis
+
+LOOKUP_METHODS = ("grid", "brute")
+REFINE_METHODS = ("affine", "gauss-newton", "none")
+IMPLEMENTATIONS = ("numba", "numpy")
+
+
+def fibonacci_hemisphere(n: int) -> np.ndarray:
+    """``n`` unit normals spread uniformly (equal area) over the hemisphere z > 0.
+
+    Returns
+    -------
+    normals : ndarray of shape (n, 3)
+        x right, y up, z toward the camera; ``z`` runs from near 1 down to near 0.
+    """
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 10:
+        raise ValueError(f"table_size must be an integer >= 10; got {n!r}")
+    k = np.arange(n, dtype=np.float64)
+    z = 1.0 - (k + 0.5) / n
+    r = np.sqrt(np.clip(1 - z**2, 0, None))
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def _tangent_frames(normals):
+    """Two unit tangents per normal, orthogonal to it and to each other: (P, 3) each."""
+    a = np.zeros_like(normals)
+    use_x = np.abs(normals[:, 0]) < 0.9
+    a[use_x, 0] = 1.0
+    a[~use_x, 1] = 1.0
+    e1 = np.cross(a, normals)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(normals, e1)
+    return e1, e2
+
+
+def shading_and_jacobian(coefficients, degree, normals):
+    """The clipped shading ``L(n)`` and its derivative with respect to ``n``.
+
+    Returns
+    -------
+    shading : ndarray of shape (P, m)
+    jacobian : ndarray of shape (P, m, 3)
+        Zero for lights whose shading is clipped at 0.
+    """
+    basis, grad = monomial_basis(normals, degree, derivatives=True)
+    raw = basis @ coefficients.T  # (P, m)
+    jac = np.einsum("pbk,mb->pmk", grad, coefficients)
+    lit = raw > 0
+    return np.where(lit, raw, 0.0), jac * lit[:, :, None]
+
+
+def _signature_jacobian(coefficients, degree, normals):
+    """Signatures, shading norms and tangent Jacobians at ``normals``.
+
+    Returns t (P, m), norm (P,), Jt (P, m, 2) of the normalised signature, JL (P, m, 2) of
+    the shading, and the tangent frames e1, e2 (P, 3).
+    """
+    shading, jac = shading_and_jacobian(coefficients, degree, normals)
+    norm = np.linalg.norm(shading, axis=1)
+    safe = np.where(norm > 0, norm, 1.0)
+    t = shading / safe[:, None]
+    e1, e2 = _tangent_frames(normals)
+    jl = np.stack(
+        [np.einsum("pmk,pk->pm", jac, e1), np.einsum("pmk,pk->pm", jac, e2)], axis=2
+    )  # (P, m, 2)
+    proj = jl - t[:, :, None] * np.einsum("pm,pmj->pj", t, jl)[:, None, :]
+    jt = proj / safe[:, None, None]
+    return t, norm, jt, jl, e1, e2
+
+
+@dataclass
+class SignatureTable:
+    """Table of normals and signatures of a fitted shading model, with its look-up.
+
+    Build it with :meth:`from_model`; the look-up structures (chart, grid, per-entry
+    Jacobians) are derived data, rebuilt from the model, never stored.
+
+    Attributes
+    ----------
+    coefficients : ndarray of shape (m, n_basis)
+    degree : int
+    normals : ndarray of shape (N, 3)
+    signatures : ndarray of shape (N, m)
+    norms : ndarray of shape (N,)
+        ``||L(n)||`` of each entry.
+    """
+
+    coefficients: np.ndarray
+    degree: int
+    normals: np.ndarray
+    signatures: np.ndarray
+    norms: np.ndarray
+    _aux: dict = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_model(cls, coefficients, degree, table_size=10000, normals=None):
+        """Tabulate the model on a Fibonacci hemisphere of ``table_size`` normals."""
+        degree = _check_degree(degree)
+        coefs = _check_coefficients(coefficients, degree)
+        if normals is None:
+            normals = fibonacci_hemisphere(table_size)
+        else:
+            normals = check_array("table normals", normals, ndim=2, finite=True).astype(float)
+        t, norm, jt, jl, e1, e2 = _signature_jacobian(coefs, degree, normals)
+        keep = norm > 1e-9 * max(float(norm.max()), 1e-300)
+        if keep.sum() < 10:
+            raise ValueError("the shading model is dark on almost the whole hemisphere")
+        table = cls(coefs, degree, normals[keep], t[keep], norm[keep])
+        table._aux.update(jt=jt[keep], jl=jl[keep], e1=e1[keep], e2=e2[keep])
+        return table
+
+    @property
+    def n_lights(self) -> int:
+        return self.signatures.shape[1]
+
+    def _ensure_aux(self):
+        if "jt" not in self._aux:
+            t, norm, jt, jl, e1, e2 = _signature_jacobian(
+                self.coefficients, self.degree, self.normals
+            )
+            self._aux.update(jt=jt, jl=jl, e1=e1, e2=e2)
+        if "pinv" not in self._aux:
+            jt = self._aux["jt"]
+            jtj = np.einsum("pmi,pmj->pij", jt, jt)
+            scale = np.trace(jtj, axis1=1, axis2=2)[:, None, None]
+            jtj = jtj + 1e-9 * scale * np.eye(2) + 1e-300 * np.eye(2)
+            pinv = np.linalg.solve(jtj, np.transpose(jt, (0, 2, 1)))  # (N, 2, m)
+            gl = np.einsum("pm,pmj->pj", self.signatures, self._aux["jl"])  # d||L||
+            spacing = np.sqrt(2 * np.pi / self.normals.shape[0])
+            self._aux.update(pinv=pinv, gnorm=gl, max_step=3.0 * spacing)
+        return self._aux
+
+    def _ensure_grid(self):
+        aux = self._ensure_aux()
+        if "grid" in aux:
+            return aux["grid"]
+        t = self.signatures
+        centred = t - t.mean(axis=0)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        chart = np.ascontiguousarray(vt[:2])  # (2, m), orthonormal rows
+        uv = t @ chart.T
+        lo = uv.min(axis=0)
+        span = np.maximum(uv.max(axis=0) - lo, 1e-12)
+        n = t.shape[0]
+        # about one entry per cell over the chart's bounding box
+        cell = float(np.sqrt(span[0] * span[1] / n)) * 1.2
+        gx = max(1, int(np.ceil(span[0] / cell)))
+        gy = max(1, int(np.ceil(span[1] / cell)))
+        ix = np.clip(((uv[:, 0] - lo[0]) / cell).astype(np.int64), 0, gx - 1)
+        iy = np.clip(((uv[:, 1] - lo[1]) / cell).astype(np.int64), 0, gy - 1)
+        cid = iy * gx + ix
+        order = np.argsort(cid, kind="stable")
+        starts = np.searchsorted(cid[order], np.arange(gx * gy + 1)).astype(np.int64)
+        e1, e2 = aux["e1"][order], aux["e2"][order]
+        grid = {
+            "chart": chart,
+            "origin": lo.astype(np.float64),
+            "cell": cell,
+            "shape": (gy, gx),
+            "starts": starts,
+            "order": order.astype(np.int64),
+            "sig": np.ascontiguousarray(t[order]),
+            "normals": np.ascontiguousarray(self.normals[order]),
+            "e": np.ascontiguousarray(np.stack([e1, e2], axis=1)),  # (N, 2, 3)
+            "pinv": np.ascontiguousarray(aux["pinv"][order]),
+            "jt": np.ascontiguousarray(aux["jt"][order]),
+            "norms": np.ascontiguousarray(self.norms[order]),
+            "gnorm": np.ascontiguousarray(aux["gnorm"][order]),
+        }
+        aux["grid"] = grid
+        return grid
+
+    def prepare(self, method="grid"):
+        """Build the look-up structures now (otherwise done on the first look-up)."""
+        check_option("method", method, LOOKUP_METHODS)
+        if method == "grid":
+            self._ensure_grid()
+            _numba_kernel()
+        else:
+            self._ensure_aux()
+        return self
+
+    def lookup(
+        self,
+        intensities,
+        *,
+        method: str = "grid",
+        refine: str = "affine",
+        implementation: str = "numba",
+        n_iter: int = 10,
+    ):
+        """Normals, albedo and residual of pixels from their intensities.
+
+        Parameters
+        ----------
+        intensities : ndarray of shape (P, m)
+            Intensities of ``P`` pixels under the ``m`` lights (all with ``||S|| > 0``).
+        method : {"grid", "brute"}
+            Nearest-signature search: the exact 2-D grid search or brute force.
+        refine : {"affine", "gauss-newton", "none"}
+            Refinement on the continuous model (see the module docstring).
+        implementation : {"numba", "numpy"}
+            ``"numba"`` runs the compiled grid kernel (``method="grid"`` only);
+            ``"numpy"`` is the reference (brute-force search, numpy refinement).
+        n_iter : int
+            Iterations of ``refine="gauss-newton"``.
+
+        Returns
+        -------
+        normals : ndarray of shape (P, 3)
+        albedo : ndarray of shape (P,)
+            ``||S|| / ||L(n)||``.
+        residual : ndarray of shape (P,)
+            ``||s - t(n)||``, the distance of the signature to the model's signature at
+            the returned normal.
+        index : ndarray of shape (P,)
+            The nearest table entry.
+        """
+        check_option("method", method, LOOKUP_METHODS)
+        check_option("refine", refine, REFINE_METHODS)
+        check_option("implementation", implementation, IMPLEMENTATIONS)
+        s_raw = check_array("intensities", intensities, ndim=2)
+        if s_raw.shape[1] != self.n_lights:
+            raise ValueError(
+                f"intensities must have shape (P, {self.n_lights}) for a {self.n_lights}-light "
+                f"table; got {s_raw.shape}"
+            )
+        if method == "grid" and implementation == "numpy":
+            raise ValueError(
+                "implementation='numpy' runs method='brute' (the reference); "
+                "the grid search is compiled with numba"
+            )
+        if method == "brute" and implementation == "numba":
+            implementation = "numpy"
+        if method == "grid":
+            g = self._ensure_grid()
+            kernel = _numba_kernel()
+            s_in = np.ascontiguousarray(s_raw, dtype=np.float64)
+            p = s_in.shape[0]
+            out_n = np.empty((p, 3))
+            out_a = np.empty(p)
+            out_r = np.empty(p)
+            out_i = np.empty(p, dtype=np.int64)
+            kernel(
+                s_in,
+                g["chart"],
+                g["origin"],
+                g["cell"],
+                g["shape"][0],
+                g["shape"][1],
+                g["starts"],
+                g["sig"],
+                g["normals"],
+                g["e"],
+                g["pinv"],
+                g["jt"],
+                g["norms"],
+                g["gnorm"],
+                self._ensure_aux()["max_step"],
+                refine == "affine",
+                out_n,
+                out_a,
+                out_r,
+                out_i,
+            )
+            index = g["order"][out_i]
+            if refine != "gauss-newton":
+                return out_n, out_a, out_r, index
+            start = self.normals[index]
+        else:
+            s64 = s_raw.astype(np.float64)
+            index = self._brute_index(s64)
+            if refine == "affine":
+                return self._affine_numpy(s64, index) + (index,)
+            start = self.normals[index]
+            if refine == "none":
+                norm = np.linalg.norm(s64, axis=1)
+                t = self.signatures[index]
+                res = np.linalg.norm(s64 / norm[:, None] - t, axis=1)
+                return start.copy(), norm / self.norms[index], res, index
+        n, a, r = self.refine_gauss_newton(s_raw, start, n_iter=n_iter)
+        return n, a, r, index
+
+    def _brute_index(self, s, chunk=8192):
+        t = self.signatures
+        index = np.empty(s.shape[0], dtype=np.int64)
+        for i in range(0, s.shape[0], chunk):
+            index[i : i + chunk] = np.argmax(s[i : i + chunk] @ t.T, axis=1)
+        return index
+
+    def _affine_numpy(self, s, index):
+        aux = self._ensure_aux()
+        norm = np.linalg.norm(s, axis=1)
+        sn = s / norm[:, None]
+        d = sn - self.signatures[index]
+        delta = np.einsum("pjm,pm->pj", aux["pinv"][index], d)
+        step = np.linalg.norm(delta, axis=1)
+        shrink = np.minimum(1.0, aux["max_step"] / np.maximum(step, 1e-300))
+        delta *= shrink[:, None]
+        n = self.normals[index] + delta[:, :1] * aux["e1"][index] + delta[:, 1:] * aux["e2"][index]
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        lnorm = self.norms[index] + np.einsum("pj,pj->p", aux["gnorm"][index], delta)
+        res = np.linalg.norm(d - np.einsum("pmj,pj->pm", aux["jt"][index], delta), axis=1)
+        lnorm = np.where(lnorm > 0, lnorm, self.norms[index])
+        return n, norm / lnorm, res
+
+    def refine_gauss_newton(self, intensities, start, *, n_iter=10, chunk=16384):
+        """Minimise ``||s - L(n)/||L(n)|| ||`` over unit normals by Gauss-Newton.
+
+        Parameters
+        ----------
+        intensities : ndarray of shape (P, m)
+        start : ndarray of shape (P, 3)
+            Starting normals (e.g. the nearest table entries).
+
+        Returns
+        -------
+        normals : ndarray of shape (P, 3)
+        albedo : ndarray of shape (P,)
+        residual : ndarray of shape (P,)
+        """
+        s = np.asarray(intensities, dtype=np.float64)
+        n0 = check_array("start", start, shape=(s.shape[0], 3)).astype(np.float64)
+        out_n = np.empty_like(n0)
+        out_a = np.empty(s.shape[0])
+        out_r = np.empty(s.shape[0])
+        for i in range(0, s.shape[0], chunk):
+            sl = slice(i, i + chunk)
+            out_n[sl], out_a[sl], out_r[sl] = self._gn_chunk(s[sl], n0[sl].copy(), n_iter)
+        return out_n, out_a, out_r
+
+    def _gn_chunk(self, s, n, n_iter):
+        norm = np.linalg.norm(s, axis=1)
+        sn = s / np.where(norm > 0, norm, 1.0)[:, None]
+        max_step = self._ensure_aux()["max_step"]
+        t, lnorm, jt, _, e1, e2 = _signature_jacobian(self.coefficients, self.degree, n)
+        cost = np.sum((sn - t) ** 2, axis=1)
+        mu = np.full(s.shape[0], 1e-6)
+        for _ in range(n_iter):
+            r = sn - t
+            jtj = np.einsum("pmi,pmj->pij", jt, jt)
+            jtr = np.einsum("pmi,pm->pi", jt, r)
+            diag = np.trace(jtj, axis1=1, axis2=2) + 1e-300
+            a = jtj + (mu * diag)[:, None, None] * np.eye(2)
+            delta = np.linalg.solve(a, jtr[:, :, None])[:, :, 0]
+            step = np.linalg.norm(delta, axis=1)
+            delta *= np.minimum(1.0, max_step / np.maximum(step, 1e-300))[:, None]
+            cand = n + delta[:, :1] * e1 + delta[:, 1:] * e2
+            cand /= np.linalg.norm(cand, axis=1, keepdims=True)
+            ct, cl, cj, _, c1, c2 = _signature_jacobian(self.coefficients, self.degree, cand)
+            ccost = np.sum((sn - ct) ** 2, axis=1)
+            better = ccost <= cost
+            n = np.where(better[:, None], cand, n)
+            t = np.where(better[:, None], ct, t)
+            lnorm = np.where(better, cl, lnorm)
+            jt = np.where(better[:, None, None], cj, jt)
+            e1 = np.where(better[:, None], c1, e1)
+            e2 = np.where(better[:, None], c2, e2)
+            cost = np.where(better, ccost, cost)
+            mu = np.where(better, mu * 0.3, mu * 10.0)
+        albedo = norm / np.where(lnorm > 0, lnorm, np.nan)
+        return n, albedo, np.sqrt(cost)
+
+
+_KERNEL = None
+
+
+def _numba_kernel():
+    """Compile (once, on first use) the grid look-up kernel."""
+    global _KERNEL
+    if _KERNEL is not None:
+        return _KERNEL
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def kernel(
+        s_in,
+        chart,
+        origin,
+        cell,
+        gy,
+        gx,
+        starts,
+        sig,
+        normals,
+        e,
+        pinv,
+        jt,
+        norms,
+        gnorm,
+        max_step,
+        affine,
+        out_n,
+        out_a,
+        out_r,
+        out_i,
+    ):
+        p_count, m = s_in.shape
+        s = np.empty(m)
+        for p in range(p_count):
+            nrm = 0.0
+            for j in range(m):
+                v = s_in[p, j]
+                s[j] = v
+                nrm += v * v
+            nrm = np.sqrt(nrm)
+            inv = 1.0 / nrm if nrm > 0 else 0.0
+            u = 0.0
+            v = 0.0
+            for j in range(m):
+                s[j] *= inv
+                u += chart[0, j] * s[j]
+                v += chart[1, j] * s[j]
+            fx = (u - origin[0]) / cell
+            fy = (v - origin[1]) / cell
+            cx = int(np.floor(fx))
+            cy = int(np.floor(fy))
+            cx = min(max(cx, 0), gx - 1)
+            cy = min(max(cy, 0), gy - 1)
+            best = -2.0
+            best_k = -1
+            ring = 0
+            while True:
+                r0 = cy - ring
+                r1 = cy + ring
+                for row in range(max(r0, 0), min(r1, gy - 1) + 1):
+                    edge_row = row == r0 or row == r1
+                    c0 = cx - ring
+                    c1 = cx + ring
+                    col = max(c0, 0)
+                    while col <= min(c1, gx - 1):
+                        if edge_row or col == c0 or col == c1:
+                            base = row * gx
+                            # contiguous run of cells on this row
+                            end_col = col
+                            if edge_row:
+                                end_col = min(c1, gx - 1)
+                            a = starts[base + col]
+                            b = starts[base + end_col + 1]
+                            for k in range(a, b):
+                                d = 0.0
+                                for j in range(m):
+                                    d += s[j] * sig[k, j]
+                                if d > best:
+                                    best = d
+                                    best_k = k
+                            col = end_col + 1
+                        else:
+                            col = c1
+                # distance from (fx, fy) to the outside of the searched block, in chart units
+                bound = 1e300
+                if cx - ring > 0:
+                    bound = min(bound, (fx - (cx - ring)) * cell)
+                if cx + ring < gx - 1:
+                    bound = min(bound, (cx + ring + 1 - fx) * cell)
+                if cy - ring > 0:
+                    bound = min(bound, (fy - (cy - ring)) * cell)
+                if cy + ring < gy - 1:
+                    bound = min(bound, (cy + ring + 1 - fy) * cell)
+                if best_k >= 0:
+                    dist2 = max(2.0 - 2.0 * best, 0.0)
+                    if bound >= 1e299 or (bound > 0 and dist2 <= bound * bound):
+                        break
+                elif bound >= 1e299:
+                    break
+                ring += 1
+            k = best_k
+            out_i[p] = k
+            d0 = 0.0
+            d1 = 0.0
+            if affine:
+                for j in range(m):
+                    dj = s[j] - sig[k, j]
+                    d0 += pinv[k, 0, j] * dj
+                    d1 += pinv[k, 1, j] * dj
+                step = np.sqrt(d0 * d0 + d1 * d1)
+                if step > max_step:
+                    d0 *= max_step / step
+                    d1 *= max_step / step
+            nx = normals[k, 0] + d0 * e[k, 0, 0] + d1 * e[k, 1, 0]
+            ny = normals[k, 1] + d0 * e[k, 0, 1] + d1 * e[k, 1, 1]
+            nz = normals[k, 2] + d0 * e[k, 0, 2] + d1 * e[k, 1, 2]
+            ln = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+            out_n[p, 0] = nx * ln
+            out_n[p, 1] = ny * ln
+            out_n[p, 2] = nz * ln
+            res = 0.0
+            for j in range(m):
+                dj = s[j] - sig[k, j] - jt[k, j, 0] * d0 - jt[k, j, 1] * d1
+                res += dj * dj
+            out_r[p] = np.sqrt(res)
+            lnorm = norms[k] + gnorm[k, 0] * d0 + gnorm[k, 1] * d1
+            if lnorm <= 0:
+                lnorm = norms[k]
+            out_a[p] = nrm / lnorm
+
+    _KERNEL = kernel
+    return _KERNEL
