@@ -20,6 +20,14 @@ from capture._rig import DEFAULT_RIG_NAME, Rig, default_rig, load_rig, save_rig
 from capture._synth import GroundTruth, SyntheticBooth
 from capture._synth_face import PcaFaceModel
 from capture._truth_io import load_ground_truth, save_ground_truth
+from capture._yaleb import (
+    YALEB_SUBSET_COUNTS,
+    YaleBSet,
+    load_yaleb,
+    parse_yaleb_name,
+    yaleb_light_direction,
+    yaleb_subset,
+)
 
 __all__ = [
     "DEFAULT_RIG_NAME",
@@ -31,11 +39,15 @@ __all__ = [
     "Rig",
     "SimulatedFlatbed",
     "SyntheticBooth",
+    "YALEB_SUBSET_COUNTS",
+    "YaleBSet",
     "default_rig",
     "find_checkerboard",
     "load_frameset",
     "load_ground_truth",
     "load_rig",
+    "load_yaleb",
+    "parse_yaleb_name",
     "procrustes",
     "read_image",
     "read_manifest",
@@ -47,4 +59,6 @@ __all__ = [
     "simulate_flatbed",
     "write_manifest",
     "write_scan",
+    "yaleb_light_direction",
+    "yaleb_subset",
 ]

@@ -1,0 +1,418 @@
+"""Illumination cones (Georghiades, Belhumeur and Kriegman, PAMI 2001).
+
+The images of a convex Lambertian surface with ``B = albedo * normal`` under all distant
+lights form a convex cone: every image is a non-negative combination of the extreme rays
+``x_s = max(B s, 0)`` (with cast shadows, of the rendered images) for light directions ``s``
+over the sphere. A template holds a sample of the extreme rays (for the exact cone distance
+by non-negative least squares) and a low-dimensional linear subspace fitted to them by an
+uncentred PCA (for the fast orthogonal-projection distance). A probe image is recognised by
+its nearest cone or subspace.
+
+Axes: x to the image's right, y up, z toward the camera; row index grows downward. Heights
+are in pixel units. Probe and template must be on the same grid (align the probe first).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import nnls
+
+from recognition._shadows import _albedo_normals, cast_shadows
+from reconstruct._checks import check_array, check_mask, check_option, float_dtype
+
+
+def sphere_directions(n, *, hemisphere=False) -> np.ndarray:
+    """Nearly uniform unit directions on the sphere (a Fibonacci spiral).
+
+    Parameters
+    ----------
+    n : int
+        Number of directions (at least 1).
+    hemisphere : bool
+        Only the half toward the camera (z > 0).
+
+    Returns
+    -------
+    ndarray of shape (n, 3)
+        Unit vectors, x right, y up, z toward the camera; deterministic.
+    """
+    n = int(n)
+    if n < 1:
+        raise ValueError(f"n must be a positive integer; got {n}")
+    i = np.arange(n) + 0.5
+    z = 1.0 - i / n if hemisphere else 1.0 - 2.0 * i / n
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def random_light_directions(n, *, seed=0, max_angle=90.0) -> np.ndarray:
+    """Random light directions, uniform over a cap around the camera axis.
+
+    Parameters
+    ----------
+    n : int
+    seed : int
+        Seed of the generator (deterministic).
+    max_angle : float
+        Largest angle to the camera axis in degrees (90 gives the front hemisphere).
+
+    Returns
+    -------
+    ndarray of shape (n, 3)
+    """
+    if not (0 < max_angle <= 180):
+        raise ValueError(f"max_angle must be in (0, 180] degrees; got {max_angle!r}")
+    rng = np.random.default_rng(seed)
+    zmin = np.cos(np.deg2rad(max_angle))
+    z = rng.uniform(zmin, 1.0, size=int(n))
+    phi = rng.uniform(0.0, 2 * np.pi, size=int(n))
+    r = np.sqrt(np.maximum(0.0, 1 - z * z))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def extreme_rays(
+    albedo,
+    normals,
+    height=None,
+    mask=None,
+    *,
+    n_rays=80,
+    directions=None,
+    shadows="cast",
+    height_scale=1.0,
+    shadow_method="numpy",
+):
+    """Extreme-ray images ``max(B s, 0)`` of a surface, with cast shadows optional.
+
+    Parameters
+    ----------
+    albedo : ndarray of shape (H, W)
+    normals : ndarray of shape (H, W, 3)
+        Unit normals (x right, y up, z toward the camera); NaN where there is none.
+    height : ndarray of shape (H, W), optional
+        Height in pixel units; required for ``shadows="cast"``.
+    mask : ndarray of shape (H, W), bool, optional
+        Pixels of the face (default: finite normals and albedo).
+    n_rays : int
+        Number of light directions sampled uniformly over the whole sphere (ignored when
+        ``directions`` is given).
+    directions : ndarray of shape (n_rays, 3), optional
+        Light directions to use instead.
+    shadows : {"cast", "attached"}
+    height_scale : float
+        Height factor for the shadow test (< 1 flattens the surface).
+    shadow_method : {"numpy", "numba"}
+
+    Returns
+    -------
+    rays : ndarray of shape (n_rays, H, W)
+        Images; NaN outside the mask.
+    directions : ndarray of shape (n_rays, 3)
+    """
+    check_option("shadows", shadows, ("cast", "attached"))
+    b, m = _albedo_normals(albedo, normals, mask)
+    if directions is None:
+        directions = sphere_directions(n_rays)
+    directions = check_array("directions", directions, ndim=2, finite=True, dtype=float)
+    if directions.shape[1] != 3:
+        raise ValueError(f"directions must have shape (n_rays, 3); got {directions.shape}")
+    directions = directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    if shadows == "cast":
+        if height is None:
+            raise ValueError('height is required for shadows="cast"')
+        h = check_array("height", height, ndim=2)
+        if h.shape != m.shape:
+            raise ValueError(f"height must have shape {m.shape}; got {h.shape}")
+    out = np.empty((len(directions),) + m.shape, dtype=float_dtype(albedo, normals))
+    for k, s in enumerate(directions):
+        shade = np.maximum(b @ s, 0.0)
+        if shadows == "cast":
+            shadow = cast_shadows(h, s, m, height_scale=height_scale, method=shadow_method)
+            shade[shadow] = 0.0
+        out[k] = np.where(m, shade, np.nan)
+    return out, directions
+
+
+@dataclass(frozen=True)
+class ConeTemplate:
+    """One subject's illumination cone on a fixed image grid.
+
+    Attributes
+    ----------
+    rays : ndarray of shape (n_generators, P), float32
+        The extreme rays (and any extra generators such as an ambient image) over the P
+        pixels of ``mask``, in row-major order.
+    basis : ndarray of shape (P, k), float32
+        Orthonormal basis of the k-D subspace fitted to the rays by uncentred PCA.
+    mask : ndarray of shape (H, W), bool
+        Pixels the template covers.
+    """
+
+    rays: np.ndarray
+    basis: np.ndarray
+    mask: np.ndarray
+
+    def __post_init__(self):
+        rays = np.asarray(self.rays)
+        basis = np.asarray(self.basis)
+        mask = np.asarray(self.mask)
+        if mask.ndim != 2 or mask.dtype != bool:
+            raise ValueError(f"mask must be a 2-D boolean array; got {mask.dtype} {mask.shape}")
+        p = int(mask.sum())
+        if rays.ndim != 2 or rays.shape[1] != p:
+            raise ValueError(f"rays must have shape (n_generators, {p}); got {rays.shape}")
+        if basis.ndim != 2 or basis.shape[0] != p or basis.shape[1] > rays.shape[0]:
+            raise ValueError(
+                f"basis must have shape ({p}, k) with k <= {rays.shape[0]}; got {basis.shape}"
+            )
+        if not (np.all(np.isfinite(rays)) and np.all(np.isfinite(basis))):
+            raise ValueError("rays and basis must be finite")
+
+    @property
+    def shape(self):
+        """The image grid (H, W)."""
+        return self.mask.shape
+
+    @property
+    def dims(self):
+        """Dimension k of the subspace."""
+        return self.basis.shape[1]
+
+
+def _fit_basis(rays, dims):
+    u, sv, _ = np.linalg.svd(rays.T.astype(np.float64), full_matrices=False)
+    rank = int(np.sum(sv > sv[0] * 1e-10)) if sv.size and sv[0] > 0 else 0
+    if rank == 0:
+        raise ValueError("the rays are all zero: no cone to build (check albedo and mask)")
+    k = rank if dims is None else min(int(dims), rank)
+    return u[:, :k]
+
+
+def cone_template_from_rays(rays, mask=None, *, dims=11, extra=None) -> ConeTemplate:
+    """Build a template from ray images (and extra non-negative generators).
+
+    Parameters
+    ----------
+    rays : ndarray of shape (n_rays, H, W)
+        Images in the cone (e.g. from :func:`extreme_rays`); NaN outside the face.
+    mask : ndarray of shape (H, W), bool, optional
+        Pixels to keep (default: where every ray is finite).
+    dims : int or None
+        Dimension of the PCA subspace (9-11 usual); None keeps the span of all generators.
+    extra : ndarray of shape (m, H, W), optional
+        More generators, e.g. the subject's ambient image or real training images.
+
+    Returns
+    -------
+    ConeTemplate
+    """
+    rays = check_array("rays", rays, ndim=3)
+    if extra is not None:
+        extra = check_array("extra", extra, ndim=(2, 3))
+        extra = extra[None] if extra.ndim == 2 else extra
+        if extra.shape[1:] != rays.shape[1:]:
+            raise ValueError(
+                f"extra must have shape (m, {rays.shape[1]}, {rays.shape[2]}); got {extra.shape}"
+            )
+        rays = np.concatenate([rays, extra.astype(rays.dtype)], axis=0)
+    finite = np.all(np.isfinite(rays), axis=0)
+    m = check_mask("mask", mask, rays.shape[1:]) & finite
+    if not m.any():
+        raise ValueError("mask leaves no pixel where every ray is finite")
+    if dims is not None and int(dims) < 1:
+        raise ValueError(f"dims must be a positive integer or None; got {dims!r}")
+    r = rays[:, m].astype(np.float64)
+    basis = _fit_basis(r, dims)
+    return ConeTemplate(rays=r.astype(np.float32), basis=basis.astype(np.float32), mask=m)
+
+
+def cone_template(
+    albedo,
+    normals,
+    height=None,
+    mask=None,
+    *,
+    n_rays=80,
+    dims=11,
+    shadows="cast",
+    height_scale=1.0,
+    extra=None,
+    shadow_method="numpy",
+) -> ConeTemplate:
+    """Build a cone template from a reconstruction (booth or photometric stereo).
+
+    Parameters
+    ----------
+    albedo : ndarray of shape (H, W)
+    normals : ndarray of shape (H, W, 3)
+        Unit normals, x right, y up, z toward the camera; NaN outside the face.
+    height : ndarray of shape (H, W), optional
+        Height in pixel units (``height_mm / mm_per_pixel`` for the booth); required for
+        ``shadows="cast"``.
+    mask : ndarray of shape (H, W), bool, optional
+        Face pixels (default: finite normals and albedo).
+    n_rays : int
+        Extreme rays sampled uniformly over the sphere (60-80 or more).
+    dims : int or None
+        PCA subspace dimension (9-11); None for the span of all rays.
+    shadows : {"cast", "attached"}
+    height_scale : float
+        Height factor for the shadow test.
+    extra : ndarray of shape (m, H, W), optional
+        Extra generators (ambient image, real images).
+    shadow_method : {"numpy", "numba"}
+
+    Returns
+    -------
+    ConeTemplate
+    """
+    rays, _ = extreme_rays(
+        albedo,
+        normals,
+        height,
+        mask,
+        n_rays=n_rays,
+        shadows=shadows,
+        height_scale=height_scale,
+        shadow_method=shadow_method,
+    )
+    return cone_template_from_rays(rays, mask, dims=dims, extra=extra)
+
+
+def _probe_vectors(images, mask):
+    x = np.asarray(images)
+    if x.ndim == 2 and x.shape == mask.shape:
+        x = x[None]
+    if x.ndim != 3 or x.shape[1:] != mask.shape:
+        raise ValueError(
+            f"images must have shape (n, {mask.shape[0]}, {mask.shape[1]}) or "
+            f"({mask.shape[0]}, {mask.shape[1]}); got {x.shape}"
+        )
+    v = x[:, mask].astype(np.float64)
+    if not np.all(np.isfinite(v)):
+        raise ValueError("images must be finite on the template's mask")
+    return v
+
+
+def _unit(v):
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, norm, out=np.zeros_like(v), where=norm > 0)
+
+
+def subspace_distance(template: ConeTemplate, images) -> np.ndarray:
+    """Relative distance of images to the template's subspace by orthogonal projection.
+
+    Parameters
+    ----------
+    template : ConeTemplate
+    images : ndarray of shape (n, H, W) or (H, W)
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        ``||x - U U^T x|| / ||x||`` in [0, 1] (0 for an all-zero image).
+    """
+    v = _unit(_probe_vectors(images, template.mask))
+    u = template.basis.astype(np.float64)
+    resid = v - (v @ u) @ u.T
+    return np.linalg.norm(resid, axis=1)
+
+
+class _ConeSolver:
+    """Exact NNLS distance to a cone, reduced through a QR factorisation of the rays."""
+
+    def __init__(self, rays):
+        q, r = np.linalg.qr(rays.T.astype(np.float64))
+        self.q, self.r = q, r
+
+    def distance(self, v):
+        out = np.empty(len(v))
+        c = v @ self.q
+        perp2 = np.maximum(np.sum(v * v, axis=1) - np.sum(c * c, axis=1), 0.0)
+        for i in range(len(v)):
+            _, rnorm = nnls(self.r, c[i], maxiter=50 * self.r.shape[1])
+            out[i] = np.sqrt(perp2[i] + rnorm * rnorm)
+        return out
+
+
+def cone_distance(template: ConeTemplate, images) -> np.ndarray:
+    """Relative distance of images to the template's cone by non-negative least squares.
+
+    ``min_{a >= 0} ||R^T a - x|| / ||x||`` over the generators ``R`` (scipy.optimize.nnls on
+    the QR-reduced problem, which has the same minimiser and residual).
+
+    Parameters
+    ----------
+    template : ConeTemplate
+    images : ndarray of shape (n, H, W) or (H, W)
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        In [0, 1]; never below :func:`subspace_distance` to the span of all rays.
+    """
+    v = _unit(_probe_vectors(images, template.mask))
+    return _ConeSolver(template.rays).distance(v)
+
+
+class ConeMatcher:
+    """Nearest illumination cone (or cone subspace) classifier.
+
+    Parameters
+    ----------
+    method : {"cone", "subspace"}
+        Exact cone distance by NNLS, or distance to the PCA subspace of each template.
+
+    Attributes
+    ----------
+    templates_ : list of ConeTemplate
+    classes_ : ndarray of shape (n_templates,)
+        Label of each template.
+    """
+
+    def __init__(self, method="subspace"):
+        self.method = method
+
+    def fit(self, templates, labels=None):
+        """Store the templates (all on one grid) and their labels (default 0..n-1)."""
+        check_option("method", self.method, ("cone", "subspace"))
+        templates = list(templates)
+        if not templates or not all(isinstance(t, ConeTemplate) for t in templates):
+            raise ValueError("templates must be a non-empty sequence of ConeTemplate")
+        shape = templates[0].shape
+        for t in templates:
+            if t.shape != shape:
+                raise ValueError(f"templates must share one grid {shape}; got {t.shape}")
+        if labels is None:
+            labels = np.arange(len(templates))
+        labels = np.asarray(labels)
+        if labels.shape != (len(templates),):
+            raise ValueError(f"labels must have shape ({len(templates)},); got {labels.shape}")
+        self.templates_ = templates
+        self.classes_ = labels
+        self._solvers = [_ConeSolver(t.rays) for t in templates] if self.method == "cone" else None
+        return self
+
+    def distances(self, images) -> np.ndarray:
+        """Relative distances of shape (n_images, n_templates)."""
+        if not hasattr(self, "templates_"):
+            raise ValueError("this ConeMatcher is not fitted yet; call fit first")
+        cols = []
+        for k, t in enumerate(self.templates_):
+            if self.method == "cone":
+                cols.append(self._solvers[k].distance(_unit(_probe_vectors(images, t.mask))))
+            else:
+                cols.append(subspace_distance(t, images))
+        return np.stack(cols, axis=1)
+
+    def decision_function(self, images) -> np.ndarray:
+        """Scores of shape (n_images, n_templates): minus the distances (higher is closer)."""
+        return -self.distances(images)
+
+    def predict(self, images) -> np.ndarray:
+        """Label of the nearest template for each image, shape (n_images,)."""
+        d = self.distances(images)
+        return self.classes_[np.argmin(d, axis=1)]

@@ -1,0 +1,128 @@
+"""Illumination cones on rendered convex Lambertian objects with known geometry."""
+
+import numpy as np
+import pytest
+
+from recognition import (
+    ConeMatcher,
+    ConeTemplate,
+    cone_distance,
+    cone_template,
+    cone_template_from_rays,
+    extreme_rays,
+    random_light_directions,
+    render_point_light,
+    sphere_directions,
+    subspace_distance,
+)
+
+
+def _ellipsoid(n=33, a=14.0, b=12.0, c=10.0, tex=0.0):
+    """Albedo, normals and height of a convex ellipsoid cap filling a disc of the image."""
+    r, col = np.mgrid[0:n, 0:n]
+    x = (col - n // 2) / a
+    y = -(r - n // 2) / b
+    inside = x**2 + y**2 < 0.9
+    z = np.sqrt(np.maximum(1 - x**2 - y**2, 1e-9))
+    normals = np.stack([x / a, y / b, z / c], axis=-1)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    normals[~inside] = np.nan
+    height = np.where(inside, c * z, np.nan)
+    albedo = 0.6 + tex * np.sin(5 * x) * np.cos(4 * y)
+    return albedo, normals, height, inside
+
+
+def test_sphere_directions_are_unit_and_uniform():
+    d = sphere_directions(500)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+    np.testing.assert_allclose(d.mean(axis=0), 0.0, atol=0.01)  # balanced over the sphere
+    h = sphere_directions(200, hemisphere=True)
+    assert np.all(h[:, 2] > 0)
+    with pytest.raises(ValueError, match="n must be a positive integer"):
+        sphere_directions(0)
+
+
+def test_single_light_images_lie_in_their_own_cone_only():
+    alb_a, n_a, h_a, m_a = _ellipsoid(tex=0.3)
+    alb_b, n_b, h_b, m_b = _ellipsoid(a=9.0, b=15.0, c=6.0, tex=-0.3)
+    mask = m_a & m_b
+    ta = cone_template(alb_a, n_a, h_a, mask, n_rays=300, dims=None, shadows="attached")
+    tb = cone_template(alb_b, n_b, h_b, mask, n_rays=300, dims=None, shadows="attached")
+    lights = random_light_directions(12, seed=3, max_angle=80)
+    imgs_a = np.stack(
+        [render_point_light(alb_a, n_a, s, mask=mask, shadows="attached") for s in lights]
+    )
+    imgs_a = np.nan_to_num(imgs_a)
+    d_own = cone_distance(ta, imgs_a)
+    d_other = cone_distance(tb, imgs_a)
+    assert np.all(d_own < 0.04)  # 300 sampled rays: the rest is the sampling of the sphere
+    assert np.all(d_other > 3 * d_own.max())
+    # an image under one of the sampled directions, and any positive mix, is exactly inside
+    rays, dirs = extreme_rays(alb_a, n_a, mask=mask, n_rays=300, shadows="attached")
+    exact = 2.0 * rays[7] + 0.5 * rays[123]
+    assert cone_distance(ta, np.nan_to_num(exact))[0] < 1e-6
+    # the matcher picks the right object
+    m = ConeMatcher("cone").fit([ta, tb], ["a", "b"])
+    assert list(m.predict(imgs_a)) == ["a"] * len(imgs_a)
+    assert m.decision_function(imgs_a).shape == (len(imgs_a), 2)
+
+
+def test_nnls_distance_bounds():
+    alb, n, h, m = _ellipsoid(tex=0.2)
+    t_all = cone_template(alb, n, h, m, n_rays=80, dims=None, shadows="cast")
+    rng = np.random.default_rng(0)
+    probes = rng.uniform(0, 1, size=(6,) + m.shape) + np.nan_to_num(
+        render_point_light(alb, n, [0.3, 0.2, 1.0], h, m)
+    )
+    probes[1] *= -1  # a negative image: the cone only reaches it at the origin
+    d_cone = cone_distance(t_all, probes)
+    d_span = subspace_distance(t_all, probes)
+    # cone within its span: distance to the cone >= distance to the span; <= |x| (a = 0)
+    assert np.all(d_cone >= d_span - 1e-9)
+    assert np.all(d_cone <= 1 + 1e-9)
+    np.testing.assert_allclose(d_cone[1], 1.0, atol=1e-9)
+    # subspace distances decrease with the dimension and reach the span distance
+    prev = np.full(len(probes), np.inf)
+    for k in (3, 9, 11, 30):
+        tk = ConeTemplate(t_all.rays, t_all.basis[:, :k], t_all.mask)
+        dk = subspace_distance(tk, probes)
+        assert np.all(dk <= prev + 1e-9)
+        assert np.all(dk >= d_span - 1e-9)
+        prev = dk
+    # a 1-D cone: the distance has a closed form
+    ray = np.nan_to_num(render_point_light(alb, n, [0, 0, 1], mask=m, shadows="attached"))
+    t1 = cone_template_from_rays(ray[None], m, dims=1)
+    x = probes[0]
+    xv, rv = x[m] / np.linalg.norm(x[m]), ray[m]
+    c = max(xv @ rv, 0) / (rv @ rv)
+    np.testing.assert_allclose(cone_distance(t1, x)[0], np.linalg.norm(xv - c * rv), rtol=1e-6)
+
+
+def test_cast_shadows_change_rays_only_where_shadowed():
+    alb, n, h, m = _ellipsoid()
+    bump = np.where(m, h, np.nan)
+    bump[10:14, 15:18] += 6.0  # a block on the surface casts a shadow
+    att, dirs = extreme_rays(alb, n, bump, m, n_rays=40, shadows="attached")
+    cast, _ = extreme_rays(alb, n, bump, m, n_rays=40, shadows="cast")
+    assert np.all(cast[:, m] <= att[:, m] + 1e-12)
+    assert np.any(cast[:, m] < att[:, m])
+    assert np.all(np.isnan(cast[:, ~m]))
+    assert dirs.shape == (40, 3)
+
+
+def test_templates_check_their_inputs():
+    alb, n, h, m = _ellipsoid()
+    with pytest.raises(ValueError, match="height is required"):
+        cone_template(alb, n, None, m, shadows="cast")
+    with pytest.raises(ValueError, match="shadows must be one of"):
+        cone_template(alb, n, h, m, shadows="soft")
+    with pytest.raises(ValueError, match="dims must be a positive integer"):
+        cone_template(alb, n, h, m, dims=0)
+    t = cone_template(alb, n, h, m, n_rays=20, dims=5)
+    assert t.dims == 5 and t.shape == m.shape and t.rays.dtype == np.float32
+    with pytest.raises(ValueError, match="images must have shape"):
+        cone_distance(t, np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="method must be one of"):
+        ConeMatcher("knn").fit([t])
+    with pytest.raises(ValueError, match="not fitted"):
+        ConeMatcher().predict(np.zeros(m.shape))
