@@ -23,7 +23,7 @@ DEFAULT_DB = "facebooth.sqlite"
 _MIGRATIONS = Path(__file__).resolve().parent / "migrations"
 
 
-def resolve_url(url: str | URL | None = None) -> URL:
+def resolve_url(url: str | os.PathLike | URL | None = None) -> URL:
     """The database URL to use: ``url``, else ``FACEBOOTH_DB``, else ``./facebooth.sqlite``.
 
     A string without ``://`` is taken as the path of a SQLite file; ``postgresql://`` and
@@ -31,8 +31,12 @@ def resolve_url(url: str | URL | None = None) -> URL:
     """
     if url is None or (isinstance(url, str) and not url.strip()):
         url = os.environ.get("FACEBOOTH_DB") or DEFAULT_DB
+    if isinstance(url, os.PathLike):
+        url = os.fspath(url)
     if isinstance(url, URL):
         parsed = url
+    elif not isinstance(url, str):
+        raise ValueError(f"db must be a URL, a path or None; got {type(url).__name__}")
     elif "://" not in url:
         parsed = URL.create("sqlite", database=str(Path(url).expanduser()))
     else:

@@ -1,0 +1,138 @@
+"""Schema migrations: upgrade from empty, revisions, refusing old or unknown schemas."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sqlalchemy as sa
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+
+from gallery_db import (
+    Gallery,
+    SchemaVersionError,
+    current_revision,
+    downgrade,
+    head_revision,
+    make_engine,
+    resolve_url,
+    revision_history,
+    upgrade,
+)
+from gallery_db._models import Base
+from tests.gallery_db._helpers import capture
+
+
+def test_upgrade_from_empty_matches_the_models(db_url):
+    engine = make_engine(db_url)
+    try:
+        assert current_revision(engine) is None
+        before, after = upgrade(engine)
+        assert (before, after) == (None, head_revision())
+        with engine.connect() as connection:
+            diff = compare_metadata(
+                MigrationContext.configure(connection, opts={"compare_type": True}), Base.metadata
+            )
+        assert diff == []
+        assert upgrade(engine) == (head_revision(), head_revision())  # idempotent
+        assert downgrade(engine, "base")[1] is None
+        assert "subject" not in sa.inspect(engine).get_table_names()
+    finally:
+        engine.dispose()
+
+
+def test_history_is_linear():
+    history = revision_history()
+    assert [r for r, _ in history][-1] == head_revision()
+    assert len({r for r, _ in history}) == len(history) >= 2
+
+
+def test_old_schema_is_refused_then_upgraded_keeping_data(db_url, tmp_path):
+    engine = make_engine(db_url)
+    first = revision_history()[0][0]
+    try:
+        upgrade(engine, first)
+        with engine.begin() as connection:
+            connection.execute(
+                sa.text(
+                    "INSERT INTO subject (external_id, consent_at, created_at) "
+                    "VALUES ('old-timer', :t, :t)"
+                ),
+                {"t": "2026-01-01 00:00:00"},
+            )
+    finally:
+        engine.dispose()
+    for create in (False, True):  # create= never migrates an existing schema
+        with pytest.raises(
+            SchemaVersionError,
+            match=f"at schema revision '{first}' but this version of facebooth needs "
+            f"'{head_revision()}'; run `facebooth db upgrade --db ",
+        ):
+            Gallery(db_url, create=create)
+    engine = make_engine(db_url)
+    try:
+        assert upgrade(engine) == (first, head_revision())
+    finally:
+        engine.dispose()
+    with Gallery(db_url, data_dir=tmp_path) as g:
+        assert g.has_subject("old-timer")
+        g.add_captures("old-timer", [capture(np.random.default_rng(0), "later", files={})])
+
+
+def test_unknown_and_missing_schemas_are_refused(db_url):
+    with pytest.raises(
+        SchemaVersionError, match="has no facebooth schema; run `facebooth db upgrade"
+    ):
+        Gallery(db_url) if not db_url.startswith("sqlite") else _empty_sqlite_gallery(db_url)
+    engine = make_engine(db_url)
+    try:
+        upgrade(engine)
+        with engine.begin() as connection:
+            connection.execute(sa.text("UPDATE alembic_version SET version_num = 'ffff9999'"))
+        with pytest.raises(
+            SchemaVersionError, match="'ffff9999', which this version .* does not know"
+        ):
+            Gallery(db_url)
+        with pytest.raises(SchemaVersionError, match="does not know"):
+            upgrade(engine)
+    finally:
+        engine.dispose()
+
+
+def _empty_sqlite_gallery(db_url):
+    # an existing SQLite file without tables (a missing file is tested separately)
+    make_engine(db_url).dispose()
+    engine = make_engine(db_url)
+    with engine.begin() as connection:
+        connection.execute(sa.text("CREATE TABLE unrelated (x INTEGER)"))
+    engine.dispose()
+    return Gallery(db_url)
+
+
+def test_missing_sqlite_file_is_not_created(tmp_path):
+    path = tmp_path / "none.sqlite"
+    with pytest.raises(SchemaVersionError, match=f"no gallery database at {path}"):
+        Gallery(str(path))
+    assert not path.exists()
+    with Gallery(str(path), create=True) as g:
+        assert g.schema_revision == head_revision()
+        assert g.data_dir == tmp_path / "none_files"
+    assert path.exists()
+
+
+def test_resolve_url(monkeypatch, tmp_path):
+    monkeypatch.delenv("FACEBOOTH_DB", raising=False)
+    assert resolve_url().database == "facebooth.sqlite"
+    monkeypatch.setenv("FACEBOOTH_DB", str(tmp_path / "env.sqlite"))
+    assert resolve_url().database == str(tmp_path / "env.sqlite")
+    assert resolve_url("sqlite:///x.db").database == "x.db"
+    assert resolve_url("postgresql://u:secret@h/db").drivername == "postgresql+psycopg"
+    with pytest.raises(
+        ValueError, match=r"db must be a SQLite or PostgreSQL URL .*got 'mysql://u:\*\*\*@h/db'"
+    ):
+        resolve_url("mysql://u:pw@h/db")
+
+
+def test_sqlite_foreign_keys_are_enforced(tmp_path):
+    with Gallery(tmp_path / "fk.sqlite", create=True) as g, g.engine.connect() as connection:
+        assert connection.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
