@@ -7,6 +7,13 @@ downward, so y = -row.
 
 from reconstruct._baselines import photoface_normals, sphere_light_directions, woodham_normals
 from reconstruct._ebps import Calibration, EBPSResult, calibrate_sphere, ebps_normals
+from reconstruct._flatbed import (
+    FlatbedNormals,
+    flatbed_lights,
+    flatbed_normals,
+    integrability,
+    mean_curvature,
+)
 from reconstruct._integrate import frankot_chellappa, integrate
 from reconstruct._shading import (
     evaluate_shading,
@@ -21,6 +28,7 @@ from reconstruct._sphere import SphereOutline, find_sphere, sphere_normals, sphe
 __all__: list[str] = [
     "Calibration",
     "EBPSResult",
+    "FlatbedNormals",
     "SignatureTable",
     "SphereOutline",
     "calibrate_sphere",
@@ -29,8 +37,12 @@ __all__: list[str] = [
     "fibonacci_hemisphere",
     "find_sphere",
     "fit_shading",
+    "flatbed_lights",
+    "flatbed_normals",
     "frankot_chellappa",
+    "integrability",
     "integrate",
+    "mean_curvature",
     "monomial_basis",
     "monomial_exponents",
     "photoface_normals",
