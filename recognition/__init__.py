@@ -3,6 +3,7 @@
 Pure array-in/array-out code: no file or database access, no printing.
 """
 
+from recognition._align import AlignedFace, align_face
 from recognition._baselines2d import (
     CorrelationClassifier,
     EigenfacesClassifier,
@@ -12,6 +13,7 @@ from recognition._cones import (
     ConeMatcher,
     ConeTemplate,
     cone_distance,
+    cone_projection,
     cone_template,
     cone_template_from_rays,
     extreme_rays,
@@ -55,6 +57,7 @@ from recognition._photometric import (
 from recognition._shadows import cast_shadows, render_point_light
 
 __all__: list[str] = [
+    "AlignedFace",
     "Candidate",
     "ConeMatcher",
     "ConeTemplate",
@@ -69,10 +72,12 @@ __all__: list[str] = [
     "NormalMapDescriptor",
     "OperatingPoint",
     "WithinScatterMatcher",
+    "align_face",
     "bootstrap_ci",
     "cast_shadows",
     "cmc",
     "cone_distance",
+    "cone_projection",
     "cone_template",
     "cone_template_from_rays",
     "det",

@@ -1,0 +1,445 @@
+"""Alignment: a reconstructed face brought to a canonical, pose-corrected grid.
+
+The canonical frame is defined by the face itself, so that every capture of a person
+lands on the same grid whatever the pose:
+
+- origin: the nose tip, the most protruding point of the symmetry profile;
+- z axis: the direction of the *vector area* of the skin inside a sphere of radius
+  ``radius_mm`` around the nose tip (the integral of the surface normal over that
+  patch). The patch is chosen in 3-D, so it is the same piece of skin in every pose,
+  and its vector area is a pose-covariant "facing direction"; for a symmetric face it
+  lies in the symmetry plane;
+- x axis: the normal of the face's symmetry plane (found by mirroring the surface
+  about candidate planes that contain the z axis and minimising the height
+  differences), pointing to the image's right; y = z × x points up.
+
+Nose tip, z axis and symmetry plane are refined together for a few iterations. The
+surface is then resampled on a regular (u, v) grid of the canonical frame by casting
+rays along its z axis into the source height map (Newton's method on the height, with
+the slope taken from the normals), normals are rotated into the canonical frame, and
+the mask is carried (a cell is valid when its four source neighbours are).
+
+Source coordinates: x = column * mm_per_pixel (to the right), y = -row * mm_per_pixel
+(up), z = height in mm (toward the camera). The camera is treated as orthographic at
+``mm_per_pixel`` (at 2 m, the face's depth of about 10 cm changes the scale by ±2.5 %).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage, optimize
+
+from reconstruct._checks import check_array, check_mask, check_normals, check_same_shape
+
+
+@dataclass(frozen=True)
+class AlignedFace:
+    """A face on the canonical grid.
+
+    Grid cell ``(i, j)`` sits at canonical ``u = u0 + j * spacing_mm`` (to the face's
+    left as seen by the camera, i.e. the image's right) and ``v = v0 - i * spacing_mm``
+    (up); the row index grows downward, so v = -row, as in the images.
+
+    Attributes
+    ----------
+    normals : ndarray of shape (G, G, 3), float32
+        Unit normals in the canonical frame (x right, y up, z out of the face); NaN
+        outside ``mask``.
+    albedo : ndarray of shape (G, G), float32
+        Albedo; NaN outside ``mask`` (everywhere when no albedo was given).
+    height : ndarray of shape (G, G), float32
+        Canonical z in mm (0 at the nose tip, negative behind it); NaN outside ``mask``.
+    mask : ndarray of shape (G, G), bool
+    spacing_mm : float
+        Grid spacing.
+    origin_mm : tuple of float
+        Canonical (u, v) of cell (0, 0).
+    rotation : ndarray of shape (3, 3)
+        Rows are the canonical x, y, z axes in source (camera) coordinates: a source
+        vector ``p`` has canonical coordinates ``rotation @ p``.
+    yaw, pitch, roll : float
+        The pose in degrees, decomposed as ``rotation.T = Rz(roll) Ry(yaw) Rx(pitch)``
+        (yaw: the face turns toward the image's right; pitch: it tilts up; roll:
+        counter-clockwise in the image). Pitch is relative to the face's own vector-area
+        axis, which differs between people by a few degrees.
+    nose_tip_px : tuple of float
+        (row, column) of the nose tip in the source image (sub-pixel).
+    nose_tip_mm : ndarray of shape (3,)
+        The nose tip in source coordinates.
+    asymmetry_mm : float
+        RMS height difference between the surface and its mirror image near the nose
+        (a quality figure: a few tenths of a mm for a well-found plane).
+    """
+
+    normals: np.ndarray
+    albedo: np.ndarray
+    height: np.ndarray
+    mask: np.ndarray
+    spacing_mm: float
+    origin_mm: tuple
+    rotation: np.ndarray
+    yaw: float
+    pitch: float
+    roll: float
+    nose_tip_px: tuple
+    nose_tip_mm: np.ndarray
+    asymmetry_mm: float
+    landmarks: dict = field(default_factory=dict)
+
+    @property
+    def pose(self) -> dict:
+        """``{"yaw", "pitch", "roll"}`` in degrees."""
+        return {"yaw": self.yaw, "pitch": self.pitch, "roll": self.roll}
+
+
+# ----------------------------------------------------------------------- sampling
+
+
+def _smooth(values, valid, sigma):
+    """NaN-aware Gaussian smoothing inside ``valid`` (normalised convolution)."""
+    if sigma <= 0:
+        return np.where(valid[..., None] if values.ndim == 3 else valid, values, np.nan)
+    w = ndimage.gaussian_filter(valid.astype(np.float64), sigma, mode="constant")
+    if values.ndim == 3:
+        out = np.empty_like(values, dtype=np.float64)
+        for c in range(values.shape[2]):
+            num = ndimage.gaussian_filter(
+                np.where(valid, values[..., c], 0.0), sigma, mode="constant"
+            )
+            out[..., c] = np.where(valid, num / np.maximum(w, 1e-12), np.nan)
+        return out
+    num = ndimage.gaussian_filter(np.where(valid, values, 0.0), sigma, mode="constant")
+    return np.where(valid, num / np.maximum(w, 1e-12), np.nan)
+
+
+def _bilinear(img, rows, cols):
+    """Bilinear samples of ``img`` (H, W[, C]) at float positions; NaN outside or near NaN."""
+    H, W = img.shape[:2]
+    r0 = np.floor(rows)
+    c0 = np.floor(cols)
+    inside = np.isfinite(rows) & np.isfinite(cols) & (r0 >= 0) & (c0 >= 0)
+    inside &= (r0 <= H - 2) & (c0 <= W - 2)
+    r0i = np.where(inside, r0, 0).astype(np.intp)
+    c0i = np.where(inside, c0, 0).astype(np.intp)
+    fr = np.where(inside, rows - r0, 0.0)
+    fc = np.where(inside, cols - c0, 0.0)
+    if img.ndim == 3:
+        fr = fr[..., None]
+        fc = fc[..., None]
+    v = (
+        img[r0i, c0i] * (1 - fr) * (1 - fc)
+        + img[r0i, c0i + 1] * (1 - fr) * fc
+        + img[r0i + 1, c0i] * fr * (1 - fc)
+        + img[r0i + 1, c0i + 1] * fr * fc
+    )
+    mask = inside[..., None] if img.ndim == 3 else inside
+    return np.where(mask, v, np.nan)
+
+
+class _Surface:
+    """The (cropped, smoothed) source surface with its sampling helpers."""
+
+    def __init__(self, height, normals, albedo, valid, s, r0, c0, sigma_px):
+        self.s = float(s)
+        self.r0, self.c0 = r0, c0
+        self.valid = valid
+        self.h = _smooth(height, valid, sigma_px)
+        n = _smooth(normals, valid, sigma_px)
+        self.n = n / np.linalg.norm(n, axis=2, keepdims=True)
+        self.a = None if albedo is None else _smooth(albedo, valid, sigma_px)
+
+    def points(self):
+        rows, cols = np.nonzero(self.valid)
+        P = np.stack([cols * self.s, -rows * self.s, self.h[rows, cols]], axis=1)
+        return P, self.n[rows, cols], rows, cols
+
+    def cast(self, R, tip, u, v, n_iter=12, tol=0.01):
+        """Intersect rays along canonical z through canonical (u, v) with the surface.
+
+        Returns canonical w and the source (row, col) of each hit (NaN where none).
+        """
+        dz = R[2]
+        base = tip + u[..., None] * R[0] + v[..., None] * R[1]
+        w = np.zeros(u.shape)
+        for _ in range(n_iter):
+            P = base + w[..., None] * dz
+            rows, cols = -P[..., 1] / self.s, P[..., 0] / self.s
+            h = _bilinear(self.h, rows, cols)
+            n = _bilinear(self.n, rows, cols)
+            f = P[..., 2] - h
+            nd = np.einsum("...k,k->...", n, dz)
+            step = f * n[..., 2] / np.maximum(nd, 0.05)
+            w = w - np.clip(step, -20.0, 20.0)
+            if np.nanmax(np.abs(f), initial=0.0) < tol:
+                break
+        P = base + w[..., None] * dz
+        rows, cols = -P[..., 1] / self.s, P[..., 0] / self.s
+        f = P[..., 2] - _bilinear(self.h, rows, cols)
+        ok = np.isfinite(f) & (np.abs(f) < 10 * tol)
+        w = np.where(ok, w, np.nan)
+        return w, np.where(ok, rows, np.nan), np.where(ok, cols, np.nan)
+
+
+# --------------------------------------------------------------------- the steps
+
+
+def _initial_tip(surf, sigma_px):
+    """The most protruding point: height above its heavily smoothed surroundings."""
+    big = _smooth(surf.h, surf.valid, sigma_px)
+    inner = ndimage.binary_erosion(surf.valid, iterations=max(2, int(sigma_px // 4)))
+    if not inner.any():
+        inner = surf.valid
+    prot = np.where(inner, surf.h - big, -np.inf)
+    r, c = np.unravel_index(np.argmax(prot), prot.shape)
+    return np.array([c * surf.s, -r * surf.s, surf.h[r, c]])
+
+
+def _facing_axis(P, N, tip, radius):
+    """Unit vector area of the skin within ``radius`` mm of ``tip``."""
+    inside = np.sum((P - tip) ** 2, axis=1) < radius**2
+    if inside.sum() < 50:
+        raise ValueError(
+            f"no face found: only {int(inside.sum())} valid pixels lie within {radius:g} mm "
+            "of the nose tip candidate"
+        )
+    n = N[inside]
+    a = (n / np.clip(n[:, 2:3], 0.2, None)).sum(axis=0)
+    return a / np.linalg.norm(a)
+
+
+def _frame_from_z(z, x_hint):
+    x = x_hint - np.dot(x_hint, z) * z
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.stack([x, y, z])
+
+
+def _symmetry(surf, R, tip, radius, spacing):
+    """Roll angle and offset of the symmetry line in the (u, v) plane, and the RMS residual."""
+    t = np.arange(-radius, radius + spacing / 2, spacing)
+    V, U = np.meshgrid(t[::-1], t, indexing="ij")
+    W, _, _ = surf.cast(R, tip, U, V)
+    W = np.where(U**2 + V**2 < radius**2, W, np.nan)
+    valid = np.isfinite(W)
+    if valid.sum() < 100:
+        raise ValueError("no face found: too little surface around the nose tip candidate")
+    uu, vv, ww = U[valid], V[valid], W[valid]
+    Wimg = W  # rows: v from +radius down; cols: u from -radius
+
+    def mirrored(theta, d):
+        m = np.array([np.cos(theta), np.sin(theta)])
+        dist = uu * m[0] + vv * m[1] - d
+        mu, mv = uu - 2 * dist * m[0], vv - 2 * dist * m[1]
+        return _bilinear(Wimg, (radius - mv) / spacing, (mu + radius) / spacing)
+
+    def cost(x):
+        wm = mirrored(x[0], x[1])
+        ok = np.isfinite(wm)
+        if ok.sum() < 0.3 * ww.size:
+            return 1e6
+        r = ww[ok] - wm[ok]
+        # robust (Cauchy-like) so that expression asymmetries do not pull the plane
+        return float(np.mean(np.log1p((r / 2.0) ** 2)))
+
+    best = min(
+        ((th, d) for th in np.deg2rad([-8.0, -4.0, 0.0, 4.0, 8.0]) for d in (-4.0, 0.0, 4.0)),
+        key=lambda x: cost(np.array(x)),
+    )
+    x0 = np.array(best)
+    simplex = np.array([x0, x0 + [np.deg2rad(2.0), 0.0], x0 + [0.0, 2.0]])
+    res = optimize.minimize(
+        cost,
+        x0,
+        method="Nelder-Mead",
+        options={"xatol": 1e-4, "fatol": 1e-8, "initial_simplex": simplex},
+    )
+    theta, d = res.x
+    wm = mirrored(theta, d)
+    ok = np.isfinite(wm)
+    rms = float(np.sqrt(np.mean((ww[ok] - wm[ok]) ** 2)))
+    return float(theta), float(d), rms
+
+
+def _tip_on_profile(surf, R, tip, search_mm, spacing):
+    """The highest point (max canonical z) of the profile u = 0 near v = 0, sub-sample."""
+    v = np.arange(-search_mm, search_mm + spacing / 4, spacing / 2)
+    w, _, _ = surf.cast(R, tip, np.zeros_like(v), v)
+    if not np.isfinite(w).any():
+        raise ValueError("no face found: the symmetry profile has no surface near the nose")
+    i = int(np.nanargmax(w))
+    dv = 0.0
+    if 0 < i < v.size - 1 and np.all(np.isfinite(w[i - 1 : i + 2])):
+        a, b, c = w[i - 1], w[i], w[i + 1]
+        den = a - 2 * b + c
+        if den < 0:
+            dv = 0.5 * (a - c) / den * (v[1] - v[0])
+    vt = v[i] + dv
+    wt, _, _ = surf.cast(R, tip, np.array([0.0]), np.array([vt]))
+    wt = float(wt[0]) if np.isfinite(wt[0]) else float(w[i])
+    return tip + vt * R[1] + wt * R[2]
+
+
+def _euler(R):
+    """(yaw, pitch, roll) in degrees with R.T = Rz(roll) Ry(yaw) Rx(pitch)."""
+    M = R.T
+    yaw = np.degrees(-np.arcsin(np.clip(M[2, 0], -1, 1)))
+    pitch = np.degrees(np.arctan2(M[2, 1], M[2, 2]))
+    roll = np.degrees(np.arctan2(M[1, 0], M[0, 0]))
+    return float(yaw), float(pitch), float(roll)
+
+
+# ------------------------------------------------------------------------ public
+
+
+def align_face(
+    height,
+    normals,
+    mask,
+    mm_per_pixel,
+    albedo=None,
+    *,
+    grid_size=64,
+    extent_mm=170.0,
+    centre_mm=(0.0, 5.0),
+    radius_mm=70.0,
+    n_iter=4,
+):
+    """Bring a reconstructed face to the canonical grid (pose corrected, fixed size).
+
+    Parameters
+    ----------
+    height : ndarray of shape (H, W)
+        Height toward the camera in mm; NaN where there is no value.
+    normals : ndarray of shape (H, W, 3)
+        Unit normals (x right, y up, z toward the camera; y = -row); NaN where none.
+    mask : ndarray of shape (H, W), bool
+        The skin pixels to use (no hair, eyes, clothes).
+    mm_per_pixel : float
+        Pixel size at the face.
+    albedo : ndarray of shape (H, W), optional
+        Carried to the grid when given.
+    grid_size : int
+        G: the output grid is G × G.
+    extent_mm : float
+        Side of the square the grid covers, in mm.
+    centre_mm : tuple of float
+        Canonical (u, v) of the grid's centre, relative to the nose tip (default 5 mm
+        above it: the grid spans the chin to the brows).
+    radius_mm : float
+        Radius of the sphere around the nose tip whose skin defines the z axis and
+        where symmetry is measured.
+    n_iter : int
+        Refinement rounds of nose tip, z axis and symmetry plane.
+
+    Returns
+    -------
+    AlignedFace
+
+    Raises
+    ------
+    ValueError
+        For malformed inputs, or "no face found" when the surface lacks a nose-like
+        protrusion with skin around it.
+    """
+    h = check_array("height", height, ndim=2)
+    n = check_normals("normals", normals)
+    check_same_shape(height=h, normals=n[..., 0])
+    m = check_mask("mask", mask, h.shape)
+    a = None
+    if albedo is not None:
+        a = check_array("albedo", albedo, ndim=2, dtype=np.float64)
+        check_same_shape(height=h, albedo=a)
+    s = float(mm_per_pixel)
+    if not (np.isfinite(s) and s > 0):
+        raise ValueError(f"mm_per_pixel must be a positive number; got {mm_per_pixel}")
+    G = int(grid_size)
+    if G < 4:
+        raise ValueError(f"grid_size must be >= 4; got {grid_size}")
+    if not float(extent_mm) > 0 or not float(radius_mm) > 0:
+        raise ValueError(
+            f"extent_mm and radius_mm must be positive; got {extent_mm} and {radius_mm}"
+        )
+    valid = m & np.isfinite(h) & np.all(np.isfinite(n), axis=2)
+    if a is not None:
+        valid &= np.isfinite(a)
+    if valid.sum() < 200:
+        raise ValueError(f"no face found: only {int(valid.sum())} valid pixels in mask")
+    rows, cols = np.nonzero(valid)
+    pad = 3
+    r0, r1 = max(rows.min() - pad, 0), min(rows.max() + pad + 1, h.shape[0])
+    c0, c1 = max(cols.min() - pad, 0), min(cols.max() + pad + 1, h.shape[1])
+    crop = np.s_[r0:r1, c0:c1]
+    spacing = float(extent_mm) / G
+    sigma_px = 0.4 * spacing / s if spacing > 1.5 * s else 0.0
+    surf = _Surface(
+        h[crop].astype(np.float64),
+        n[crop].astype(np.float64),
+        None if a is None else a[crop],
+        valid[crop],
+        s,
+        r0,
+        c0,
+        sigma_px,
+    )
+    P, N, _, _ = surf.points()
+    tip = _initial_tip(surf, 20.0 / s)
+    radius = float(radius_mm)
+    sym_spacing = max(2.0, 2 * s)
+    R = _frame_from_z(_facing_axis(P, N, tip, radius), np.array([1.0, 0.0, 0.0]))
+    rms = np.nan
+    for _ in range(max(1, int(n_iter))):
+        z = _facing_axis(P, N, tip, radius)
+        R = _frame_from_z(z, R[0])
+        theta, d, rms = _symmetry(surf, R, tip, radius, sym_spacing)
+        x = np.cos(theta) * R[0] + np.sin(theta) * R[1]
+        R = _frame_from_z(z, x)
+        tip = tip + d * R[0]
+        new_tip = _tip_on_profile(surf, R, tip, 25.0, sym_spacing)
+        moved = np.linalg.norm(new_tip - tip)
+        tip = new_tip
+        if moved < 0.05 and abs(theta) < 1e-4 and abs(d) < 0.05:
+            break
+    # the output grid
+    u0 = float(centre_mm[0]) - extent_mm / 2 + spacing / 2
+    v0 = float(centre_mm[1]) + extent_mm / 2 - spacing / 2
+    jj, ii = np.meshgrid(np.arange(G), np.arange(G))
+    U = u0 + jj * spacing
+    V = v0 - ii * spacing
+    W, rr, cc = surf.cast(R, tip, U, V)
+    ok = np.isfinite(W)
+    vmask = _bilinear(surf.valid.astype(np.float64), rr, cc)
+    ok &= np.nan_to_num(vmask) > 0.999
+    nn = _bilinear(surf.n, rr, cc) @ R.T
+    nn /= np.linalg.norm(nn, axis=-1, keepdims=True)
+    ok &= np.all(np.isfinite(nn), axis=-1)
+    if surf.a is not None:
+        alb = _bilinear(surf.a, rr, cc)
+        ok &= np.isfinite(alb)
+    else:
+        alb = np.full(W.shape, np.nan)
+    yaw, pitch, roll = _euler(R)
+    tip_px = (-tip[1] / s + r0, tip[0] / s + c0)
+    tip_mm = np.array([tip[0] + c0 * s, tip[1] - r0 * s, tip[2]])
+    plane_normal = R[0].copy()
+    return AlignedFace(
+        normals=np.where(ok[..., None], nn, np.nan).astype(np.float32),
+        albedo=np.where(ok, alb, np.nan).astype(np.float32),
+        height=np.where(ok, W, np.nan).astype(np.float32),
+        mask=ok,
+        spacing_mm=spacing,
+        origin_mm=(u0, v0),
+        rotation=R,
+        yaw=yaw,
+        pitch=pitch,
+        roll=roll,
+        nose_tip_px=(float(tip_px[0]), float(tip_px[1])),
+        nose_tip_mm=tip_mm,
+        asymmetry_mm=rms,
+        landmarks={
+            "nose_tip_grid": ((v0 - 0.0) / spacing, (0.0 - u0) / spacing),
+            "symmetry_plane_normal": plane_normal,
+            "symmetry_plane_point_mm": tip_mm,
+        },
+    )
