@@ -358,6 +358,34 @@ def cone_distance(template: ConeTemplate, images) -> np.ndarray:
     return _ConeSolver(template.rays).distance(v)
 
 
+def cone_projection(template: ConeTemplate, image):
+    """The nearest image in the template's cone and its non-negative coefficients.
+
+    Parameters
+    ----------
+    template : ConeTemplate
+    image : ndarray of shape (H, W)
+
+    Returns
+    -------
+    fit : ndarray of shape (H, W)
+        ``R^T a`` on the template's mask (same scale as ``image``), NaN outside it.
+    coefficients : ndarray of shape (n_generators,)
+        The non-negative ``a``.
+    distance : float
+        The relative distance, as :func:`cone_distance` gives it.
+    """
+    v = _probe_vectors(image, template.mask)[0]
+    if v.ndim != 1 or np.asarray(image).ndim != 2:
+        raise ValueError(f"image must have shape {template.mask.shape}; got {np.shape(image)}")
+    rays = template.rays.astype(np.float64)
+    coef, rnorm = nnls(rays.T, v, maxiter=50 * len(rays))
+    fit = np.full(template.mask.shape, np.nan)
+    fit[template.mask] = coef @ rays
+    norm = np.linalg.norm(v)
+    return fit, coef, float(rnorm / norm) if norm > 0 else 0.0
+
+
 class ConeMatcher:
     """Nearest illumination cone (or cone subspace) classifier.
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-EVAL_TARGETS: tuple[str, ...] = ()
+EVAL_TARGETS: tuple[str, ...] = ("yaleb",)
 
 
 def register(subparsers) -> None:
