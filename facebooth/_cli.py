@@ -20,6 +20,7 @@ from facebooth._errors import CommandError, UsageError
 COMMAND_MODULES = (
     "gallery",
     "db",
+    "flatbed",
     "bench",
     "eval",
 )

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-BENCH_TARGETS: tuple[str, ...] = ()
+BENCH_TARGETS: tuple[str, ...] = ("flatbed",)
 
 
 def register(subparsers) -> None:

@@ -1,0 +1,166 @@
+"""``facebooth flatbed``: normal map, curvature and height of a nearly flat object.
+
+Four scans of the object in a clamp with a glued checkerboard, turned by about 0, 90,
+180 and 270 degrees (Pan and Skala's flatbed method), are registered on the board's
+corners, the per-pixel least-squares normals are solved for the scanner's linear lamp,
+and the mean curvature, integrability and height follow from the normal field.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from facebooth._errors import UsageError
+from facebooth._output import add_json_flag, emit, to_json
+
+
+def _parse_pattern(text: str):
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UsageError(
+            f"--board must be COLUMNSxROWS of inner corners, like 9x6; got {text!r}"
+        ) from None
+    if cols < 2 or rows < 2:
+        raise UsageError(f"--board needs at least 2 inner corners each way; got {text!r}")
+    return cols, rows
+
+
+def _parse_roi(text: str):
+    if text in ("auto", "full"):
+        return text
+    try:
+        x, y, w, h = (int(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(
+            f"--roi must be 'auto', 'full' or x,y,w,h in pixels; got {text!r}"
+        ) from None
+    return x, y, w, h
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "flatbed",
+        help="normal map, curvature and height of a nearly flat object from four flatbed scans",
+        description="Register four scans turned by about 0, 90, 180 and 270 degrees on the "
+        "clamp's checkerboard, solve the normals for the scanner's linear lamp, and write the "
+        "normal, curvature, integrability, residual and height maps, a mesh and report.json.",
+    )
+    p.add_argument("scans", nargs=4, metavar="SCAN", help="scans at 0, 90, 180 and 270 degrees")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--alpha",
+        type=float,
+        default=45.0,
+        metavar="DEG",
+        help="the lamp's angle to the platen in degrees (default 45); slopes scale with tan(alpha)",
+    )
+    p.add_argument(
+        "--light-azimuth",
+        type=float,
+        default=90.0,
+        metavar="DEG",
+        help="the lamp's direction in the scan, counterclockwise from the image's right "
+        "(default 90: light from the top of the scan)",
+    )
+    p.add_argument(
+        "--board",
+        default="9x6",
+        metavar="COLSxROWS",
+        help="inner corners of the checkerboard (default 9x6)",
+    )
+    p.add_argument(
+        "--roi",
+        default="auto",
+        metavar="x,y,w,h",
+        help="crop in the first scan's pixels; 'auto' (default): the largest rectangle off the "
+        "board covered by all four scans; 'full': the whole scan",
+    )
+    p.add_argument("--no-height", action="store_true", help="skip the integration (height, mesh)")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from capture import read_scan
+    from facebooth._flatbed_report import process_flatbed, write_flatbed_outputs
+
+    pattern = _parse_pattern(args.board)
+    roi = _parse_roi(args.roi)
+    if not 0.0 < args.alpha < 90.0:
+        raise UsageError(f"--alpha must be in (0, 90) degrees; got {args.alpha}")
+    t0 = time.perf_counter()
+    images = [read_scan(path) for path in args.scans]
+    t_read = time.perf_counter() - t0
+    result = process_flatbed(
+        images,
+        pattern_size=pattern,
+        roi=roi,
+        alpha_deg=args.alpha,
+        light_azimuth_deg=args.light_azimuth,
+        height=not args.no_height,
+    )
+    reg, fit = result["registered"], result["fit"]
+    out = Path(args.out)
+    written = write_flatbed_outputs(
+        out,
+        registered=reg,
+        fit=fit,
+        curvature=result["curvature"],
+        curl=result["integrability"],
+        height=result["height"],
+    )
+    files = written["files"]
+    notes = []
+    if result["height"] is not None:
+        files["mesh"] = _write_mesh(out, result["height"], notes)
+    residual = fit.residual[reg.mask]
+    residual = residual[np.isfinite(residual)]
+    valid = np.all(np.isfinite(fit.normals), axis=-1)
+    report = {
+        "scans": [str(s) for s in args.scans],
+        "size": list(images[0].shape),
+        "roi": {"x": reg.roi[0], "y": reg.roi[1], "w": reg.roi[2], "h": reg.roi[3]},
+        "rotations_deg": reg.rotations_deg,
+        "corner_residual_px": {
+            "per_scan": reg.corner_residual_px,
+            "rms": reg.corner_residual_rms_px,
+        },
+        "mean_rms_residual": float(residual.mean()) if residual.size else float("nan"),
+        "valid_fraction": float(valid[reg.mask].mean()) if reg.mask.any() else 0.0,
+        "alpha_deg": args.alpha,
+        "light_azimuth_deg": args.light_azimuth,
+        "board": list(pattern),
+        "time_s": {"read": t_read, **result["time_s"], "write": written["write_s"]},
+        "colour_scales": written["scales"],
+        "files": files,
+        "notes": notes,
+    }
+    (out / "report.json").write_text(to_json(report) + "\n")
+    report["files"]["report"] = "report.json"
+    summary = (
+        f"registered 4 scans (corner residual {reg.corner_residual_rms_px:.3f} px, turns "
+        + ", ".join(f"{a:.2f}" for a in reg.rotations_deg)
+        + f" deg); normals on {int(valid.sum())} px, mean RMS residual "
+        f"{report['mean_rms_residual']:.4f}; wrote {out}"
+    )
+    emit(args, json.loads(to_json(report)), summary)
+    return 0
+
+
+def _write_mesh(out: Path, height: np.ndarray, notes: list) -> str | None:
+    """Write the height as a PLY mesh with the project's exporter, when it is installed."""
+    import importlib.util
+
+    if importlib.util.find_spec("facebooth._export") is None:
+        notes.append("mesh not written: the mesh exporter facebooth._export is not available")
+        return None
+    from facebooth import _export
+
+    path = out / "mesh.ply"
+    _export.write_height_mesh(path, height)
+    return path.name
