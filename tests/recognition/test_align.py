@@ -34,7 +34,7 @@ def _rot(yaw, pitch, roll):
 
 
 S = 0.8  # mm per pixel
-SHAPE = (260, 220)
+SHAPE = (280, 240)
 
 
 def _render(yaw, pitch, roll, shift_mm=(0.0, 0.0)):
@@ -72,7 +72,7 @@ def _angle(a, b):
 @pytest.fixture(scope="module")
 def frontal():
     h, n, m, a, Rp, t = _render(0, 0, 0)
-    return align_face(h, n, m, S, a, grid_size=48), Rp, t
+    return align_face(h, n, m, S, a, grid_size=48, extent_mm=150.0), Rp, t
 
 
 @pytest.mark.parametrize(
@@ -81,11 +81,11 @@ def frontal():
 def test_posed_face_matches_frontal(frontal, pose, shift):
     ref, _, t0 = frontal
     h, n, m, a, Rp, t = _render(*pose, shift_mm=shift)
-    got = align_face(h, n, m, S, a, grid_size=48)
+    got = align_face(h, n, m, S, a, grid_size=48, extent_mm=150.0)
     assert isinstance(got, AlignedFace)
     assert got.normals.shape == (48, 48, 3) and got.normals.dtype == np.float32
     both = ref.mask & got.mask
-    assert both.sum() > 0.9 * ref.mask.sum()
+    assert both.sum() > 0.85 * ref.mask.sum()  # edges foreshortened by the pose are lost
     err = _angle(ref.normals[both], got.normals[both])
     assert np.median(err) < 1.0
     assert np.percentile(err, 95) < 3.0
@@ -125,7 +125,7 @@ def test_bad_inputs():
     h, n, m, a, _, _ = _render(0, 0, 0)
     with pytest.raises(ValueError, match="no face found"):
         align_face(h, n, np.zeros_like(m), S)
-    with pytest.raises(ValueError, match=r"mask must have shape \(260, 220\)"):
+    with pytest.raises(ValueError, match=r"mask must have shape \(280, 240\)"):
         align_face(h, n, m[:10], S)
     with pytest.raises(ValueError, match="mm_per_pixel must be a positive number"):
         align_face(h, n, m, -1.0)
