@@ -152,6 +152,8 @@ def calibrate_sphere(
     mask=None,
     fit_mask=None,
     albedo: float = 1.0,
+    focal=None,
+    principal_point=None,
     degree: int = 6,
     table_size: int = 10000,
     rim: float = 0.04,
@@ -178,6 +180,9 @@ def calibrate_sphere(
         Restrict the fit to these pixels (e.g. one colour of a checkerboard).
     albedo : float
         Albedo of the sphere.
+    focal, principal_point : optional
+        Pinhole camera (pixels) for perspective sphere normals (see
+        :func:`sphere_normals`); orthographic when omitted.
     degree : int
         Degree of the monomial basis (default 6: 49 functions).
     table_size : int
@@ -217,7 +222,9 @@ def calibrate_sphere(
     pixels, sample_ok = sphere_sample_mask(
         arr, center, radius, rim=rim, saturation=saturation, dark=dark, mask=fit_mask
     )
-    normals = sphere_normals(arr.shape[1:], center, radius)
+    normals = sphere_normals(
+        arr.shape[1:], center, radius, focal=focal, principal_point=principal_point
+    )
     n = normals[pixels]
     obs = arr[:, pixels].astype(np.float64)
     weights = sample_ok[:, pixels].astype(np.float64)
@@ -246,6 +253,7 @@ def calibrate_sphere(
             "n_pixels": int(pixels.sum()),
             "rim": float(rim),
             "shadow_level": level,
+            "focal": None if focal is None else float(focal),
         },
         meta=dict(meta or {}),
     )

@@ -149,34 +149,60 @@ def _fit_circle_geometric(pts, cx, cy, r, n_iter=20):
     return float(cx), float(cy), float(r)
 
 
-def sphere_normals(shape, center, radius, *, dtype=np.float64) -> np.ndarray:
-    """Normals of a sphere seen orthographically.
+def sphere_normals(
+    shape, center, radius, *, focal=None, principal_point=None, dtype=np.float64
+) -> np.ndarray:
+    """Normals of a sphere seen orthographically, or through a pinhole camera.
 
     Parameters
     ----------
     shape : tuple of int
         Image shape ``(H, W)``.
     center : tuple of float
-        ``(cx, cy)``: column and row of the centre.
+        ``(cx, cy)``: column and row of the outline's centre.
     radius : float
-        Radius in pixels.
+        Radius of the outline in pixels.
+    focal : float, optional
+        Focal length in pixels. When given, each pixel's ray is intersected with the
+        sphere seen under the cone of half-angle ``atan(radius / focal)`` (exact for a
+        sphere on the optical axis, whose outline is then a circle); near the limb this
+        differs from the orthographic normals by up to the cone's half-angle.
+    principal_point : tuple of float, optional
+        ``(column, row)`` of the optical axis; default the image centre.
 
     Returns
     -------
     normals : ndarray of shape (H, W, 3)
-        Unit normals (x right, y up = -row, z toward the camera); NaN outside the disc.
+        Unit normals (x right, y up = -row, z toward the camera); NaN outside the sphere.
     """
     h, w = (int(s) for s in shape)
     if not radius > 0:
         raise ValueError(f"radius must be positive; got {radius}")
     cx, cy = (float(c) for c in center)
     rows, cols = np.mgrid[0:h, 0:w]
-    x = (cols - cx) / radius
-    y = -(rows - cy) / radius
-    rr = x**2 + y**2
-    z = np.sqrt(np.clip(1 - rr, 0, None))
-    n = np.stack([x, y, z], axis=-1).astype(dtype)
-    n[rr >= 1] = np.nan
+    if focal is None:
+        x = (cols - cx) / radius
+        y = -(rows - cy) / radius
+        rr = x**2 + y**2
+        z = np.sqrt(np.clip(1 - rr, 0, None))
+        n = np.stack([x, y, z], axis=-1).astype(dtype)
+        n[rr >= 1] = np.nan
+        return n
+    if not focal > 0:
+        raise ValueError(f"focal must be positive; got {focal}")
+    px, py = ((w - 1) / 2, (h - 1) / 2) if principal_point is None else principal_point
+    rays = np.stack([(cols - px) / focal, -(rows - py) / focal, -np.ones((h, w))], axis=-1)
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    c = np.array([(cx - px) / focal, -(cy - py) / focal, -1.0])
+    c /= np.linalg.norm(c)
+    r_s = np.sin(np.arctan(radius / focal))
+    uc = rays @ c
+    disc = uc**2 - 1 + r_s**2
+    t = uc - np.sqrt(np.clip(disc, 0, None))
+    n = ((rays * t[..., None]) - c) / r_s
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    n = n.astype(dtype)
+    n[disc <= 0] = np.nan
     return n
 
 
