@@ -53,7 +53,8 @@ class _Base:
 
     def predict(self, images) -> np.ndarray:
         """Labels of shape (n,) of the best-scoring class."""
-        return self.classes_[np.argmax(self.decision_function(images), axis=1)]
+        scores = self.decision_function(images)
+        return self.classes_[np.argmax(scores, axis=1)]
 
 
 class CorrelationClassifier(_Base):
