@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from capture._frameset import FrameSet
@@ -26,8 +27,8 @@ from capture._synth_render import (
 )
 
 FRAME_INTERVAL_S = 0.010
-WALL_DISTANCE_M = 4.5
-WALL_ALBEDO = 0.35
+WALL_DISTANCE_M = 5.0
+WALL_ALBEDO = 0.25
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,11 +187,10 @@ class SyntheticBooth:
         shadows_local = [shadow_map(face, rot.T @ d) for d in self.rig.light_directions_at(centre0)]
         frames = []
         truth = None
+        scene0 = self._scene(face, rot, centre0, p["clothes_albedo"])
+        truth = self._truth(scene0, subject, session, p, centre0)
         for k in range(n + 1):  # n lit frames, then the dark frame
-            centre = centre0 + k * vel
-            scene = self._scene(face, rot, centre, p["clothes_albedo"])
-            if k == 0:
-                truth = self._truth(scene, subject, session, p, centre)
+            scene = self._moved(scene0, k * vel, -centre0[2])
             ambient = self._ambient(scene, p["ambient"])
             if k < n:
                 direct = self._direct(scene, k, shadows_local[k])
@@ -225,8 +225,20 @@ class SyntheticBooth:
         )
         return fs, truth
 
-    def render_sphere(self, radius_m: float = 0.06, *, distance_m: float | None = None):
+    def render_sphere(
+        self,
+        radius_m: float = 0.06,
+        *,
+        distance_m: float | None = None,
+        albedo: float = 0.82,
+        specular: float = 0.22,
+        roughness: float = 0.24,
+        ambient: float = 0.03,
+    ):
         """Render the reference sphere (semi-glossy white paint) at the subject position.
+
+        The paint is deliberately not skin's BRDF (as in the booth, the calibration object
+        only roughly resembles skin); ``specular=0`` gives a matte Lambertian sphere.
 
         Returns
         -------
@@ -245,16 +257,16 @@ class SyntheticBooth:
         scene = self._background()
         scene["point"] = np.where(hit[..., None], point, scene["point"])
         scene["normal"] = np.where(hit[..., None], normal, scene["normal"])
-        scene["albedo"] = np.where(hit, 0.82, scene["albedo"])
-        scene["specular"] = np.where(hit, 0.22, scene["specular"])
-        scene["roughness"] = np.where(hit, 0.24, scene["roughness"])
+        scene["albedo"] = np.where(hit, albedo, scene["albedo"])
+        scene["specular"] = np.where(hit, specular, scene["specular"])
+        scene["roughness"] = np.where(hit, roughness, scene["roughness"])
         scene["f0"] = np.where(hit, F0_PAINT, scene["f0"])
         scene["object"] = hit
         scene["skin"] = hit
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 2**20, 7]))
         n = self.rig.n_lights
         frames = []
-        ambient = self._ambient(scene, 0.03)
+        ambient = self._ambient(scene, ambient)
         for k in range(n):
             frames.append(
                 sensor(
@@ -301,7 +313,7 @@ class SyntheticBooth:
                 hit, (point[..., 2] + self.rig.subject_distance_m) * 1000.0, np.nan
             ).astype(np.float32),
             depth_m=np.where(hit, -point[..., 2], np.nan).astype(np.float32),
-            albedo=np.where(hit, 0.82, 0.0).astype(np.float32),
+            albedo=np.where(hit, albedo, 0.0).astype(np.float32),
             face_mask=hit,
             object_mask=hit,
             mm_per_pixel=self.rig.mm_per_pixel(d),
@@ -376,6 +388,62 @@ class SyntheticBooth:
         scene["grid"] = head["grid"]
         return scene
 
+    def _moved(self, scene, shift_m, distance_m):
+        """The scene after the person moved rigidly by ``shift_m`` (metres, camera axes).
+
+        For the few millimetres a walker moves between frames the image motion is a
+        similarity (translation plus the scale change of coming closer), so the frame-0
+        geometry is warped instead of ray-cast again; the background wall stays put.
+        """
+        shift = np.asarray(shift_m, dtype=np.float64)
+        if not np.any(shift):
+            return scene
+        f = self.rig.focal_px
+        cx, cy = self.rig.principal_point
+        d_new = distance_m - shift[2]
+        scale = distance_m / d_new
+        h, w = scene["albedo"].shape
+        cols, rows = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        src_c = ((cols - cx - f * shift[0] / d_new) / scale + cx).astype(np.float32)
+        src_r = ((rows - cy + f * shift[1] / d_new) / scale + cy).astype(np.float32)
+        obj = (
+            cv2.remap(
+                scene["object"].astype(np.uint8), src_c, src_r, cv2.INTER_NEAREST, borderValue=0
+            )
+            > 0
+        )
+        out = dict(self._background())
+
+        def warp(a, interp=cv2.INTER_LINEAR):
+            a32 = np.ascontiguousarray(a, dtype=np.float32)
+            return cv2.remap(a32, src_c, src_r, interp, borderMode=cv2.BORDER_REPLICATE).astype(
+                np.float64
+            )
+
+        for key in ("albedo", "specular", "roughness", "f0"):
+            out[key] = np.where(obj, warp(scene[key]), out[key])
+        normal = np.stack([warp(scene["normal"][..., i]) for i in range(3)], axis=-1)
+        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
+        out["normal"] = np.where(obj[..., None], normal, out["normal"])
+        point = (
+            np.stack([warp(scene["point"][..., i], cv2.INTER_NEAREST) for i in range(3)], axis=-1)
+            + shift
+        )
+        out["point"] = np.where(obj[..., None], point, out["point"])
+        for key in ("skin", "head"):
+            out[key] = (
+                cv2.remap(
+                    scene[key].astype(np.uint8), src_c, src_r, cv2.INTER_NEAREST, borderValue=0
+                )
+                > 0
+            )
+        out["object"] = obj
+        if scene["grid"] is not None:
+            out["grid"] = np.stack(
+                [warp(scene["grid"][..., i], cv2.INTER_NEAREST) for i in range(2)], axis=-1
+            )
+        return out
+
     def _direct(self, scene, k, shadow_local):
         pos = self.rig.light_positions[k]
         to_light = pos[None, None, :] - scene["point"]
@@ -394,8 +462,6 @@ class SyntheticBooth:
         irradiance = self.rig.light_intensities[k] / r2
         shade = np.ones(r2.shape)
         if shadow_local is not None and scene["grid"] is not None:
-            import cv2
-
             g = scene["grid"]
             s = cv2.remap(
                 shadow_local.astype(np.float32),

@@ -178,7 +178,10 @@ def sample_identity(rng: np.random.Generator, pca_model: PcaFaceModel | None = N
 
 
 def _gauss(U, V, u0, v0, su, sv, amp):
-    return amp * np.exp(-0.5 * (((U - u0) / su) ** 2 + ((V - v0) / sv) ** 2))
+    # U and V are meshgrids: the Gaussian is separable, an outer product of two 1-D ones.
+    gu = np.exp(-0.5 * ((U[0, :] - u0) / su) ** 2)
+    gv = np.exp(-0.5 * ((V[:, 0] - v0) / sv) ** 2)
+    return amp * np.outer(gv, gu)
 
 
 def _bilateral(U, V, p, key):
@@ -315,7 +318,7 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
     albedo = np.clip(albedo, 0.02, 0.95).astype(np.float32)
 
     # Glossiness: the T-zone (forehead and nose) is oilier and smoother.
-    oil = float(np.clip(0.08 + 0.03 * rng.normal(), 0.03, 0.16))
+    oil = float(np.clip(0.11 + 0.03 * rng.normal(), 0.04, 0.2))
     tzone = np.clip(_gauss(U, V, 0, 45, 35, 14, 1.0) + _gauss(U, V, 0, 5, 10, 22, 1.0), 0, 1)
     specular = (oil * (1.0 + 1.2 * tzone)).astype(np.float32)
     roughness = (0.38 - 0.1 * tzone).astype(np.float32)

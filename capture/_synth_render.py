@@ -247,14 +247,18 @@ def shadow_map(
     return cv2.resize(lit, face.height.shape[::-1], interpolation=cv2.INTER_LINEAR)
 
 
+def _dot(a, b):
+    return np.einsum("...i,...i->...", a, b)
+
+
 def brdf_radiance(normal, to_light, to_view, albedo, specular, roughness, f0):
     """Per-pixel radiance factor (before irradiance) of the diffuse + Cook–Torrance BRDF."""
-    nl = np.sum(normal * to_light, axis=-1)
-    nv = np.clip(np.sum(normal * to_view, axis=-1), 1e-3, None)
+    nl = _dot(normal, to_light)
+    nv = np.clip(_dot(normal, to_view), 1e-3, None)
     half = to_light + to_view
     half /= np.maximum(np.linalg.norm(half, axis=-1, keepdims=True), 1e-12)
-    nh = np.clip(np.sum(normal * half, axis=-1), 1e-6, 1.0)
-    vh = np.clip(np.sum(to_view * half, axis=-1), 1e-6, 1.0)
+    nh = np.clip(_dot(normal, half), 1e-6, 1.0)
+    vh = np.clip(_dot(to_view, half), 1e-6, 1.0)
     m2 = roughness**2
     nh2 = nh * nh
     beckmann = np.exp((nh2 - 1.0) / (m2 * nh2)) / (np.pi * m2 * nh2 * nh2)

@@ -18,6 +18,8 @@ from facebooth._errors import CommandError, UsageError
 
 # Order is the order of ``facebooth --help``.
 COMMAND_MODULES = (
+    "demo",
+    "synth",
     "gallery",
     "db",
     "flatbed",
