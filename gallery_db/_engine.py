@@ -112,6 +112,9 @@ def _sqlite_on_connect(dbapi_connection, connection_record):
     dbapi_connection.isolation_level = None  # SQLAlchemy emits BEGIN (see _sqlite_on_begin)
     cursor = dbapi_connection.cursor()
     cursor.execute("PRAGMA foreign_keys=ON")
+    # Write-ahead log: readers (identify at one booth) do not block a writer (enrol at
+    # another), and a commit costs one sync instead of two. Kept in the file.
+    cursor.execute("PRAGMA journal_mode=WAL")
     cursor.close()
 
 

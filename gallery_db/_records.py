@@ -101,9 +101,16 @@ def template_bytes(array: np.ndarray) -> bytes:
     return np.ascontiguousarray(array).astype("<f4", copy=False).tobytes(order="C")
 
 
-def template_array(data: bytes, shape) -> np.ndarray:
-    """The float32 array (native byte order, writable) stored as ``data``."""
-    return np.frombuffer(data, dtype="<f4").reshape(tuple(shape)).astype(np.float32)
+def template_array(data, shape) -> np.ndarray:
+    """The float32 array (native byte order, writable) stored as ``data``.
+
+    A ``bytearray`` is used in place (no copy on little-endian machines); ``bytes`` are
+    copied.
+    """
+    arr = np.frombuffer(data, dtype="<f4").reshape(tuple(shape))
+    if not arr.flags.writeable or arr.dtype != np.dtype(np.float32):
+        arr = arr.astype(np.float32)
+    return arr
 
 
 @dataclass(frozen=True)

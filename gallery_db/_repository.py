@@ -529,9 +529,7 @@ class Gallery:
         check_name("kind", kind, max_len=32)
         check_name("version", version)
         query = (
-            select(
-                Subject.external_id, Template.capture_id, Template.id, Template.shape, Template.data
-            )
+            select(Subject.external_id, Template.capture_id, Template.id, Template.data)
             .join(Capture, Template.capture_id == Capture.id)
             .join(Subject, Capture.subject_id == Subject.id)
             .where(Template.kind == kind, Template.version == version)
@@ -548,6 +546,10 @@ class Gallery:
                     raise UnknownSubjectError(f"no subject {missing[0]!r} in the gallery")
                 query = query.where(Subject.external_id.in_(wanted))
             rows = s.execute(query).all()
+            # every template of a kind and version has the same shape (checked on insert)
+            shape = (
+                s.scalar(select(Template.shape).where(Template.id == rows[0][2])) if rows else None
+            )
         if not rows:
             return TemplateMatrix(
                 kind,
@@ -557,13 +559,13 @@ class Gallery:
                 np.zeros(0, np.int64),
                 np.zeros(0, np.int64),
             )
-        shape = tuple(rows[0][3])
+        shape = tuple(shape)
         if len(shape) != 1:
             raise TemplateShapeError(
                 f"templates of kind {kind!r} version {version!r} are matrices of shape {shape}; "
                 "load them with templates()"
             )
-        matrix = template_array(b"".join(r[4] for r in rows), (len(rows), shape[0]))
+        matrix = template_array(bytearray().join(r[3] for r in rows), (len(rows), shape[0]))
         return TemplateMatrix(
             kind,
             version,

@@ -16,7 +16,7 @@ import sqlalchemy as sa
 
 from gallery_db import Gallery
 
-BACKENDS = ("sqlite", "postgres")
+BACKENDS = ("sqlite", pytest.param("postgres", marks=pytest.mark.postgres))
 
 
 @pytest.fixture(scope="session")
@@ -45,7 +45,6 @@ def db_url(request, tmp_path):
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'gallery.sqlite'}"
         return
-    request.applymarker(pytest.mark.postgres)
     admin = request.getfixturevalue("_postgres_admin")
     schema = f"test_{uuid.uuid4().hex[:16]}"
     with admin.connect() as connection:

@@ -133,6 +133,19 @@ def test_resolve_url(monkeypatch, tmp_path):
         resolve_url("mysql://u:pw@h/db")
 
 
-def test_sqlite_foreign_keys_are_enforced(tmp_path):
+def test_sqlite_pragmas_and_real_transactions(tmp_path):
     with Gallery(tmp_path / "fk.sqlite", create=True) as g, g.engine.connect() as connection:
         assert connection.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
+        assert connection.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        connection.rollback()
+        with pytest.raises(sa.exc.IntegrityError, match="FOREIGN KEY"):
+            with connection.begin():
+                connection.exec_driver_sql(
+                    "INSERT INTO template (capture_id, kind, version, dims, shape, data) "
+                    "VALUES (999, 'k', 'v', 1, '[1]', x'00000000')"
+                )
+        # DDL is transactional too (SQLAlchemy emits BEGIN itself): rolled back here
+        transaction = connection.begin()
+        connection.exec_driver_sql("CREATE TABLE scratch (x INTEGER)")
+        transaction.rollback()
+        assert "scratch" not in sa.inspect(g.engine).get_table_names()
