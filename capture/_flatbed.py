@@ -100,8 +100,9 @@ def write_scan(path, image: np.ndarray) -> Path:
 
 def _to_uint8(image: np.ndarray) -> np.ndarray:
     finite = np.isfinite(image)
-    lo = float(np.percentile(image[finite], 0.5))
-    hi = float(np.percentile(image[finite], 99.5))
+    if not finite.any():
+        return np.zeros(image.shape, dtype=np.uint8)
+    lo, hi = (float(v) for v in np.percentile(image[finite], [0.5, 99.5]))
     scale = 255.0 / (hi - lo) if hi > lo else 1.0
     out = np.where(finite, (image - lo) * scale, 0.0)
     return np.clip(out, 0, 255).astype(np.uint8)
@@ -113,7 +114,7 @@ def find_checkerboard(
     """Find the inner corners of a checkerboard with sub-pixel accuracy.
 
     The board is detected on a copy reduced to at most ``max_detect_side`` pixels (large
-    scans take seconds otherwise) by OpenCV's sector-based detector, with the classic
+    scans take seconds otherwise) by OpenCV's classic detector, with the sector-based
     detector as the second try; every corner is then refined on the full-resolution
     image by ``cv2.cornerSubPix``.
 
@@ -136,19 +137,19 @@ def find_checkerboard(
     if img.ndim != 2:
         raise ValueError(f"image must have shape (H, W); got {img.shape}")
     cols, rows = _check_pattern(pattern_size)
-    gray = _to_uint8(img)
-    H, W = gray.shape
+    H, W = img.shape
     factor = max(1.0, max(H, W) / float(max_detect_side))
-    small = gray
     if factor > 1.0:
         size = (max(1, round(W / factor)), max(1, round(H / factor)))
-        small = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
-    found, corners = cv2.findChessboardCornersSB(
-        small, (cols, rows), flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
+        small = _to_uint8(cv2.resize(_zero_nan(img), size, interpolation=cv2.INTER_AREA))
+    else:
+        small = _to_uint8(img)
+    found, corners = cv2.findChessboardCorners(
+        small, (cols, rows), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     )
     if not found:
-        found, corners = cv2.findChessboardCorners(
-            small, (cols, rows), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        found, corners = cv2.findChessboardCornersSB(
+            small, (cols, rows), flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE
         )
     if not found or corners is None or len(corners) != cols * rows:
         raise ValueError(
@@ -170,19 +171,27 @@ def find_checkerboard(
         )
     )
     half = int(np.clip(step / 3.0, 3, 40))
+    # refine on a crop around the board (the whole scan need not be copied)
+    pad = 2 * half + 4
+    x0 = int(max(0, np.floor(pts[:, 0].min()) - pad))
+    y0 = int(max(0, np.floor(pts[:, 1].min()) - pad))
+    x1 = int(min(W, np.ceil(pts[:, 0].max()) + pad + 1))
+    y1 = int(min(H, np.ceil(pts[:, 1].max()) + pad + 1))
+    crop = np.ascontiguousarray(_zero_nan(img[y0:y1, x0:x1]), dtype=np.float32)
     refined = cv2.cornerSubPix(
-        _normalised_float(img),
-        np.ascontiguousarray(pts.reshape(-1, 1, 2), dtype=np.float32),
+        crop,
+        np.ascontiguousarray((pts - [x0, y0]).reshape(-1, 1, 2), dtype=np.float32),
         (half, half),
         (-1, -1),
         (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4),
     )
-    return refined.reshape(rows, cols, 2).astype(np.float64)
+    return refined.reshape(rows, cols, 2).astype(np.float64) + [x0, y0]
 
 
-def _normalised_float(img):
-    finite = np.isfinite(img)
-    return np.ascontiguousarray(np.where(finite, img, 0.0), dtype=np.float32)
+def _zero_nan(img: np.ndarray) -> np.ndarray:
+    """``img`` with NaN (pixels without a value) set to 0; no copy when there are none."""
+    bad = np.isnan(img)
+    return np.where(bad, np.float32(0), img) if bad.any() else img
 
 
 def _check_pattern(pattern_size):
@@ -494,26 +503,31 @@ def register_scans(
     )
     rotations[0] = 0.0
 
-    flag = cv2.INTER_CUBIC if interpolation == "cubic" else cv2.INTER_LINEAR
-    warped = np.empty((4, H, W), dtype=np.float32)
-    warped[0] = images[0]
+    # Where all four scans have a value (scan k's frame mapped into the first's, less a
+    # two-pixel margin for the interpolation), and the board: the inner corners' grid
+    # extended by two squares on every side (the outer squares and the white margin).
+    covered = np.ones((H, W), dtype=np.uint8)
+    frame = np.array([[2, 2], [W - 3, 2], [W - 3, H - 3], [2, H - 3]], dtype=np.float64)
     for k in range(1, 4):
-        # dst(u0) = src(M^-1 u0) with M the forward map k -> 0
-        warped[k] = cv2.warpAffine(
-            images[k],
-            transforms[k].astype(np.float64),
-            (W, H),
-            flags=flag,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=float("nan"),
-        )
-    covered = np.all(np.isfinite(warped), axis=0)
-    # the board: its inner corners' hull grown by two squares (outer squares, white margin), in the first scan's frame
-    hull = cv2.convexHull(ref_pts.astype(np.float32))
+        poly = frame @ transforms[k, :, :2].T + transforms[k, :, 2]
+        one = np.zeros((H, W), dtype=np.uint8)
+        cv2.fillConvexPoly(one, np.round(poly * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+        covered &= one
+    rows_n, cols_n = ref.shape[:2]
+    du = (ref[0, -1] - ref[0, 0]) / (cols_n - 1)
+    dv = (ref[-1, 0] - ref[0, 0]) / (rows_n - 1)
+    outline = np.array(
+        [
+            ref[0, 0] - 2 * du - 2 * dv,
+            ref[0, -1] + 2 * du - 2 * dv,
+            ref[-1, -1] + 2 * du + 2 * dv,
+            ref[-1, 0] - 2 * du + 2 * dv,
+        ]
+    )
     board = np.zeros((H, W), dtype=np.uint8)
-    cv2.fillConvexPoly(board, np.round(hull.reshape(-1, 2)).astype(np.int32), 1)
-    grow = int(math.ceil(2.0 * step))
-    board = cv2.dilate(board, np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)).astype(bool)
+    cv2.fillConvexPoly(board, np.round(outline * 16).astype(np.int32), 1, cv2.LINE_8, 4)
+    covered = covered.astype(bool)
+    board = board.astype(bool)
 
     if isinstance(roi, str):
         if roi == "auto":
@@ -533,14 +547,31 @@ def register_scans(
                 f"got x={x}, y={y}, w={w}, h={h}"
             )
     sl = (slice(y, y + h), slice(x, x + w))
-    mask = covered[sl] & ~board[sl]
+
+    # warp only the crop: output pixel d samples scan k at inverse(M_k) (d + (x, y))
+    flag = cv2.INTER_CUBIC if interpolation == "cubic" else cv2.INTER_LINEAR
+    warped = np.empty((4, h, w), dtype=np.float32)
+    warped[0] = images[0][sl]
+    for k in range(1, 4):
+        a_inv = np.linalg.inv(transforms[k, :, :2])
+        b_inv = -a_inv @ transforms[k, :, 2]
+        inverse = np.hstack([a_inv, (a_inv @ np.array([x, y], float) + b_inv)[:, None]])
+        warped[k] = cv2.warpAffine(
+            images[k],
+            inverse,
+            (w, h),
+            flags=flag | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=float("nan"),
+        )
+    mask = covered[sl] & ~board[sl] & np.all(np.isfinite(warped), axis=0)
     matched = np.stack([c[4] for c in choice])
     mapped = [
         matched[k].reshape(-1, 2) @ transforms[k, :, :2].T + transforms[k, :, 2] for k in (1, 2, 3)
     ]
     all_res = np.concatenate([m - ref_pts for m in mapped])
     return RegisteredScans(
-        scans=np.ascontiguousarray(warped[:, sl[0], sl[1]]),
+        scans=warped,
         mask=mask,
         rotations_deg=rotations,
         transforms=transforms,

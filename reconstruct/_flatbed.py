@@ -148,26 +148,30 @@ def flatbed_normals(
     I = I.astype(dt, copy=False)
     pinv = np.linalg.pinv(lights).astype(dt)  # (3, n)
     flat = I.reshape(n, -1)
-    valid = m.ravel() & np.all(np.isfinite(flat), axis=0)
-    g = np.full((3, H * W), np.nan, dtype=dt)
-    res = np.full(H * W, np.nan, dtype=dt)
-    sub = flat[:, valid]
-    gs = pinv @ sub  # (3, N): rho * n
-    r = lights.astype(dt) @ gs - sub
-    g[:, valid] = gs
-    res[valid] = np.sqrt(np.mean(r * r, axis=0))
-    rho = np.sqrt(np.sum(g * g, axis=0))
-    good = valid & (g[2] > 0) & (rho > 0)
+    g = pinv @ flat  # (3, H*W): rho * n; NaN wherever a scan is NaN
+    r = lights.astype(dt) @ g
+    r -= flat
+    r *= r
+    res = np.sqrt(r.mean(axis=0))
+    del r
+    rho = np.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
     with np.errstate(invalid="ignore", divide="ignore"):
-        nrm = np.where(good, g / rho, np.nan)
-        p = np.where(good, -g[0] / g[2], np.nan)
-        q = np.where(good, -g[1] / g[2], np.nan)
+        good = m.ravel() & (g[2] > 0) & (rho > 0)  # False where NaN
+        inv = np.where(good, 1.0 / rho, np.nan).astype(dt, copy=False)
+        nrm = np.empty((H * W, 3), dtype=dt)
+        for c in range(3):
+            np.multiply(g[c], inv, out=nrm[:, c])
+        inv_z = np.where(good, -1.0 / g[2], np.nan).astype(dt, copy=False)
+        slopes = np.empty((H * W, 2), dtype=dt)
+        np.multiply(g[0], inv_z, out=slopes[:, 0])
+        np.multiply(g[1], inv_z, out=slopes[:, 1])
     rho = np.where(good, rho, np.nan)
+    res = np.where(m.ravel(), res, np.nan)
     return FlatbedNormals(
-        normals=np.ascontiguousarray(nrm.T.reshape(H, W, 3)),
+        normals=nrm.reshape(H, W, 3),
         albedo=rho.reshape(H, W),
         residual=res.reshape(H, W),
-        slopes=np.stack([p.reshape(H, W), q.reshape(H, W)], axis=-1),
+        slopes=slopes.reshape(H, W, 2),
         lights=lights,
     )
 
