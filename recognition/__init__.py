@@ -18,6 +18,7 @@ from recognition._cones import (
     cone_template_from_rays,
     extreme_rays,
     random_light_directions,
+    render_lamp_photos,
     sphere_directions,
     subspace_distance,
 )
@@ -95,6 +96,7 @@ __all__: list[str] = [
     "photometric_stereo",
     "random_light_directions",
     "rank3_factorisation",
+    "render_lamp_photos",
     "render_point_light",
     "roc",
     "sphere_directions",

@@ -358,6 +358,74 @@ def cone_distance(template: ConeTemplate, images) -> np.ndarray:
     return _ConeSolver(template.rays).distance(v)
 
 
+def render_lamp_photos(
+    albedo,
+    normals,
+    height=None,
+    mask=None,
+    *,
+    n=1,
+    seed=0,
+    max_angle=60.0,
+    intensity=1.0,
+    ambient=0.05,
+    noise=0.01,
+    shadows="cast",
+    height_scale=1.0,
+):
+    """Grey photos of a reconstructed face under random lamps (the booth never used them).
+
+    Each photo is the Lambertian image under one random distant light within ``max_angle``
+    of the camera axis, with cast shadows, a uniform ambient term, Gaussian noise and
+    clipping to [0, 1]. Meant for testing cone templates with synthetic walkers.
+
+    Parameters
+    ----------
+    albedo : ndarray of shape (H, W)
+    normals : ndarray of shape (H, W, 3)
+        x right, y up, z toward the camera; NaN outside the face.
+    height : ndarray of shape (H, W), optional
+        Height in pixel units (needed for ``shadows="cast"``).
+    mask : ndarray of shape (H, W), bool, optional
+    n : int
+        Number of photos.
+    seed : int
+        Seed of the lamps and the noise (deterministic).
+    max_angle : float
+        Largest lamp angle to the camera axis, degrees.
+    intensity, ambient, noise : float
+        Lamp strength, ambient term (times the albedo), noise standard deviation.
+    shadows : {"cast", "attached"}
+    height_scale : float
+
+    Returns
+    -------
+    photos : ndarray of shape (n, H, W)
+        Zero outside the mask (the background of the photo).
+    lights : ndarray of shape (n, 3)
+    """
+    from recognition._shadows import render_point_light
+
+    lights = random_light_directions(n, seed=seed, max_angle=max_angle)
+    rng = np.random.default_rng([int(seed), 1])
+    photos = []
+    for s in lights:
+        img = render_point_light(
+            albedo,
+            normals,
+            s,
+            height,
+            mask,
+            shadows=shadows,
+            height_scale=height_scale,
+            intensity=intensity,
+            ambient=ambient,
+        )
+        img = np.nan_to_num(img, nan=0.0) + rng.normal(0.0, noise, size=img.shape)
+        photos.append(np.clip(img, 0.0, 1.0))
+    return np.stack(photos), lights
+
+
 def cone_projection(template: ConeTemplate, image):
     """The nearest image in the template's cone and its non-negative coefficients.
 
