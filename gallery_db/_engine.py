@@ -8,6 +8,7 @@ not the revision it was written for, and says to run ``facebooth db upgrade``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -108,6 +109,19 @@ def make_engine(url: str | URL | None = None, *, must_exist: bool = False) -> En
     return sa.create_engine(url, pool_pre_ping=True)
 
 
+@contextlib.contextmanager
+def connection_errors(url):
+    """Turn a failure to reach the database into a one-line :class:`GalleryError`."""
+    try:
+        yield
+    except (sa.exc.OperationalError, sa.exc.InterfaceError) as exc:
+        detail = str(getattr(exc, "orig", exc) or exc).strip().splitlines()
+        raise GalleryError(
+            f"cannot use the gallery database at {describe_url(url)}: "
+            f"{detail[0] if detail else type(exc).__name__}"
+        ) from exc
+
+
 def _sqlite_on_connect(dbapi_connection, connection_record):
     dbapi_connection.isolation_level = None  # SQLAlchemy emits BEGIN (see _sqlite_on_begin)
     cursor = dbapi_connection.cursor()
@@ -115,6 +129,9 @@ def _sqlite_on_connect(dbapi_connection, connection_record):
     # Write-ahead log: readers (identify at one booth) do not block a writer (enrol at
     # another), and a commit costs one sync instead of two. Kept in the file.
     cursor.execute("PRAGMA journal_mode=WAL")
+    # Deleted rows are overwritten with zeros, so an erased subject does not linger in
+    # free pages of the file (see Gallery.delete_subject, which also checkpoints the log).
+    cursor.execute("PRAGMA secure_delete=ON")
     cursor.close()
 
 
@@ -153,7 +170,7 @@ def current_revision(engine: Engine) -> str | None:
     """The schema revision of the database, or None when it has none (empty database)."""
     from alembic.runtime.migration import MigrationContext
 
-    with engine.connect() as connection:
+    with connection_errors(engine.url), engine.connect() as connection:
         return MigrationContext.configure(connection).get_current_revision()
 
 
@@ -172,8 +189,18 @@ def upgrade(engine: Engine, revision: str = "head") -> tuple[str | None, str | N
             f"the database at {describe_url(engine.url)} is at schema revision {before!r}, "
             "which this version of facebooth does not know (is it newer?)"
         )
-    with engine.begin() as connection:
-        command.upgrade(_alembic_config(connection), revision)
+    from alembic.util import CommandError
+
+    if revision != "head" and revision not in known:
+        raise ValueError(
+            f"revision must be 'head' or one of {', '.join(repr(r) for r in sorted(known))}; "
+            f"got {revision!r}"
+        )
+    with connection_errors(engine.url), engine.begin() as connection:
+        try:
+            command.upgrade(_alembic_config(connection), revision)
+        except CommandError as exc:  # e.g. a target below the current revision
+            raise SchemaVersionError(f"cannot upgrade to {revision!r}: {exc}") from exc
     return before, current_revision(engine)
 
 
@@ -189,7 +216,8 @@ def downgrade(engine: Engine, revision: str) -> tuple[str | None, str | None]:
 
 def is_empty(engine: Engine) -> bool:
     """True when the database holds no tables at all."""
-    return not sa.inspect(engine).get_table_names()
+    with connection_errors(engine.url):
+        return not sa.inspect(engine).get_table_names()
 
 
 def check_schema(engine: Engine) -> str:

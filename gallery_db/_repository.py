@@ -626,7 +626,10 @@ class Gallery:
 
         Verify and failed-capture events that named the subject stay as anonymous records
         (their subject link and any capture hash of the erased captures are cleared).
-        The database transaction commits first; the files are deleted after it.
+        The database transaction commits first; the files are deleted after it. On SQLite
+        the deleted rows are overwritten (``secure_delete``) and the write-ahead log is
+        checkpointed and truncated, so the bytes of the file no longer hold the subject.
+        On PostgreSQL the rows are deleted; their space is reclaimed by (auto)vacuum.
 
         Raises
         ------
@@ -664,6 +667,11 @@ class Gallery:
             s.execute(delete(CaptureFile).where(CaptureFile.capture_id.in_(capture_ids)))
             s.execute(delete(Capture).where(Capture.subject_id == subj.id))
             s.execute(delete(Subject).where(Subject.id == subj.id))
+        if self.backend == "sqlite":
+            # Move the log into the (securely deleted) file and empty it: no old page of
+            # the subject stays in the write-ahead log.
+            with self.engine.connect() as connection:
+                connection.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
         deleted, missing, failed = [], [], []
         for path in paths:
             try:
@@ -769,7 +777,12 @@ class Gallery:
             )
             cal.arrays = rows
             s.add(cal)
-            s.flush()
+            try:
+                s.flush()
+            except IntegrityError as exc:
+                raise GalleryError(
+                    f"another calibration of rig {rig!r} was activated at the same time; retry"
+                ) from exc
             return cal.id
 
     def activate_calibration(self, calibration_id: int) -> None:

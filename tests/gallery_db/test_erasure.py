@@ -124,3 +124,29 @@ def test_erasure_report_counts_missing_files(gallery):
     gallery.enroll("n", [capture(rng, "n", files={"a": gone})])
     report = gallery.delete_subject("n")
     assert report.files_missing == (str(gone),) and report.files_deleted == ()
+
+
+def test_sqlite_file_bytes_hold_nothing_of_an_erased_subject(tmp_path):
+    """Not only no row: the SQLite file and its log no longer contain the subject's bytes."""
+    from gallery_db import Gallery
+
+    rng = np.random.default_rng(3)
+    path = tmp_path / "g.sqlite"
+    with Gallery(path, create=True, data_dir=tmp_path / "files") as g:
+        caps = [capture(rng, f"{VICTIM}-{k}") for k in range(3)]
+        g.enroll(VICTIM, caps, name="Secret Name")
+        g.enroll("keeper", [capture(rng, "keeper")])
+        g.record_identification([(VICTIM, 0.9)], decision="known", threshold=0.5)
+        template = caps[0].templates[0].data.tobytes()
+
+        def raw():
+            return b"".join(p.read_bytes() for p in tmp_path.glob("g.sqlite*"))
+
+        assert VICTIM.encode() in raw() and template in raw()  # the check can fail
+        g.delete_subject(VICTIM)
+        data = raw()
+        assert VICTIM.encode() not in data
+        assert b"Secret Name" not in data
+        assert template not in data
+        assert caps[1].content_hash.encode() not in data
+        assert b"keeper" in data

@@ -149,3 +149,18 @@ def test_sqlite_pragmas_and_real_transactions(tmp_path):
         connection.exec_driver_sql("CREATE TABLE scratch (x INTEGER)")
         transaction.rollback()
         assert "scratch" not in sa.inspect(g.engine).get_table_names()
+
+
+def test_unreachable_database_and_bad_revision(tmp_path):
+    from gallery_db import GalleryError
+
+    with pytest.raises(
+        GalleryError, match=r"cannot use the gallery database at postgresql\+psycopg"
+    ):
+        Gallery("postgresql://nobody@127.0.0.1:1/none")
+    engine = make_engine(tmp_path / "r.sqlite")
+    try:
+        with pytest.raises(ValueError, match="revision must be 'head' or one of '0001'"):
+            upgrade(engine, "nonsense")
+    finally:
+        engine.dispose()
