@@ -56,6 +56,10 @@ PY
 
 start() {
     local bindir
+    if [ -f "$env_file" ]; then
+        log "$env_file exists: a server may be running; run '$0 stop $env_file' first"
+        exit 1
+    fi
     if ! bindir=$(find_bindir); then
         if [ "$(id -u)" != 0 ]; then
             log "PostgreSQL is not installed and installing it needs root"
