@@ -56,8 +56,11 @@ PY
 
 start() {
     local bindir
-    if [ -f "$env_file" ]; then
-        log "$env_file exists: a server may be running; run '$0 stop $env_file' first"
+    # An env file of a server that is still there (an empty file, e.g. from mktemp, is fine).
+    local previous
+    previous=$(sed -n 's/^export FACEBOOTH_PG_DIR=//p' "$env_file" 2>/dev/null || true)
+    if [ -n "$previous" ] && [ -d "$previous" ]; then
+        log "$env_file names a server in $previous; run '$0 stop $env_file' first"
         exit 1
     fi
     if ! bindir=$(find_bindir); then
