@@ -78,7 +78,7 @@ def monomial_basis(normals, degree: int, *, derivatives: bool = False):
     exps = monomial_exponents(degree)
     pw = _powers(n, int(degree))  # (d+1, P, 3)
     px, py, pz = pw[exps[:, 0], :, 0], pw[exps[:, 1], :, 1], pw[exps[:, 2], :, 2]  # (B, P)
-    basis = (px * py * pz).T
+    basis = np.ascontiguousarray((px * py * pz).T)
     if not derivatives:
         return basis
     grad = np.zeros(basis.shape + (3,), dtype=np.float64)
@@ -208,11 +208,13 @@ def fit_shading(
 
 
 def _weighted_lstsq(basis, y, w, ridge):
-    a = basis * w[:, None]
-    ata = basis.T @ a
+    used = w > 0
+    b = basis[used]
+    a = b * w[used, None]
+    ata = b.T @ a
     lam = ridge * np.trace(ata) / ata.shape[0]
     ata[np.diag_indices_from(ata)] += lam
-    return np.linalg.solve(ata, a.T @ y)
+    return np.linalg.solve(ata, a.T @ y[used])
 
 
 def evaluate_shading(coefficients, normals, degree: int, *, clip: bool = True) -> np.ndarray:

@@ -1,0 +1,126 @@
+import numpy as np
+import pytest
+
+from reconstruct import (
+    Calibration,
+    calibrate_sphere,
+    ebps_normals,
+    photoface_normals,
+    render_virtual_sphere,
+    sphere_normals,
+    woodham_normals,
+)
+from tests.reconstruct._spheres import LIGHTS, angles_deg, render_sphere
+
+
+@pytest.fixture(scope="module")
+def spheres():
+    out = {}
+    for name, gloss in (("lambert", 0.0), ("glossy", 0.35)):
+        frames, _, _ = render_sphere(size=170, radius=78.0, gloss=gloss)
+        cal = calibrate_sphere(frames, degree=6, table_size=10000, rig="test-rig")
+        test = render_sphere(size=130, radius=58.0, center=(63.1, 66.4), gloss=gloss, albedo=0.6)
+        out[name] = (cal, test)
+    return out
+
+
+def _errors(normals, truth, region):
+    return angles_deg(normals[region], truth[region])
+
+
+@pytest.mark.parametrize("name", ["lambert", "glossy"])
+def test_sphere_render_is_recovered(spheres, name):
+    cal, (frames, truth, disc) = spheres[name]
+    res = ebps_normals(frames, cal)
+    region = res.valid & disc & (truth[..., 2] > 0.3)
+    err = _errors(res.normals, truth, region)
+    assert np.median(err) < 0.5
+    assert err.mean() < (0.8 if name == "lambert" else 1.2)
+    np.testing.assert_allclose(np.median(res.albedo[region]), 0.6, rtol=0.01)
+    assert res.normals.dtype == np.float64 and res.implementation == "numba"
+
+
+def test_glossy_ebps_beats_lambertian_baselines(spheres):
+    cal, (frames, truth, disc) = spheres["glossy"]
+    res = ebps_normals(frames, cal)
+    region = res.valid & disc & (truth[..., 2] > 0.3)
+    wn, _ = woodham_normals(frames, LIGHTS)
+    pn, _, _ = photoface_normals(frames, LIGHTS)
+    e = _errors(res.normals, truth, region).mean()
+    assert e < 0.5 * np.nanmean(_errors(wn, truth, region))
+    assert e < 0.5 * np.nanmean(_errors(pn, truth, region))
+
+
+def test_normals_invariant_to_global_intensity_scale(spheres):
+    cal, (frames, _, _) = spheres["glossy"]
+    a = ebps_normals(frames.astype(np.float32), cal)
+    b = ebps_normals(frames.astype(np.float32) * 37.5, cal)
+    np.testing.assert_array_equal(a.valid, b.valid)
+    assert np.nanmax(angles_deg(a.normals[a.valid], b.normals[b.valid])) < 1e-3
+    np.testing.assert_allclose(b.albedo[b.valid], 37.5 * a.albedo[a.valid], rtol=1e-4)
+    assert a.normals.dtype == np.float32
+
+
+def test_dark_and_under_lit_pixels_get_nan_and_are_marked(spheres):
+    cal, (frames, _, disc) = spheres["lambert"]
+    frames = frames.copy()
+    frames[:, 60:64, 60:64] = 0.0  # dark in all frames
+    frames[:2, 70:72, 70:72] = 0.0  # only two lit frames
+    res = ebps_normals(frames, cal)
+    for sl in (np.s_[60:64, 60:64], np.s_[70:72, 70:72]):
+        assert np.isnan(res.normals[sl]).all() and np.isnan(res.albedo[sl]).all()
+        assert res.marked[sl].all() and not res.valid[sl].any()
+    assert res.marked[~disc].all()  # the background is dark too
+    inside = disc & ~res.marked
+    assert np.isfinite(res.normals[inside]).all()
+
+
+def test_brute_force_and_gauss_newton_agree_with_fast_path(spheres):
+    cal, (frames, truth, disc) = spheres["glossy"]
+    fast = ebps_normals(frames, cal)
+    ref = ebps_normals(frames, cal, method="brute", refine="gauss-newton", implementation="numpy")
+    both = fast.valid & ref.valid & (truth[..., 2] > 0.3)
+    assert np.mean(angles_deg(fast.normals[both], ref.normals[both])) < 0.1
+    assert ref.implementation == "numpy"
+
+
+def test_virtual_reference_matches_real_frames(spheres):
+    cal, _ = spheres["lambert"]
+    frames, _, _ = render_sphere(size=170, radius=78.0)
+    n = sphere_normals((170, 170), cal.sphere["center"], cal.sphere["radius"])
+    virtual = render_virtual_sphere(cal.coefficients, cal.degree, n)
+    inner = np.all(np.isfinite(n), axis=2) & (n[..., 2] > 0.4)
+    assert np.abs(virtual[:, inner] - frames[:, inner]).mean() < 0.01
+    assert cal.residuals.shape == (4,) and cal.residuals.max() < 0.02
+
+
+def test_mismatched_calibration_is_refused(spheres):
+    cal, (frames, _, _) = spheres["lambert"]
+    with pytest.raises(ValueError, match="frames have 3 lights but the calibration was made for 4"):
+        ebps_normals(frames[:3], cal)
+    with pytest.raises(ValueError, match="frames come from rig 'other' but the calibration"):
+        ebps_normals(frames, cal, rig="other")
+    with pytest.raises(ValueError, match="calibration must be a Calibration"):
+        ebps_normals(frames, {"rig": "x"})
+    with pytest.raises(ValueError, match="min_lit must be an integer >= 3"):
+        ebps_normals(frames, cal, min_lit=2)
+
+
+def test_calibration_validates_itself(spheres):
+    cal, _ = spheres["lambert"]
+    kw = dict(
+        rig="r",
+        degree=6,
+        coefficients=cal.coefficients,
+        table_normals=cal.table_normals,
+        table_signatures=cal.table_signatures,
+        residuals=cal.residuals,
+        created="2026-01-01T00:00:00+00:00",
+    )
+    Calibration(**kw)
+    with pytest.raises(ValueError, match=r"coefficients must have shape \(n_lights, 36\)"):
+        Calibration(**{**kw, "degree": 5})
+    with pytest.raises(ValueError, match="table_signatures must have"):
+        Calibration(**{**kw, "table_signatures": cal.table_signatures[:10]})
+    with pytest.raises(ValueError, match="light_ids must name 4 lights"):
+        Calibration(**{**kw, "light_ids": ("a", "b")})

@@ -1,0 +1,141 @@
+import numpy as np
+import pytest
+
+from reconstruct import (
+    SignatureTable,
+    calibrate_sphere,
+    evaluate_shading,
+    fibonacci_hemisphere,
+    fit_shading,
+    monomial_basis,
+    monomial_exponents,
+)
+from tests.reconstruct._spheres import angles_deg, render_sphere
+
+
+@pytest.fixture(scope="module")
+def glossy_calibration():
+    frames, _, _ = render_sphere(size=180, radius=82.0, gloss=0.3)
+    return calibrate_sphere(frames, degree=6, table_size=10000)
+
+
+def _test_normals(rng, n, zmin):
+    v = rng.normal(size=(4 * n, 3))
+    v[:, 2] = np.abs(v[:, 2])
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return v[v[:, 2] > zmin][:n]
+
+
+def test_fibonacci_hemisphere_is_uniform():
+    n = fibonacci_hemisphere(2000)
+    assert n.shape == (2000, 3)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1)
+    assert n[:, 2].min() > 0
+    d = np.sort(np.arccos(np.clip(n @ n.T, -1, 1)), axis=1)[:, 1]
+    assert d.max() / d.min() < 3  # no clusters, no holes
+    with pytest.raises(ValueError, match="table_size must be an integer"):
+        fibonacci_hemisphere(3)
+
+
+def test_monomial_basis_count_and_gradient():
+    for d in (1, 3, 6):
+        assert monomial_exponents(d).shape == ((d + 1) ** 2, 3)
+        assert set(monomial_exponents(d).sum(axis=1)) == {d, d - 1}
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(5, 3))
+    b, g = monomial_basis(n, 4, derivatives=True)
+    eps = 1e-6
+    for k in range(3):
+        dn = np.zeros(3)
+        dn[k] = eps
+        fd = (monomial_basis(n + dn, 4) - monomial_basis(n - dn, 4)) / (2 * eps)
+        np.testing.assert_allclose(g[:, :, k], fd, rtol=1e-6, atol=1e-8)
+    with pytest.raises(ValueError, match="degree must be an integer"):
+        monomial_exponents(0)
+
+
+def test_fit_recovers_a_polynomial_shading_exactly():
+    rng = np.random.default_rng(1)
+    normals = _test_normals(rng, 3000, 0.05)
+    true = rng.normal(size=(3, 25))
+    obs = (monomial_basis(normals, 4) @ true.T).T
+    coefs, resid = fit_shading(normals, obs, degree=4, robust=False, ridge=0)
+    np.testing.assert_allclose(evaluate_shading(coefs, normals, 4, clip=False).T, obs, atol=1e-8)
+    assert resid.max() < 1e-8
+
+
+def test_robust_fit_ignores_outliers():
+    rng = np.random.default_rng(2)
+    normals = _test_normals(rng, 3000, 0.05)
+    light = np.array([0.3, 0.2, 0.93])
+    obs = np.clip(normals @ light, 0, None)[None, :] + 0.5
+    bad = rng.choice(3000, 150, replace=False)
+    dirty = obs.copy()
+    dirty[0, bad] += 3.0
+    plain, _ = fit_shading(normals, dirty, degree=3, robust=False)
+    robust, _ = fit_shading(normals, dirty, degree=3, robust=True)
+    good = np.setdiff1d(np.arange(3000), bad)
+    err_plain = np.abs(evaluate_shading(plain, normals, 3)[good, 0] - obs[0, good]).mean()
+    err_robust = np.abs(evaluate_shading(robust, normals, 3)[good, 0] - obs[0, good]).mean()
+    assert err_robust < 0.2 * err_plain
+
+
+def test_grid_search_is_exact_nearest_even_near_horizon(glossy_calibration):
+    table = glossy_calibration.table
+    rng = np.random.default_rng(3)
+    for zmin, zmax in ((0.0, 0.2), (0.2, 1.0)):
+        v = _test_normals(rng, 20000, zmin)
+        v = v[v[:, 2] < zmax][:3000]
+        s = evaluate_shading(glossy_calibration.coefficients, v, 6)
+        s = s[(s > 1e-3).sum(axis=1) >= 1]
+        s = s * (1 + 0.05 * rng.normal(size=s.shape))  # off the signature surface
+        s = np.abs(s)
+        _, _, _, idx_grid = table.lookup(s, method="grid", refine="none")
+        _, _, _, idx_brute = table.lookup(s, method="brute", refine="none")
+        # ties aside, the same entry: compare signature distances
+        sn = s / np.linalg.norm(s, axis=1, keepdims=True)
+        d_grid = np.linalg.norm(sn - table.signatures[idx_grid], axis=1)
+        d_brute = np.linalg.norm(sn - table.signatures[idx_brute], axis=1)
+        np.testing.assert_allclose(d_grid, d_brute, atol=1e-12)
+
+
+def test_refined_lookup_beats_quantization_and_agrees_with_brute_force(glossy_calibration):
+    cal = glossy_calibration
+    table = cal.table
+    rng = np.random.default_rng(4)
+    v = _test_normals(rng, 5000, 0.45)  # where all four lights see the point
+    s = evaluate_shading(cal.coefficients, v, 6)
+    keep = (s > 1e-3 * s.max()).all(axis=1)
+    v, s = v[keep], s[keep] * rng.uniform(0.2, 1.0, size=(keep.sum(), 1))
+    plain, _, _, _ = table.lookup(s, method="brute", refine="none", implementation="numpy")
+    fast, alb, res, _ = table.lookup(s, method="grid", refine="affine", implementation="numba")
+    ref, _, _, _ = table.lookup(s, method="brute", refine="affine", implementation="numpy")
+    exact, _, _, _ = table.lookup(s, method="brute", refine="gauss-newton")
+    e_plain = angles_deg(plain, v).mean()
+    e_fast = angles_deg(fast, v).mean()
+    assert 0.3 < e_plain < 1.0  # the table's own quantization
+    assert e_fast <= 0.3 and e_fast < 0.5 * e_plain
+    assert angles_deg(fast, ref).max() < 1e-4  # numba kernel = numpy reference
+    assert angles_deg(exact, v).mean() < 0.05  # the Gauss-Newton inverse is exact
+    assert res.mean() < 1e-2
+
+
+def test_lookup_refuses_wrong_light_count_and_options(glossy_calibration):
+    table = glossy_calibration.table
+    with pytest.raises(ValueError, match=r"intensities must have shape \(P, 4\)"):
+        table.lookup(np.ones((5, 3)))
+    with pytest.raises(ValueError, match="method must be one of"):
+        table.lookup(np.ones((5, 4)), method="kdtree")
+    with pytest.raises(ValueError, match="refine must be one of"):
+        table.lookup(np.ones((5, 4)), refine="newton")
+    with pytest.raises(ValueError, match="implementation='numpy' runs method='brute'"):
+        table.lookup(np.ones((5, 4)), implementation="numpy")
+
+
+def test_table_from_model_is_deterministic(glossy_calibration):
+    cal = glossy_calibration
+    t = SignatureTable.from_model(cal.coefficients, cal.degree, 500)
+    np.testing.assert_allclose(np.linalg.norm(t.signatures, axis=1), 1)
+    assert (t.signatures >= 0).all()
+    t2 = SignatureTable.from_model(cal.coefficients, cal.degree, 500)
+    np.testing.assert_array_equal(t.signatures, t2.signatures)
