@@ -178,6 +178,10 @@ def find_checkerboard(
     x1 = int(min(W, np.ceil(pts[:, 0].max()) + pad + 1))
     y1 = int(min(H, np.ceil(pts[:, 1].max()) + pad + 1))
     crop = np.ascontiguousarray(_zero_nan(img[y0:y1, x0:x1]), dtype=np.float32)
+    # a slight blur first: on sharp, box-filtered edges the gradient estimate is biased by
+    # the edge's sub-pixel phase (about 0.08 px on axis-aligned boards); a Gaussian of 1.5 px
+    # (and up to 4 % of the square on large boards) takes most of that bias away
+    crop = cv2.GaussianBlur(crop, (0, 0), float(np.clip(0.04 * step, 1.5, 4.0)))
     refined = cv2.cornerSubPix(
         crop,
         np.ascontiguousarray((pts - [x0, y0]).reshape(-1, 1, 2), dtype=np.float32),
