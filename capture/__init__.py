@@ -4,6 +4,11 @@ Frame sets hold linear float32 frames (full scale 1.0) of shape (n_lights, H, W)
 axes: x to the image's right, y up, z toward the camera; rows go down.
 """
 
+from capture._diligent_normals import (
+    DiligentNormals,
+    diligent_normal_objects,
+    load_diligent_normals,
+)
 from capture._flatbed import (
     RegisteredScans,
     find_checkerboard,
@@ -31,6 +36,7 @@ from capture._yaleb import (
 
 __all__ = [
     "DEFAULT_RIG_NAME",
+    "DiligentNormals",
     "FrameSet",
     "GroundTruth",
     "ManifestEntry",
@@ -42,7 +48,9 @@ __all__ = [
     "YALEB_SUBSET_COUNTS",
     "YaleBSet",
     "default_rig",
+    "diligent_normal_objects",
     "find_checkerboard",
+    "load_diligent_normals",
     "load_frameset",
     "load_ground_truth",
     "load_rig",

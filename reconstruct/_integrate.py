@@ -28,7 +28,7 @@ __all__ = ["frankot_chellappa", "integrate"]
 _METHODS = ("poisson", "frankot_chellappa")
 _SOLVERS = ("auto", "multigrid", "direct")
 _IMPLEMENTATIONS = ("auto", "numba", "numpy")
-_DISCONTINUITIES = ("smooth",)
+_DISCONTINUITIES = ("smooth", "adaptive")
 
 
 # --------------------------------------------------------------------------- gradients

@@ -322,7 +322,7 @@ def pcg_multigrid(
     tol=1e-6,
     maxiter=200,
     smooth=1,
-    coarse_scale=1.0,
+    coarse_scale=2.0,
 ):
     """Solve ``A x = f`` by conjugate gradients preconditioned with one V-cycle.
 
@@ -342,7 +342,8 @@ def pcg_multigrid(
         Red-black Gauss-Seidel sweeps before and after each coarse correction.
     coarse_scale : float
         Factor on the coarse correction (values above 1 compensate the stiffness of
-        piecewise-constant aggregation; the V-cycle stays symmetric).
+        piecewise-constant aggregation; the V-cycle stays symmetric). On 640x480
+        face masks 2 takes about 11 iterations to 1e-6 where 1 takes about 50.
 
     Returns
     -------

@@ -322,3 +322,31 @@ def test_input_errors():
         integrate(n, intrinsics=np.eye(2))
     with pytest.raises(ValueError, match="solver must be one of"):
         integrate(n, solver="amg")
+
+
+# --------------------------------------------------------------------------- discontinuities
+
+
+def test_adaptive_cuts_edges_of_a_broken_seam():
+    # a seam of non-integrable gradients (what the integrator sees along a depth
+    # discontinuity) through the upper half of a paraboloid
+    rng = np.random.default_rng(3)
+    z, n = paraboloid(48, 64)
+    mask = np.ones(z.shape, bool)
+    broken = n.copy()
+    broken[:24, 30] = normals_of_height(rng.choice([-4.0, 4.0], 24), rng.normal(0, 2, 24))
+    truth = remove_mean(z, mask)
+    plain = integrate(broken, mask)
+    adaptive, info = integrate(broken, mask, discontinuities="adaptive", return_info=True)
+    err_plain = np.abs(plain - truth)
+    err_adaptive = np.abs(adaptive - truth)
+    assert np.median(err_adaptive) < 0.1 * np.median(err_plain)
+    fx, _ = info["edge_factors"]
+    assert fx[:24, 29:31].mean() < 0.05  # the seam's edges lost their weight
+    assert np.median(fx[24:]) > 0.5  # the rest kept most of it
+
+
+def test_adaptive_keeps_a_smooth_surface():
+    z, n, mask = sphere_cap()
+    h = integrate(n, mask, discontinuities="adaptive")
+    assert np.abs(h - remove_mean(z, mask))[mask].max() < 0.1
