@@ -29,6 +29,11 @@ from capture._synth_render import (
 FRAME_INTERVAL_S = 0.010
 WALL_DISTANCE_M = 5.0
 WALL_ALBEDO = 0.25
+# Labels of GroundTruth.regions.
+REGION_BACKGROUND, REGION_SKIN, REGION_HAIR, REGION_OTHER_HEAD, REGION_NECK, REGION_CLOTHES = range(
+    6
+)
+REGION_NAMES = ("background", "skin", "hair", "eyes_nostrils_rim", "neck", "clothes")
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,6 +57,9 @@ class GroundTruth:
         Head and shoulders (everything but the background wall).
     mm_per_pixel : float
         At the subject's distance.
+    regions : ndarray of shape (H, W), int8, or None
+        What each pixel sees: the index into ``REGION_NAMES`` (background, skin, hair,
+        eyes/nostrils/head rim, neck, clothes).
     subject, session : int
     pose : dict
         yaw/pitch/roll (degrees), distance_m, centre_m, expression, motion per frame.
@@ -64,6 +72,7 @@ class GroundTruth:
     face_mask: np.ndarray
     object_mask: np.ndarray
     mm_per_pixel: float
+    regions: np.ndarray | None = None
     subject: int | None = None
     session: int | None = None
     pose: dict = field(default_factory=dict)
@@ -316,6 +325,7 @@ class SyntheticBooth:
             albedo=np.where(hit, albedo, 0.0).astype(np.float32),
             face_mask=hit,
             object_mask=hit,
+            regions=np.where(hit, REGION_SKIN, REGION_BACKGROUND).astype(np.int8),
             mm_per_pixel=self.rig.mm_per_pixel(d),
             pose={"distance_m": d},
             extra={"centre_px": (cx, cy), "radius_px": float(radius_px), "radius_m": radius_m},
@@ -339,6 +349,7 @@ class SyntheticBooth:
             "f0": np.full((h, w), F0_SKIN),
             "object": np.zeros((h, w), dtype=bool),
             "skin": np.zeros((h, w), dtype=bool),
+            "regions": np.zeros((h, w), dtype=np.int8),
             "head": np.zeros((h, w), dtype=bool),
             "grid": None,
         }
@@ -384,6 +395,13 @@ class SyntheticBooth:
         scene["f0"] = np.full(is_head.shape, F0_SKIN)
         scene["object"] = is_head | body | neck
         scene["skin"] = head["skin"] & is_head
+        regions = np.full(is_head.shape, REGION_BACKGROUND, dtype=np.int8)
+        regions[body] = REGION_CLOTHES
+        regions[neck] = REGION_NECK
+        regions[is_head] = REGION_OTHER_HEAD
+        regions[is_head & head["hair"]] = REGION_HAIR
+        regions[scene["skin"]] = REGION_SKIN
+        scene["regions"] = regions
         scene["head"] = is_head
         scene["grid"] = head["grid"]
         return scene
@@ -430,6 +448,9 @@ class SyntheticBooth:
             + shift
         )
         out["point"] = np.where(obj[..., None], point, out["point"])
+        out["regions"] = cv2.remap(
+            scene["regions"].astype(np.uint8), src_c, src_r, cv2.INTER_NEAREST, borderValue=0
+        ).astype(np.int8)
         for key in ("skin", "head"):
             out[key] = (
                 cv2.remap(
@@ -491,6 +512,7 @@ class SyntheticBooth:
             depth_m=np.where(obj, -point[..., 2], np.nan).astype(np.float32),
             albedo=np.where(obj, scene["albedo"], 0.0).astype(np.float32),
             face_mask=scene["skin"].copy(),
+            regions=scene["regions"].copy(),
             object_mask=obj.copy(),
             mm_per_pixel=self.rig.mm_per_pixel(-centre[2]),
             subject=int(subject),

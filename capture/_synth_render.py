@@ -186,6 +186,7 @@ def head_surface(rays, face: FaceGrid, rotation, centre_m) -> dict:
     n_cam = n_px @ rotation.T
     n_cam /= np.maximum(np.linalg.norm(n_cam, axis=-1, keepdims=True), 1e-12)
     skin = _sample(face.skin.astype(np.float32), gx, gy, border=0.0) > 0.99
+    hair = _sample(face.hair.astype(np.float32), gx, gy, border=0.0) > 0.5
     maps = {
         "t": t,
         "hit": hit,
@@ -195,6 +196,7 @@ def head_surface(rays, face: FaceGrid, rotation, centre_m) -> dict:
         "specular": _sample(face.specular, gx, gy, border=0.0),
         "roughness": _sample(face.roughness, gx, gy, border=0.3),
         "skin": skin & hit,
+        "hair": hair & hit,
         "grid": np.stack([gx, gy], axis=-1),
     }
     return maps

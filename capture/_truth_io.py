@@ -17,7 +17,10 @@ def save_ground_truth(truth: GroundTruth, folder) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     tmp = folder / "truth.part.npz"
-    np.savez_compressed(tmp, **{k: getattr(truth, k) for k in ARRAYS})
+    arrays = {k: getattr(truth, k) for k in ARRAYS}
+    if truth.regions is not None:
+        arrays["regions"] = truth.regions
+    np.savez_compressed(tmp, **arrays)
     tmp.replace(folder / "truth.npz")
     doc = {
         "mm_per_pixel": truth.mm_per_pixel,
@@ -41,6 +44,7 @@ def load_ground_truth(folder) -> GroundTruth:
         if missing:
             raise ValueError(f"{npz}: missing arrays {missing}")
         arrays = {k: data[k] for k in ARRAYS}
+        arrays["regions"] = data["regions"] if "regions" in data else None
     try:
         doc = json.loads(js.read_text())
     except json.JSONDecodeError as exc:

@@ -15,6 +15,7 @@ from reconstruct._flatbed import (
     mean_curvature,
 )
 from reconstruct._integrate import frankot_chellappa, integrate
+from reconstruct._mask import WeightMask, weight_mask
 from reconstruct._shading import (
     evaluate_shading,
     fit_shading,
@@ -31,6 +32,7 @@ __all__: list[str] = [
     "FlatbedNormals",
     "SignatureTable",
     "SphereOutline",
+    "WeightMask",
     "calibrate_sphere",
     "ebps_normals",
     "evaluate_shading",
@@ -50,5 +52,6 @@ __all__: list[str] = [
     "sphere_light_directions",
     "sphere_normals",
     "sphere_sample_mask",
+    "weight_mask",
     "woodham_normals",
 ]

@@ -1,0 +1,161 @@
+"""The reconstruction weight mask (Saracchini et al. 2013, section 6.1).
+
+Photometric stereo is trustworthy where the pixel is bright (high signal-to-noise ratio)
+and its signature matches the shading model (small look-up residual). The weight of
+pixel p is::
+
+    w[p] = ||S[p]||^2 * exp(-delta^2 / 2),    delta = ||s[p] - t_r|| * ||S[p]|| / sigma
+
+with S[p] the pixel's observation vector (one value per light), s[p] = S[p] / ||S[p]||
+its signature, t_r the matched table signature and sigma the noise level of the
+observations (same units as S). Then:
+
+1. w = 0 where the normal's z component is below ``min_nz`` (epsilon_1, grazing);
+2. w is normalised to [0, 1] (divided by its 99th percentile, clipped) and set to 0
+   where below ``min_weight`` (epsilon_2);
+3. grey-scale opening with a circular ``open_size`` kernel (removes thin bridges and
+   speckle such as hair strands);
+4. only the most central connected component of w > 0 is kept (the face);
+5. grey-scale closing with a circular ``close_size`` kernel (fills small holes: nostrils,
+   eye corners).
+
+The mask is ``w > 0`` after these steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from reconstruct._checks import check_array, check_normals, check_same_shape
+
+
+@dataclass(frozen=True, eq=False)
+class WeightMask:
+    """Result of :func:`weight_mask`.
+
+    Attributes
+    ----------
+    weight : ndarray of shape (H, W)
+        Final weights in [0, 1]; 0 outside the mask.
+    mask : ndarray of shape (H, W), bool
+        ``weight > 0``.
+    raw_weight : ndarray of shape (H, W)
+        Step-1 weights ``||S||^2 exp(-delta^2/2)`` (unnormalised, 0 where undefined).
+    component_centre : tuple of float
+        (column, row) the central component was chosen against.
+    """
+
+    weight: np.ndarray
+    mask: np.ndarray
+    raw_weight: np.ndarray
+    component_centre: tuple
+
+
+def _disk(size: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (int(size), int(size)))
+
+
+def weight_mask(
+    frames,
+    normals,
+    residual,
+    *,
+    sigma: float = 0.02,
+    min_nz: float = 0.03,
+    min_weight: float = 0.2,
+    open_size: int = 5,
+    close_size: int = 6,
+    centre=None,
+) -> WeightMask:
+    """Weight map and mask of a reconstruction (see the module docstring).
+
+    Parameters
+    ----------
+    frames : ndarray of shape (n_lights, H, W)
+        The ambient-free observations S (linear intensities).
+    normals : ndarray of shape (H, W, 3)
+        Reconstructed normals (x right, y up, z toward the camera); NaN where undefined.
+    residual : ndarray of shape (H, W)
+        Look-up residual ``||s[p] - t_r||``; NaN where undefined.
+    sigma : float
+        Noise level of the observations, in the units of ``frames``.
+    min_nz, min_weight : float
+        epsilon_1 and epsilon_2.
+    open_size, close_size : int
+        Diameters in pixels of the circular opening and closing kernels (0 skips a step).
+    centre : (float, float), optional
+        (column, row) the kept component should be nearest to; default: the image centre.
+
+    Returns
+    -------
+    WeightMask
+    """
+    frames = check_array("frames", frames, ndim=3)
+    normals = check_normals("normals", normals)
+    residual = check_array("residual", residual, ndim=2)
+    check_same_shape(frames=frames[0], normals=normals[..., 0], residual=residual)
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise ValueError(f"sigma must be a positive number; got {sigma!r}")
+    if not -1.0 <= min_nz <= 1.0:
+        raise ValueError(f"min_nz must lie in [-1, 1]; got {min_nz!r}")
+    if not 0.0 <= min_weight <= 1.0:
+        raise ValueError(f"min_weight must lie in [0, 1]; got {min_weight!r}")
+    for name, value in (("open_size", open_size), ("close_size", close_size)):
+        if int(value) != value or value < 0:
+            raise ValueError(f"{name} must be a non-negative integer; got {value!r}")
+    h, w = residual.shape
+    s_norm = np.sqrt(np.sum(frames.astype(np.float64) ** 2, axis=0))
+    valid = np.all(np.isfinite(normals), axis=2) & np.isfinite(residual)
+    delta = np.where(valid, residual, 0.0) * s_norm / sigma
+    raw = np.where(valid, s_norm**2 * np.exp(-0.5 * delta**2), 0.0)
+    raw = np.where(valid & (np.nan_to_num(normals[..., 2], nan=-1.0) >= min_nz), raw, 0.0)
+    positive = raw[raw > 0]
+    if positive.size == 0:
+        empty = np.zeros((h, w), dtype=np.float32)
+        return WeightMask(empty, empty > 0, raw.astype(np.float32), _centre(centre, w, h))
+    scale = float(np.percentile(positive, 99))
+    weight = np.clip(raw / scale, 0.0, 1.0)
+    weight[weight < min_weight] = 0.0
+    weight = weight.astype(np.float32)
+    if open_size:
+        weight = cv2.morphologyEx(weight, cv2.MORPH_OPEN, _disk(open_size))
+    c = _centre(centre, w, h)
+    weight = np.where(_central_component(weight > 0, c), weight, 0.0).astype(np.float32)
+    if close_size:
+        weight = cv2.morphologyEx(weight, cv2.MORPH_CLOSE, _disk(close_size))
+    return WeightMask(
+        weight=weight, mask=weight > 0, raw_weight=raw.astype(np.float32), component_centre=c
+    )
+
+
+def _centre(centre, w, h):
+    if centre is None:
+        return ((w - 1) / 2.0, (h - 1) / 2.0)
+    cx, cy = (float(v) for v in centre)
+    return (cx, cy)
+
+
+def _central_component(binary: np.ndarray, centre) -> np.ndarray:
+    """The connected component (8-neighbour) containing ``centre``, else the nearest one.
+
+    Components smaller than 0.5 % of the largest are ignored, so that a speck next to the
+    centre does not win over the face.
+    """
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros_like(binary)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    big = np.flatnonzero(areas >= 0.005 * areas.max()) + 1
+    cx, cy = centre
+    r, c = (
+        int(round(min(max(cy, 0), binary.shape[0] - 1))),
+        int(round(min(max(cx, 0), binary.shape[1] - 1))),
+    )
+    if labels[r, c] in big:
+        return labels == labels[r, c]
+    rows, cols = np.nonzero(np.isin(labels, big))
+    nearest = np.argmin((rows - cy) ** 2 + (cols - cx) ** 2)
+    return labels == labels[rows[nearest], cols[nearest]]
