@@ -9,6 +9,7 @@ from capture._diligent_normals import (
     diligent_normal_objects,
     load_diligent_normals,
 )
+from capture._diligent import load_diligent
 from capture._flatbed import (
     RegisteredScans,
     find_checkerboard,
@@ -22,6 +23,7 @@ from capture._frameset import FrameSet
 from capture._io import load_frameset, read_image, save_frameset
 from capture._manifest import ManifestEntry, read_manifest, write_manifest
 from capture._rig import DEFAULT_RIG_NAME, Rig, default_rig, load_rig, save_rig
+from capture._seitz import PhotometricSet, load_seitz, read_seitz_lights, read_tga
 from capture._synth import GroundTruth, SyntheticBooth
 from capture._synth_face import PcaFaceModel
 from capture._truth_io import load_ground_truth, save_ground_truth
@@ -41,6 +43,7 @@ __all__ = [
     "GroundTruth",
     "ManifestEntry",
     "PcaFaceModel",
+    "PhotometricSet",
     "RegisteredScans",
     "Rig",
     "SimulatedFlatbed",
@@ -50,16 +53,20 @@ __all__ = [
     "default_rig",
     "diligent_normal_objects",
     "find_checkerboard",
+    "load_diligent",
     "load_diligent_normals",
     "load_frameset",
     "load_ground_truth",
     "load_rig",
+    "load_seitz",
     "load_yaleb",
     "parse_yaleb_name",
     "procrustes",
     "read_image",
     "read_manifest",
     "read_scan",
+    "read_seitz_lights",
+    "read_tga",
     "register_scans",
     "save_frameset",
     "save_ground_truth",
