@@ -16,6 +16,7 @@ from reconstruct._flatbed import (
 )
 from reconstruct._integrate import frankot_chellappa, integrate
 from reconstruct._mask import WeightMask, weight_mask
+from reconstruct._mesh import Mesh, height_to_mesh
 from reconstruct._shading import (
     evaluate_shading,
     fit_shading,
@@ -30,6 +31,7 @@ __all__: list[str] = [
     "Calibration",
     "EBPSResult",
     "FlatbedNormals",
+    "Mesh",
     "SignatureTable",
     "SphereOutline",
     "WeightMask",
@@ -42,6 +44,7 @@ __all__: list[str] = [
     "flatbed_lights",
     "flatbed_normals",
     "frankot_chellappa",
+    "height_to_mesh",
     "integrability",
     "integrate",
     "mean_curvature",
