@@ -86,8 +86,8 @@ def test_uint16_encoding_is_invertible_to_its_step():
 
 def test_shaded_relief_lights_slopes_facing_the_light():
     rows, cols = np.mgrid[0:20, 0:20].astype(float)
-    facing = -0.5 * cols  # descends to the right: its normal leans left, toward the light
-    away = 0.5 * cols
+    facing = 0.5 * cols  # rises to the right: its normal leans left, toward the light
+    away = -0.5 * cols
     assert int(shaded_relief(facing)[10, 10]) > int(shaded_relief(away)[10, 10]) + 50
 
 
