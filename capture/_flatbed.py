@@ -34,7 +34,7 @@ __all__ = [
 _LUMA = (0.299, 0.587, 0.114)  # R, G, B
 
 
-def read_scan(path) -> np.ndarray:
+def read_scan(path, *, gamma: float = 1.0) -> np.ndarray:
     """Read one scan as intensity in [0, 1].
 
     Any format OpenCV reads (PNG, TIFF, JPEG, BMP, PNM, ...), 8 or 16 bits per channel.
@@ -43,6 +43,10 @@ def read_scan(path) -> np.ndarray:
     Parameters
     ----------
     path : str or Path
+    gamma : float
+        Scans saved with a tone curve are made linear by raising each channel (in [0, 1])
+        to ``gamma`` before the colour conversion (about 2.2 for sRGB-encoded scans; 1,
+        the default, for linear scans such as 16-bit scans without colour correction).
 
     Returns
     -------
@@ -55,10 +59,12 @@ def read_scan(path) -> np.ndarray:
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
     if raw is None:
         raise OSError(f"could not read {path} as an image (unsupported or damaged file)")
-    return _to_intensity(raw, name=str(path))
+    if not gamma > 0:
+        raise ValueError(f"gamma must be positive; got {gamma}")
+    return _to_intensity(raw, name=str(path), gamma=float(gamma))
 
 
-def _to_intensity(raw: np.ndarray, *, name: str) -> np.ndarray:
+def _to_intensity(raw: np.ndarray, *, name: str, gamma: float = 1.0) -> np.ndarray:
     if raw.dtype == np.uint8:
         scale = 1.0 / 255.0
     elif raw.dtype == np.uint16:
@@ -68,6 +74,8 @@ def _to_intensity(raw: np.ndarray, *, name: str) -> np.ndarray:
     else:
         raise ValueError(f"{name}: unsupported pixel type {raw.dtype}")
     img = raw.astype(np.float32) * np.float32(scale)
+    if gamma != 1.0:
+        img = np.power(np.clip(img, 0.0, None), np.float32(gamma))
     if img.ndim == 3:
         if img.shape[2] not in (3, 4):
             raise ValueError(f"{name}: expected 1, 3 or 4 channels; got {img.shape[2]}")

@@ -106,6 +106,7 @@ def write_flatbed_outputs(out: Path, *, registered, fit, curvature, curl, height
         "normals": fit.normals.astype(np.float32),
         "albedo": fit.albedo.astype(np.float32),
         "residual": fit.residual.astype(np.float32),
+        "dropped": fit.dropped,
         "curvature": np.asarray(curvature, dtype=np.float32),
         "integrability": np.asarray(curl, dtype=np.float32),
         "mask": registered.mask,
@@ -137,6 +138,7 @@ def process_flatbed(
     roi="auto",
     alpha_deg: float = 45.0,
     light_azimuth_deg: float = 90.0,
+    shadows: str = "drop",
     height: bool = True,
 ) -> dict:
     """Register four scans, solve the normals, curvature, integrability and height.
@@ -158,6 +160,7 @@ def process_flatbed(
         alpha_deg=alpha_deg,
         light_azimuth_deg=light_azimuth_deg,
         mask=registered.mask,
+        shadows=shadows,
     )
     times["normals"] = time.perf_counter() - t0
     t0 = time.perf_counter()

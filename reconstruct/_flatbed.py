@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_mask, check_normals, float_dtype
+from reconstruct._checks import check_array, check_mask, check_normals, check_option, float_dtype
 
 __all__ = [
     "FlatbedNormals",
@@ -52,8 +52,10 @@ class FlatbedNormals:
         RMS over the four scans of the least-squares residual (intensity units).
     slopes : ndarray of shape (H, W, 2)
         Height slopes (dz/dx, dz/dy) per pixel, with y up.
-    lights : ndarray of shape (4, 3)
+    lights : ndarray of shape (n_scans, 3)
         Unit lamp directions in the first scan's frame used by the fit.
+    dropped : ndarray of shape (H, W)
+        int8: the scan left out as in attached shadow at each pixel, or -1 (none).
     """
 
     normals: np.ndarray
@@ -61,6 +63,7 @@ class FlatbedNormals:
     residual: np.ndarray
     slopes: np.ndarray
     lights: np.ndarray
+    dropped: np.ndarray
 
 
 def flatbed_lights(
@@ -103,6 +106,7 @@ def flatbed_normals(
     alpha_deg: float = 45.0,
     light_azimuth_deg: float = 90.0,
     mask=None,
+    shadows: str = "drop",
 ) -> FlatbedNormals:
     """Per-pixel least-squares normals from registered, turned flatbed scans.
 
@@ -121,12 +125,18 @@ def flatbed_normals(
         The lamp's azimuth in the scan (degrees; 90: light from the top of the image).
     mask : ndarray of shape (H, W), optional
         Pixels to solve; the rest are NaN.
+    shadows : {"drop", "none"}
+        ``"drop"`` (with four or more scans): where the normal solved from all scans but
+        the darkest faces away from the darkest scan's lamp, that scan is in attached
+        shadow (it reads 0, not a negative cosine) and is left out; the normal comes from
+        the others. ``"none"``: plain least squares over all scans (the paper's eq. 4).
 
     Returns
     -------
     FlatbedNormals
         Pixels whose scans are not all finite, whose fitted normal faces away from the
-        sensor, or whose albedo is not positive are NaN.
+        sensor, or whose albedo is not positive are NaN. The residual is the RMS over all
+        scans of ``max(0, l_k . g) - I_k`` (the clamped model, so a dropped scan counts).
     """
     I = check_array("scans", scans, ndim=3)
     if I.dtype.kind not in "fiu":
@@ -146,10 +156,26 @@ def flatbed_normals(
     m = check_mask("mask", mask, (H, W))
     dt = float_dtype(I)
     I = I.astype(dt, copy=False)
-    pinv = np.linalg.pinv(lights).astype(dt)  # (3, n)
+    check_option("shadows", shadows, ("drop", "none"))
+    L = lights.astype(dt)
     flat = I.reshape(n, -1)
-    g = pinv @ flat  # (3, H*W): rho * n; NaN wherever a scan is NaN
-    r = lights.astype(dt) @ g
+    g = np.linalg.pinv(lights).astype(dt) @ flat  # (3, H*W): rho * n; NaN where a scan is NaN
+    dropped = np.full(H * W, -1, dtype=np.int8)
+    if shadows == "drop" and n >= 4:
+        darkest = np.argmin(np.where(np.isfinite(flat), flat, np.inf), axis=0)
+        for k in range(n):
+            idx = np.flatnonzero(darkest == k)
+            if idx.size == 0:
+                continue
+            keep = [j for j in range(n) if j != k]
+            if np.linalg.svd(lights[keep], compute_uv=False)[-1] < 1e-3:
+                continue  # the others do not determine a normal
+            g_k = np.linalg.pinv(lights[keep]).astype(dt) @ flat[keep][:, idx]
+            shadowed = (L[k] @ g_k) < 0  # the others say: this scan's lamp is behind
+            g[:, idx[shadowed]] = g_k[:, shadowed]
+            dropped[idx[shadowed]] = k
+    r = L @ g
+    np.maximum(r, 0, out=r)
     r -= flat
     r *= r
     res = np.sqrt(r.mean(axis=0))
@@ -173,6 +199,7 @@ def flatbed_normals(
         residual=res.reshape(H, W),
         slopes=slopes.reshape(H, W, 2),
         lights=lights,
+        dropped=np.where(good, dropped, -1).astype(np.int8).reshape(H, W),
     )
 
 

@@ -142,6 +142,32 @@ def _accuracy(sim, reg, fit):
     }
 
 
+def _height_error(sim, reg, fit) -> dict:
+    """Integrate the normals with the project's integrator; compare with the true height.
+
+    Both heights are taken relative to their mean over the integrated pixels; the error is
+    reported in pixels and relative to the relief's range on the coin.
+    """
+    from reconstruct import integrate
+
+    x, y, w, h = reg.roi
+    truth = sim.height[y : y + h, x : x + w]
+    t0 = time.perf_counter()
+    z = integrate(fit.normals, np.all(np.isfinite(fit.normals), axis=-1))
+    elapsed = time.perf_counter() - t0
+    ok = np.isfinite(z)
+    err = (z - z[ok].mean()) - (truth - truth[ok].mean())
+    coin = ok & sim.object_mask[y : y + h, x : x + w]
+    span = float(np.ptp(truth[coin])) if coin.any() else float("nan")
+    mae = float(np.abs(err[ok]).mean())
+    return {
+        "mean_abs_error_px": mae,
+        "relief_range_px": span,
+        "relative_error": mae / span if span > 0 else float("nan"),
+        "time_s": elapsed,
+    }
+
+
 def _write_scans(sim, folder: Path) -> dict:
     from capture import write_scan
 
@@ -197,6 +223,7 @@ def run(args) -> int:
             "size": [H, W],
             **_accuracy(sim, reg, fit),
             "time_s": times,
+            "height": _height_error(sim, reg, fit),
             "baseline": {"name": "cv2.warpAffine bilinear of one scan", "time_s": baseline},
             "ratio_to_baseline": {k: v / baseline for k, v in times.items()},
             "simulation": {
@@ -245,6 +272,8 @@ def run(args) -> int:
         f"angular error mean {result['angular_error_deg']['mean']:.2f} deg "
         f"(median {result['angular_error_deg']['median']:.2f})",
         "  time: " + ", ".join(f"{k} {v:.3f} s" for k, v in result["time_s"].items()),
+        f"  height: mean abs error {result['height']['mean_abs_error_px']:.3f} px on a "
+        f"{result['height']['relief_range_px']:.2f} px relief",
     ]
     if "large" in result:
         lg = result["large"]

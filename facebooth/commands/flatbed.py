@@ -80,6 +80,26 @@ def register(subparsers) -> None:
         help="crop in the first scan's pixels; 'auto' (default): the largest rectangle off the "
         "board covered by all four scans; 'full': the whole scan",
     )
+    p.add_argument(
+        "--gamma",
+        type=float,
+        default=1.0,
+        help="make tone-curved scans linear: value ** GAMMA (about 2.2 for sRGB; default 1)",
+    )
+    p.add_argument(
+        "--shadows",
+        choices=("drop", "none"),
+        default="drop",
+        help="'drop' (default): leave out a scan whose lamp is behind the surface at a pixel; "
+        "'none': plain least squares over all four",
+    )
+    p.add_argument(
+        "--dpi",
+        type=float,
+        default=None,
+        help="the scan's resolution; with it the mesh is in millimetres (default: pixels)",
+    )
+    p.add_argument("--no-mesh", action="store_true", help="skip the mesh")
     p.add_argument("--no-height", action="store_true", help="skip the integration (height, mesh)")
     add_json_flag(p)
     p.set_defaults(func=run)
@@ -94,7 +114,11 @@ def run(args) -> int:
     if not 0.0 < args.alpha < 90.0:
         raise UsageError(f"--alpha must be in (0, 90) degrees; got {args.alpha}")
     t0 = time.perf_counter()
-    images = [read_scan(path) for path in args.scans]
+    if args.dpi is not None and not args.dpi > 0:
+        raise UsageError(f"--dpi must be positive; got {args.dpi}")
+    if not args.gamma > 0:
+        raise UsageError(f"--gamma must be positive; got {args.gamma}")
+    images = [read_scan(path, gamma=args.gamma) for path in args.scans]
     t_read = time.perf_counter() - t0
     result = process_flatbed(
         images,
@@ -102,6 +126,7 @@ def run(args) -> int:
         roi=roi,
         alpha_deg=args.alpha,
         light_azimuth_deg=args.light_azimuth,
+        shadows=args.shadows,
         height=not args.no_height,
     )
     reg, fit = result["registered"], result["fit"]
@@ -116,8 +141,9 @@ def run(args) -> int:
     )
     files = written["files"]
     notes = []
-    if result["height"] is not None:
-        files["mesh"] = _write_mesh(out, result["height"], notes)
+    mm_per_pixel = None if args.dpi is None else 25.4 / args.dpi
+    if result["height"] is not None and not args.no_mesh:
+        files["mesh"] = _write_mesh(out, result["height"], fit, mm_per_pixel, notes)
     residual = fit.residual[reg.mask]
     residual = residual[np.isfinite(residual)]
     valid = np.all(np.isfinite(fit.normals), axis=-1)
@@ -132,8 +158,11 @@ def run(args) -> int:
         },
         "mean_rms_residual": float(residual.mean()) if residual.size else float("nan"),
         "valid_fraction": float(valid[reg.mask].mean()) if reg.mask.any() else 0.0,
+        "shadowed_fraction": float((fit.dropped[valid] >= 0).mean()) if valid.any() else 0.0,
         "alpha_deg": args.alpha,
         "light_azimuth_deg": args.light_azimuth,
+        "gamma": args.gamma,
+        "units": "pixels" if mm_per_pixel is None else f"mm ({args.dpi:g} dpi)",
         "board": list(pattern),
         "time_s": {"read": t_read, **result["time_s"], "write": written["write_s"]},
         "colour_scales": written["scales"],
@@ -152,7 +181,7 @@ def run(args) -> int:
     return 0
 
 
-def _write_mesh(out: Path, height: np.ndarray, notes: list) -> str | None:
+def _write_mesh(out: Path, height: np.ndarray, fit, mm_per_pixel, notes: list) -> str | None:
     """Write the height as a PLY mesh with the project's exporter, when it is installed."""
     import importlib.util
 
@@ -160,7 +189,17 @@ def _write_mesh(out: Path, height: np.ndarray, notes: list) -> str | None:
         notes.append("mesh not written: the mesh exporter facebooth._export is not available")
         return None
     from facebooth import _export
+    from reconstruct import height_to_mesh
 
+    s = 1.0 if mm_per_pixel is None else float(mm_per_pixel)
+    albedo = fit.albedo
+    top = np.nanpercentile(albedo, 99.5) if np.isfinite(albedo).any() else 1.0
+    mesh = height_to_mesh(
+        height * s,
+        mm_per_pixel=s,
+        normals=np.where(np.isfinite(fit.normals), fit.normals, np.nan),
+        albedo=np.clip(np.nan_to_num(albedo / top), 0.0, 1.0),
+    )
     path = out / "mesh.ply"
-    _export.write_height_mesh(path, height)
+    _export.write_ply(path, mesh)
     return path.name

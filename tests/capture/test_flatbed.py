@@ -136,6 +136,9 @@ def test_read_scan_converts_colour_and_bit_depth(tmp_path):
     values = np.linspace(0, 1, 30).reshape(5, 6)
     write_scan(tmp_path / "w.png", values)
     np.testing.assert_allclose(read_scan(tmp_path / "w.png"), values, atol=1e-5)
+    np.testing.assert_allclose(read_scan(tmp_path / "w.png", gamma=2.2), values**2.2, atol=5e-5)
+    with pytest.raises(ValueError, match="gamma must be positive"):
+        read_scan(tmp_path / "w.png", gamma=0.0)
     with pytest.raises(FileNotFoundError, match="scan not found"):
         read_scan(tmp_path / "missing.png")
     (tmp_path / "bad.png").write_bytes(b"not an image")

@@ -42,6 +42,10 @@ def test_flatbed_command_writes_maps_and_report(scan_files, tmp_path, capsys):
         img = cv2.imread(str(out / name))
         assert img is not None and img.shape[:2] == (report["roi"]["h"], report["roi"]["w"])
     assert len(report["files"]["registered"]) == 4
+    if report["files"]["mesh"] is None:  # the exporter is another module of the project
+        assert any("mesh not written" in n for n in report["notes"])
+    else:
+        assert (out / report["files"]["mesh"]).read_bytes()[:3] == b"ply"
     arrays = np.load(out / "flatbed.npz")
     roi = report["roi"]
     truth = sim.normals[roi["y"] : roi["y"] + roi["h"], roi["x"] : roi["x"] + roi["w"]]

@@ -162,3 +162,19 @@ def test_wrong_inputs_are_refused():
         flatbed_normals(scans, ROT, mask=np.ones((4, 4), bool))
     with pytest.raises(ValueError, match=r"normals must have shape \(H, W, 3\)"):
         mean_curvature(np.ones((8, 8, 2)))
+
+
+def test_a_scan_in_attached_shadow_is_dropped():
+    x, _ = _grid(11)
+    n_true = _normals_from_gradient(np.zeros(x.shape), np.full(x.shape, 1.5))  # steep, faces -y
+    scans = _render(n_true, np.full(x.shape, 0.5), ROT, alpha=40.0)
+    assert np.all(scans[0] == 0) and np.all(scans[1:] > 0)  # scan 0's lamp is behind
+    fit = flatbed_normals(scans, ROT, alpha_deg=40.0)
+    assert _angle_deg(fit.normals, n_true).max() < 1e-4
+    assert np.all(fit.dropped == 0)
+    assert np.nanmax(fit.residual) < 1e-9
+    plain = flatbed_normals(scans, ROT, alpha_deg=40.0, shadows="none")
+    assert _angle_deg(plain.normals, n_true).min() > 5.0  # least squares through the shadow
+    assert np.all(plain.dropped == -1) and np.nanmin(plain.residual) > 0.01
+    with pytest.raises(ValueError, match="shadows must be one of 'drop', 'none'"):
+        flatbed_normals(scans, ROT, shadows="clip")
