@@ -393,7 +393,8 @@ def integrate(
         Maximum conjugate-gradient iterations.
     return_info : bool
         Also return a dict describing the solve (solver, iterations, residual,
-        components, and for "adaptive" the edge weights).
+        components, and for "adaptive" the edge weight factors). Edge arrays in it
+        cover the mask's bounding box, whose top-left pixel is ``info["offset"]``.
 
     Returns
     -------
@@ -475,7 +476,11 @@ def integrate(
     if k is not None:
         z = np.exp(z)
     height[box] = z
-    info.update(components=int(n), pixels=int(np.sum(labels >= 0)))
+    info.update(
+        components=int(n),
+        pixels=int(np.sum(labels >= 0)),
+        offset=(int(box[0].start), int(box[1].start)),
+    )
     return (height, info) if return_info else height
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-EVAL_TARGETS: tuple[str, ...] = ("yaleb",)
+EVAL_TARGETS: tuple[str, ...] = ("integrate", "yaleb")
 
 
 def register(subparsers) -> None:
