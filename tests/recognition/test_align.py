@@ -70,8 +70,13 @@ def _angle(a, b):
 
 
 @pytest.fixture(scope="module")
-def frontal():
-    h, n, m, a, Rp, t = _render(0, 0, 0)
+def frontal_render():
+    return _render(0, 0, 0)
+
+
+@pytest.fixture(scope="module")
+def frontal(frontal_render):
+    h, n, m, a, Rp, t = frontal_render
     return align_face(h, n, m, S, a, grid_size=48, extent_mm=150.0), Rp, t
 
 
@@ -121,8 +126,8 @@ def test_frontal_geometry(frontal):
     assert np.median(_angle(f.normals[both], mirrored[both])) < 1.0
 
 
-def test_bad_inputs():
-    h, n, m, a, _, _ = _render(0, 0, 0)
+def test_bad_inputs(frontal_render):
+    h, n, m, a, _, _ = frontal_render
     with pytest.raises(ValueError, match="no face found"):
         align_face(h, n, np.zeros_like(m), S)
     with pytest.raises(ValueError, match=r"mask must have shape \(280, 240\)"):
