@@ -24,11 +24,14 @@ from recognition._cones import (
 )
 from recognition._descriptors import DESCRIPTOR_VERSION, NormalMapDescriptor
 from recognition._matchers import (
+    MATCHER_NAMES,
     Candidate,
     CosineMatcher,
     EuclideanMatcher,
     Identification,
     WithinScatterMatcher,
+    fit_matchers,
+    make_matcher,
 )
 from recognition._metrics import (
     ConfidenceInterval,
@@ -70,6 +73,7 @@ __all__: list[str] = [
     "EuclideanMatcher",
     "Identification",
     "LinearSubspaceClassifier",
+    "MATCHER_NAMES",
     "NormalMapDescriptor",
     "OperatingPoint",
     "WithinScatterMatcher",
@@ -86,11 +90,13 @@ __all__: list[str] = [
     "evaluate_scores",
     "extreme_rays",
     "fit_gbr",
+    "fit_matchers",
     "fnir_at_fpir",
     "fnmr_at_fmr",
     "fta",
     "gbr",
     "integrability_transform",
+    "make_matcher",
     "mated_ranks",
     "pair_scores",
     "photometric_stereo",

@@ -216,7 +216,7 @@ def _frame_from_z(z, x_hint):
     return np.stack([x, y, z])
 
 
-def _symmetry(surf, R, tip, radius, spacing):
+def _symmetry(surf, R, tip, radius, spacing, coarse=True):
     """Roll angle and offset of the symmetry line in the (u, v) plane, and the RMS residual."""
     t = np.arange(-radius, radius + spacing / 2, spacing)
     V, U = np.meshgrid(t[::-1], t, indexing="ij")
@@ -243,17 +243,21 @@ def _symmetry(surf, R, tip, radius, spacing):
         # robust (Cauchy-like) so that expression asymmetries do not pull the plane
         return float(np.mean(np.log1p((r / 2.0) ** 2)))
 
-    best = min(
-        ((th, d) for th in np.deg2rad([-8.0, -4.0, 0.0, 4.0, 8.0]) for d in (-4.0, 0.0, 4.0)),
-        key=lambda x: cost(np.array(x)),
-    )
+    if coarse:  # first round: the roll may be anywhere in the range the booth sees
+        best = min(
+            ((th, d) for th in np.deg2rad([-8.0, -4.0, 0.0, 4.0, 8.0]) for d in (-4.0, 0.0, 4.0)),
+            key=lambda x: cost(np.array(x)),
+        )
+        step_deg, step_mm = 2.0, 2.0
+    else:  # later rounds start from the previous plane
+        best, step_deg, step_mm = (0.0, 0.0), 0.5, 0.5
     x0 = np.array(best)
-    simplex = np.array([x0, x0 + [np.deg2rad(2.0), 0.0], x0 + [0.0, 2.0]])
+    simplex = np.array([x0, x0 + [np.deg2rad(step_deg), 0.0], x0 + [0.0, step_mm]])
     res = optimize.minimize(
         cost,
         x0,
         method="Nelder-Mead",
-        options={"xatol": 1e-4, "fatol": 1e-8, "initial_simplex": simplex},
+        options={"xatol": 2e-4, "fatol": 1e-7, "initial_simplex": simplex},
     )
     theta, d = res.x
     wm = mirrored(theta, d)
@@ -389,10 +393,10 @@ def align_face(
     sym_spacing = max(2.0, 2 * s)
     R = _frame_from_z(_facing_axis(P, N, tip, radius), np.array([1.0, 0.0, 0.0]))
     rms = np.nan
-    for _ in range(max(1, int(n_iter))):
+    for it in range(max(1, int(n_iter))):
         z = _facing_axis(P, N, tip, radius)
         R = _frame_from_z(z, R[0])
-        theta, d, rms = _symmetry(surf, R, tip, radius, sym_spacing)
+        theta, d, rms = _symmetry(surf, R, tip, radius, sym_spacing, coarse=it == 0)
         x = np.cos(theta) * R[0] + np.sin(theta) * R[1]
         R = _frame_from_z(z, x)
         tip = tip + d * R[0]

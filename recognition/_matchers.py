@@ -15,7 +15,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
-from reconstruct._checks import check_array
+from reconstruct._checks import check_array, check_option
 
 DEFAULT_GROUP_WEIGHTS = {"normals": 0.7, "albedo": 0.3}
 
@@ -381,3 +381,42 @@ def _inv_sqrt(C, rel_floor=1e-10):
     floor = max(float(vals.max()), 1e-300) * rel_floor
     vals = np.maximum(vals, floor)
     return (vecs / np.sqrt(vals)) @ vecs.T
+
+
+MATCHER_NAMES = ("euclidean", "cosine", "within_scatter")
+
+
+def make_matcher(name, *, groups=None, weights=None):
+    """An unfitted matcher by name: ``"euclidean"``, ``"cosine"`` or ``"within_scatter"``.
+
+    ``groups`` and ``weights`` are passed to :class:`WithinScatterMatcher` (ignored by
+    the others).
+    """
+    check_option("matcher", name, MATCHER_NAMES)
+    if name == "euclidean":
+        return EuclideanMatcher()
+    if name == "cosine":
+        return CosineMatcher()
+    return WithinScatterMatcher(groups=groups, weights=weights)
+
+
+def fit_matchers(train_X, train_y, *, names=MATCHER_NAMES, groups=None, weights=None) -> dict:
+    """Fit several matchers on the same training descriptors (for side-by-side evaluation).
+
+    Parameters
+    ----------
+    train_X : ndarray of shape (n_samples, n_features)
+        Descriptors of the training population.
+    train_y : array_like of shape (n_samples,)
+        Person labels.
+    names : sequence of str
+        Matchers to fit (see :func:`make_matcher`).
+    groups, weights
+        Feature groups (e.g. ``descriptor.feature_groups_``) and group weights of the
+        within-scatter matcher.
+
+    Returns
+    -------
+    dict of str to fitted matcher
+    """
+    return {n: make_matcher(n, groups=groups, weights=weights).fit(train_X, train_y) for n in names}

@@ -8,11 +8,14 @@ from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 
 from recognition import (
+    MATCHER_NAMES,
     CosineMatcher,
     EuclideanMatcher,
     WithinScatterMatcher,
     cmc,
     eer,
+    fit_matchers,
+    make_matcher,
     pair_scores,
     threshold_at_fmr,
 )
@@ -148,3 +151,13 @@ def test_identify_ranking_and_verify_threshold():
     assert np.mean(acc) < 0.2
     with pytest.raises(ValueError, match=r"gallery_ids must have shape \(60,\)"):
         m.identify(prb, gal, gid[:3])
+
+
+def test_make_and_fit_matchers():
+    (Xtr, ytr), _ = _anisotropic()
+    ms = fit_matchers(Xtr, ytr)
+    assert list(ms) == list(MATCHER_NAMES)
+    assert isinstance(ms["within_scatter"], WithinScatterMatcher)
+    assert all(hasattr(m, "n_features_in_") for m in ms.values())
+    with pytest.raises(ValueError, match="matcher must be one of 'euclidean', 'cosine'"):
+        make_matcher("manhattan")
