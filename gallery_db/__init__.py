@@ -3,7 +3,8 @@
 SQLite by default, PostgreSQL for several booths.
 
 - :class:`Gallery`: the repository (enrol, read templates as one float32 matrix,
-  calibrations, identify/verify/failed-capture events, settings, erasure).
+  calibrations, trained recognition models, identify/verify/failed-capture events,
+  settings, erasure).
 - :class:`CaptureData`, :class:`TemplateData`: what enrolment stores; the other
   dataclasses are what the repository returns.
 - :func:`resolve_url`, :func:`make_engine`, :func:`upgrade`, :func:`current_revision`,
@@ -42,7 +43,9 @@ from gallery_db._records import (
     Erasure,
     EventRecord,
     GalleryStats,
+    ModelInfo,
     StoredCalibration,
+    StoredModel,
     StoredTemplate,
     SubjectInfo,
     TemplateData,
@@ -68,10 +71,12 @@ __all__ = [
     "GalleryError",
     "GalleryStats",
     "IDENTIFY_DECISIONS",
+    "ModelInfo",
     "NotFoundError",
     "SchemaVersionError",
     "StoredCalibration",
     "StoredFileError",
+    "StoredModel",
     "StoredTemplate",
     "SubjectInfo",
     "TemplateData",

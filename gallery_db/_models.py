@@ -1,4 +1,4 @@
-"""SQLAlchemy 2 models of the gallery: subjects, captures, templates, calibrations, events.
+"""SQLAlchemy 2 models of the gallery: subjects, captures, templates, calibrations, models, events.
 
 The tables (Alembic revisions in :mod:`gallery_db.migrations` create them):
 
@@ -11,6 +11,9 @@ The tables (Alembic revisions in :mod:`gallery_db.migrations` create them):
   little-endian bytes).
 - ``calibration`` and ``calibration_array``: a rig's calibrations, their named arrays,
   and which one is active (at most one per rig).
+- ``model`` and ``model_array``: trained recognition models (descriptor projections,
+  matcher transforms) with their named arrays, and which one is active (at most one per
+  kind), so that every booth of a shared gallery uses the same.
 - ``event`` and ``event_candidate``: identify, verify and failed-capture events with
   their ranked candidates.
 - ``setting``: JSON values by key (thresholds, descriptor versions).
@@ -188,6 +191,45 @@ class CalibrationArray(Base):
     data: Mapped[bytes] = mapped_column(LargeBinary)
 
     calibration: Mapped[Calibration] = relationship(back_populates="arrays")
+
+
+class Model(Base):
+    __tablename__ = "model"
+    __table_args__ = (
+        Index(
+            "uq_model_active_kind",
+            "kind",
+            unique=True,
+            sqlite_where=text("active"),
+            postgresql_where=text("active"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    kind: Mapped[str] = mapped_column(String(32), index=True)
+    name: Mapped[str] = mapped_column(String(64))
+    version: Mapped[str] = mapped_column(String(64))
+    meta: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+    active: Mapped[bool] = mapped_column(Boolean)
+
+    arrays: Mapped[list[ModelArray]] = relationship(
+        back_populates="model", cascade="all, delete-orphan", passive_deletes=True
+    )
+
+
+class ModelArray(Base):
+    __tablename__ = "model_array"
+    __table_args__ = (UniqueConstraint("model_id", "name"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    model_id: Mapped[int] = mapped_column(ForeignKey("model.id", ondelete="CASCADE"), index=True)
+    name: Mapped[str] = mapped_column(String(128))
+    dtype: Mapped[str] = mapped_column(String(32))
+    shape: Mapped[list[int]] = mapped_column(JSON)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+    model: Mapped[Model] = relationship(back_populates="arrays")
 
 
 class Event(Base):

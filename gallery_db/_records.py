@@ -113,6 +113,51 @@ def template_array(data, shape) -> np.ndarray:
     return arr
 
 
+def array_bytes(name: str, value) -> tuple[str, list[int], bytes]:
+    """How a named array is stored: ``(dtype str, shape, bytes)``, bit for bit.
+
+    Any dtype that numpy describes completely by its ``dtype.str`` is accepted: bool,
+    integers, floats (incl. float16 and long double), complex, datetime/timedelta,
+    fixed-width bytes ``S`` and unicode ``U`` strings, raw void ``V``. Multi-byte dtypes
+    are stored little-endian (a big-endian input is byte-swapped, values unchanged);
+    the bytes are in C order.
+
+    Raises
+    ------
+    ValueError
+        ``value`` is not an ndarray, or has an object or structured dtype (which a dtype
+        string cannot describe).
+    """
+    if not isinstance(value, np.ndarray):
+        raise ValueError(f"{name} must be a numpy array; got {type(value).__name__}")
+    dtype = value.dtype
+    if dtype.hasobject:
+        raise ValueError(
+            f"{name} must not be an object array (store strings as a fixed-width unicode "
+            f"array, e.g. .astype(str) gives <U..); got dtype {dtype}"
+        )
+    if dtype.fields is not None or dtype.subdtype is not None:
+        raise ValueError(
+            f"{name} must have a plain dtype (bool, int, float, complex, datetime, S, U, V); "
+            f"got the structured dtype {dtype}"
+        )
+    if dtype.itemsize == 0:
+        raise ValueError(f"{name} must have a dtype of non-zero size; got {dtype}")
+    if dtype.byteorder not in ("|", "<"):
+        dtype = dtype.newbyteorder("<")
+    if np.dtype(dtype.str) != dtype:  # pragma: no cover - every plain dtype has a str
+        raise ValueError(f"{name} has dtype {dtype}, which its str {dtype.str!r} does not describe")
+    data = np.ascontiguousarray(value).astype(dtype, copy=False).tobytes(order="C")
+    return dtype.str, [int(n) for n in value.shape], data
+
+
+def stored_array(dtype: str, shape, data) -> np.ndarray:
+    """The array stored by :func:`array_bytes`: a fresh, writable array in native byte order."""
+    stored = np.dtype(dtype)
+    arr = np.frombuffer(data, dtype=stored).reshape(tuple(shape))
+    return arr.astype(stored.newbyteorder("="), copy=True)
+
+
 @dataclass(frozen=True)
 class TemplateData:
     """A template to store: a float32 vector (d,) or matrix (d, k) of one kind and version.
@@ -336,6 +381,60 @@ class CalibrationInfo:
 
 
 @dataclass(frozen=True)
+class StoredModel:
+    """A trained recognition model read back from the gallery.
+
+    Attributes
+    ----------
+    id : int
+    kind : str
+        What it does, e.g. ``"descriptor"`` or ``"matcher"``.
+    name : str
+        Which model, e.g. ``"normals-pca-lda"`` or ``"within_scatter"``.
+    version : str
+        The version of its definition (e.g. ``NormalMapDescriptor.version``).
+    meta : mapping
+        Its JSON metadata (parameters, groups, training figures).
+    arrays : mapping of str to ndarray
+        Its named arrays, bit for bit with their dtype (native byte order) and shape;
+        fresh, writable arrays.
+    created_at : datetime
+        When it was stored (UTC).
+    active : bool
+        Whether it is the active model of its kind.
+    """
+
+    id: int
+    kind: str
+    name: str
+    version: str
+    meta: Mapping
+    arrays: Mapping
+    created_at: dt.datetime
+    active: bool
+
+    def state(self) -> dict:
+        """``{"version", "meta", "arrays"}`` as ``NormalMapDescriptor.from_state`` reads it."""
+        return {"version": self.version, "meta": dict(self.meta), "arrays": dict(self.arrays)}
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """A stored model without its arrays: their shapes and dtypes, and the total bytes."""
+
+    id: int
+    kind: str
+    name: str
+    version: str
+    meta: Mapping
+    created_at: dt.datetime
+    active: bool
+    array_shapes: Mapping
+    array_dtypes: Mapping
+    nbytes: int
+
+
+@dataclass(frozen=True)
 class Candidate:
     """One ranked candidate of an identify event (rank 1 is the best)."""
 
@@ -407,4 +506,6 @@ class GalleryStats:
     calibrations: int
     active_calibrations: Mapping
     events: Mapping
+    models: int
+    active_models: Mapping
     data_dir: str | None

@@ -47,6 +47,8 @@ from gallery_db._models import (
     CaptureFile,
     Event,
     EventCandidate,
+    Model,
+    ModelArray,
     Setting,
     Subject,
     Template,
@@ -60,17 +62,21 @@ from gallery_db._records import (
     Erasure,
     EventRecord,
     GalleryStats,
+    ModelInfo,
     StoredCalibration,
+    StoredModel,
     StoredTemplate,
     SubjectInfo,
     TemplateData,
     TemplateInfo,
     TemplateMatrix,
     Threshold,
+    array_bytes,
     check_name,
     check_score,
     check_text,
     check_time,
+    stored_array,
     template_array,
     template_bytes,
 )
@@ -106,7 +112,7 @@ def _safe_folder(subject_id: str) -> str:
 
 
 class Gallery:
-    """The gallery store: subjects, captures, templates, calibrations, events, settings.
+    """The gallery store: subjects, captures, templates, calibrations, models, events, settings.
 
     Parameters
     ----------
@@ -756,13 +762,8 @@ class Gallery:
                     f"arrays[{name!r}] must be a numpy array of float, int or bool; got "
                     f"{getattr(value, 'dtype', type(value).__name__)}"
                 )
-            dtype = value.dtype.newbyteorder("<") if value.dtype.byteorder != "|" else value.dtype
-            data = np.ascontiguousarray(value).astype(dtype, copy=False).tobytes(order="C")
-            rows.append(
-                CalibrationArray(
-                    name=name, dtype=dtype.str, shape=[int(n) for n in value.shape], data=data
-                )
-            )
+            dtype, shape, data = array_bytes(f"arrays[{name!r}]", value)
+            rows.append(CalibrationArray(name=name, dtype=dtype, shape=shape, data=data))
         meta = dict(_json_value("meta", dict(meta or {})))
         created_at = check_time("created_at", created_at) or _now()
         with self._session() as s, s.begin():
@@ -802,9 +803,7 @@ class Gallery:
     def _stored_calibration(cal: Calibration) -> StoredCalibration:
         arrays = {}
         for a in sorted(cal.arrays, key=lambda a: a.id):
-            dtype = np.dtype(a.dtype)
-            arr = np.frombuffer(a.data, dtype=dtype).reshape(tuple(a.shape))
-            arrays[a.name] = arr.astype(dtype.newbyteorder("="))
+            arrays[a.name] = stored_array(a.dtype, a.shape, a.data)
         return StoredCalibration(
             cal.id,
             cal.rig,
@@ -854,6 +853,229 @@ class Gallery:
                     MappingProxyType({a.name: tuple(a.shape) for a in c.arrays}),
                 )
                 for c in s.scalars(query)
+            ]
+
+    # -- trained models ----------------------------------------------------------------------
+
+    def store_model(
+        self,
+        kind: str,
+        name: str,
+        version: str,
+        arrays: Mapping[str, np.ndarray],
+        *,
+        meta: Mapping | None = None,
+        activate: bool = True,
+        created_at: dt.datetime | None = None,
+    ) -> int:
+        """Store a trained recognition model and (by default) make it the active one of its kind.
+
+        One transaction: the model and all of its arrays are stored, and the previous
+        active model of ``kind`` deactivated, or nothing changes.
+
+        Parameters
+        ----------
+        kind : str
+            What the model does, e.g. ``"descriptor"`` (turns a capture into a template)
+            or ``"matcher"`` (compares templates). At most one model per kind is active.
+        name : str
+            Which model, e.g. ``"normals-pca-lda"`` or ``"within_scatter"``.
+        version : str
+            The version of the model's definition, e.g. ``NormalMapDescriptor.version``
+            (``"facebooth.normal-map-pca-lda/1"``); up to 64 printable characters.
+        arrays : mapping of str to ndarray
+            Named arrays (may be empty), e.g. ``"normals.components"`` of shape (k, D)
+            float64 or ``"classes"`` of shape (n_people,) ``<U..``. Any dtype a dtype
+            string describes (bool, int, float, complex, datetime, ``S``, ``U``, ``V``);
+            read back bit for bit with dtype and shape. Object and structured arrays are
+            refused.
+        meta : mapping, optional
+            JSON-serialisable metadata (parameters, groups, training figures); no NaN.
+        activate : bool
+            Make it the active model of ``kind``.
+        created_at : datetime, optional
+            Timezone-aware time it was made; default: now.
+
+        Returns
+        -------
+        int
+            The model's id.
+
+        Raises
+        ------
+        ValueError
+            A bad name, array or meta (nothing is stored).
+        GalleryError
+            Another booth activated a model of ``kind`` at the same moment (retry).
+        """
+        check_name("kind", kind, max_len=32)
+        check_name("name", name)
+        check_text("version", version, max_len=64)
+        if not isinstance(arrays, Mapping):
+            raise ValueError(
+                f"arrays must be a mapping of name to ndarray; got {type(arrays).__name__}"
+            )
+        if isinstance(activate, np.bool_):
+            activate = bool(activate)
+        if not isinstance(activate, bool):
+            raise ValueError(f"activate must be a bool; got {activate!r}")
+        rows = []
+        for array_name, value in arrays.items():
+            check_name("arrays name", array_name, max_len=128)
+            dtype, shape, data = array_bytes(f"arrays[{array_name!r}]", value)
+            rows.append(ModelArray(name=array_name, dtype=dtype, shape=shape, data=data))
+        if meta is not None and not isinstance(meta, Mapping):
+            raise ValueError(f"meta must be a mapping; got {type(meta).__name__}")
+        meta = dict(_json_value("meta", dict(meta or {})))
+        created_at = check_time("created_at", created_at) or _now()
+        with self._session() as s, s.begin():
+            if activate:
+                s.execute(
+                    update(Model)
+                    .where(Model.kind == kind, Model.active.is_(True))
+                    .values(active=False)
+                )
+            model = Model(
+                kind=kind,
+                name=name,
+                version=version,
+                meta=meta,
+                created_at=created_at,
+                active=activate,
+            )
+            model.arrays = rows
+            s.add(model)
+            try:
+                s.flush()
+            except IntegrityError as exc:
+                raise GalleryError(
+                    f"another {kind} model was activated at the same time; retry"
+                ) from exc
+            return model.id
+
+    def activate_model(self, model_id: int) -> None:
+        """Make a stored model the active one of its kind (the previous one is deactivated)."""
+        with self._session() as s, s.begin():
+            model = s.get(Model, model_id)
+            if model is None:
+                raise NotFoundError(f"no model {model_id} in the gallery")
+            s.execute(
+                update(Model)
+                .where(Model.kind == model.kind, Model.active.is_(True), Model.id != model.id)
+                .values(active=False)
+            )
+            try:
+                s.execute(update(Model).where(Model.id == model.id).values(active=True))
+            except IntegrityError as exc:
+                raise GalleryError(
+                    f"another {model.kind} model was activated at the same time; retry"
+                ) from exc
+
+    def delete_model(self, model_id: int) -> None:
+        """Delete a stored model that is not active, with its arrays.
+
+        Raises
+        ------
+        NotFoundError
+            No such model.
+        GalleryError
+            It is the active model of its kind (activate another one first).
+        """
+        with self._session() as s, s.begin():
+            model = s.get(Model, model_id)
+            if model is None:
+                raise NotFoundError(f"no model {model_id} in the gallery")
+            if model.active:
+                raise GalleryError(
+                    f"model {model_id} is the active {model.kind} model; activate another "
+                    f"{model.kind} model before deleting it"
+                )
+            s.execute(delete(ModelArray).where(ModelArray.model_id == model.id))
+            s.execute(delete(Model).where(Model.id == model.id))
+
+    @staticmethod
+    def _stored_model(model: Model) -> StoredModel:
+        arrays = {
+            a.name: stored_array(a.dtype, a.shape, a.data)
+            for a in sorted(model.arrays, key=lambda a: a.id)
+        }
+        return StoredModel(
+            id=model.id,
+            kind=model.kind,
+            name=model.name,
+            version=model.version,
+            meta=MappingProxyType(dict(model.meta)),
+            arrays=MappingProxyType(arrays),
+            created_at=model.created_at,
+            active=bool(model.active),
+        )
+
+    def model(self, model_id: int) -> StoredModel:
+        """A stored model with its arrays; :class:`NotFoundError` when there is none."""
+        with self._session() as s:
+            model = s.get(Model, model_id)
+            if model is None:
+                raise NotFoundError(f"no model {model_id} in the gallery")
+            return self._stored_model(model)
+
+    def active_model(self, kind: str) -> StoredModel:
+        """The active model of ``kind`` with its arrays.
+
+        Raises
+        ------
+        NotFoundError
+            The gallery has no active model of ``kind`` (the message says what to do).
+        """
+        check_name("kind", kind, max_len=32)
+        with self._session() as s:
+            model = s.scalars(
+                select(Model).where(Model.kind == kind, Model.active.is_(True))
+            ).one_or_none()
+            if model is None:
+                stored = s.scalar(select(func.count(Model.id)).where(Model.kind == kind))
+                todo = "run `facebooth train` or enrol with --train"
+                if stored:
+                    todo = f"activate one of the {stored} stored (Gallery.activate_model), " + todo
+                raise NotFoundError(f"no active {kind} model in the gallery: {todo}")
+            return self._stored_model(model)
+
+    def models(self, kind: str | None = None) -> list[ModelInfo]:
+        """Stored models (newest first), optionally of one kind, without loading their arrays."""
+        query = select(Model).order_by(Model.created_at.desc(), Model.id.desc())
+        if kind is not None:
+            check_name("kind", kind, max_len=32)
+            query = query.where(Model.kind == kind)
+        with self._session() as s:
+            models = list(s.scalars(query))
+            arrays: dict[int, list] = {m.id: [] for m in models}
+            if models:
+                rows = s.execute(
+                    select(
+                        ModelArray.model_id,
+                        ModelArray.name,
+                        ModelArray.dtype,
+                        ModelArray.shape,
+                        func.length(ModelArray.data),
+                    )
+                    .where(ModelArray.model_id.in_(list(arrays)))
+                    .order_by(ModelArray.id)
+                ).all()
+                for row in rows:
+                    arrays[row[0]].append(row[1:])
+            return [
+                ModelInfo(
+                    id=m.id,
+                    kind=m.kind,
+                    name=m.name,
+                    version=m.version,
+                    meta=MappingProxyType(dict(m.meta)),
+                    created_at=m.created_at,
+                    active=bool(m.active),
+                    array_shapes=MappingProxyType({a[0]: tuple(a[2]) for a in arrays[m.id]}),
+                    array_dtypes=MappingProxyType({a[0]: a[1] for a in arrays[m.id]}),
+                    nbytes=int(sum(a[3] for a in arrays[m.id])),
+                )
+                for m in models
             ]
 
     # -- events ----------------------------------------------------------------------------------
@@ -1191,7 +1413,7 @@ class Gallery:
     # -- statistics ------------------------------------------------------------------------------
 
     def stats(self) -> GalleryStats:
-        """Counts of subjects, captures, templates (by kind/version), calibrations, events."""
+        """Counts of subjects, captures, templates (by kind/version), calibrations, models, events."""
         with self._session() as s:
             subjects = s.scalar(select(func.count(Subject.id)))
             captures = s.scalar(select(func.count(Capture.id)))
@@ -1201,6 +1423,12 @@ class Gallery:
                     select(Calibration.rig, Calibration.id)
                     .where(Calibration.active.is_(True))
                     .order_by(Calibration.rig)
+                ).all()
+            )
+            models = s.scalar(select(func.count(Model.id)))
+            active_models = dict(
+                s.execute(
+                    select(Model.kind, Model.id).where(Model.active.is_(True)).order_by(Model.kind)
                 ).all()
             )
             events = dict(
@@ -1224,5 +1452,7 @@ class Gallery:
             calibrations=int(calibrations),
             active_calibrations=MappingProxyType(active),
             events=MappingProxyType({k: int(n) for k, n in events.items()}),
+            models=int(models),
+            active_models=MappingProxyType(active_models),
             data_dir=None if self.data_dir is None else str(self.data_dir),
         )
