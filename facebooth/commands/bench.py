@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-BENCH_TARGETS: tuple[str, ...] = ("flatbed",)
+BENCH_TARGETS: tuple[str, ...] = ("flatbed", "integrate")
 
 
 def register(subparsers) -> None:

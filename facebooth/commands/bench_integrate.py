@@ -1,0 +1,181 @@
+"""``facebooth bench integrate``: weighted Poisson against Frankot-Chellappa on synthetic walkers.
+
+Seeded synthetic walkers at the booth's 640x480 (no motion, so that only integration
+is measured) go through ambient subtraction, EBPS normals (calibrated on the booth's
+reference sphere) and the weight mask; the masked normals are then integrated by
+Frankot-Chellappa (FFT) and by the weighted multi-scale Poisson solver with the
+weight map. Times are medians of repeated runs with BLAS limited to one thread,
+summed over the walkers; heights are compared with the ground truth in mm after
+removing the best offset of each connected component of the mask (both methods
+leave the offset free). The same two integrators also run on the ground-truth normals
+over the same mask, which separates what integration loses from the errors of the
+EBPS normals themselves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from facebooth._benchenv import benchmark_environment, describe_environment, median_time
+from facebooth._errors import UsageError
+from facebooth._output import add_json_flag, emit, progress
+
+TARGET_RMSE_FRACTION = 1.0 / 3.0
+TARGET_RATIO = 10.0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "integrate",
+        help="weighted Poisson vs Frankot-Chellappa on synthetic walkers (time, height RMSE)",
+        description=__doc__,
+    )
+    p.add_argument("--walkers", type=int, default=3, help="synthetic walkers (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per method (median)")
+    p.add_argument(
+        "--implementation",
+        choices=("auto", "numba", "numpy"),
+        default="auto",
+        help="multigrid kernels (default: numba when installed)",
+    )
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def height_rmse_mm(height_mm, truth_mm, mask):
+    """RMSE over ``mask`` after removing the best offset of each 4-connected component."""
+    import scipy.ndimage
+
+    ok = mask & np.isfinite(height_mm) & np.isfinite(truth_mm)
+    labels, n = scipy.ndimage.label(ok)
+    if n == 0:
+        return float("nan")
+    diff = (height_mm - truth_mm)[ok]
+    lab = labels[ok] - 1
+    offset = np.bincount(lab, diff, minlength=n) / np.bincount(lab, minlength=n)
+    return float(np.sqrt(np.mean((diff - offset[lab]) ** 2)))
+
+
+def _walker(booth, cal, subject):
+    from reconstruct import ebps_normals, weight_mask
+
+    fs, truth = booth.render_walker(subject, 0, motion=False)
+    frames = np.clip(fs.frames - fs.dark, 0, None)
+    res = ebps_normals(frames, cal)
+    wm = weight_mask(frames, res.normals, res.residual)
+    mask = wm.mask & np.all(np.isfinite(res.normals), axis=2)
+    return res.normals, mask, wm.weight, truth
+
+
+def _mean_angle_deg(a, b, mask):
+    cos = np.clip(np.sum(a[mask] * b[mask], axis=1), -1.0, 1.0)
+    return float(np.degrees(np.mean(np.arccos(cos))))
+
+
+def _scenes(seed, walkers):
+    """Yield (EBPS normals, mask, weight, ground truth) of ``walkers`` synthetic walkers."""
+    from capture import SyntheticBooth
+    from reconstruct import calibrate_sphere
+
+    booth = SyntheticBooth(seed=seed)
+    sphere, _ = booth.render_sphere()
+    cal = calibrate_sphere(
+        np.clip(sphere.frames - sphere.dark, 0, None), rig=sphere.rig, light_ids=sphere.light_ids
+    )
+    for subject in range(walkers):
+        yield _walker(booth, cal, subject)
+
+
+def run(args):
+    from reconstruct import frankot_chellappa, integrate
+
+    if args.walkers < 1:
+        raise UsageError(f"--walkers must be at least 1; got {args.walkers}")
+    if args.repeats < 1:
+        raise UsageError(f"--repeats must be at least 1; got {args.repeats}")
+    times = {"frankot_chellappa": 0.0, "poisson": 0.0}
+    errors = {"frankot_chellappa": [], "poisson": []}
+    errors_true = {"frankot_chellappa": [], "poisson": []}
+    per_walker, size, info = [], None, {}
+    scenes = _scenes(args.seed, args.walkers)
+    with benchmark_environment():
+        for subject in progress(range(args.walkers), desc="walkers"):
+            normals, mask, weight, truth = next(scenes)
+            size = list(mask.shape)
+            s = float(truth.mm_per_pixel)
+            t_fc, h_fc = median_time(
+                lambda n=normals, m=mask: frankot_chellappa(n, m), repeats=args.repeats
+            )
+            t_p, (h_p, info) = median_time(
+                lambda n=normals, m=mask, w=weight: integrate(
+                    n, m, weight=w, implementation=args.implementation, return_info=True
+                ),
+                repeats=args.repeats,
+            )
+            e_fc = height_rmse_mm(h_fc * s, truth.height_mm, mask)
+            e_p = height_rmse_mm(h_p * s, truth.height_mm, mask)
+            # the same integrators on the true normals over the same mask: what the
+            # integration itself loses, apart from the errors of the EBPS normals
+            mt = mask & np.all(np.isfinite(truth.normals), axis=2)
+            tn = truth.normals
+            e_fc_true = height_rmse_mm(frankot_chellappa(tn, mt) * s, truth.height_mm, mt)
+            e_p_true = height_rmse_mm(integrate(tn, mt, weight=weight) * s, truth.height_mm, mt)
+            errors_true["frankot_chellappa"].append(e_fc_true)
+            errors_true["poisson"].append(e_p_true)
+            times["frankot_chellappa"] += t_fc
+            times["poisson"] += t_p
+            errors["frankot_chellappa"].append(e_fc)
+            errors["poisson"].append(e_p)
+            per_walker.append(
+                {
+                    "subject": subject,
+                    "pixels": int(mask.sum()),
+                    "components": info["components"],
+                    "cg_iterations": info["iterations"],
+                    "time_s": {"frankot_chellappa": t_fc, "poisson": t_p},
+                    "height_rmse_mm": {"frankot_chellappa": e_fc, "poisson": e_p},
+                    "height_rmse_mm_true_normals": {
+                        "frankot_chellappa": e_fc_true,
+                        "poisson": e_p_true,
+                    },
+                    "ebps_mean_angular_error_deg": _mean_angle_deg(normals, tn, mt),
+                }
+            )
+    rmse = {k: float(np.mean(v)) for k, v in errors.items()}
+    rmse_true = {k: float(np.mean(v)) for k, v in errors_true.items()}
+    ratio = times["poisson"] / times["frankot_chellappa"]
+    payload = {
+        "size": size,
+        "walkers": args.walkers,
+        "seed": args.seed,
+        "time_s": {k: v / args.walkers for k, v in times.items()},
+        "ratio_poisson_to_fc": ratio,
+        "height_rmse_mm": rmse,
+        "rmse_fraction_poisson_to_fc": rmse["poisson"] / rmse["frankot_chellappa"],
+        "height_rmse_mm_true_normals": rmse_true,
+        "rmse_fraction_true_normals": rmse_true["poisson"] / rmse_true["frankot_chellappa"],
+        "targets": {
+            "rmse_fraction_max": TARGET_RMSE_FRACTION,
+            "ratio_poisson_to_fc_max": TARGET_RATIO,
+        },
+        "meets_targets": bool(
+            rmse["poisson"] <= TARGET_RMSE_FRACTION * rmse["frankot_chellappa"]
+            and ratio <= TARGET_RATIO
+        ),
+        "solver": {
+            "poisson": f"{info.get('solver')} ({info.get('implementation')} kernels), tol 1e-6",
+            "frankot_chellappa": "scipy.fft rfft2, masked gradients zero outside",
+        },
+        "per_walker": per_walker,
+        "environment": describe_environment(),
+    }
+    text = (
+        f"{args.walkers} walkers {size[0]}x{size[1]}: "
+        f"FC {payload['time_s']['frankot_chellappa'] * 1e3:.1f} ms, "
+        f"Poisson {payload['time_s']['poisson'] * 1e3:.1f} ms (ratio {ratio:.2f}); "
+        f"height RMSE FC {rmse['frankot_chellappa']:.2f} mm, Poisson {rmse['poisson']:.2f} mm "
+        f"(true normals: FC {rmse_true['frankot_chellappa']:.2f}, "
+        f"Poisson {rmse_true['poisson']:.2f} mm)"
+    )
+    emit(args, payload, text)
