@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from facebooth._images import false_colour, write_png
-from reconstruct import Mesh
+from reconstruct import Mesh, height_to_mesh
 
 __all__ = [
     "export_height",
+    "export_surface",
     "height_to_uint16",
     "shaded_relief",
     "write_height_npz",
@@ -205,4 +206,52 @@ def export_height(out_dir, height_mm, *, mm_per_pixel=None, prefix="height", **e
             shaded_relief(height_mm, mm_per_pixel=1.0 if mm_per_pixel is None else mm_per_pixel),
         ),
     }
+    return paths
+
+
+def export_surface(
+    out_dir,
+    height_mm,
+    *,
+    mm_per_pixel,
+    normals=None,
+    albedo=None,
+    max_edge_mm=None,
+    prefix="height",
+    mesh_name="mesh",
+    binary_ply=True,
+):
+    """Write a reconstruction's height map (see :func:`export_height`) and its mesh.
+
+    Parameters
+    ----------
+    out_dir : path
+        Output folder (created).
+    height_mm : ndarray of shape (H, W)
+        Height toward the camera in mm, NaN outside the surface.
+    mm_per_pixel : float
+        Pixel size at the subject.
+    normals : ndarray of shape (H, W, 3), optional
+        Vertex normals for the mesh (e.g. the photometric ones).
+    albedo : ndarray of shape (H, W) or (H, W, 3), optional
+        Vertex colours in [0, 1].
+    max_edge_mm : float, optional
+        Leave out triangles with a longer edge (depth jumps).
+
+    Returns
+    -------
+    dict
+        Paths by kind: ``npz``, ``png16``, ``false_colour``, ``relief``, ``ply``, ``obj``.
+    """
+    out_dir = Path(out_dir)
+    paths = export_height(out_dir, height_mm, mm_per_pixel=mm_per_pixel, prefix=prefix)
+    mesh = height_to_mesh(
+        height_mm,
+        mm_per_pixel=mm_per_pixel,
+        normals=normals,
+        albedo=albedo,
+        max_edge_mm=max_edge_mm,
+    )
+    paths["ply"] = write_ply(out_dir / f"{mesh_name}.ply", mesh, binary=binary_ply)
+    paths["obj"] = write_obj(out_dir / f"{mesh_name}.obj", mesh)
     return paths

@@ -107,3 +107,18 @@ def test_export_height_writes_all_four(tmp_path):
     for key in ("false_colour", "relief"):
         img = cv2.imread(str(paths[key]), cv2.IMREAD_UNCHANGED)
         assert img.shape[:2] == h.shape and img.dtype == np.uint8
+
+
+def test_export_surface_writes_height_and_mesh(tmp_path):
+    from facebooth._export import export_surface
+
+    h = np.full((6, 7), np.nan)
+    h[1:5, 1:6] = 3.0
+    alb = np.full((6, 7), 0.25)
+    paths = export_surface(tmp_path, h, mm_per_pixel=0.8, albedo=alb)
+    assert set(paths) == {"npz", "png16", "false_colour", "relief", "ply", "obj"}
+    p, n, c, f = read_ply(paths["ply"])
+    assert len(p) == 20 and len(f) == 2 * 3 * 4
+    np.testing.assert_allclose(p[:, 2], 3.0)
+    np.testing.assert_array_equal(c, np.full((20, 3), 64, np.uint8))
+    assert sorted(q.name for q in tmp_path.iterdir() if q.name.startswith(".")) == []
