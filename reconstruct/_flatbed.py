@@ -99,6 +99,96 @@ def flatbed_lights(
     )
 
 
+def _solve_pixels(flat, mask, L, P, Pd, drop, nrm, rho, slopes, res, dropped):
+    """Per-pixel solve in one pass (compiled by numba; also plain Python for reference).
+
+    ``flat`` (n, N) intensities, ``L`` (n, 3) lamps, ``P`` (3, n) their pseudo-inverse,
+    ``Pd`` (n, 3, n) the pseudo-inverses without scan k (column k zero). Writes the
+    normals (N, 3), albedo (N,), slopes (N, 2), residual (N,) and dropped scan (N,).
+    """
+    n, N = flat.shape
+    nan = np.nan
+    for i in range(N):
+        nrm[i, 0] = nan
+        nrm[i, 1] = nan
+        nrm[i, 2] = nan
+        rho[i] = nan
+        slopes[i, 0] = nan
+        slopes[i, 1] = nan
+        res[i] = nan
+        dropped[i] = -1
+        if not mask[i]:
+            continue
+        ok = True
+        kmin = 0
+        for k in range(n):
+            v = flat[k, i]
+            if not np.isfinite(v):
+                ok = False
+                break
+            if v < flat[kmin, i]:
+                kmin = k
+        if not ok:
+            continue
+        g0 = 0.0
+        g1 = 0.0
+        g2 = 0.0
+        for k in range(n):
+            v = flat[k, i]
+            g0 += P[0, k] * v
+            g1 += P[1, k] * v
+            g2 += P[2, k] * v
+        drop_k = -1
+        if drop:
+            h0 = 0.0
+            h1 = 0.0
+            h2 = 0.0
+            for k in range(n):
+                v = flat[k, i]
+                h0 += Pd[kmin, 0, k] * v
+                h1 += Pd[kmin, 1, k] * v
+                h2 += Pd[kmin, 2, k] * v
+            if L[kmin, 0] * h0 + L[kmin, 1] * h1 + L[kmin, 2] * h2 < 0.0:
+                g0, g1, g2 = h0, h1, h2
+                drop_k = kmin
+        acc = 0.0
+        for k in range(n):
+            pred = L[k, 0] * g0 + L[k, 1] * g1 + L[k, 2] * g2
+            if pred < 0.0:
+                pred = 0.0
+            d = pred - flat[k, i]
+            acc += d * d
+        res[i] = np.sqrt(acc / n)
+        r = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        if not (g2 > 0.0 and r > 0.0):
+            continue
+        nrm[i, 0] = g0 / r
+        nrm[i, 1] = g1 / r
+        nrm[i, 2] = g2 / r
+        rho[i] = r
+        slopes[i, 0] = -g0 / g2
+        slopes[i, 1] = -g1 / g2
+        dropped[i] = drop_k
+
+
+_COMPILED = {}
+
+
+def _numba_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("numba") is not None
+
+
+def _compiled_solver():
+    """The numba-compiled :func:`_solve_pixels` (compiled on first use, cached on disk)."""
+    if "solve" not in _COMPILED:
+        import numba
+
+        _COMPILED["solve"] = numba.njit(cache=True, nogil=True)(_solve_pixels)
+    return _COMPILED["solve"]
+
+
 def flatbed_normals(
     scans,
     rotations_deg=(0.0, 90.0, 180.0, 270.0),
@@ -107,6 +197,7 @@ def flatbed_normals(
     light_azimuth_deg: float = 90.0,
     mask=None,
     shadows: str = "drop",
+    implementation: str = "auto",
 ) -> FlatbedNormals:
     """Per-pixel least-squares normals from registered, turned flatbed scans.
 
@@ -130,6 +221,9 @@ def flatbed_normals(
         the darkest faces away from the darkest scan's lamp, that scan is in attached
         shadow (it reads 0, not a negative cosine) and is left out; the normal comes from
         the others. ``"none"``: plain least squares over all scans (the paper's eq. 4).
+    implementation : {"auto", "numba", "numpy"}
+        One compiled pass per pixel (numba; "auto" when it is installed) or the numpy
+        reference; both give the same result.
 
     Returns
     -------
@@ -157,20 +251,24 @@ def flatbed_normals(
     dt = float_dtype(I)
     I = I.astype(dt, copy=False)
     check_option("shadows", shadows, ("drop", "none"))
+    check_option("implementation", implementation, ("auto", "numba", "numpy"))
+    drop = shadows == "drop" and n >= 4
+    if implementation == "numba" and not _numba_available():
+        raise ValueError("implementation 'numba' requested but numba is not installed")
+    if implementation == "numba" or (implementation == "auto" and _numba_available()):
+        return _flatbed_numba(I, m, lights, drop, dt)
     L = lights.astype(dt)
     flat = I.reshape(n, -1)
     g = np.linalg.pinv(lights).astype(dt) @ flat  # (3, H*W): rho * n; NaN where a scan is NaN
     dropped = np.full(H * W, -1, dtype=np.int8)
-    if shadows == "drop" and n >= 4:
+    if drop:
         darkest = np.argmin(np.where(np.isfinite(flat), flat, np.inf), axis=0)
         for k in range(n):
             idx = np.flatnonzero(darkest == k)
             if idx.size == 0:
                 continue
-            keep = [j for j in range(n) if j != k]
-            if np.linalg.svd(lights[keep], compute_uv=False)[-1] < 1e-3:
-                continue  # the others do not determine a normal
-            g_k = np.linalg.pinv(lights[keep]).astype(dt) @ flat[keep][:, idx]
+            g_k = _drop_pinv(lights, k)[:, [j for j in range(n) if j != k]].astype(dt)
+            g_k = g_k @ flat[[j for j in range(n) if j != k]][:, idx]
             shadowed = (L[k] @ g_k) < 0  # the others say: this scan's lamp is behind
             g[:, idx[shadowed]] = g_k[:, shadowed]
             dropped[idx[shadowed]] = k
@@ -200,6 +298,49 @@ def flatbed_normals(
         slopes=slopes.reshape(H, W, 2),
         lights=lights,
         dropped=np.where(good, dropped, -1).astype(np.int8).reshape(H, W),
+    )
+
+
+def _drop_pinv(lights: np.ndarray, k: int) -> np.ndarray:
+    """Pseudo-inverse (3, n) of the lamps without scan k (its column zero)."""
+    n = lights.shape[0]
+    keep = [j for j in range(n) if j != k]
+    out = np.zeros((3, n))
+    out[:, keep] = np.linalg.pinv(lights[keep])
+    return out
+
+
+def _flatbed_numba(I, m, lights, drop, dt) -> FlatbedNormals:
+    n, H, W = I.shape
+    N = H * W
+    flat = np.ascontiguousarray(I.reshape(n, N))
+    P = np.linalg.pinv(lights)
+    Pd = np.stack([_drop_pinv(lights, k) for k in range(n)])
+    nrm = np.empty((N, 3), dtype=dt)
+    rho = np.empty(N, dtype=dt)
+    slopes = np.empty((N, 2), dtype=dt)
+    res = np.empty(N, dtype=dt)
+    dropped = np.empty(N, dtype=np.int8)
+    _compiled_solver()(
+        flat,
+        np.ascontiguousarray(m.ravel()),
+        lights,
+        P,
+        Pd,
+        bool(drop),
+        nrm,
+        rho,
+        slopes,
+        res,
+        dropped,
+    )
+    return FlatbedNormals(
+        normals=nrm.reshape(H, W, 3),
+        albedo=rho.reshape(H, W),
+        residual=res.reshape(H, W),
+        slopes=slopes.reshape(H, W, 2),
+        lights=lights,
+        dropped=dropped.reshape(H, W),
     )
 
 

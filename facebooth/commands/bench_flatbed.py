@@ -11,6 +11,7 @@ measured in the same run (a machine-load-independent unit). BLAS runs single-thr
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import time
 from pathlib import Path
@@ -224,6 +225,10 @@ def run(args) -> int:
             **_accuracy(sim, reg, fit),
             "time_s": times,
             "height": _height_error(sim, reg, fit),
+            "implementation": {
+                "normals": "numba" if importlib.util.find_spec("numba") else "numpy",
+                "curvature": "numpy",
+            },
             "baseline": {"name": "cv2.warpAffine bilinear of one scan", "time_s": baseline},
             "ratio_to_baseline": {k: v / baseline for k, v in times.items()},
             "simulation": {

@@ -120,20 +120,26 @@ def test_integrability_zero_for_a_surface_and_not_for_a_curl():
     np.testing.assert_allclose(rot[np.isfinite(rot)], -2 * c, rtol=1e-9)
 
 
-def test_scaling_the_scans_keeps_the_normals_and_float32_stays_float32():
+@pytest.mark.parametrize("impl", ["numpy", "numba"])
+def test_scaling_the_scans_keeps_the_normals_and_float32_stays_float32(impl):
+    if impl == "numba":
+        pytest.importorskip("numba")
     n_true, _, x, _ = _dimple(20.0, 41)
     scans = _render(n_true, np.full(x.shape, 0.6), ROT, alpha=45.0)
     lit = np.all(scans > 0, axis=0)
-    a = flatbed_normals(scans, ROT)
-    b = flatbed_normals(3.0 * scans, ROT)
+    a = flatbed_normals(scans, ROT, implementation=impl)
+    b = flatbed_normals(3.0 * scans, ROT, implementation=impl)
     np.testing.assert_allclose(a.normals, b.normals, atol=1e-12)
     np.testing.assert_allclose(3.0 * a.albedo, b.albedo, rtol=1e-12)
-    c = flatbed_normals(scans.astype(np.float32), ROT)
+    c = flatbed_normals(scans.astype(np.float32), ROT, implementation=impl)
     assert c.normals.dtype == np.float32
     assert _angle_deg(c.normals.astype(float), n_true)[lit].max() < 0.05
 
 
-def test_residual_flags_a_misfit_and_nan_marks_missing_pixels():
+@pytest.mark.parametrize("impl", ["numpy", "numba"])
+def test_residual_flags_a_misfit_and_nan_marks_missing_pixels(impl):
+    if impl == "numba":
+        pytest.importorskip("numba")
     x, _ = _grid(21)
     n_true = _normals_from_gradient(np.full(x.shape, 0.1), np.zeros(x.shape))
     scans = _render(n_true, np.full(x.shape, 0.5), ROT, alpha=45.0)
@@ -141,7 +147,7 @@ def test_residual_flags_a_misfit_and_nan_marks_missing_pixels():
     scans[1, 7, 7] = np.nan  # not covered by scan 1
     mask = np.ones(x.shape, dtype=bool)
     mask[0, 0] = False
-    fit = flatbed_normals(scans, ROT, mask=mask)
+    fit = flatbed_normals(scans, ROT, mask=mask, implementation=impl)
     assert fit.residual[5, 5] > 0.01
     assert np.nanmedian(fit.residual) < 1e-9
     assert np.all(np.isnan(fit.normals[7, 7])) and np.isnan(fit.albedo[7, 7])
@@ -164,17 +170,42 @@ def test_wrong_inputs_are_refused():
         mean_curvature(np.ones((8, 8, 2)))
 
 
-def test_a_scan_in_attached_shadow_is_dropped():
+@pytest.mark.parametrize("impl", ["numpy", "numba"])
+def test_a_scan_in_attached_shadow_is_dropped(impl):
+    if impl == "numba":
+        pytest.importorskip("numba")
     x, _ = _grid(11)
     n_true = _normals_from_gradient(np.zeros(x.shape), np.full(x.shape, 1.5))  # steep, faces -y
     scans = _render(n_true, np.full(x.shape, 0.5), ROT, alpha=40.0)
     assert np.all(scans[0] == 0) and np.all(scans[1:] > 0)  # scan 0's lamp is behind
-    fit = flatbed_normals(scans, ROT, alpha_deg=40.0)
+    fit = flatbed_normals(scans, ROT, alpha_deg=40.0, implementation=impl)
     assert _angle_deg(fit.normals, n_true).max() < 1e-4
     assert np.all(fit.dropped == 0)
     assert np.nanmax(fit.residual) < 1e-9
-    plain = flatbed_normals(scans, ROT, alpha_deg=40.0, shadows="none")
+    plain = flatbed_normals(scans, ROT, alpha_deg=40.0, shadows="none", implementation=impl)
     assert _angle_deg(plain.normals, n_true).min() > 5.0  # least squares through the shadow
     assert np.all(plain.dropped == -1) and np.nanmin(plain.residual) > 0.01
     with pytest.raises(ValueError, match="shadows must be one of 'drop', 'none'"):
         flatbed_normals(scans, ROT, shadows="clip")
+
+
+def test_numba_and_numpy_implementations_agree():
+    pytest.importorskip("numba")
+    n_true, _, x, _ = _dimple(20.0, 41)
+    rng = np.random.default_rng(0)
+    scans = _render(n_true, 0.5 + 0.1 * np.sin(x / 5.0), ROT, alpha=35.0)
+    scans += rng.normal(0, 0.003, scans.shape)
+    scans[1, 3, 4] = np.nan
+    mask = np.ones(x.shape, bool)
+    mask[:2] = False
+    for shadows in ("drop", "none"):
+        a = flatbed_normals(
+            scans, ROT, alpha_deg=35.0, mask=mask, shadows=shadows, implementation="numpy"
+        )
+        b = flatbed_normals(
+            scans, ROT, alpha_deg=35.0, mask=mask, shadows=shadows, implementation="numba"
+        )
+        for name in ("normals", "albedo", "residual", "slopes"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(a.dropped, b.dropped)
+        assert (a.dropped >= 0).any() == (shadows == "drop")
