@@ -136,7 +136,11 @@ def _sqlite_on_connect(dbapi_connection, connection_record):
 
 
 def _sqlite_on_begin(connection):
-    connection.exec_driver_sql("BEGIN")
+    # With the execution option ``sqlite_immediate`` the transaction takes the write lock
+    # at once (waiting up to the busy timeout), so one that reads before it writes cannot
+    # fail with "database is locked" when another writer commits in between.
+    immediate = connection.get_execution_options().get("sqlite_immediate", False)
+    connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
 
 
 def _alembic_config(connection=None):

@@ -906,7 +906,9 @@ class Gallery:
         ValueError
             A bad name, array or meta (nothing is stored).
         GalleryError
-            Another booth activated a model of ``kind`` at the same moment (retry).
+            Another booth activated a model of ``kind`` at the same moment and the
+            database could not order the two (retry). On PostgreSQL concurrent
+            activations of one kind wait for each other instead (an advisory lock).
         """
         check_name("kind", kind, max_len=32)
         check_name("name", name)
@@ -929,7 +931,9 @@ class Gallery:
         meta = dict(_json_value("meta", dict(meta or {})))
         created_at = check_time("created_at", created_at) or _now()
         with self._session() as s, s.begin():
+            self._begin_write(s)
             if activate:
+                self._lock_model_kind(s, kind)
                 s.execute(
                     update(Model)
                     .where(Model.kind == kind, Model.active.is_(True))
@@ -956,9 +960,11 @@ class Gallery:
     def activate_model(self, model_id: int) -> None:
         """Make a stored model the active one of its kind (the previous one is deactivated)."""
         with self._session() as s, s.begin():
+            self._begin_write(s)
             model = s.get(Model, model_id)
             if model is None:
                 raise NotFoundError(f"no model {model_id} in the gallery")
+            self._lock_model_kind(s, model.kind)
             s.execute(
                 update(Model)
                 .where(Model.kind == model.kind, Model.active.is_(True), Model.id != model.id)
@@ -982,6 +988,7 @@ class Gallery:
             It is the active model of its kind (activate another one first).
         """
         with self._session() as s, s.begin():
+            self._begin_write(s)
             model = s.get(Model, model_id)
             if model is None:
                 raise NotFoundError(f"no model {model_id} in the gallery")
@@ -992,6 +999,25 @@ class Gallery:
                 )
             s.execute(delete(ModelArray).where(ModelArray.model_id == model.id))
             s.execute(delete(Model).where(Model.id == model.id))
+
+    @staticmethod
+    def _begin_write(s: Session) -> None:
+        """Start ``s``'s transaction as a writer (SQLite: ``BEGIN IMMEDIATE``, see _engine)."""
+        s.connection(execution_options={"sqlite_immediate": True})
+
+    @staticmethod
+    def _lock_model_kind(s: Session, kind: str) -> None:
+        """Serialise activations of ``kind`` by several booths until the transaction ends.
+
+        On PostgreSQL a transaction-level advisory lock keyed by the kind: a second booth
+        activating a model of the same kind waits instead of failing on the unique index.
+        SQLite needs none: its writers are serialised by the database lock.
+        """
+        if s.get_bind().dialect.name != "postgresql":
+            return
+        digest = hashlib.sha256(f"facebooth.model.active:{kind}".encode()).digest()
+        key = int.from_bytes(digest[:8], "big", signed=True)
+        s.execute(sa.text("SELECT pg_advisory_xact_lock(:key)"), {"key": key})
 
     @staticmethod
     def _stored_model(model: Model) -> StoredModel:

@@ -346,3 +346,33 @@ def test_migration_0003_upgrades_and_downgrades(db_url, tmp_path):
         engine.dispose()
     with Gallery(db_url, data_dir=tmp_path) as g:
         assert g.models() == []
+
+
+def test_booths_storing_and_activating_at_once_leave_one_active(gallery):
+    """Several booths (threads, each with its own connection) train and activate at once."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    first = gallery.store_model("descriptor", "d", "0", {"a": np.zeros(1)})
+    booths = [
+        Gallery(gallery.url.render_as_string(hide_password=False), data_dir=gallery.data_dir)
+        for _ in range(4)
+    ]
+    try:
+
+        def booth(i):
+            g = booths[i]
+            ids = [
+                g.store_model("descriptor", "d", f"{i}.{k}", {"a": np.full(3, i)}) for k in range(3)
+            ]
+            g.activate_model(first if i % 2 else ids[0])
+            return ids
+
+        with ThreadPoolExecutor(len(booths)) as pool:
+            stored = [m for ids in pool.map(booth, range(len(booths))) for m in ids]
+    finally:
+        for g in booths:
+            g.close()
+    infos = gallery.models("descriptor")
+    assert {m.id for m in infos} == {first, *stored}
+    assert sum(m.active for m in infos) == 1
+    assert gallery.active_model("descriptor").id in {first, *stored}
