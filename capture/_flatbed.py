@@ -390,6 +390,45 @@ def _auto_roi(valid: np.ndarray, block: int) -> tuple[int, int, int, int]:
     return x * block, y * block, w * block, h * block
 
 
+def _content_agreement(images, motions, board_outline) -> float:
+    """Mean correlation, off the board, of scans 1-3 warped by ``motions`` with scan 0.
+
+    Computed on copies reduced to about 256 pixels; each scan's mean and contrast are
+    removed, so the changing light matters little next to the object's outline and
+    texture.
+    """
+    H, W = images[0].shape
+    f = max(1.0, max(H, W) / 256.0)
+    size = (max(8, round(W / f)), max(8, round(H / f)))
+    sx, sy = size[0] / W, size[1] / H
+    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    small0 = cv2.resize(_zero_nan(images[0]), size, interpolation=cv2.INTER_AREA)
+    board = np.zeros(small0.shape, np.uint8)
+    corners = (board_outline + 0.5) * [sx, sy] - 0.5
+    cv2.fillConvexPoly(board, np.round(corners).astype(np.int32), 1)
+    board = cv2.dilate(board, np.ones((3, 3), np.uint8)).astype(bool)
+    scores = []
+    for k in range(1, len(images)):
+        rot, trans = motions[k]
+        M = np.eye(3)
+        M[:2, :2] = rot
+        M[:2, 2] = trans
+        Ms = S @ M @ np.linalg.inv(S)
+        small = cv2.resize(_zero_nan(images[k]), size, interpolation=cv2.INTER_AREA)
+        warped = cv2.warpAffine(
+            small, Ms[:2], size, flags=cv2.INTER_LINEAR, borderValue=float("nan")
+        )
+        ok = np.isfinite(warped) & ~board
+        if ok.sum() < 16:
+            scores.append(-1.0)
+            continue
+        a = small0[ok] - small0[ok].mean()
+        b = warped[ok] - warped[ok].mean()
+        denom = float(np.sqrt(np.sum(a * a) * np.sum(b * b)))
+        scores.append(float(np.sum(a * b) / denom) if denom > 0 else -1.0)
+    return float(np.mean(scores))
+
+
 def register_scans(
     scans,
     *,
@@ -449,6 +488,19 @@ def register_scans(
     ref = grids[0]
     ref_dark = _first_cell_is_dark(images[0], ref)
     ref_pts = ref.reshape(-1, 2)
+    # the board's outline: the inner corners' grid extended by two squares on every side
+    # (its outer squares and the white margin)
+    rows_n, cols_n = ref.shape[:2]
+    du = (ref[0, -1] - ref[0, 0]) / (cols_n - 1)
+    dv = (ref[-1, 0] - ref[0, 0]) / (rows_n - 1)
+    outline = np.array(
+        [
+            ref[0, 0] - 2 * du - 2 * dv,
+            ref[0, -1] + 2 * du - 2 * dv,
+            ref[-1, -1] + 2 * du + 2 * dv,
+            ref[-1, 0] - 2 * du + 2 * dv,
+        ]
+    )
     step = float(np.median(np.linalg.norm(np.diff(ref, axis=1), axis=-1)))
 
     # For each scan: the re-orderings that fit a rigid motion and show the same colours.
@@ -476,7 +528,7 @@ def register_scans(
     def deviation(angle, nominal):
         return abs((angle - nominal + 180.0) % 360.0 - 180.0)
 
-    best = None
+    fits = []
     for sense in (1.0, -1.0):
         choice, total = [options[0][0]], 0.0
         for k in range(1, 4):
@@ -484,9 +536,15 @@ def register_scans(
             c = min(options[k], key=lambda o, n=nominal: deviation(o[0], n))
             choice.append(c)
             total += deviation(c[0], nominal)
-        if best is None or total < best[0]:
-            best = (total, choice, sense)
-    _, choice, sense = best
+        fits.append((total, choice, sense))
+    fits.sort(key=lambda f: f[0])
+    same = all(a[4] is b[4] for a, b in zip(fits[0][1], fits[1][1], strict=True))
+    if not same and fits[1][0] - fits[0][0] < 45.0:
+        # A board that looks the same after quarter (or half) turns fits both turning
+        # directions; the object itself tells them apart: keep the direction whose warped
+        # scans resemble the first scan off the board.
+        fits.sort(key=lambda f: -_content_agreement(images, [c[1:3] for c in f[1]], outline))
+    _, choice, sense = fits[0]
     for k in range(1, 4):
         dev = deviation(choice[k][0], sense * 90.0 * k)
         if dev > 30.0:
@@ -525,17 +583,6 @@ def register_scans(
         one = np.zeros((H, W), dtype=np.uint8)
         cv2.fillConvexPoly(one, np.round(poly * 16).astype(np.int32), 1, cv2.LINE_8, 4)
         covered &= one
-    rows_n, cols_n = ref.shape[:2]
-    du = (ref[0, -1] - ref[0, 0]) / (cols_n - 1)
-    dv = (ref[-1, 0] - ref[0, 0]) / (rows_n - 1)
-    outline = np.array(
-        [
-            ref[0, 0] - 2 * du - 2 * dv,
-            ref[0, -1] + 2 * du - 2 * dv,
-            ref[-1, -1] + 2 * du + 2 * dv,
-            ref[-1, 0] - 2 * du + 2 * dv,
-        ]
-    )
     board = np.zeros((H, W), dtype=np.uint8)
     cv2.fillConvexPoly(board, np.round(outline * 16).astype(np.int32), 1, cv2.LINE_8, 4)
     covered = covered.astype(bool)

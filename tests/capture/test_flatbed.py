@@ -144,3 +144,36 @@ def test_read_scan_converts_colour_and_bit_depth(tmp_path):
     (tmp_path / "bad.png").write_bytes(b"not an image")
     with pytest.raises(OSError, match="could not read"):
         read_scan(tmp_path / "bad.png")
+
+
+def test_square_board_orderings_are_resolved():
+    # a 6x6-corner board looks the same after quarter turns: the turn order decides
+    sim = simulate_flatbed((320, 320), pattern_size=(6, 6), seed=8)
+    reg = register_scans(list(sim.scans), pattern_size=(6, 6))
+    np.testing.assert_allclose(reg.rotations_deg, sim.rotations_deg, atol=0.05)
+    for k in range(1, 4):
+        assert _map_error_px(reg.transforms[k], sim.transforms[k], reg.roi) <= 0.1
+    order = [0, 3, 2, 1]  # and turned the other way
+    back = register_scans([sim.scans[k] for k in order], pattern_size=(6, 6))
+    expected = sim.rotations_deg[order] - np.array([0.0, 360.0, 360.0, 360.0])
+    np.testing.assert_allclose(back.rotations_deg, expected, atol=0.05)
+
+
+def test_largest_rectangle_on_tiny_grids():
+    from capture._flatbed import _largest_rectangle
+
+    assert _largest_rectangle(np.zeros((2, 3), bool)) == (0, 0, 0, 0)
+    assert _largest_rectangle(np.ones((2, 3), bool)) == (0, 0, 3, 2)
+    grid = np.array(
+        [
+            [1, 1, 0, 0],
+            [1, 1, 1, 1],
+            [0, 1, 1, 1],
+            [0, 1, 1, 1],
+        ],
+        bool,
+    )
+    assert _largest_rectangle(grid) == (1, 1, 3, 3)  # x, y, w, h
+    l_shape = np.array([[1, 0, 0], [1, 0, 0], [1, 1, 1]], bool)
+    x, y, w, h = _largest_rectangle(l_shape)
+    assert w * h == 3 and l_shape[y : y + h, x : x + w].all()
