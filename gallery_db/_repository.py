@@ -1061,7 +1061,10 @@ class Gallery:
                 stored = s.scalar(select(func.count(Model.id)).where(Model.kind == kind))
                 todo = "run `facebooth train` or enrol with --train"
                 if stored:
-                    todo = f"activate one of the {stored} stored (Gallery.activate_model), " + todo
+                    todo = (
+                        f"activate one of the {stored} stored (`facebooth gallery models`, "
+                        "`facebooth gallery activate-model ID`), or " + todo
+                    )
                 raise NotFoundError(f"no active {kind} model in the gallery: {todo}")
             return self._stored_model(model)
 

@@ -1,4 +1,8 @@
-"""``facebooth gallery list | show ID | delete ID | stats``: what the gallery holds.
+"""``facebooth gallery list | show ID | delete ID | stats | models | activate-model ID``.
+
+What the gallery holds: subjects, counts, and the trained recognition models (descriptor,
+matcher) the booths share; ``activate-model`` switches the active model of a kind (e.g.
+back to an earlier descriptor).
 
 ``delete`` erases a subject (right to erasure): its captures, templates, stored files
 and the candidate entries naming it in identify events; verify events that claimed it
@@ -48,6 +52,20 @@ def register(subparsers) -> None:
     add_db_flag(stats)
     add_json_flag(stats)
     stats.set_defaults(func=run_stats)
+
+    models = sub.add_parser("models", help="list the stored recognition models")
+    models.add_argument("--kind", default=None, help="only models of this kind (e.g. descriptor)")
+    add_db_flag(models)
+    add_json_flag(models)
+    models.set_defaults(func=run_models)
+
+    activate = sub.add_parser(
+        "activate-model", help="make a stored model the active one of its kind"
+    )
+    activate.add_argument("model_id", metavar="ID", type=int, help="the model's id")
+    add_db_flag(activate)
+    add_json_flag(activate)
+    activate.set_defaults(func=run_activate_model)
 
 
 def _when(t) -> str:
@@ -140,6 +158,48 @@ def run_stats(args):
         lines.append(f"  templates {key}: {t['count']} of shape {'x'.join(map(str, t['shape']))}")
     for rig, cid in stats.active_calibrations.items():
         lines.append(f"  rig {rig}: active calibration {cid}")
+    active = ", ".join(f"{k} {i}" for k, i in stats.active_models.items()) or "none"
+    lines.append(f"  models {stats.models}, active: {active}")
     events = ", ".join(f"{k} {n}" for k, n in stats.events.items()) or "none"
     lines.append(f"  events: {events}")
     emit(args, plain(stats), "\n".join(lines))
+
+
+def _size(nbytes: int) -> str:
+    if nbytes < 1000:
+        return f"{nbytes} B"
+    return f"{nbytes / 1e3:.1f} kB" if nbytes < 1e6 else f"{nbytes / 1e6:.1f} MB"
+
+
+def run_models(args):
+    with open_gallery(args) as g:
+        models = g.models(args.kind)
+    rows = [("id", "kind", "name", "version", "arrays", "size", "created", "active")]
+    rows += [
+        (
+            str(m.id),
+            m.kind,
+            m.name,
+            m.version,
+            str(len(m.array_shapes)),
+            _size(m.nbytes),
+            _when(m.created_at),
+            "*" if m.active else "",
+        )
+        for m in models
+    ]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.append(f"{len(models)} models" + (f" of kind {args.kind}" if args.kind else ""))
+    emit(args, {"models": plain(models)}, "\n".join(lines))
+
+
+def run_activate_model(args):
+    with open_gallery(args) as g:
+        g.activate_model(args.model_id)
+        model = next(m for m in g.models() if m.id == args.model_id)
+    emit(
+        args,
+        plain(model),
+        f"model {model.id} ({model.name} {model.version}) is the active {model.kind} model",
+    )
