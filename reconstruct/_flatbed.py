@@ -251,11 +251,8 @@ def flatbed_normals(
     dt = float_dtype(I)
     I = I.astype(dt, copy=False)
     check_option("shadows", shadows, ("drop", "none"))
-    check_option("implementation", implementation, ("auto", "numba", "numpy"))
     drop = shadows == "drop" and n >= 4
-    if implementation == "numba" and not _numba_available():
-        raise ValueError("implementation 'numba' requested but numba is not installed")
-    if implementation == "numba" or (implementation == "auto" and _numba_available()):
+    if _use_numba(implementation):
         return _flatbed_numba(I, m, lights, drop, dt)
     L = lights.astype(dt)
     flat = I.reshape(n, -1)
@@ -374,7 +371,58 @@ def _d_dy(f):
     return out
 
 
-def mean_curvature(normals, mask=None) -> np.ndarray:
+def _curvature_pixels(p, q, curv, curl):
+    """Mean curvature and curl from slope maps in one pass (numba-compiled; see below).
+
+    Same formulas as the numpy reference in :func:`mean_curvature` and
+    :func:`integrability`; NaN where a centred difference lacks a neighbour.
+    """
+    H, W = p.shape
+    for i in range(H):
+        for j in range(W):
+            curv[i, j] = np.nan
+            curl[i, j] = np.nan
+    for i in range(1, H - 1):
+        for j in range(1, W - 1):
+            pc = p[i, j]
+            qc = q[i, j]
+            zxx = 0.5 * (p[i, j + 1] - p[i, j - 1])
+            qx = 0.5 * (q[i, j + 1] - q[i, j - 1])
+            py = -0.5 * (p[i + 1, j] - p[i - 1, j])
+            zyy = -0.5 * (q[i + 1, j] - q[i - 1, j])
+            zxy = 0.5 * (py + qx)
+            E = 1.0 + pc * pc
+            F = pc * qc
+            G = 1.0 + qc * qc
+            w = np.sqrt(1.0 + pc * pc + qc * qc)
+            curv[i, j] = -(E * zyy - 2.0 * F * zxy + G * zxx) / (w * 2.0 * (E * G - F * F))
+            curl[i, j] = py - qx
+
+
+def _compiled_curvature():
+    if "curvature" not in _COMPILED:
+        import numba
+
+        _COMPILED["curvature"] = numba.njit(cache=True, nogil=True)(_curvature_pixels)
+    return _COMPILED["curvature"]
+
+
+def _use_numba(implementation: str) -> bool:
+    check_option("implementation", implementation, ("auto", "numba", "numpy"))
+    if implementation == "numba" and not _numba_available():
+        raise ValueError("implementation 'numba' requested but numba is not installed")
+    return implementation == "numba" or (implementation == "auto" and _numba_available())
+
+
+def _curvature_numba(normals, mask):
+    p, q = _slopes(normals, mask)
+    curv = np.empty_like(p)
+    curl = np.empty_like(p)
+    _compiled_curvature()(p, q, curv, curl)
+    return curv, curl
+
+
+def mean_curvature(normals, mask=None, *, implementation: str = "auto") -> np.ndarray:
     """Mean curvature of the surface whose normals are given, per pixel.
 
     The slopes ``p = -n_x / n_z``, ``q = -n_y / n_z`` give the first fundamental form
@@ -390,12 +438,16 @@ def mean_curvature(normals, mask=None) -> np.ndarray:
         Unit normals (x right, y up, z toward the sensor); NaN where there is no value.
     mask : ndarray of shape (H, W), optional
         Pixels to use.
+    implementation : {"auto", "numba", "numpy"}
+        One compiled pass (numba; "auto" when installed) or the numpy reference.
 
     Returns
     -------
     curvature : ndarray of shape (H, W)
         Mean curvature in 1/pixel; NaN where a centred difference lacks a neighbour.
     """
+    if _use_numba(implementation):
+        return _curvature_numba(normals, mask)[0]
     p, q = _slopes(normals, mask)
     zxx = _d_dx(p)
     zyy = _d_dy(q)
@@ -409,7 +461,7 @@ def mean_curvature(normals, mask=None) -> np.ndarray:
     return -(E * N - 2.0 * F * M + G * L) / (2.0 * (E * G - F * F))
 
 
-def integrability(normals, mask=None) -> np.ndarray:
+def integrability(normals, mask=None, *, implementation: str = "auto") -> np.ndarray:
     """Difference of the mixed partials of the height implied by the normals.
 
     ``dp/dy - dq/dx`` with ``p = -n_x / n_z`` and ``q = -n_y / n_z`` by centred
@@ -422,11 +474,15 @@ def integrability(normals, mask=None) -> np.ndarray:
         Unit normals (x right, y up, z toward the sensor); NaN where there is no value.
     mask : ndarray of shape (H, W), optional
         Pixels to use.
+    implementation : {"auto", "numba", "numpy"}
+        One compiled pass (numba; "auto" when installed) or the numpy reference.
 
     Returns
     -------
     curl : ndarray of shape (H, W)
         In 1/pixel; NaN where a centred difference lacks a neighbour.
     """
+    if _use_numba(implementation):
+        return _curvature_numba(normals, mask)[1]
     p, q = _slopes(normals, mask)
     return _d_dy(p) - _d_dx(q)

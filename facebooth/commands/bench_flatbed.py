@@ -225,10 +225,7 @@ def run(args) -> int:
             **_accuracy(sim, reg, fit),
             "time_s": times,
             "height": _height_error(sim, reg, fit),
-            "implementation": {
-                "normals": "numba" if importlib.util.find_spec("numba") else "numpy",
-                "curvature": "numpy",
-            },
+            "implementation": "numba" if importlib.util.find_spec("numba") else "numpy",
             "baseline": {"name": "cv2.warpAffine bilinear of one scan", "time_s": baseline},
             "ratio_to_baseline": {k: v / baseline for k, v in times.items()},
             "simulation": {

@@ -162,7 +162,12 @@ def run(args) -> int:
         "alpha_deg": args.alpha,
         "light_azimuth_deg": args.light_azimuth,
         "gamma": args.gamma,
-        "units": "pixels" if mm_per_pixel is None else f"mm ({args.dpi:g} dpi)",
+        "units": {
+            "height": "pixels",
+            "curvature": "1/pixel",
+            "mesh": "pixels" if mm_per_pixel is None else "mm",
+            "mm_per_pixel": mm_per_pixel,
+        },
         "board": list(pattern),
         "time_s": {"read": t_read, **result["time_s"], "write": written["write_s"]},
         "colour_scales": written["scales"],

@@ -209,3 +209,15 @@ def test_numba_and_numpy_implementations_agree():
             np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9, atol=1e-12)
         np.testing.assert_array_equal(a.dropped, b.dropped)
         assert (a.dropped >= 0).any() == (shadows == "drop")
+
+
+def test_curvature_implementations_agree():
+    pytest.importorskip("numba")
+    n_true, _, x, y = _dimple(15.0, 41)
+    n_true[3, 4] = np.nan
+    mask = np.hypot(x, y) < 18
+    for fn in (mean_curvature, integrability):
+        a = fn(n_true, mask, implementation="numpy")
+        b = fn(n_true, mask, implementation="numba")
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
