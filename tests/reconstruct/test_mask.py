@@ -5,8 +5,7 @@ import pytest
 
 from capture import SyntheticBooth
 from capture._synth import REGION_BACKGROUND, REGION_CLOTHES, REGION_HAIR, REGION_SKIN
-from reconstruct import calibrate_sphere, ebps_normals
-from reconstruct import weight_mask
+from reconstruct import calibrate_sphere, ebps_normals, weight_mask
 
 
 def _flat(h=40, w=50, value=0.5, n=4):
