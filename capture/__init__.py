@@ -4,12 +4,14 @@ Frame sets hold linear float32 frames (full scale 1.0) of shape (n_lights, H, W)
 axes: x to the image's right, y up, z toward the camera; rows go down.
 """
 
+from capture._ambient import is_ambient_free, subtract_ambient
+from capture._crop import Crop, apply_crop, crop_face
+from capture._diligent import load_diligent
 from capture._diligent_normals import (
     DiligentNormals,
     diligent_normal_objects,
     load_diligent_normals,
 )
-from capture._diligent import load_diligent
 from capture._flatbed import (
     RegisteredScans,
     find_checkerboard,
@@ -22,6 +24,7 @@ from capture._flatbed_sim import SimulatedFlatbed, simulate_flatbed
 from capture._frameset import FrameSet
 from capture._io import load_frameset, read_image, save_frameset
 from capture._manifest import ManifestEntry, read_manifest, write_manifest
+from capture._register import Registration, apply_registration, register_frames
 from capture._rig import DEFAULT_RIG_NAME, Rig, default_rig, load_rig, save_rig
 from capture._seitz import PhotometricSet, load_seitz, read_seitz_lights, read_tga
 from capture._synth import GroundTruth, SyntheticBooth
@@ -37,6 +40,7 @@ from capture._yaleb import (
 )
 
 __all__ = [
+    "Crop",
     "DEFAULT_RIG_NAME",
     "DiligentNormals",
     "FrameSet",
@@ -45,14 +49,19 @@ __all__ = [
     "PcaFaceModel",
     "PhotometricSet",
     "RegisteredScans",
+    "Registration",
     "Rig",
     "SimulatedFlatbed",
     "SyntheticBooth",
     "YALEB_SUBSET_COUNTS",
     "YaleBSet",
+    "apply_crop",
+    "apply_registration",
+    "crop_face",
     "default_rig",
     "diligent_normal_objects",
     "find_checkerboard",
+    "is_ambient_free",
     "load_diligent",
     "load_diligent_normals",
     "load_frameset",
@@ -67,11 +76,13 @@ __all__ = [
     "read_scan",
     "read_seitz_lights",
     "read_tga",
+    "register_frames",
     "register_scans",
     "save_frameset",
     "save_ground_truth",
     "save_rig",
     "simulate_flatbed",
+    "subtract_ambient",
     "write_manifest",
     "write_scan",
     "yaleb_light_direction",

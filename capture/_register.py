@@ -1,0 +1,641 @@
+"""Motion registration of the lit frames of a walker, despite each being lit differently.
+
+The booth fires its lights ~10 ms apart while the person walks, so the subject moves by a
+few pixels and comes closer by about 1 % between frames. For a rigid subject moving a few
+millimetres, the image motion is a similarity: translation plus the scale change of
+coming closer, and perhaps a small rotation. Each frame is lit from a different side, so
+plain intensity alignment is pulled toward matching the shading rather than the
+geometry: the nose's bright side moves from left to right between frames.
+
+What we chose, and why
+----------------------
+We align *gradient orientations of the log image*. ``log I = log(albedo) + log(shading)
++ log(light power / r^2)``: the logarithm turns the light's power and its inverse-square
+fall-off into an additive, slowly varying term that the gradient removes; normalising the
+gradient to (nearly) unit length removes the remaining contrast differences, so what is
+left is where edges are and which way they face: albedo edges (eyebrows, lashes, lips,
+hair, skin marks) and the silhouette against the dark background, which are the same in
+every frame. Shading-only gradients do change with the light; a robust (Huber) weight
+lets the consistent structure win. Under a pure gain change the features are exactly
+invariant. We did not pick ECC (``cv2.findTransformECC``) because it has no similarity
+model (affine adds shear and anisotropic scale, which the data cannot constrain well on
+the shading-dominated cheeks) and takes one channel, while the orientation image has
+two; phase correlation gives translation only.
+
+The solver is an inverse-compositional Lucas-Kanade (Baker and Matthews 2004) of a
+4-parameter similarity (scale, rotation, translation) on the two orientation channels,
+coarse to fine over a Gaussian pyramid, in float32, with Huber reweighting. The
+steepest-descent images of the reference are computed once per level, so an iteration
+costs one warp of each channel and a few reductions.
+
+Warps map *reference* pixel coordinates (column, row) to the pixel coordinates of the
+frame (the same convention as ``cv2.warpAffine(..., flags=WARP_INVERSE_MAP)``):
+``frame_k[warp_k(p)]`` shows what ``reference[p]`` shows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from capture._frameset import FrameSet
+from reconstruct._checks import check_array, check_mask, check_option
+
+REGISTRATION_METHODS = ("log-highpass", "gradient-orientation", "intensity")
+MOTION_MODELS = ("constant-velocity", "independent")
+HIGHPASS_SIGMA = 1.5
+INTERPOLATIONS = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}
+REGISTRATION_META_KEY = "registration"
+
+
+@dataclass(frozen=True, eq=False)
+class Registration:
+    """The warps that bring every frame onto the reference frame.
+
+    Attributes
+    ----------
+    warps : ndarray of shape (n_frames, 2, 3)
+        Affine maps from reference pixel coordinates (column, row) to frame pixel
+        coordinates; ``warps[reference]`` is the identity.
+    reference : int
+        Index of the reference frame.
+    shape : tuple of int
+        Image size (H, W) the warps apply to.
+    method : str
+        The alignment feature used (``"gradient-orientation"`` or ``"intensity"``).
+    residual_before : ndarray of shape (n_frames,)
+        Robust RMS feature difference to the reference before alignment (0 for the
+        reference).
+    residual_after : ndarray of shape (n_frames,)
+        The same after alignment.
+    iterations : ndarray of shape (n_frames,) of int
+        Gauss-Newton iterations summed over the pyramid levels.
+    converged : ndarray of shape (n_frames,) of bool
+        Whether the last level's update fell below the tolerance.
+    overlap : ndarray of shape (n_frames,)
+        Fraction of the reference's (masked) pixels that the warped frame covers.
+    dark_warp : ndarray of shape (2, 3) or None
+        The dark frame's warp, extrapolated in time by the constant-velocity model.
+    meta : dict
+        Pyramid levels, motion model, velocity, free per-frame warps.
+    """
+
+    warps: np.ndarray
+    reference: int
+    shape: tuple
+    method: str
+    residual_before: np.ndarray
+    residual_after: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    overlap: np.ndarray
+    dark_warp: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return self.warps.shape[0]
+
+    @property
+    def scale(self) -> np.ndarray:
+        """Scale of each frame relative to the reference, shape (n_frames,)."""
+        a = self.warps[:, :, :2]
+        return np.sqrt(np.abs(np.linalg.det(a)))
+
+    @property
+    def rotation_deg(self) -> np.ndarray:
+        """Rotation of each frame's warp in degrees, shape (n_frames,)."""
+        return np.degrees(np.arctan2(self.warps[:, 1, 0], self.warps[:, 0, 0]))
+
+    def displacement(self, point=None) -> np.ndarray:
+        """Image displacement (columns, rows) of ``point`` in each frame, shape (n_frames, 2).
+
+        ``point`` is (column, row) in the reference; default the image centre.
+        """
+        h, w = self.shape
+        p = np.array([(w - 1) / 2.0, (h - 1) / 2.0] if point is None else point, dtype=float)
+        moved = self.warps[:, :, :2] @ p + self.warps[:, :, 2]
+        return moved - p[None]
+
+    def coverage(self) -> np.ndarray:
+        """Reference pixels of shape (H, W) that every frame sees after warping."""
+        h, w = self.shape
+        cols, rows = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        ok = np.ones((h, w), dtype=bool)
+        for m in self.warps:
+            c = m[0, 0] * cols + m[0, 1] * rows + m[0, 2]
+            r = m[1, 0] * cols + m[1, 1] * rows + m[1, 2]
+            ok &= (c >= 0) & (c <= w - 1) & (r >= 0) & (r <= h - 1)
+        return ok
+
+    def to_dict(self) -> dict:
+        """A JSON-serialisable summary (the warps and the residual figures)."""
+        return {
+            "method": self.method,
+            "reference": int(self.reference),
+            "warps": self.warps.tolist(),
+            "scale": self.scale.tolist(),
+            "rotation_deg": self.rotation_deg.tolist(),
+            "displacement_px": self.displacement().tolist(),
+            "residual_before": self.residual_before.tolist(),
+            "residual_after": self.residual_after.tolist(),
+            "iterations": self.iterations.tolist(),
+            "converged": self.converged.tolist(),
+            "overlap": self.overlap.tolist(),
+        }
+
+
+# -- features ------------------------------------------------------------------------------
+def _features(image: np.ndarray, method: str, floor: float) -> np.ndarray:
+    """Alignment channels of one (pyramid level of a) frame, shape (C, h, w), float32."""
+    if method == "intensity":
+        return image[None].astype(np.float32, copy=False)
+    logi = np.log(image + np.float32(floor))
+    if method == "log-highpass":
+        # Detail of the log image at the scale of albedo texture; shading, light power
+        # and fall-off vary slowly and are removed by the high-pass.
+        return (logi - cv2.GaussianBlur(logi, (0, 0), HIGHPASS_SIGMA))[None]
+    logi = cv2.GaussianBlur(logi, (0, 0), 1.0)
+    gx = cv2.Sobel(logi, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    gy = cv2.Sobel(logi, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+    mag2 = gx * gx + gy * gy
+    # The orientation is normalised to unit length where the gradient is well above the
+    # noise (tau), and fades to zero on flat, noisy regions.
+    tau2 = np.float32(max(float(np.percentile(mag2, 90.0)), 1e-12))
+    inv = 1.0 / np.sqrt(mag2 + tau2)
+    return np.stack([gx * inv, gy * inv])
+
+
+def _normalise_intensity(feat: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Zero-mean, unit-variance (weighted) channels: the gain-and-bias-free baseline."""
+    w = weight / max(float(weight.sum()), 1e-12)
+    out = np.empty_like(feat)
+    for c in range(feat.shape[0]):
+        mu = float(np.sum(feat[c] * w))
+        sd = float(np.sqrt(np.sum((feat[c] - mu) ** 2 * w)))
+        out[c] = (feat[c] - mu) / max(sd, 1e-12)
+    return out
+
+
+def _pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
+    pyr = [image]
+    for _ in range(levels - 1):
+        pyr.append(cv2.pyrDown(pyr[-1]))
+    return pyr
+
+
+def _level_matrix(level: int) -> np.ndarray:
+    s = 2.0**-level
+    return np.diag([s, s, 1.0])
+
+
+def _huber_weights(err2: np.ndarray, k2: float) -> np.ndarray:
+    w = np.ones_like(err2)
+    big = err2 > k2
+    w[big] = np.sqrt(k2 / err2[big])
+    return w
+
+
+# -- the solver ----------------------------------------------------------------------------
+def _align_level(template, sd, hess_parts, base_w, image, m0, centre, *, max_iter, tol):
+    """Inverse-compositional LK at one level. Returns (3x3 warp, iterations, converged,
+    robust rms residual, overlap)."""
+    c_, h, w = template.shape
+    m = m0.copy()
+    converged = False
+    it = 0
+    rms = np.nan
+    overlap = 0.0
+    ones = np.ones((h, w), dtype=np.float32)
+    total_w = float(base_w.sum())
+    k2 = None
+    for step_no in range(1, max_iter + 1):
+        it = step_no
+        warped = np.empty_like(template)
+        for c in range(c_):
+            warped[c] = cv2.warpAffine(
+                image[c],
+                m[:2],
+                (w, h),
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0.0,
+            )
+        inside = cv2.warpAffine(
+            ones,
+            m[:2],
+            (w, h),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0.0,
+        )
+        valid_w = base_w * (inside > 0.999)
+        err = warped - template
+        err2 = np.sum(err * err, axis=0)
+        if k2 is None:
+            # Huber threshold from the robust spread of the first residual.
+            med = float(np.median(err2[valid_w > 0])) if np.any(valid_w > 0) else 1.0
+            k2 = max(4.0 * med, 1e-12)
+        rw = valid_w * _huber_weights(err2, k2)
+        overlap = float(valid_w.sum()) / max(total_w, 1e-12)
+        rms = float(np.sqrt(np.sum(rw * err2) / max(float(rw.sum()), 1e-12)))
+        # Gauss-Newton: H dp = sum_c SD_c^T rw e_c; H from the precomputed products.
+        hess = np.empty((4, 4))
+        for (i, j), prod in hess_parts.items():
+            hess[i, j] = hess[j, i] = float(np.sum(prod * rw))
+        rhs = np.zeros(4)
+        for c in range(c_):
+            we = rw * err[c]
+            for i in range(4):
+                rhs[i] += float(np.sum(sd[c][i] * we))
+        try:
+            dp = np.linalg.solve(hess, rhs)
+        except np.linalg.LinAlgError:
+            raise ValueError(
+                "registration failed: the reference holds too little structure to align "
+                "(singular normal equations); check the mask"
+            ) from None
+        a, b, tx, ty = dp
+        # The increment as a similarity about ``centre``, in pixel coordinates.
+        cx, cy = centre
+        inc = np.array(
+            [
+                [1.0 + a, -b, tx + cx - (1.0 + a) * cx + b * cy],
+                [b, 1.0 + a, ty + cy - b * cx - (1.0 + a) * cy],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        m = m @ np.linalg.inv(inc)
+        # Displacement of the increment at the level's corners, in pixels.
+        step = float(np.hypot(tx, ty) + (abs(a) + abs(b)) * max(cx, cy))
+        if step < tol:
+            converged = True
+            break
+    return m, it, converged, rms, overlap
+
+
+def register_frames(
+    frames,
+    *,
+    reference: int = 0,
+    mask=None,
+    method: str = "log-highpass",
+    model: str = "constant-velocity",
+    timestamps=None,
+    dark_timestamp=None,
+    levels: int | None = None,
+    finest_level: int = 0,
+    max_iter: int = 20,
+    tol: float = 0.02,
+) -> Registration:
+    """Find the similarity warps that bring every lit frame onto the reference frame.
+
+    Parameters
+    ----------
+    frames : ndarray of shape (n_frames, H, W) or FrameSet
+        Lit frames (linear intensities, each lit from a different side). Raw frames
+        (ambient light included) or ambient-free ones both work; raw frames are better
+        when the dark frame must be aligned too (see ``dark_timestamp``). A FrameSet
+        also supplies ``timestamps`` and ``dark_timestamp``.
+    reference : int
+        Index of the frame the others are aligned to (for the synthetic booth's ground
+        truth, frame 0).
+    mask : ndarray of shape (H, W) of bool, optional
+        Reference pixels to align on (e.g. the face crop); default all pixels.
+    method : {"log-highpass", "gradient-orientation", "intensity"}
+        Alignment feature (see the module docstring). ``"log-highpass"`` (default) is
+        the log image minus its Gaussian blur (sigma 1.5 px): albedo texture and
+        silhouettes, which every light shows alike. ``"gradient-orientation"``: unit
+        gradients of the log image. ``"intensity"``: the frames themselves, normalised
+        for gain and bias, which the change of light misleads (kept as the baseline).
+    model : {"constant-velocity", "independent"}
+        ``"independent"``: one similarity per frame. ``"constant-velocity"`` (default,
+        at least 3 frames): the walker moves at a constant velocity over the ~40 ms of
+        the flashes, so frame ``k`` at time ``t_k`` is ``p -> s_k (p - c + u_k t) + c``
+        with ``1/s_k = 1 - g u_k`` and ``u_k = t_k - t_ref``, plus a rotation rate: four
+        parameters fitted robustly to the per-frame estimates (weighted by elapsed
+        time, outlying frames dropped), which averages out the light-dependent errors
+        of each frame and gives the dark frame's warp.
+    timestamps : ndarray of shape (n_frames,), optional
+        Frame times in seconds; default the FrameSet's, else equally spaced.
+    dark_timestamp : float, optional
+        Time of the dark frame; with ``model="constant-velocity"`` its warp is
+        extrapolated (``Registration.dark_warp``), so that :func:`apply_registration`
+        can align the dark frame before the ambient subtraction.
+    levels : int, optional
+        Pyramid levels; default such that the coarsest level is at least 96 pixels on
+        its short side (3 at 640x480). Deeper pyramids let the shading dominate.
+    finest_level : int
+        Stop at this pyramid level (0 = full resolution).
+    max_iter : int
+        Gauss-Newton iterations per level.
+    tol : float
+        Stop a level when the update moves no pixel by more than ``tol`` pixels (of that
+        level).
+
+    Returns
+    -------
+    Registration
+        Warps of shape (n_frames, 2, 3), residuals, iterations, overlap; with the
+        constant-velocity model also the free per-frame warps (``meta["free_warps"]``)
+        and the velocity.
+
+    Notes
+    -----
+    The per-frame model is a similarity ``p -> s R (p - c) + c + t`` (scale ``s``,
+    rotation ``R``, translation ``t``; ``c`` the image centre), estimated by
+    inverse-compositional Lucas-Kanade with Huber weights, coarse to fine, in float32;
+    the solution is subpixel.
+    """
+    fs = frames if isinstance(frames, FrameSet) else None
+    if fs is not None:
+        frames = fs.frames
+        if timestamps is None:
+            timestamps = fs.timestamps
+        if dark_timestamp is None and fs.dark is not None:
+            dark_timestamp = fs.dark_timestamp
+    arr = check_array("frames", frames, ndim=3, finite=True)
+    if arr.shape[0] < 2:
+        raise ValueError(f"frames must hold at least 2 frames to register; got {arr.shape[0]}")
+    check_option("method", method, REGISTRATION_METHODS)
+    check_option("model", model, MOTION_MODELS)
+    n, h, w = arr.shape
+    if model == "constant-velocity" and n < 3:
+        raise ValueError(
+            f"model='constant-velocity' needs at least 3 frames; got {n} (use 'independent')"
+        )
+    if isinstance(reference, bool) or not isinstance(reference, int | np.integer):
+        raise ValueError(f"reference must be a frame index; got {reference!r}")
+    if not 0 <= reference < n:
+        raise ValueError(f"reference must be a frame index in [0, {n - 1}]; got {reference}")
+    if timestamps is None:
+        times = np.arange(n, dtype=np.float64)
+        unit = "frames"
+    else:
+        times = check_array("timestamps", timestamps, shape=(n,), finite=True, dtype=np.float64)
+        unit = "s"
+        if len(np.unique(times)) != n:
+            raise ValueError(f"timestamps must be distinct; got {times.tolist()}")
+    region = check_mask("mask", mask, (h, w))
+    if not region.any():
+        raise ValueError("mask must select at least one pixel; it is empty")
+    arr = arr.astype(np.float32, copy=False)
+    if np.any(arr < 0):
+        raise ValueError(
+            "frames must be non-negative linear intensities; got values down to "
+            f"{float(arr.min()):.4g}"
+        )
+    if levels is None:
+        levels = 1
+        while min(h, w) / 2.0**levels >= 96:
+            levels += 1
+    if not isinstance(levels, int | np.integer) or levels < 1:
+        raise ValueError(f"levels must be a positive integer; got {levels!r}")
+    if not isinstance(finest_level, int | np.integer) or not 0 <= finest_level < levels:
+        raise ValueError(f"finest_level must be in [0, {levels - 1}]; got {finest_level!r}")
+    if not max_iter >= 1:
+        raise ValueError(f"max_iter must be a positive integer; got {max_iter!r}")
+    if not tol > 0:
+        raise ValueError(f"tol must be positive; got {tol!r}")
+
+    # The log floor: a small fraction of the bright end, so that noise in the dark does
+    # not turn into strong log gradients.
+    floor = 0.05 * float(np.percentile(arr[reference][region], 99.0)) + 1e-6
+    pyramids = [_pyramid(arr[k], levels) for k in range(n)]
+    mask_pyr = _pyramid(region.astype(np.float32), levels)
+
+    # Reference data per level: features, weights, steepest-descent images, Hessian parts.
+    ref_levels = {}
+    for lev in range(finest_level, levels):
+        base_w = (mask_pyr[lev] > 0.5).astype(np.float32)
+        feat = _features(pyramids[reference][lev], method, floor)
+        if method == "intensity":
+            feat = _normalise_intensity(feat, base_w)
+        hh, ww = feat.shape[1:]
+        centre = ((ww - 1) / 2.0, (hh - 1) / 2.0)
+        xs, ys = np.meshgrid(
+            np.arange(ww, dtype=np.float32) - np.float32(centre[0]),
+            np.arange(hh, dtype=np.float32) - np.float32(centre[1]),
+        )
+        sd = []
+        for c in range(feat.shape[0]):
+            tx = cv2.Sobel(feat[c], cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+            ty = cv2.Sobel(feat[c], cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+            sd.append((tx * xs + ty * ys, -tx * ys + ty * xs, tx, ty))
+        parts = {}
+        for i in range(4):
+            for j in range(i, 4):
+                parts[(i, j)] = sum(sd[c][i] * sd[c][j] for c in range(feat.shape[0]))
+        ref_levels[lev] = (feat, sd, parts, base_w, centre)
+
+    warps = np.zeros((n, 3, 3))
+    before = np.zeros(n)
+    after = np.zeros(n)
+    iterations = np.zeros(n, dtype=int)
+    converged = np.ones(n, dtype=bool)
+    overlap = np.ones(n)
+    for k in range(n):
+        if k == reference:
+            warps[k] = np.eye(3)
+            continue
+        m_full = np.eye(3)
+        total_it = 0
+        conv = False
+        for lev in range(levels - 1, finest_level - 1, -1):
+            feat, sd, parts, base_w, centre = ref_levels[lev]
+            img = _features(pyramids[k][lev], method, floor)
+            if method == "intensity":
+                img = _normalise_intensity(img, base_w)
+            s = _level_matrix(lev)
+            m_lev = s @ m_full @ np.linalg.inv(s)
+            if lev == levels - 1:
+                before[k] = _rms(feat, img, base_w)
+            m_lev, it, conv, rms, ov = _align_level(
+                feat, sd, parts, base_w, img, m_lev, centre, max_iter=max_iter, tol=tol
+            )
+            total_it += it
+            m_full = np.linalg.inv(s) @ m_lev @ s
+            after[k] = rms
+            overlap[k] = ov
+        warps[k] = m_full
+        iterations[k] = total_it
+        converged[k] = conv
+
+    meta = {
+        "levels": int(levels),
+        "finest_level": int(finest_level),
+        "model": model,
+        "time_unit": unit,
+    }
+    dark_warp = None
+    if model == "constant-velocity":
+        centre = ((w - 1) / 2.0, (h - 1) / 2.0)
+        u = times - times[reference]
+        velocity, used = _fit_constant_velocity(warps, u, reference, centre)
+        meta["free_warps"] = warps[:, :2].tolist()
+        meta["velocity"] = velocity
+        meta["frames_in_fit"] = used
+        warps = np.stack([_velocity_warp(velocity, uk, centre) for uk in u])
+        if dark_timestamp is not None:
+            dark_warp = _velocity_warp(velocity, float(dark_timestamp) - times[reference], centre)[
+                :2
+            ]
+    return Registration(
+        warps=warps[:, :2],
+        reference=int(reference),
+        shape=(h, w),
+        method=method,
+        residual_before=before,
+        residual_after=after,
+        iterations=iterations,
+        converged=converged,
+        overlap=overlap,
+        dark_warp=dark_warp,
+        meta=meta,
+    )
+
+
+def _velocity_warp(velocity: dict, u: float, centre) -> np.ndarray:
+    """The 3x3 warp of the constant-velocity model at elapsed time ``u``."""
+    g = velocity["scale_rate"]
+    vx, vy = velocity["translation_rate_px"]
+    om = velocity["rotation_rate_rad"] * u
+    s = 1.0 / (1.0 - g * u)
+    c, sn = np.cos(om), np.sin(om)
+    a = s * np.array([[c, -sn], [sn, c]])
+    cen = np.asarray(centre, dtype=float)
+    t = cen - a @ cen + a @ (np.array([vx, vy]) * u)
+    out = np.eye(3)
+    out[:2, :2] = a
+    out[:2, 2] = t
+    return out
+
+
+def _fit_constant_velocity(warps, u, reference, centre, max_dev_px: float = 1.0):
+    """Robust fit of the constant-velocity model to per-frame similarity warps.
+
+    Each frame ``k`` gives its own estimate of the rates (scale, translation, rotation)
+    divided by ``u_k``; the fit is their least-squares combination weighted by ``u_k^2``
+    (a frame far in time measures a rate more precisely), after which a frame whose warp
+    disagrees with the fit by more than ``max_dev_px`` at the image's corners is dropped
+    and the fit repeated, as long as two frames remain.
+    """
+    cen = np.asarray(centre, dtype=float)
+    idx = [k for k in range(len(u)) if k != reference]
+    rates = {}
+    for k in idx:
+        a = warps[k][:2, :2]
+        s = float(np.sqrt(abs(np.linalg.det(a))))
+        rot = float(np.arctan2(a[1, 0], a[0, 0]))
+        # t = c - A c + A v u  =>  v = A^-1 (t - c + A c) / u
+        t = warps[k][:2, 2]
+        v = np.linalg.solve(a, t - cen + a @ cen) / u[k]
+        rates[k] = np.array([(1.0 - 1.0 / s) / u[k], v[0], v[1], rot / u[k]])
+    corners = np.array([[0, 0], [2 * cen[0], 0], [0, 2 * cen[1]], [2 * cen[0], 2 * cen[1]]])
+    used = list(idx)
+    while True:
+        wts = np.array([u[k] ** 2 for k in used])
+        est = np.sum([wts[i] * rates[k] for i, k in enumerate(used)], axis=0) / wts.sum()
+        velocity = {
+            "scale_rate": float(est[0]),
+            "translation_rate_px": [float(est[1]), float(est[2])],
+            "rotation_rate_rad": float(est[3]),
+        }
+        devs = {}
+        for k in used:
+            m = _velocity_warp(velocity, u[k], cen)
+            pm = corners @ m[:2, :2].T + m[:2, 2]
+            pk = corners @ warps[k][:2, :2].T + warps[k][:2, 2]
+            devs[k] = float(np.max(np.linalg.norm(pm - pk, axis=1)))
+        worst = max(devs, key=devs.get)
+        if devs[worst] <= max_dev_px or len(used) <= 2:
+            return velocity, [int(k) for k in used]
+        used.remove(worst)
+
+
+def _rms(template, image, weight) -> float:
+    err2 = np.sum((image - template) ** 2, axis=0)
+    return float(np.sqrt(np.sum(err2 * weight) / max(float(weight.sum()), 1e-12)))
+
+
+def apply_registration(frameset_or_frames, registration: Registration, *, interpolation="linear"):
+    """Warp every frame onto the reference frame.
+
+    Parameters
+    ----------
+    frameset_or_frames : FrameSet or ndarray of shape (n_frames, H, W)
+        The frames the registration was estimated on (or frames of the same geometry).
+    registration : Registration
+    interpolation : {"linear", "cubic"}
+        Resampling. Cubic keeps fine detail; its small overshoots are clipped at zero.
+
+    Returns
+    -------
+    FrameSet or ndarray of shape (n_frames, H, W)
+        The same type as the input. Pixels a frame does not cover are 0 (no light
+        measured; see :meth:`Registration.coverage`). A FrameSet's ``meta["registration"]``
+        records the warps and figures; its dark frame is warped with
+        ``registration.dark_warp`` (refused when there is none).
+    """
+    if not isinstance(registration, Registration):
+        raise ValueError(f"registration must be a Registration; got {type(registration).__name__}")
+    check_option("interpolation", interpolation, tuple(INTERPOLATIONS))
+    fs = frameset_or_frames if isinstance(frameset_or_frames, FrameSet) else None
+    if fs is not None and fs.dark is not None and registration.dark_warp is None:
+        raise ValueError(
+            "frameset holds a dark frame but the registration has no warp for it; register "
+            "the FrameSet itself (its dark_timestamp gives the dark frame's warp) or "
+            "subtract the ambient light first"
+        )
+    arr = check_array("frames", fs.frames if fs is not None else frameset_or_frames, ndim=3)
+    if arr.shape[0] != registration.n_frames or arr.shape[1:] != tuple(registration.shape):
+        raise ValueError(
+            f"frames must have shape ({registration.n_frames}, {registration.shape[0]}, "
+            f"{registration.shape[1]}) like the registration; got {arr.shape}"
+        )
+    dtype = arr.dtype if arr.dtype.kind == "f" else np.float32
+    h, w = registration.shape
+    flags = INTERPOLATIONS[interpolation] | cv2.WARP_INVERSE_MAP
+    out = np.empty(arr.shape, dtype=dtype)
+    for k in range(arr.shape[0]):
+        if k == registration.reference:
+            out[k] = arr[k]
+            continue
+        out[k] = cv2.warpAffine(
+            np.ascontiguousarray(arr[k], dtype=dtype),
+            registration.warps[k],
+            (w, h),
+            flags=flags,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0.0,
+        )
+    dark = None
+    if fs is not None and fs.dark is not None:
+        dark = cv2.warpAffine(
+            np.ascontiguousarray(fs.dark, dtype=np.float32),
+            registration.dark_warp,
+            (w, h),
+            flags=flags,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0.0,
+        )
+    if interpolation == "cubic":
+        np.maximum(out, 0.0, out=out)
+        if dark is not None:
+            np.maximum(dark, 0.0, out=dark)
+    if fs is None:
+        return out
+    meta = dict(fs.meta)
+    record = registration.to_dict()
+    record["interpolation"] = interpolation
+    record["coverage_fraction"] = float(registration.coverage().mean())
+    meta[REGISTRATION_META_KEY] = record
+    changes = {"frames": out, "meta": meta}
+    if dark is not None:
+        changes["dark"] = dark
+    if fs.timestamps is not None:
+        # Every frame now shows the subject at the reference frame's instant.
+        meta[REGISTRATION_META_KEY]["timestamps_before"] = fs.timestamps.tolist()
+    return fs.replace(**changes)

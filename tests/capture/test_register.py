@@ -1,0 +1,137 @@
+"""Motion registration: known shifts and scales between frames lit from different lights."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from capture import SyntheticBooth, apply_registration, register_frames, subtract_ambient
+from capture._register import Registration
+
+
+@pytest.fixture(scope="module")
+def booth():
+    return SyntheticBooth(seed=0)
+
+
+@pytest.fixture(scope="module")
+def static_walker(booth):
+    params = booth.session_parameters(3, 1, motion=False)
+    fs, truth = booth.render_walker(3, 1, params=params)
+    return fs, truth, params
+
+
+def _similarity(scale, tx, ty, centre):
+    cx, cy = centre
+    return np.array([[scale, 0.0, cx - scale * cx + tx], [0.0, scale, cy - scale * cy + ty]])
+
+
+def _corner_error(w_est, w_true, shape):
+    h, w = shape
+    pts = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1], [w / 2, h / 2]], float)
+    a = pts @ w_est[:, :2].T + w_est[:, 2]
+    b = pts @ w_true[:, :2].T + w_true[:, 2]
+    return float(np.max(np.linalg.norm(a - b, axis=1)))
+
+
+def test_known_warps_recovered_despite_changing_light(static_walker):
+    fs, truth, _ = static_walker
+    af, _ = subtract_ambient(fs)
+    h, w = fs.shape
+    centre = ((w - 1) / 2, (h - 1) / 2)
+    # A walker: a constant velocity of (1.2, -0.8) px and +0.6 % scale per frame.
+    true = [_similarity(1.0 / (1.0 - 0.006 * k), 1.2 * k, -0.8 * k, centre) for k in range(4)]
+    frames = np.stack(
+        [
+            # Forward warp: frame k at true_k(p) shows what the reference shows at p.
+            cv2.warpAffine(af.frames[k], true[k], (w, h), flags=cv2.INTER_CUBIC)
+            for k in range(4)
+        ]
+    )
+    frames = np.maximum(frames, 0.0)
+    ours = register_frames(frames)
+    free = register_frames(frames, model="independent")
+    plain = register_frames(frames, model="independent", method="intensity")
+    err_ours = [_corner_error(ours.warps[k], true[k], (h, w)) for k in range(1, 4)]
+    err_free = [_corner_error(free.warps[k], true[k], (h, w)) for k in (1, 3)]
+    err_plain = [_corner_error(plain.warps[k], true[k], (h, w)) for k in (1, 3)]
+    assert max(err_ours) < 0.5, err_ours
+    assert np.mean(err_ours) < 0.35, err_ours
+    # Frames lit from a light next to the reference's align on their own too; plain
+    # intensity alignment is pulled by the moving shading and is clearly worse.
+    assert max(err_free) < 0.8, err_free
+    assert np.mean(err_plain) > 2.0 * np.mean(err_free), (err_plain, err_free)
+    assert ours.warps[0] == pytest.approx(np.eye(3)[:2])
+    assert ours.scale[3] == pytest.approx(1.0 / (1.0 - 0.018), abs=2e-3)
+
+
+def test_constant_velocity_walker_and_dark_frame(booth, static_walker):
+    _, _, params = static_walker
+    p = dict(params)
+    d = p["distance_m"]
+    f = booth.rig.focal_px
+    cx, cy = booth.rig.principal_point
+    vel = [2.0 * d / f, -1.5 * d / f, 0.008 * d]
+    p["velocity_m_per_frame"] = vel
+    fs, _ = booth.render_walker(3, 1, params=p)
+
+    def true_warp(k):
+        sh = k * np.asarray(vel)
+        dn = d - sh[2]
+        s = d / dn
+        return np.array(
+            [[s, 0, cx - s * cx + f * sh[0] / dn], [0, s, cy - s * cy - f * sh[1] / dn]]
+        )
+
+    reg = register_frames(fs)
+    errs = [_corner_error(reg.warps[k], true_warp(k), fs.shape) for k in range(1, 4)]
+    assert max(errs) < 1.0, errs
+    assert np.mean(errs) < 0.6, errs
+    assert reg.dark_warp is not None
+    assert _corner_error(reg.dark_warp, true_warp(4), fs.shape) < 1.5
+    aligned = apply_registration(fs, reg)
+    assert aligned.meta["registration"]["method"] == "log-highpass"
+    assert aligned.dark is not None and aligned.dark.shape == fs.shape
+    # After alignment the ambient-free frames match the motion-free rendering better.
+    p0 = dict(p, velocity_m_per_frame=[0.0, 0.0, 0.0])
+    still, truth = booth.render_walker(3, 1, params=p0)
+    face = truth.face_mask
+    ref = subtract_ambient(still)[0].frames
+    before = subtract_ambient(fs)[0].frames
+    after = subtract_ambient(aligned)[0].frames
+    e_before = np.abs(before[3] - ref[3])[face].mean()
+    e_after = np.abs(after[3] - ref[3])[face].mean()
+    assert e_after < 0.5 * e_before
+
+
+def test_apply_registration_checks():
+    frames = np.random.default_rng(0).random((3, 40, 50)).astype(np.float32)
+    reg = Registration(
+        warps=np.stack([np.eye(3)[:2]] * 3),
+        reference=0,
+        shape=(40, 50),
+        method="intensity",
+        residual_before=np.zeros(3),
+        residual_after=np.zeros(3),
+        iterations=np.zeros(3, int),
+        converged=np.ones(3, bool),
+        overlap=np.ones(3),
+    )
+    assert np.array_equal(apply_registration(frames, reg), frames)
+    with pytest.raises(ValueError, match=r"frames must have shape \(3, 40, 50\)"):
+        apply_registration(frames[:, :30], reg)
+    with pytest.raises(ValueError, match="interpolation must be one of"):
+        apply_registration(frames, reg, interpolation="nearest")
+
+
+def test_register_input_errors():
+    frames = np.random.default_rng(0).random((3, 64, 64)).astype(np.float32)
+    with pytest.raises(ValueError, match="method must be one of"):
+        register_frames(frames, method="phase")
+    with pytest.raises(ValueError, match=r"reference must be a frame index in \[0, 2\]"):
+        register_frames(frames, reference=3)
+    with pytest.raises(ValueError, match="non-negative"):
+        register_frames(frames - 1.0)
+    with pytest.raises(ValueError, match="at least 3 frames"):
+        register_frames(frames[:2])
