@@ -118,7 +118,7 @@ def write_flatbed_outputs(out: Path, *, registered, fit, curvature, curl, height
         write_png(out / "height.png", scalar_to_gray(height))
         files["height"] = "height.png"
         arrays["height"] = np.asarray(height, dtype=np.float32)
-    np.savez_compressed(out / "flatbed.npz", **arrays)
+    np.savez(out / "flatbed.npz", **arrays)  # float noise does not compress; speed wins
     files["arrays"] = "flatbed.npz"
     return {
         "files": files,
