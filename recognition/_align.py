@@ -71,6 +71,8 @@ class AlignedFace:
     asymmetry_mm : float
         RMS height difference between the surface and its mirror image near the nose
         (a quality figure: a few tenths of a mm for a well-found plane).
+    asymmetry_deg : float
+        Median angle between the normals and their mirror images there, in degrees.
     """
 
     normals: np.ndarray
@@ -86,6 +88,7 @@ class AlignedFace:
     nose_tip_px: tuple
     nose_tip_mm: np.ndarray
     asymmetry_mm: float
+    asymmetry_deg: float
     landmarks: dict = field(default_factory=dict)
 
     @property
@@ -185,14 +188,45 @@ class _Surface:
 # --------------------------------------------------------------------- the steps
 
 
-def _initial_tip(surf, sigma_px):
-    """The most protruding point: height above its heavily smoothed surroundings."""
-    big = _smooth(surf.h, surf.valid, sigma_px)
-    inner = ndimage.binary_erosion(surf.valid, iterations=max(2, int(sigma_px // 4)))
+def _drop_spikes(height, valid, sigma_px, tol_mm, rounds=2):
+    """Remove pixels whose height departs from its smoothed neighbourhood by > ``tol_mm``.
+
+    Integrated reconstructions can carry spikes where the normals fail (grazing edges,
+    shadows); they would be taken for the nose tip or distort the mirror fit. Two
+    rounds, since a big spike also lifts its neighbours' smoothed height.
+    """
+    v = valid.copy()
+    for _ in range(rounds):
+        sm = _smooth(height, v, sigma_px)
+        bad = v & (np.abs(height - sm) > tol_mm)
+        if not bad.any():
+            break
+        v &= ~bad
+    return v
+
+
+def _initial_tip(surf, sigma_px, margin_px):
+    """The most convex point at the nose's scale: the minimum of the height's Laplacian.
+
+    The Laplacian is the divergence of the height gradient ``(-n_x / n_z, -n_y / n_z)``
+    smoothed over ``sigma_px``, computed from the normals, not the height, so that
+    integration artefacts (spikes next to holes or at grazing edges) do not take the
+    place of the nose. Candidates lie at least ``margin_px`` inside the face's outer
+    outline (holes such as eyes and nostrils do not count as outline: the nose tip sits
+    next to the nostrils).
+    """
+    n = surf.n
+    nz = np.clip(n[..., 2], 0.2, None)
+    gx = _smooth(-n[..., 0] / nz, surf.valid, sigma_px)
+    gy = _smooth(-n[..., 1] / nz, surf.valid, sigma_px)
+    lap = np.gradient(gx, axis=1) - np.gradient(gy, axis=0)  # d/dy = -d/drow
+    outline = ndimage.binary_fill_holes(surf.valid)
+    inner = ndimage.binary_erosion(outline, iterations=max(2, int(margin_px))) & surf.valid
+    inner &= np.isfinite(lap)
     if not inner.any():
-        inner = surf.valid
-    prot = np.where(inner, surf.h - big, -np.inf)
-    r, c = np.unravel_index(np.argmax(prot), prot.shape)
+        raise ValueError("no face found: no pixel lies well inside the face outline")
+    lap = np.where(inner, lap, np.inf)
+    r, c = np.unravel_index(np.argmin(lap), lap.shape)
     return np.array([c * surf.s, -r * surf.s, surf.h[r, c]])
 
 
@@ -217,31 +251,49 @@ def _frame_from_z(z, x_hint):
 
 
 def _symmetry(surf, R, tip, radius, spacing, coarse=True):
-    """Roll angle and offset of the symmetry line in the (u, v) plane, and the RMS residual."""
+    """Roll angle and offset of the symmetry line in the (u, v) plane, and residuals.
+
+    The surface around the tip is sampled on a (u, v) grid of the current frame; for a
+    candidate line (normal ``m = (cos theta, sin theta)``, offset ``d``) every sample's
+    canonical normal is compared with the mirrored normal at its mirror position. The
+    normals carry the symmetry signal (they flip across the midline of the nose) and,
+    unlike an integrated height, do not accumulate low-frequency distortions. The cost
+    is robust (Cauchy) so that expressions and holes do not pull the plane.
+
+    Returns theta (rad), d (mm), the RMS height asymmetry (mm) and the median normal
+    asymmetry (degrees) at the optimum.
+    """
     t = np.arange(-radius, radius + spacing / 2, spacing)
     V, U = np.meshgrid(t[::-1], t, indexing="ij")
-    W, _, _ = surf.cast(R, tip, U, V)
+    W, rr, cc = surf.cast(R, tip, U, V)
     W = np.where(U**2 + V**2 < radius**2, W, np.nan)
-    valid = np.isfinite(W)
+    Nc = _bilinear(surf.n, rr, cc) @ R.T  # canonical normals on the grid
+    valid = np.isfinite(W) & np.all(np.isfinite(Nc), axis=-1)
     if valid.sum() < 100:
         raise ValueError("no face found: too little surface around the nose tip candidate")
-    uu, vv, ww = U[valid], V[valid], W[valid]
-    Wimg = W  # rows: v from +radius down; cols: u from -radius
+    W = np.where(valid, W, np.nan)
+    Nc = np.where(valid[..., None], Nc, np.nan)
+    uu, vv, ww, nn = U[valid], V[valid], W[valid], Nc[valid]
 
     def mirrored(theta, d):
         m = np.array([np.cos(theta), np.sin(theta)])
         dist = uu * m[0] + vv * m[1] - d
         mu, mv = uu - 2 * dist * m[0], vv - 2 * dist * m[1]
-        return _bilinear(Wimg, (radius - mv) / spacing, (mu + radius) / spacing)
+        rows, cols = (radius - mv) / spacing, (mu + radius) / spacing
+        nm = _bilinear(Nc, rows, cols)
+        m3 = np.array([m[0], m[1], 0.0])
+        nm = nm - 2 * (nm @ m3)[:, None] * m3  # mirror the vectors too
+        return _bilinear(W, rows, cols), nm
 
     def cost(x):
-        wm = mirrored(x[0], x[1])
-        ok = np.isfinite(wm)
+        if abs(x[0]) > np.deg2rad(20.0) or abs(x[1]) > 15.0:
+            return 1e6  # outside the poses and offsets the booth can produce
+        _, nm = mirrored(x[0], x[1])
+        ok = np.all(np.isfinite(nm), axis=1)
         if ok.sum() < 0.3 * ww.size:
             return 1e6
-        r = ww[ok] - wm[ok]
-        # robust (Cauchy-like) so that expression asymmetries do not pull the plane
-        return float(np.mean(np.log1p((r / 2.0) ** 2)))
+        r2 = np.sum((nn[ok] - nm[ok]) ** 2, axis=1)
+        return float(np.mean(np.log1p(r2 / 0.1**2)))  # scale 0.1 ~ 6 degrees
 
     if coarse:  # first round: the roll may be anywhere in the range the booth sees
         best = min(
@@ -260,10 +312,13 @@ def _symmetry(surf, R, tip, radius, spacing, coarse=True):
         options={"xatol": 2e-4, "fatol": 1e-7, "initial_simplex": simplex},
     )
     theta, d = res.x
-    wm = mirrored(theta, d)
+    wm, nm = mirrored(theta, d)
     ok = np.isfinite(wm)
     rms = float(np.sqrt(np.mean((ww[ok] - wm[ok]) ** 2)))
-    return float(theta), float(d), rms
+    okn = np.all(np.isfinite(nm), axis=1)
+    dot = np.clip(np.sum(nn[okn] * nm[okn], axis=1), -1, 1)
+    ang = float(np.degrees(np.median(np.arccos(dot))))
+    return float(theta), float(d), rms, ang
 
 
 def _tip_on_profile(surf, R, tip, search_mm, spacing):
@@ -308,7 +363,7 @@ def align_face(
     extent_mm=170.0,
     centre_mm=(0.0, 5.0),
     radius_mm=70.0,
-    n_iter=4,
+    n_iter=3,
 ):
     """Bring a reconstructed face to the canonical grid (pose corrected, fixed size).
 
@@ -370,6 +425,7 @@ def align_face(
         valid &= np.isfinite(a)
     if valid.sum() < 200:
         raise ValueError(f"no face found: only {int(valid.sum())} valid pixels in mask")
+    valid = _drop_spikes(h, valid, 5.0 / s, 25.0)
     rows, cols = np.nonzero(valid)
     pad = 3
     r0, r1 = max(rows.min() - pad, 0), min(rows.max() + pad + 1, h.shape[0])
@@ -388,19 +444,19 @@ def align_face(
         sigma_px,
     )
     P, N, _, _ = surf.points()
-    tip = _initial_tip(surf, 20.0 / s)
+    tip = _initial_tip(surf, 6.0 / s, 25.0 / s)
     radius = float(radius_mm)
     sym_spacing = max(2.0, 2 * s)
     R = _frame_from_z(_facing_axis(P, N, tip, radius), np.array([1.0, 0.0, 0.0]))
-    rms = np.nan
+    rms = sym_deg = np.nan
     for it in range(max(1, int(n_iter))):
         z = _facing_axis(P, N, tip, radius)
         R = _frame_from_z(z, R[0])
-        theta, d, rms = _symmetry(surf, R, tip, radius, sym_spacing, coarse=it == 0)
+        theta, d, rms, sym_deg = _symmetry(surf, R, tip, radius, sym_spacing, coarse=it == 0)
         x = np.cos(theta) * R[0] + np.sin(theta) * R[1]
         R = _frame_from_z(z, x)
         tip = tip + d * R[0]
-        new_tip = _tip_on_profile(surf, R, tip, 25.0, sym_spacing)
+        new_tip = _tip_on_profile(surf, R, tip, 12.0, sym_spacing)
         moved = np.linalg.norm(new_tip - tip)
         tip = new_tip
         if moved < 0.05 and abs(theta) < 1e-4 and abs(d) < 0.05:
@@ -441,6 +497,7 @@ def align_face(
         nose_tip_px=(float(tip_px[0]), float(tip_px[1])),
         nose_tip_mm=tip_mm,
         asymmetry_mm=rms,
+        asymmetry_deg=sym_deg,
         landmarks={
             "nose_tip_grid": ((v0 - 0.0) / spacing, (0.0 - u0) / spacing),
             "symmetry_plane_normal": plane_normal,
