@@ -10,10 +10,13 @@ lands on the same grid whatever the pose:
   and its vector area is a pose-covariant "facing direction"; for a symmetric face it
   lies in the symmetry plane;
 - x axis: the normal of the face's symmetry plane (found by mirroring the surface
-  about candidate planes that contain the z axis and minimising the height
-  differences), pointing to the image's right; y = z × x points up.
+  about candidate planes that contain the z axis and minimising the robust difference
+  between the normals and their mirror images), pointing to the image's right;
+  y = z × x points up.
 
-Nose tip, z axis and symmetry plane are refined together for a few iterations. The
+The first nose-tip candidate is the most convex point at the nose's scale (the minimum
+of the height's Laplacian computed from the normals); nose tip, z axis and symmetry
+plane are then refined together for a few iterations. The
 surface is then resampled on a regular (u, v) grid of the canonical frame by casting
 rays along its z axis into the source height map (Newton's method on the height, with
 the slope taken from the normals), normals are rotated into the canonical frame, and
