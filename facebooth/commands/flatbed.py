@@ -144,6 +144,8 @@ def run(args) -> int:
     mm_per_pixel = None if args.dpi is None else 25.4 / args.dpi
     if result["height"] is not None and not args.no_mesh:
         files["mesh"] = _write_mesh(out, result["height"], fit, mm_per_pixel, notes)
+    if result["height"] is not None:
+        files["height_exports"] = _export_height(out, result["height"], mm_per_pixel)
     residual = fit.residual[reg.mask]
     residual = residual[np.isfinite(residual)]
     valid = np.all(np.isfinite(fit.normals), axis=-1)
@@ -208,3 +210,16 @@ def _write_mesh(out: Path, height: np.ndarray, fit, mm_per_pixel, notes: list) -
     path = out / "mesh.ply"
     _export.write_ply(path, mesh)
     return path.name
+
+
+def _export_height(out: Path, height: np.ndarray, mm_per_pixel) -> dict | None:
+    """16-bit, false-colour and shaded-relief pictures of the height (the project's exporter)."""
+    import importlib.util
+
+    if importlib.util.find_spec("facebooth._export") is None:
+        return None
+    from facebooth import _export
+
+    s = 1.0 if mm_per_pixel is None else float(mm_per_pixel)
+    paths = _export.export_height(out, height * s, mm_per_pixel=mm_per_pixel, prefix="height")
+    return {k: Path(v).name for k, v in paths.items()}
