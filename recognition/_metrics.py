@@ -585,3 +585,36 @@ def evaluate_scores(
 def _key(rate: float) -> str:
     """JSON key of a rate: 0.01 -> "0.01", 0.001 -> "0.001" (shortest round-trip repr)."""
     return repr(float(rate))
+
+
+def check_disjoint_subjects(train_ids, test_ids, *, names=("training", "test")) -> None:
+    """Refuse a training population that shares subjects with the test population.
+
+    A learned descriptor or matcher evaluated on people it was trained on reports
+    figures no new person would see.
+
+    Parameters
+    ----------
+    train_ids, test_ids : array_like
+        Subject labels of the training captures and of the test (gallery and probe)
+        captures.
+    names : tuple of str
+        How the two populations are called in the message.
+
+    Raises
+    ------
+    ValueError
+        Naming up to five shared subjects and how many there are.
+    """
+    shared = np.intersect1d(np.asarray(train_ids), np.asarray(test_ids))
+    if shared.size:
+        shown = ", ".join(repr(_plain_id(s)) for s in shared[:5])
+        more = f" and {shared.size - 5} more" if shared.size > 5 else ""
+        raise ValueError(
+            f"the {names[0]} subjects must be disjoint from the {names[1]} subjects; "
+            f"{shared.size} appear in both: {shown}{more}"
+        )
+
+
+def _plain_id(v):
+    return v.item() if isinstance(v, np.generic) else v

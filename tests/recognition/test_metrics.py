@@ -8,6 +8,7 @@ from sklearn.metrics import roc_curve
 
 from recognition import (
     bootstrap_ci,
+    check_disjoint_subjects,
     cmc,
     det,
     eer,
@@ -175,3 +176,11 @@ def test_input_errors():
         threshold_at_fmr([1.0], [0.0], 2.0)
     with pytest.raises(ValueError, match="need mated and non-mated scores"):
         eer([], [0.1])
+
+
+def test_disjointness_refusal():
+    check_disjoint_subjects(["a", "b"], ["c", "d"])
+    with pytest.raises(ValueError, match=r"must be disjoint .*; 2 appear in both: 'b', 'c'"):
+        check_disjoint_subjects(["a", "b", "c"], ["b", "c", "d"])
+    with pytest.raises(ValueError, match=r"7 appear in both: 0, 1, 2, 3, 4 and 2 more"):
+        check_disjoint_subjects(np.arange(10), np.arange(7))
