@@ -1,0 +1,238 @@
+"""The capture pipeline of the booth: one walker's frame set to a :class:`Reconstruction`.
+
+Stages (each timed): registration of the raw frames (the walker moves between the
+flashes), ambient subtraction with the registered dark frame, face crop, EBPS normals,
+the weight mask, weighted Poisson integration. Pure computation on in-memory values;
+the commands read and write the files around it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from capture import FrameSet, Rig
+from capture._ambient import subtract_ambient
+from capture._crop import apply_crop, crop_face
+from capture._register import apply_registration, register_frames
+from reconstruct import Calibration, Reconstruction, ebps_normals, integrate, weight_mask
+
+# Breadth of the reliable face region (the weight mask: skin from cheek to cheek at its
+# widest rows; 95th percentile of the row widths), about 137 mm (+- 4 %) on the synthetic
+# population, whose head breadths are those of adults. It
+# sets the height's scale when no range is known, as PHOTOFACE normalised faces by size.
+NOMINAL_FACE_WIDTH_MM = 137.0
+
+
+class CaptureRejected(ValueError):
+    """A frame set that cannot be reconstructed (too dark, no face, wrong calibration)."""
+
+    def __init__(self, reason: str, stage: str):
+        super().__init__(f"{stage}: {reason}")
+        self.reason = reason
+        self.stage = stage
+
+
+@dataclass(frozen=True)
+class PipelineOptions:
+    """Options of :func:`reconstruct_walker` (defaults are the booth's)."""
+
+    register: bool = True
+    crop_detector: str = "auto"
+    crop_pad: float = 0.25
+    lookup_method: str = "grid"
+    lookup_refine: str = "affine"
+    implementation: str = "numba"
+    mask_sigma: float = 0.02
+    integration: str = "poisson"
+    min_mask_fraction: float = 0.02
+    face_width_mm: float = NOMINAL_FACE_WIDTH_MM
+
+
+def check_calibration_matches(frameset: FrameSet, calibration: Calibration) -> None:
+    """Refuse a calibration made for another rig or another set of lights."""
+    if calibration.rig and frameset.rig and calibration.rig != frameset.rig:
+        raise CaptureRejected(
+            f"calibration is for rig {calibration.rig!r}, the frame set comes from rig {frameset.rig!r}",
+            "calibration",
+        )
+    n_cal = calibration.coefficients.shape[0]
+    if n_cal != frameset.n_lights:
+        raise CaptureRejected(
+            f"calibration has {n_cal} lights, the frame set {frameset.n_lights}", "calibration"
+        )
+    cal_ids = tuple(getattr(calibration, "light_ids", ()) or ())
+    if cal_ids and tuple(cal_ids) != tuple(frameset.light_ids):
+        raise CaptureRejected(
+            f"calibration lights {list(cal_ids)} differ from the frame set's {list(frameset.light_ids)}",
+            "calibration",
+        )
+
+
+def estimate_mm_per_pixel(mask: np.ndarray, rig: Rig, face_width_mm: float) -> tuple[float, float]:
+    """Pixel size at the face from the face's width in the image, and the distance it implies.
+
+    The face's widest extent in ``mask`` (robust: the 95th percentile of the row widths)
+    is taken as ``face_width_mm``.
+    """
+    widths = mask.sum(axis=1)
+    widths = widths[widths > 0]
+    if widths.size == 0:
+        raise CaptureRejected("no face pixels to measure the head's width on", "scale")
+    width_px = float(np.percentile(widths, 95))
+    mm_per_pixel = face_width_mm / width_px
+    distance_m = mm_per_pixel * rig.focal_px / 1000.0
+    return mm_per_pixel, distance_m
+
+
+def reconstruct_walker(
+    frameset: FrameSet,
+    calibration: Calibration,
+    rig: Rig,
+    options: PipelineOptions | None = None,
+    *,
+    mm_per_pixel: float | None = None,
+) -> tuple[Reconstruction, dict]:
+    """Run the whole capture pipeline on one walker's frame set.
+
+    Parameters
+    ----------
+    frameset : FrameSet
+        Raw lit frames and the dark frame of one pass through the booth.
+    calibration : Calibration
+        The rig's active EBPS calibration.
+    rig : Rig
+        The booth's rig (for the scale estimate).
+    options : PipelineOptions, optional
+    mm_per_pixel : float, optional
+        Known pixel size at the face (e.g. from a range sensor); estimated from the head's
+        silhouette otherwise.
+
+    Returns
+    -------
+    reconstruction : Reconstruction
+        On the cropped grid.
+    details : dict
+        ``crop`` (box in the original image and method), ``registration`` figures,
+        ``frames`` (the registered, ambient-free, cropped frames (n, h, w)), ``scale``.
+
+    Raises
+    ------
+    CaptureRejected
+        With the stage and reason: calibration mismatch, no dark frame, no face, too
+        dark, too little reliable face.
+    """
+    opts = options or PipelineOptions()
+    check_calibration_matches(frameset, calibration)
+    timings = {}
+    details = {}
+
+    t0 = time.perf_counter()
+    if opts.register:
+        reg = register_frames(frameset)
+        registered = apply_registration(frameset, reg)
+        details["registration"] = {
+            "method": reg.method,
+            "residual_before": [float(v) for v in reg.residual_before],
+            "residual_after": [float(v) for v in reg.residual_after],
+            "shift_px": [[float(w[0, 2]), float(w[1, 2])] for w in reg.warps],
+        }
+    else:
+        registered = frameset
+        details["registration"] = None
+    timings["register"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    try:
+        ambient_free, saturated = subtract_ambient(registered)
+    except ValueError as exc:
+        raise CaptureRejected(str(exc), "ambient") from None
+    timings["ambient"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    try:
+        crop = crop_face(ambient_free, detector=opts.crop_detector, pad=opts.crop_pad)
+    except ValueError as exc:
+        raise CaptureRejected(f"no face found ({exc})", "crop") from None
+    cropped = apply_crop(ambient_free, crop)
+    sat = saturated[(slice(None), *crop.slices)]
+    timings["crop"] = time.perf_counter() - t0
+    details["crop"] = crop.to_dict()
+
+    frames = cropped.frames
+    t0 = time.perf_counter()
+    ebps = ebps_normals(
+        np.where(sat, np.nan, frames) if sat.any() else frames,
+        calibration,
+        method=opts.lookup_method,
+        refine=opts.lookup_refine,
+        implementation=opts.implementation,
+    )
+    timings["normals"] = time.perf_counter() - t0
+    if ebps.valid.mean() < opts.min_mask_fraction:
+        raise CaptureRejected(
+            f"too dark: only {100 * ebps.valid.mean():.1f} % of the face box has a normal",
+            "normals",
+        )
+
+    t0 = time.perf_counter()
+    h, w = frames.shape[1:]
+    wm = weight_mask(
+        np.nan_to_num(frames),
+        ebps.normals,
+        ebps.residual,
+        sigma=opts.mask_sigma,
+        centre=(w / 2, h / 2),
+    )
+    timings["mask"] = time.perf_counter() - t0
+    fraction = float(wm.mask.mean())
+    if fraction < opts.min_mask_fraction:
+        raise CaptureRejected(f"only {100 * fraction:.1f} % of the face box is reliable", "mask")
+
+    t0 = time.perf_counter()
+    # The closing fills small holes of the mask (nostrils, eye corners) that have no
+    # normal; the integrated region is the part with one.
+    mask = wm.mask & ebps.valid
+    normals = np.where(mask[..., None], ebps.normals, np.nan)
+    height_px = integrate(normals, mask, weight=wm.weight, method=opts.integration)
+    timings["integrate"] = time.perf_counter() - t0
+
+    if mm_per_pixel is None:
+        mm_per_pixel, distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
+        scale_source = "face_width"
+    else:
+        distance = mm_per_pixel * rig.focal_px / 1000.0
+        scale_source = "given"
+    details["scale"] = {
+        "mm_per_pixel": mm_per_pixel,
+        "distance_m": distance,
+        "source": scale_source,
+    }
+    height = (height_px * mm_per_pixel).astype(np.float32)
+    quality = {
+        **{k: v for k, v in cropped.meta.get("ambient", {}).items() if k != "subtracted"},
+        "crop_method": crop.method,
+        "mask_fraction": fraction,
+        "valid_fraction": float(ebps.valid.mean()),
+        "marked_fraction": float(ebps.marked.mean()),
+        "median_residual": float(np.nanmedian(ebps.residual[wm.mask]))
+        if wm.mask.any()
+        else float("nan"),
+        "distance_m": distance,
+    }
+    timings["total"] = float(sum(timings.values()))
+    recon = Reconstruction(
+        normals=normals.astype(np.float32),
+        albedo=np.where(mask, ebps.albedo, np.nan).astype(np.float32),
+        residual=ebps.residual.astype(np.float32),
+        weight=np.where(mask, wm.weight, 0.0).astype(np.float32),
+        mask=mask,
+        height=height,
+        mm_per_pixel=float(mm_per_pixel),
+        timings=timings,
+        quality=quality,
+    )
+    details["frames"] = frames
+    return recon, details
