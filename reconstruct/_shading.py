@@ -98,7 +98,7 @@ def fit_shading(
     weights=None,
     albedo=1.0,
     robust: bool = True,
-    n_iter: int = 8,
+    n_iter: int = 5,
     ridge: float = 1e-6,
     shadow=None,
 ):
@@ -171,6 +171,18 @@ def fit_shading(
             f"normals must hold at least n_basis = {n_basis} samples for degree {degree}; "
             f"got {n_samples}"
         )
+    # Hundreds of small products: one BLAS thread is several times faster than a
+    # contended pool on a loaded machine (and never slower here); the limit is undone on
+    # return.
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fit_all(obs, w0, basis, shadow, robust, n_iter, ridge, degree)
+
+
+def _fit_all(obs, w0, basis, shadow, robust, n_iter, ridge, degree):
+    n_lights, n_samples = obs.shape
+    n_basis = basis.shape[1]
     coefs = np.zeros((n_lights, n_basis))
     resid = np.zeros(n_lights)
     for i in range(n_lights):
@@ -182,7 +194,7 @@ def fit_shading(
             )
         c = _weighted_lstsq(basis, obs[i], w, ridge)
         in_shadow = np.zeros(n_samples, dtype=bool) if shadow is None else obs[i] <= shadow
-        iterations = max(n_iter if robust else 0, 6 if in_shadow.any() else 0)
+        iterations = max(n_iter if robust else 0, 5 if in_shadow.any() else 0)
         for _ in range(iterations):
             pred = basis @ c
             r = obs[i] - pred
@@ -198,7 +210,11 @@ def fit_shading(
                 w = w * np.where(np.abs(u) < 1, (1 - u**2) ** 2, 0.0)
             if np.count_nonzero(w) < n_basis:
                 break
-            c = _weighted_lstsq(basis, obs[i], w, ridge)
+            c_new = _weighted_lstsq(basis, obs[i], w, ridge)
+            done = np.max(np.abs(c_new - c)) <= 1e-7 * max(np.max(np.abs(c)), 1e-300)
+            c = c_new
+            if done:
+                break
         coefs[i] = c
         r = obs[i] - basis @ c
         if shadow is not None:
