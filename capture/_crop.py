@@ -14,8 +14,9 @@ Two detectors, and the record of which one cropped:
   rows above the neck, where the component's width profile has its narrowest point
   below the head's widest row.
 
-``"auto"`` tries Haar and falls back to the bright component; the method that cropped is
-always recorded in the :class:`Crop`. When no method finds a face, a ValueError says so.
+``"auto"`` tries Haar and falls back to the bright component, also when the Haar box does
+not match the bright head (much narrower, or centred outside it: a face-like part); the
+method that cropped and why the other failed are always recorded in the :class:`Crop`. When no method finds a face, a ValueError says so.
 """
 
 from __future__ import annotations
@@ -195,6 +196,12 @@ def _bright(image: np.ndarray, min_area: float):
     return (left, top, right - left + 1, head_bottom - top + 1), contrast
 
 
+def _inside(box, outer) -> bool:
+    """Whether the centre of ``box`` lies inside ``outer`` (both (x, y, w, h))."""
+    cx, cy = box[0] + box[2] / 2.0, box[1] + box[3] / 2.0
+    return outer[0] <= cx <= outer[0] + outer[2] and outer[1] <= cy <= outer[1] + outer[3]
+
+
 def _fill_holes(mask: np.ndarray) -> np.ndarray:
     """Fill the holes of a binary component (eyes, dark hair inside the silhouette)."""
     h, w = mask.shape
@@ -274,8 +281,19 @@ def crop_face(
     h, w = image.shape
     order = {"auto": ("haar", "bright"), "haar": ("haar",), "bright": ("bright",)}[detector]
     attempts: dict[str, str] = {}
+    bright = _bright(image, float(min_area)) if detector == "auto" else None
     for name in order:
-        box, info = _haar(image) if name == "haar" else _bright(image, float(min_area))
+        if name == "haar":
+            box, info = _haar(image)
+            if box is not None and bright is not None and bright[0] is not None:
+                # In the booth the face fills most of the bright head; a much smaller
+                # Haar box is a face-like part (an eye and a brow), not the face.
+                head = bright[0]
+                if box[2] < 0.6 * head[2] or not _inside(box, head):
+                    attempts[name] = f"Haar box {box} does not match the bright head {tuple(head)}"
+                    continue
+        else:
+            box, info = bright if bright is not None else _bright(image, float(min_area))
         if box is None:
             attempts[name] = str(info)
             continue
