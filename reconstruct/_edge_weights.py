@@ -56,7 +56,7 @@ def edge_residuals(z, tx, ty, wx, wy):
     return rx, ry
 
 
-def cauchy_edge_factors(rx, ry, wx, wy, *, c=3.0, floor=1e-4):
+def cauchy_edge_factors(rx, ry, wx, wy, *, c=8.0, floor=1e-4):
     """Cauchy weight factors of the edge residuals; ``sigma = c * median(|r|)``.
 
     Returns
@@ -87,7 +87,7 @@ def adaptive_integration(
     tol,
     maxiter,
     rounds=1,
-    c=3.0,
+    c=8.0,
     floor=1e-4,
 ):
     """Least-squares integration, then ``rounds`` Cauchy reweightings of the edges.

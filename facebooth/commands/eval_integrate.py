@@ -4,13 +4,15 @@ Each object folder (``normal_map.png``, ``mask.png``, ``K.txt``, ``depth_gt.npz`
 integrated under perspective with the discontinuity-aware weighted Poisson solver and
 compared with the ground-truth depth after median scaling: the mean absolute depth
 error (MADE, mm), as bilateral normal integration (BiNI, Cao et al. ECCV 2022)
-evaluates it. The time is the median of repeated runs with BLAS limited to one thread.
+evaluates it. The time is the median wall time of repeated runs with BLAS limited to
+one thread (``cpu_time_s``, the process CPU time, tells a loaded machine apart).
 BiNI's published errors and its times on this machine are printed beside ours, with
 the plain (unweighted) Poisson solve and Frankot-Chellappa as baselines.
 """
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -104,10 +106,12 @@ def run(args):
                 )
 
             t, (depth, info) = median_time(adaptive, repeats=args.repeats)
+            cpu = _median_cpu_time(adaptive, args.repeats)
             made, scaled = made_mm(depth, obj.depth_mm)
             row = {
                 "made_mm": made,
                 "time_s": t,
+                "cpu_time_s": cpu,
                 "pixels": info["pixels"],
                 "cg_iterations": info["total_iterations"],
             }
@@ -190,6 +194,16 @@ def run(args):
             f"{baselines['frankot_chellappa'][name]['made_mm']:6.2f}"
         )
     emit(args, payload, "\n".join(lines))
+
+
+def _median_cpu_time(func, repeats):
+    """Median process CPU time of ``func()``: what the wall time would be on an idle core."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        func()
+        times.append(time.process_time() - t0)
+    return float(np.median(times))
 
 
 def _full(info, mask):

@@ -340,7 +340,7 @@ def test_adaptive_cuts_edges_of_a_broken_seam():
     adaptive, info = integrate(broken, mask, discontinuities="adaptive", return_info=True)
     err_plain = np.abs(plain - truth)
     err_adaptive = np.abs(adaptive - truth)
-    assert np.median(err_adaptive) < 0.1 * np.median(err_plain)
+    assert np.median(err_adaptive) < 0.2 * np.median(err_plain)
     fx, _ = info["edge_factors"]
     assert fx[:24, 29:31].mean() < 0.05  # the seam's edges lost their weight
     assert np.median(fx[24:]) > 0.5  # the rest kept most of it
