@@ -9,6 +9,7 @@ from reconstruct._baselines import photoface_normals, sphere_light_directions, w
 from reconstruct._ebps import Calibration, EBPSResult, calibrate_sphere, ebps_normals
 from reconstruct._flatbed import (
     FlatbedNormals,
+    estimate_light_azimuth,
     flatbed_lights,
     flatbed_normals,
     integrability,
@@ -39,6 +40,7 @@ __all__: list[str] = [
     "WeightMask",
     "calibrate_sphere",
     "ebps_normals",
+    "estimate_light_azimuth",
     "evaluate_shading",
     "fibonacci_hemisphere",
     "find_sphere",

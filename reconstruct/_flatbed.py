@@ -31,6 +31,7 @@ from reconstruct._checks import check_array, check_mask, check_normals, check_op
 
 __all__ = [
     "FlatbedNormals",
+    "estimate_light_azimuth",
     "flatbed_lights",
     "flatbed_normals",
     "integrability",
@@ -296,6 +297,65 @@ def flatbed_normals(
         lights=lights,
         dropped=np.where(good, dropped, -1).astype(np.int8).reshape(H, W),
     )
+
+
+def estimate_light_azimuth(
+    scans,
+    rotations_deg=(0.0, 90.0, 180.0, 270.0),
+    *,
+    alpha_deg: float = 45.0,
+    mask=None,
+    step_deg=5.0,
+) -> tuple[float, np.ndarray]:
+    """Estimate the lamp's azimuth (modulo 180 degrees) from the integrability of the normals.
+
+    A wrong azimuth turns every recovered gradient by the error, and a turned gradient
+    field is no longer the gradient of a surface (unless the surface is symmetric about
+    every axis); half a turn only negates it (the relief inverts), which the intensities
+    cannot tell. The azimuth minimising the mean absolute curl (:func:`integrability`)
+    is searched on a grid of ``step_deg`` in [0, 180) and refined by a parabola.
+
+    Parameters
+    ----------
+    scans : ndarray of shape (n_scans, H, W)
+        Registered scans, as for :func:`flatbed_normals` (reduced copies are enough).
+    rotations_deg : array_like of shape (n_scans,)
+        The turns of the object (degrees).
+    alpha_deg : float
+        The lamp's elevation (degrees).
+    mask : ndarray of shape (H, W), optional
+        Pixels to use.
+    step_deg : float
+        Grid step of the search (degrees).
+
+    Returns
+    -------
+    azimuth_deg : float
+        In [0, 180): the lamp's azimuth is this or this + 180.
+    curve : ndarray of shape (n_steps, 2)
+        The searched azimuths and their mean absolute curl.
+    """
+    if not 0.0 < step_deg <= 45.0:
+        raise ValueError(f"step_deg must be in (0, 45]; got {step_deg}")
+    grid = np.arange(0.0, 180.0, float(step_deg))
+
+    def energy(az):
+        fit = flatbed_normals(
+            scans, rotations_deg, alpha_deg=alpha_deg, light_azimuth_deg=az, mask=mask
+        )
+        c = np.abs(integrability(fit.normals))
+        c = c[np.isfinite(c)]
+        if c.size == 0:
+            raise ValueError("no pixel has the neighbours needed for the integrability")
+        return float(c.mean())
+
+    values = np.array([energy(a) for a in grid])
+    i = int(np.argmin(values))
+    lo, mid, hi = values[(i - 1) % grid.size], values[i], values[(i + 1) % grid.size]
+    denom = lo - 2.0 * mid + hi
+    shift = 0.5 * (lo - hi) / denom if denom > 0 else 0.0
+    best = (grid[i] + float(np.clip(shift, -1.0, 1.0)) * step_deg) % 180.0
+    return float(best), np.stack([grid, values], axis=1)
 
 
 def _drop_pinv(lights: np.ndarray, k: int) -> np.ndarray:

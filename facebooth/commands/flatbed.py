@@ -141,6 +141,12 @@ def run(args) -> int:
     )
     files = written["files"]
     notes = []
+    check = _azimuth_check(reg, args.alpha, args.light_azimuth)
+    if not check["agrees"]:
+        notes.append(
+            f"the normals are most integrable with the lamp at {check['estimated_mod_180_deg']:.1f} "
+            f"(or +180) degrees, not {args.light_azimuth:g}: check --light-azimuth"
+        )
     mm_per_pixel = None if args.dpi is None else 25.4 / args.dpi
     if result["height"] is not None and not args.no_mesh:
         files["mesh"] = _write_mesh(out, result["height"], fit, mm_per_pixel, notes)
@@ -172,6 +178,8 @@ def run(args) -> int:
         },
         "board": list(pattern),
         "time_s": {"read": t_read, **result["time_s"], "write": written["write_s"]},
+        "light_azimuth_check": check,
+        "integrability_mean_abs_per_px": _mean_abs(result["integrability"]),
         "colour_scales": written["scales"],
         "files": files,
         "notes": notes,
@@ -223,3 +231,25 @@ def _export_height(out: Path, height: np.ndarray, mm_per_pixel) -> dict | None:
     s = 1.0 if mm_per_pixel is None else float(mm_per_pixel)
     paths = _export.export_height(out, height * s, mm_per_pixel=mm_per_pixel, prefix="height")
     return {k: Path(v).name for k, v in paths.items()}
+
+
+def _mean_abs(values) -> float:
+    v = np.abs(np.asarray(values, dtype=np.float64))
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else float("nan")
+
+
+def _azimuth_check(reg, alpha_deg: float, given_deg: float) -> dict:
+    """Estimate the lamp's azimuth (mod 180) on reduced scans and compare with the given one."""
+    import cv2
+
+    from reconstruct import estimate_light_azimuth
+
+    h, w = reg.mask.shape
+    f = min(1.0, 400.0 / max(h, w))
+    size = (max(16, round(w * f)), max(16, round(h * f)))
+    small = np.stack([cv2.resize(s, size, interpolation=cv2.INTER_AREA) for s in reg.scans])
+    mask = cv2.resize(reg.mask.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
+    est, _ = estimate_light_azimuth(small, reg.rotations_deg, alpha_deg=alpha_deg, mask=mask)
+    diff = abs((est - given_deg + 90.0) % 180.0 - 90.0)
+    return {"estimated_mod_180_deg": est, "given_deg": given_deg, "agrees": bool(diff <= 10.0)}

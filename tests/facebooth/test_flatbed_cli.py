@@ -34,6 +34,8 @@ def test_flatbed_command_writes_maps_and_report(scan_files, tmp_path, capsys):
     assert report["corner_residual_px"]["rms"] < 0.5
     np.testing.assert_allclose(report["rotations_deg"], sim.rotations_deg, atol=0.1)
     assert 0 < report["mean_rms_residual"] < 0.02
+    assert report["light_azimuth_check"]["agrees"]
+    assert not any("--light-azimuth" in note for note in report["notes"])
     for key in ("register", "normals", "curvature", "height"):
         assert report["time_s"][key] >= 0
     on_disk = json.loads((out / "report.json").read_text())
@@ -58,6 +60,16 @@ def test_flatbed_command_writes_maps_and_report(scan_files, tmp_path, capsys):
     n = arrays["normals"]
     ok = np.all(np.isfinite(n), axis=-1)
     np.testing.assert_allclose(rgb[ok][:, 2], np.clip(n[ok][:, 2], 0, 1) * 255, atol=0.51)
+
+
+def test_flatbed_command_notes_a_wrong_lamp_azimuth(scan_files, tmp_path, capsys):
+    _, paths = scan_files
+    argv = ["flatbed", *paths, "--alpha", "40", "--light-azimuth", "0", "--no-height"]
+    assert main([*argv, "--out", str(tmp_path), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert not report["light_azimuth_check"]["agrees"]
+    assert abs(report["light_azimuth_check"]["estimated_mod_180_deg"] - 90.0) < 5.0
+    assert any("--light-azimuth" in note for note in report["notes"])
 
 
 def test_flatbed_command_usage_errors(scan_files, tmp_path, capsys):

@@ -221,3 +221,22 @@ def test_curvature_implementations_agree():
         b = fn(n_true, mask, implementation="numba")
         np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-14)
+
+
+def test_light_azimuth_is_found_from_integrability_modulo_half_a_turn():
+    from reconstruct import estimate_light_azimuth
+
+    x, y = _grid(61)
+    # an asymmetric relief: two bumps and a ridge
+    z = 6 * np.exp(-((x - 8) ** 2 + (y - 5) ** 2) / 60.0) + 4 * np.exp(-((x + 10) ** 2) / 30.0)
+    z -= 5 * np.exp(-((x + 3) ** 2 + (y + 12) ** 2) / 40.0)
+    gy, gx = np.gradient(z)
+    gy = -gy  # y = -row
+    n_true = _normals_from_gradient(gx, gy)
+    for azimuth in (70.0, 250.0, 115.0):
+        scans = _render(n_true, np.full(x.shape, 0.6), ROT, alpha=40.0, azimuth=azimuth)
+        est, curve = estimate_light_azimuth(scans, ROT, alpha_deg=40.0)
+        assert abs((est - azimuth + 90.0) % 180.0 - 90.0) < 1.5
+        assert curve.shape == (36, 2) and curve[:, 1].min() < 0.5 * curve[:, 1].max()
+    with pytest.raises(ValueError, match="step_deg must be in"):
+        estimate_light_azimuth(scans, ROT, step_deg=0.0)
