@@ -20,6 +20,8 @@ from facebooth._errors import CommandError, UsageError
 COMMAND_MODULES = (
     "demo",
     "synth",
+    "calibrate",
+    "reconstruct",
     "gallery",
     "db",
     "flatbed",

@@ -1,0 +1,122 @@
+"""EBPS calibrations on disk: a folder with ``calibration.json`` (metadata) and ``arrays.npz``.
+
+Layout::
+
+    cal/
+        calibration.json   # {"format": "facebooth-calibration", "version": 1, "rig": ..., "degree": ...,
+                           #  "n_lights": ..., "light_ids": [...], "residuals": [...], "created": ..., ...}
+        arrays.npz         # coefficients (n_lights, n_basis), table_normals (N, 3), table_signatures (N, n_lights)
+        virtual/           # virtual reference images (written by ``facebooth calibrate``)
+
+Loading checks the format, the array shapes (the ``Calibration`` validates itself) and,
+when asked, the rig and the light count of the frames it is meant for.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from reconstruct import Calibration
+
+FORMAT = "facebooth-calibration"
+VERSION = 1
+META = "calibration.json"
+ARRAYS = "arrays.npz"
+
+
+def save_calibration(calibration: Calibration, path, *, overwrite: bool = False) -> Path:
+    """Write ``calibration`` to the folder ``path`` (created; refused if it holds one)."""
+    if not isinstance(calibration, Calibration):
+        raise ValueError(f"calibration must be a Calibration; got {type(calibration).__name__}")
+    path = Path(path)
+    if (path / META).exists() and not overwrite:
+        raise FileExistsError(f"{path} already holds a calibration (pass overwrite=True)")
+    path.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "format": FORMAT,
+        "version": VERSION,
+        "rig": calibration.rig,
+        "degree": calibration.degree,
+        "n_lights": calibration.n_lights,
+        "n_basis": int(calibration.coefficients.shape[1]),
+        "table_size": int(calibration.table_normals.shape[0]),
+        "light_ids": list(calibration.light_ids),
+        "residuals": [float(r) for r in calibration.residuals],
+        "created": calibration.created,
+        "sphere": calibration.sphere,
+        "meta": calibration.meta,
+    }
+    with tempfile.NamedTemporaryFile(dir=path, suffix=".npz", delete=False) as tmp:
+        np.savez(
+            tmp,
+            coefficients=calibration.coefficients,
+            table_normals=calibration.table_normals,
+            table_signatures=calibration.table_signatures,
+        )
+    Path(tmp.name).replace(path / ARRAYS)
+    (path / META).write_text(json.dumps(meta, indent=2))
+    return path
+
+
+def load_calibration(path, *, rig=None, n_lights=None, light_ids=None) -> Calibration:
+    """Read a calibration folder; refuse one made for another rig or light count.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder written by :func:`save_calibration`.
+    rig : str, optional
+        Name of the rig the frames come from.
+    n_lights : int, optional
+        Number of lit frames they hold.
+    light_ids : sequence of str, optional
+        Their light identifiers, in order.
+    """
+    path = Path(path)
+    meta_file = path / META
+    if not meta_file.is_file():
+        raise FileNotFoundError(f"no calibration at {path} (missing {META})")
+    try:
+        meta = json.loads(meta_file.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{meta_file} is not valid JSON: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ValueError(f"{meta_file} is not a facebooth calibration")
+    if meta.get("version") != VERSION:
+        raise ValueError(
+            f"{meta_file} has calibration format version {meta.get('version')}; "
+            f"this facebooth reads version {VERSION}"
+        )
+    arrays_file = path / ARRAYS
+    if not arrays_file.is_file():
+        raise FileNotFoundError(f"calibration {path} is missing {ARRAYS}")
+    with np.load(arrays_file, allow_pickle=False) as z:
+        missing = {"coefficients", "table_normals", "table_signatures"} - set(z.files)
+        if missing:
+            raise ValueError(f"{arrays_file} lacks arrays {sorted(missing)}")
+        arrays = {k: z[k] for k in ("coefficients", "table_normals", "table_signatures")}
+    for key in ("rig", "degree", "residuals", "created"):
+        if key not in meta:
+            raise ValueError(f"{meta_file} lacks {key!r}")
+    cal = Calibration(
+        rig=str(meta["rig"]),
+        degree=int(meta["degree"]),
+        coefficients=arrays["coefficients"],
+        table_normals=arrays["table_normals"],
+        table_signatures=arrays["table_signatures"],
+        residuals=np.asarray(meta["residuals"], dtype=np.float64),
+        created=str(meta["created"]),
+        light_ids=tuple(meta.get("light_ids", ())),
+        sphere=dict(meta.get("sphere", {})),
+        meta=dict(meta.get("meta", {})),
+    )
+    if meta.get("n_lights") not in (None, cal.n_lights):
+        raise ValueError(
+            f"{meta_file} says {meta['n_lights']} lights but its arrays hold {cal.n_lights}"
+        )
+    cal.check_compatible(rig=rig, n_lights=n_lights, light_ids=light_ids)
+    return cal

@@ -1,0 +1,113 @@
+"""``facebooth calibrate SPHERE_FRAMESET --rig RIG --out CAL``: EBPS calibration from the sphere.
+
+Finds the reference sphere's outline, fits each light's shading function on the monomial
+basis (degree ``--degree``), tabulates the signatures (``--table-size`` normals), writes
+the calibration folder and, under ``CAL/virtual``, the real and the virtual reference
+image of each light side by side with their difference (the check of §5.7).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from facebooth._errors import UsageError
+from facebooth._output import add_json_flag, emit
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "calibrate", help="calibrate EBPS from frames of the reference sphere", description=__doc__
+    )
+    p.add_argument("frameset", help="frame-set folder of the reference sphere")
+    p.add_argument("--rig", required=True, help="rig name (built-in) or rig file")
+    p.add_argument("--out", required=True, help="calibration folder to write")
+    p.add_argument("--degree", type=int, default=6, help="monomial basis degree (default 6)")
+    p.add_argument("--table-size", type=int, default=10000, help="signature table size")
+    p.add_argument("--albedo", type=float, default=1.0, help="albedo of the sphere (default 1)")
+    p.add_argument("--rim", type=float, default=0.04, help="excluded rim band (fraction of r)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing calibration")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from capture import load_frameset, load_rig
+    from facebooth._calibration_io import save_calibration
+    from facebooth._images import false_colour, scalar_to_gray, write_png
+    from facebooth._pipeline import subtract_dark
+    from reconstruct import calibrate_sphere, find_sphere, render_virtual_sphere, sphere_normals
+
+    if args.degree < 1:
+        raise UsageError(f"--degree must be >= 1; got {args.degree}")
+    if args.table_size < 100:
+        raise UsageError(f"--table-size must be >= 100; got {args.table_size}")
+    rig = load_rig(args.rig)
+    fs = load_frameset(args.frameset)
+    if fs.rig != rig.name:
+        raise ValueError(f"frame set {args.frameset} comes from rig {fs.rig!r}, not {rig.name!r}")
+    if tuple(fs.light_ids) != tuple(rig.light_ids):
+        raise ValueError(
+            f"frame set lights {list(fs.light_ids)} differ from the rig's {list(rig.light_ids)}"
+        )
+    frames = subtract_dark(fs)
+    outline = find_sphere(frames)
+    saturation = None
+    if fs.bit_depth is not None:
+        dark_max = float(np.max(fs.dark)) if fs.dark is not None else 0.0
+        saturation = 0.98 - dark_max
+    cal = calibrate_sphere(
+        frames,
+        center=outline.center,
+        radius=outline.radius,
+        albedo=args.albedo,
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+        degree=args.degree,
+        table_size=args.table_size,
+        rim=args.rim,
+        saturation=saturation,
+        rig=rig.name,
+        light_ids=fs.light_ids,
+        meta={"source": str(args.frameset), "outline_rms_px": outline.rms},
+    )
+    path = save_calibration(cal, args.out, overwrite=args.overwrite)
+    normals = sphere_normals(
+        frames.shape[1:],
+        outline.center,
+        outline.radius,
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+    )
+    virtual = render_virtual_sphere(cal.coefficients, cal.degree, normals, albedo=args.albedo)
+    inside = np.all(np.isfinite(normals), axis=2)
+    rel_err = []
+    for i, lid in enumerate(fs.light_ids):
+        hi = float(np.percentile(frames[i][inside], 99.5))
+        real = np.where(inside, frames[i], np.nan)
+        diff = np.where(inside, np.abs(frames[i] - virtual[i]), np.nan)
+        side = np.concatenate(
+            [scalar_to_gray(real, lo=0, hi=hi), scalar_to_gray(virtual[i], lo=0, hi=hi)], axis=1
+        )
+        write_png(path / "virtual" / f"{lid}_real_virtual.png", side)
+        write_png(path / "virtual" / f"{lid}_difference.png", false_colour(diff, lo=0, hi=0.1 * hi))
+        rel_err.append(float(np.nanmean(diff[inside]) / max(np.mean(frames[i][inside]), 1e-12)))
+    payload = {
+        "calibration": str(path),
+        "rig": cal.rig,
+        "degree": cal.degree,
+        "table_size": int(cal.table_normals.shape[0]),
+        "sphere": {
+            "center": list(outline.center),
+            "radius_px": outline.radius,
+            "rms_px": outline.rms,
+        },
+        "fit_pixels": cal.sphere["n_pixels"],
+        "residuals": dict(zip(fs.light_ids, cal.residuals.tolist(), strict=True)),
+        "virtual_mean_relative_error": dict(zip(fs.light_ids, rel_err, strict=True)),
+    }
+    summary = (
+        f"calibration {path}: sphere at ({outline.center[0]:.2f}, {outline.center[1]:.2f}) "
+        f"r={outline.radius:.2f} px; fit residuals "
+        + ", ".join(f"{k} {v:.4f}" for k, v in payload["residuals"].items())
+    )
+    emit(args, payload, summary)
