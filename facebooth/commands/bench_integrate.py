@@ -14,6 +14,8 @@ EBPS normals themselves.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from facebooth._benchenv import benchmark_environment, describe_environment, median_time
@@ -38,6 +40,12 @@ def register(subparsers) -> None:
         choices=("auto", "numba", "numpy"),
         default="auto",
         help="multigrid kernels (default: numba when installed)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="write per-walker height-error PNGs and the Poisson height maps and meshes",
     )
     add_json_flag(p)
     p.set_defaults(func=run)
@@ -71,6 +79,32 @@ def _walker(booth, cal, subject):
 def _mean_angle_deg(a, b, mask):
     cos = np.clip(np.sum(a[mask] * b[mask], axis=1), -1.0, 1.0)
     return float(np.degrees(np.mean(np.arccos(cos))))
+
+
+def _offset_free_error(height_mm, truth_mm, mask):
+    ok = mask & np.isfinite(height_mm) & np.isfinite(truth_mm)
+    err = np.where(ok, height_mm - truth_mm, np.nan)
+    return err - np.nanmean(err) if ok.any() else err
+
+
+def _write_walker(out, subject, h_fc, h_p, truth, mask, normals):
+    """Error maps of both methods (same colour range) and the Poisson surface's files."""
+    from facebooth._export import export_surface
+    from facebooth._images import false_colour, write_png
+
+    lim = 10.0  # mm, symmetric colour range of the error maps
+    for name, h in (("frankot_chellappa", h_fc), ("poisson", h_p)):
+        err = _offset_free_error(h, truth.height_mm, mask)
+        write_png(out / f"walker{subject}_error_{name}.png", false_colour(err, lo=-lim, hi=lim))
+    export_surface(
+        out,
+        h_p,
+        mm_per_pixel=float(truth.mm_per_pixel),
+        normals=normals,
+        albedo=getattr(truth, "albedo", None),
+        prefix=f"walker{subject}_height",
+        mesh_name=f"walker{subject}_mesh",
+    )
 
 
 def _scenes(seed, walkers):
@@ -121,6 +155,8 @@ def run(args):
             tn = truth.normals
             e_fc_true = height_rmse_mm(frankot_chellappa(tn, mt) * s, truth.height_mm, mt)
             e_p_true = height_rmse_mm(integrate(tn, mt, weight=weight) * s, truth.height_mm, mt)
+            if args.out is not None:
+                _write_walker(args.out, subject, h_fc * s, h_p * s, truth, mask, normals)
             errors_true["frankot_chellappa"].append(e_fc_true)
             errors_true["poisson"].append(e_p_true)
             times["frankot_chellappa"] += t_fc

@@ -27,10 +27,13 @@ def _scenes(seed, walkers):
         yield noisy, mask, np.ones(mask.shape), truth
 
 
-def test_bench_integrate_report(monkeypatch, capsys):
+def test_bench_integrate_report(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(bench_integrate, "_scenes", _scenes)
-    code = main(["bench", "integrate", "--walkers", "2", "--repeats", "1", "--json"])
+    argv = ["bench", "integrate", "--walkers", "2", "--repeats", "1", "--json"]
+    code = main([*argv, "--out", str(tmp_path)])
     assert code == 0
+    for name in ("walker1_error_poisson.png", "walker1_height_relief.png", "walker0_mesh.ply"):
+        assert (tmp_path / name).is_file()
     out = json.loads(capsys.readouterr().out)
     assert out["size"] == [96, 128]
     assert set(out["time_s"]) == {"frankot_chellappa", "poisson"}
