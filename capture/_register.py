@@ -199,57 +199,119 @@ def _huber_weights(err2: np.ndarray, k2: float) -> np.ndarray:
 
 
 # -- the solver ----------------------------------------------------------------------------
-def _align_level(template, sd, hess_parts, base_w, image, m0, centre, *, max_iter, tol):
+@dataclass
+class _LevelData:
+    """The reference at one pyramid level, restricted to its informative pixels."""
+
+    template: np.ndarray  # (C, N) feature values at the selected pixels
+    sd: np.ndarray  # (C, N, 4) steepest-descent rows
+    cols: np.ndarray  # (N,) float32 pixel columns
+    rows: np.ndarray  # (N,) float32 pixel rows
+    weight: np.ndarray  # (N,) mask weight
+    centre: tuple
+    size: tuple  # (h, w) of the level
+    total_weight: float
+
+
+def _level_data(feat, base_w, keep_fraction) -> _LevelData:
+    c_, hh, ww = feat.shape
+    centre = ((ww - 1) / 2.0, (hh - 1) / 2.0)
+    gx = np.stack([cv2.Sobel(feat[c], cv2.CV_32F, 1, 0, ksize=3, scale=0.125) for c in range(c_)])
+    gy = np.stack([cv2.Sobel(feat[c], cv2.CV_32F, 0, 1, ksize=3, scale=0.125) for c in range(c_)])
+    strength = np.sum(gx * gx + gy * gy, axis=0)
+    # Border pixels have one-sided gradients: leave them out.
+    inner = np.zeros((hh, ww), dtype=bool)
+    inner[2:-2, 2:-2] = True
+    cand = inner & (base_w > 0)
+    if not np.any(cand):
+        raise ValueError("mask must select pixels away from the image border; it selects none")
+    # Selective inverse compositional: the pixels with the strongest template gradient
+    # carry nearly all the information (flat pixels contribute nothing to H).
+    if keep_fraction < 1.0 and cand.sum() > 4000:
+        thr = np.quantile(strength[cand], 1.0 - keep_fraction)
+        cand &= strength >= thr
+    rr, cc = np.nonzero(cand)
+    # Pad the point list to whole rows of the sampler (padding points have weight 0).
+    pad = (-rr.size) % _SAMPLE_WIDTH
+    weight = np.concatenate([base_w[rr, cc], np.zeros(pad, np.float32)]).astype(np.float32)
+    rr = np.concatenate([rr, np.full(pad, rr[0])])
+    cc = np.concatenate([cc, np.full(pad, cc[0])])
+    xs = cc.astype(np.float32) - np.float32(centre[0])
+    ys = rr.astype(np.float32) - np.float32(centre[1])
+    gxs = gx[:, rr, cc]
+    gys = gy[:, rr, cc]
+    sd = np.stack([gxs * xs + gys * ys, -gxs * ys + gys * xs, gxs, gys], axis=-1)
+    return _LevelData(
+        template=feat[:, rr, cc],
+        sd=np.ascontiguousarray(sd, dtype=np.float32),
+        cols=cc.astype(np.float32),
+        rows=rr.astype(np.float32),
+        weight=weight,
+        centre=centre,
+        size=(hh, ww),
+        total_weight=float(weight.sum()),
+    )
+
+
+_SAMPLE_WIDTH = 2048
+
+
+def _sample(image, mx, my) -> np.ndarray:
+    """Bilinear samples of ``image`` at columns ``mx`` and rows ``my`` (float32, (N,)).
+
+    ``cv2.remap`` takes maps of at most 32767 columns, so the N points are laid out as
+    rows of ``_SAMPLE_WIDTH`` (N is padded to a multiple of it by the caller).
+    """
+    shape = (mx.size // _SAMPLE_WIDTH, _SAMPLE_WIDTH)
+    out = cv2.remap(
+        image,
+        mx.reshape(shape),
+        my.reshape(shape),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+    return out.ravel()
+
+
+def _align_level(ref: _LevelData, image, m0, *, max_iter, tol):
     """Inverse-compositional LK at one level. Returns (3x3 warp, iterations, converged,
     robust rms residual, overlap)."""
-    c_, h, w = template.shape
+    c_ = ref.template.shape[0]
+    hh, ww = ref.size
     m = m0.copy()
     converged = False
     it = 0
     rms = np.nan
     overlap = 0.0
-    ones = np.ones((h, w), dtype=np.float32)
-    total_w = float(base_w.sum())
     k2 = None
+    cx, cy = ref.centre
+    sd_flat = ref.sd.reshape(-1, 4)  # (C*N, 4)
     for step_no in range(1, max_iter + 1):
         it = step_no
-        warped = np.empty_like(template)
-        for c in range(c_):
-            warped[c] = cv2.warpAffine(
-                image[c],
-                m[:2],
-                (w, h),
-                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=0.0,
-            )
-        inside = cv2.warpAffine(
-            ones,
-            m[:2],
-            (w, h),
-            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=0.0,
-        )
-        valid_w = base_w * (inside > 0.999)
-        err = warped - template
-        err2 = np.sum(err * err, axis=0)
+        mf = m.astype(np.float32)
+        mx = mf[0, 0] * ref.cols + mf[0, 1] * ref.rows + mf[0, 2]
+        my = mf[1, 0] * ref.cols + mf[1, 1] * ref.rows + mf[1, 2]
+        inside = (mx >= 0) & (mx <= ww - 1) & (my >= 0) & (my <= hh - 1)
+        err = np.stack([_sample(image[c], mx, my) for c in range(c_)]) - ref.template
+        err2 = np.einsum("cn,cn->n", err, err)
+        valid_w = ref.weight * inside
         if k2 is None:
             # Huber threshold from the robust spread of the first residual.
-            med = float(np.median(err2[valid_w > 0])) if np.any(valid_w > 0) else 1.0
-            k2 = max(4.0 * med, 1e-12)
-        rw = valid_w * _huber_weights(err2, k2)
-        overlap = float(valid_w.sum()) / max(total_w, 1e-12)
-        rms = float(np.sqrt(np.sum(rw * err2) / max(float(rw.sum()), 1e-12)))
-        # Gauss-Newton: H dp = sum_c SD_c^T rw e_c; H from the precomputed products.
-        hess = np.empty((4, 4))
-        for (i, j), prod in hess_parts.items():
-            hess[i, j] = hess[j, i] = float(np.sum(prod * rw))
-        rhs = np.zeros(4)
-        for c in range(c_):
-            we = rw * err[c]
-            for i in range(4):
-                rhs[i] += float(np.sum(sd[c][i] * we))
+            k2 = max(
+                4.0 * float(np.median(err2[valid_w > 0])) if np.any(valid_w > 0) else 1.0, 1e-12
+            )
+        huber = np.sqrt(
+            np.minimum(np.float32(1.0), np.float32(k2) / np.maximum(err2, np.float32(1e-30)))
+        )
+        rw = valid_w * huber
+        rw_sum = float(rw.sum())
+        overlap = float(valid_w.sum()) / max(ref.total_weight, 1e-12)
+        rms = float(np.sqrt(float(rw @ err2) / max(rw_sum, 1e-12)))
+        # Gauss-Newton: (sum_c SD_c^T W SD_c) dp = sum_c SD_c^T W e_c.
+        rw_all = np.tile(rw, c_)
+        wsd = sd_flat * rw_all[:, None]
+        hess = (sd_flat.T @ wsd).astype(np.float64)
+        rhs = (wsd.T @ err.ravel()).astype(np.float64)
         try:
             dp = np.linalg.solve(hess, rhs)
         except np.linalg.LinAlgError:
@@ -259,7 +321,6 @@ def _align_level(template, sd, hess_parts, base_w, image, m0, centre, *, max_ite
             ) from None
         a, b, tx, ty = dp
         # The increment as a similarity about ``centre``, in pixel coordinates.
-        cx, cy = centre
         inc = np.array(
             [
                 [1.0 + a, -b, tx + cx - (1.0 + a) * cx + b * cy],
@@ -268,7 +329,7 @@ def _align_level(template, sd, hess_parts, base_w, image, m0, centre, *, max_ite
             ]
         )
         m = m @ np.linalg.inv(inc)
-        # Displacement of the increment at the level's corners, in pixels.
+        # Largest displacement of the increment over the level, in pixels.
         step = float(np.hypot(tx, ty) + (abs(a) + abs(b)) * max(cx, cy))
         if step < tol:
             converged = True
@@ -289,6 +350,7 @@ def register_frames(
     finest_level: int = 0,
     max_iter: int = 20,
     tol: float = 0.02,
+    keep_fraction: float = 0.3,
 ) -> Registration:
     """Find the similarity warps that bring every lit frame onto the reference frame.
 
@@ -334,6 +396,9 @@ def register_frames(
     tol : float
         Stop a level when the update moves no pixel by more than ``tol`` pixels (of that
         level).
+    keep_fraction : float
+        Fraction of the reference's pixels used per level: those with the strongest
+        feature gradient (selective inverse compositional; flat pixels add nothing).
 
     Returns
     -------
@@ -399,6 +464,8 @@ def register_frames(
         raise ValueError(f"max_iter must be a positive integer; got {max_iter!r}")
     if not tol > 0:
         raise ValueError(f"tol must be positive; got {tol!r}")
+    if not 0.0 < keep_fraction <= 1.0:
+        raise ValueError(f"keep_fraction must be in (0, 1]; got {keep_fraction!r}")
 
     # The log floor: a small fraction of the bright end, so that noise in the dark does
     # not turn into strong log gradients.
@@ -406,29 +473,14 @@ def register_frames(
     pyramids = [_pyramid(arr[k], levels) for k in range(n)]
     mask_pyr = _pyramid(region.astype(np.float32), levels)
 
-    # Reference data per level: features, weights, steepest-descent images, Hessian parts.
+    # Reference data per level: features at the informative pixels, steepest descent.
     ref_levels = {}
     for lev in range(finest_level, levels):
         base_w = (mask_pyr[lev] > 0.5).astype(np.float32)
         feat = _features(pyramids[reference][lev], method, floor)
         if method == "intensity":
             feat = _normalise_intensity(feat, base_w)
-        hh, ww = feat.shape[1:]
-        centre = ((ww - 1) / 2.0, (hh - 1) / 2.0)
-        xs, ys = np.meshgrid(
-            np.arange(ww, dtype=np.float32) - np.float32(centre[0]),
-            np.arange(hh, dtype=np.float32) - np.float32(centre[1]),
-        )
-        sd = []
-        for c in range(feat.shape[0]):
-            tx = cv2.Sobel(feat[c], cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-            ty = cv2.Sobel(feat[c], cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
-            sd.append((tx * xs + ty * ys, -tx * ys + ty * xs, tx, ty))
-        parts = {}
-        for i in range(4):
-            for j in range(i, 4):
-                parts[(i, j)] = sum(sd[c][i] * sd[c][j] for c in range(feat.shape[0]))
-        ref_levels[lev] = (feat, sd, parts, base_w, centre)
+        ref_levels[lev] = (_level_data(feat, base_w, keep_fraction), base_w)
 
     warps = np.zeros((n, 3, 3))
     before = np.zeros(n)
@@ -444,17 +496,15 @@ def register_frames(
         total_it = 0
         conv = False
         for lev in range(levels - 1, finest_level - 1, -1):
-            feat, sd, parts, base_w, centre = ref_levels[lev]
+            ref, base_w = ref_levels[lev]
             img = _features(pyramids[k][lev], method, floor)
             if method == "intensity":
                 img = _normalise_intensity(img, base_w)
             s = _level_matrix(lev)
             m_lev = s @ m_full @ np.linalg.inv(s)
+            m_lev, it, conv, rms, ov = _align_level(ref, img, m_lev, max_iter=max_iter, tol=tol)
             if lev == levels - 1:
-                before[k] = _rms(feat, img, base_w)
-            m_lev, it, conv, rms, ov = _align_level(
-                feat, sd, parts, base_w, img, m_lev, centre, max_iter=max_iter, tol=tol
-            )
+                before[k] = _rms_identity(ref, img)
             total_it += it
             m_full = np.linalg.inv(s) @ m_lev @ s
             after[k] = rms
@@ -555,9 +605,11 @@ def _fit_constant_velocity(warps, u, reference, centre, max_dev_px: float = 1.0)
         used.remove(worst)
 
 
-def _rms(template, image, weight) -> float:
-    err2 = np.sum((image - template) ** 2, axis=0)
-    return float(np.sqrt(np.sum(err2 * weight) / max(float(weight.sum()), 1e-12)))
+def _rms_identity(ref: _LevelData, image) -> float:
+    """RMS feature difference at the selected pixels without any warp."""
+    vals = image[:, ref.rows.astype(int), ref.cols.astype(int)]
+    err2 = np.sum((vals - ref.template) ** 2, axis=0)
+    return float(np.sqrt(np.sum(err2 * ref.weight) / max(ref.total_weight, 1e-12)))
 
 
 def apply_registration(frameset_or_frames, registration: Registration, *, interpolation="linear"):
