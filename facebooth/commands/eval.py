@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-EVAL_TARGETS: tuple[str, ...] = ("integrate", "yaleb")
+EVAL_TARGETS: tuple[str, ...] = ("integrate", "normals", "yaleb")
 
 
 def register(subparsers) -> None:

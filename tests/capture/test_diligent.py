@@ -46,3 +46,16 @@ def test_sign_conventions_against_the_images(ball):
 def test_missing_folder_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no DiLiGenT folder"):
         load_diligent(tmp_path / "nothing")
+
+
+def test_ebps_half_sphere_error_below_bound(ball):
+    """Calibrate on one colour of an 8x8 checkerboard of the ball, measure on the other."""
+    from facebooth.commands.eval_normals import angles_deg, half_sphere_test
+    from reconstruct import woodham_normals
+
+    err, ok, _ = half_sphere_test(ball.frames, ball.mask, ball.normals, block=8)
+    assert ok.sum() > 6000
+    wn, _ = woodham_normals(ball.frames, ball.light_directions)
+    woodham = np.nanmean(angles_deg(wn[ok], ball.normals[ok]))
+    assert err.mean() < 2.0  # the issue's target (measured: about 1.5)
+    assert err.mean() < 0.6 * woodham
