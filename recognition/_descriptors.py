@@ -71,6 +71,36 @@ def _stack(faces, use_albedo):
     )
 
 
+def _derotate(nrm, valid, mean_field, sup):
+    """Rotate every face's normals (N, P*3) onto ``mean_field`` (S, 3) over support ``sup``.
+
+    Kabsch: with ``H = sum_i n_i mu_i^T`` over the face's valid support pixels, the best
+    rotation is ``R = V diag(1, 1, det) U^T`` from ``H = U S V^T``. Returns rotated
+    copies (invalid entries keep 0).
+    """
+    N = nrm.shape[0]
+    n3 = nrm.reshape(N, -1, 3)
+    out = n3.copy()
+    for i in range(N):
+        v = valid[i, sup]
+        if v.sum() < 3:
+            continue
+        a = n3[i, sup][v]
+        H = a.T @ mean_field[v]
+        U, _, Vt = np.linalg.svd(H)
+        d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+        Rm = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+        out[i] = np.where(valid[i][:, None], n3[i] @ Rm.T, 0.0)
+    return out.reshape(N, -1)
+
+
+def _mean_field(nrm, valid, sup):
+    n3 = nrm.reshape(nrm.shape[0], -1, 3)[:, sup]
+    w = valid[:, sup, None]
+    mu = (n3 * w).sum(0) / np.maximum(w.sum(0), 1)
+    return mu / np.maximum(np.linalg.norm(mu, axis=1, keepdims=True), 1e-12)
+
+
 class _GroupPCA:
     """PCA with missing entries for one feature group (internal)."""
 
@@ -154,6 +184,11 @@ class NormalMapDescriptor(BaseEstimator):
         ``transform`` refuses it.
     lda_shrinkage : float
         Shrinkage of the within-person scatter towards the identity in the LDA.
+    derotate : bool
+        Rotate each face's normals onto the training mean normal map (the rotation that
+        best maps one onto the other, Wahba's problem solved by SVD) before the
+        projection. This removes what a small error of the alignment's axes does to the
+        normals (biased reconstructions tilt the facing axis by a few degrees).
 
     Attributes
     ----------
@@ -177,6 +212,7 @@ class NormalMapDescriptor(BaseEstimator):
         coverage=0.9,
         min_valid=0.5,
         lda_shrinkage=1e-3,
+        derotate=False,
     ):
         self.n_components = n_components
         self.lda = lda
@@ -185,6 +221,7 @@ class NormalMapDescriptor(BaseEstimator):
         self.coverage = coverage
         self.min_valid = min_valid
         self.lda_shrinkage = lda_shrinkage
+        self.derotate = derotate
 
     # ------------------------------------------------------------------ features
     def _features(self, faces):
@@ -235,6 +272,13 @@ class NormalMapDescriptor(BaseEstimator):
             )
         self.support_ = support
         self.classes_ = classes
+        if self.derotate:
+            sup = support.ravel()
+            mu = _mean_field(nrm, valid, sup)
+            for _ in range(2):  # the mean of the derotated faces, then once more
+                mu = _mean_field(_derotate(nrm, valid, mu, sup), valid, sup)
+            self.mean_normals_ = mu
+            nrm = _derotate(nrm, valid, mu, sup)
         N = valid.shape[0]
         ncomp = self.n_components
         if not (isinstance(ncomp, float) and 0 < ncomp < 1) and not (
@@ -285,6 +329,8 @@ class NormalMapDescriptor(BaseEstimator):
                 f"faces[{int(bad[0])}] has values on {cover[bad[0]]:.0%} of the descriptor's "
                 f"support; at least {float(self.min_valid):.0%} is needed (is the face aligned?)"
             )
+        if self.derotate:
+            nrm = _derotate(nrm, valid, self.mean_normals_, self.support_.ravel())
         outs = []
         for name, (X, V) in self._group_arrays(nrm, alb, valid, self.support_, nc).items():
             Z = self.pca_[name].project(X, V)
@@ -306,6 +352,8 @@ class NormalMapDescriptor(BaseEstimator):
         """
         check_is_fitted(self, "pca_")
         arrays = {"support": self.support_, "classes": self.classes_.astype(str)}
+        if self.derotate:
+            arrays["mean_normals"] = self.mean_normals_
         for name, pca in self.pca_.items():
             arrays[f"{name}.mean"] = pca.mean
             arrays[f"{name}.components"] = pca.components
@@ -335,6 +383,8 @@ class NormalMapDescriptor(BaseEstimator):
         obj = cls(**meta["params"])
         obj.support_ = np.asarray(arrays["support"], dtype=bool)
         obj.classes_ = np.asarray(arrays["classes"])
+        if obj.derotate:
+            obj.mean_normals_ = np.asarray(arrays["mean_normals"], dtype=np.float64)
         obj.pca_, obj.lda_ = {}, {}
         labels = []
         for name in meta["groups"]:

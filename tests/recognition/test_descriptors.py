@@ -107,3 +107,22 @@ def test_descriptor_state_round_trip_and_version():
     state["version"] = "facebooth.normal-map-pca-lda/0"
     with pytest.raises(ValueError, match="descriptor state has version"):
         NormalMapDescriptor.from_state(state)
+
+
+def test_derotate_removes_the_effect_of_a_tilted_frame():
+    rng = np.random.default_rng(5)
+    train, ytr = _faces(rng, 20, 3)
+    a = np.deg2rad(3.0)
+    rot = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    f = train[0]
+    tilted = _Face(f.normals @ rot.T, f.albedo, f.mask)
+    shift = {}
+    for center in (False, True):
+        d = NormalMapDescriptor(n_components=20, derotate=center, use_albedo=False)
+        X = d.fit(train, ytr).transform(train)
+        spread = np.median(np.linalg.norm(X[0::3] - X[1::3], axis=1))  # same person
+        shift[center] = np.linalg.norm(d.transform([tilted])[0] - d.transform([f])[0]) / spread
+    assert shift[True] < 0.1 * shift[False]
+    # and the derotating descriptor survives a state round trip
+    again = NormalMapDescriptor.from_state(d.get_state())
+    np.testing.assert_array_equal(again.transform(train[:3]), d.transform(train[:3]))
