@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-BENCH_TARGETS: tuple[str, ...] = ("flatbed", "integrate")
+BENCH_TARGETS: tuple[str, ...] = ("flatbed", "integrate", "normals", "register")
 
 
 def register(subparsers) -> None:

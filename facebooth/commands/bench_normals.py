@@ -1,0 +1,132 @@
+"""``facebooth bench normals``: EBPS against Woodham and PHOTOFACE on synthetic glossy skin.
+
+Seeded synthetic walkers at the booth's 640x480 (no motion) are reconstructed, dark
+frame subtracted, by Woodham least squares and the PHOTOFACE 2010 4/3-light method
+(with the rig's light directions and falloff-scaled intensities at the nominal subject
+point) and by EBPS calibrated on the booth's reference sphere (perspective sphere
+normals). Every method runs on the whole frame. Times are medians over repeated runs
+in this process with BLAS limited to one thread, summed over the walkers; angular
+errors are over the ground-truth skin mask where the method returned a normal.
+
+``lookup_error_deg`` measures the look-up alone: the skin pixels' true normals are
+rendered through the fitted shading model itself and looked up again (grid search plus
+the affine refinement); the angle to the true normal is then the distance to the exact
+inverse of the fitted model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from facebooth._benchenv import benchmark_environment, describe_environment, median_time
+from facebooth._errors import UsageError
+from facebooth._output import add_json_flag, emit, progress
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "normals",
+        help="EBPS vs Woodham and PHOTOFACE on synthetic glossy skin (time, error)",
+        description=__doc__,
+    )
+    p.add_argument("--walkers", type=int, default=3, help="synthetic walkers (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
+    p.add_argument("--repeats", type=int, default=7, help="timed runs per method (median)")
+    p.add_argument("--table-size", type=int, default=10000, help="signature table size")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def _angles(a, b):
+    cross = np.linalg.norm(np.cross(a.astype(np.float64), b.astype(np.float64)), axis=-1)
+    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1, dtype=np.float64)))
+
+
+def run(args):
+    from capture import SyntheticBooth, default_rig
+    from facebooth._pipeline import subtract_dark
+    from reconstruct import (
+        calibrate_sphere,
+        ebps_normals,
+        evaluate_shading,
+        find_sphere,
+        photoface_normals,
+        woodham_normals,
+    )
+
+    if args.walkers < 1:
+        raise UsageError(f"--walkers must be >= 1; got {args.walkers}")
+    if args.repeats < 1:
+        raise UsageError(f"--repeats must be >= 1; got {args.repeats}")
+    rig = default_rig()
+    booth = SyntheticBooth(seed=args.seed, rig=rig)
+    sphere, _ = booth.render_sphere()
+    sframes = subtract_dark(sphere)
+    outline = find_sphere(sframes)
+    cal = calibrate_sphere(
+        sframes,
+        center=outline.center,
+        radius=outline.radius,
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+        table_size=args.table_size,
+        rig=rig.name,
+        light_ids=rig.light_ids,
+    )
+    point = np.array([0.0, 0.0, -rig.subject_distance_m])
+    lights = rig.light_directions_at(point)
+    dist2 = np.sum((rig.light_positions - point) ** 2, axis=1)
+    inten = rig.light_intensities / dist2
+    inten = inten / inten.mean()
+    walkers = []
+    for subject in progress(range(args.walkers), total=args.walkers, desc="rendering"):
+        fs, truth = booth.render_walker(subject=subject, session=0, motion=False)
+        walkers.append((subtract_dark(fs), truth))
+    cal.table.prepare("grid")
+    methods = {
+        "woodham": lambda f: woodham_normals(f, lights, inten)[0],
+        "photoface": lambda f: photoface_normals(f, lights, inten)[0],
+        "ebps": lambda f: ebps_normals(f, cal).normals,
+    }
+    times = {k: 0.0 for k in methods}
+    errors = {k: [] for k in methods}
+    lookup = []
+    with benchmark_environment(1):
+        ebps_normals(walkers[0][0][:, :8, :8], cal)  # compile the kernel outside the timing
+        for frames, truth in walkers:
+            for name, fn in methods.items():
+                t, normals = median_time(
+                    lambda fn=fn, frames=frames: fn(frames), repeats=args.repeats
+                )
+                times[name] += t
+                ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
+                errors[name].append(_angles(normals[ok], truth.normals[ok]))
+            gt = truth.normals[truth.face_mask].astype(np.float64)
+            s = evaluate_shading(cal.coefficients, gt, cal.degree)
+            lit = (s > 1e-3 * s.max()).sum(axis=1) >= 3
+            n, _, _, _ = cal.table.lookup(s[lit], method="grid", refine="affine")
+            lookup.append(_angles(n, gt[lit]))
+    err = {k: np.concatenate(v) for k, v in errors.items()}
+    lk = np.concatenate(lookup)
+    payload = {
+        "size": [rig.image_size[1], rig.image_size[0]],
+        "walkers": args.walkers,
+        "time_s": times,
+        "ratio_ebps_to_woodham": times["ebps"] / times["woodham"],
+        "angular_error_deg": {
+            k: {"mean": float(v.mean()), "median": float(np.median(v))} for k, v in err.items()
+        },
+        "lookup_error_deg": {"mean": float(lk.mean()), "p99": float(np.percentile(lk, 99))},
+        "lookup_implementation": "numba grid search + affine refinement",
+        "seed": args.seed,
+        "repeats": args.repeats,
+        "table_size": int(cal.table_normals.shape[0]),
+        "environment": describe_environment(1),
+    }
+    a = payload["angular_error_deg"]
+    summary = (
+        f"{args.walkers} walkers 640x480: EBPS {a['ebps']['mean']:.2f} deg, Woodham "
+        f"{a['woodham']['mean']:.2f}, PHOTOFACE {a['photoface']['mean']:.2f}; EBPS/Woodham time "
+        f"{payload['ratio_ebps_to_woodham']:.1f}x; look-up error {lk.mean():.3f} deg"
+    )
+    emit(args, payload, summary)
