@@ -102,10 +102,12 @@ def adaptive_integration(
     solver, implementation, tol, maxiter
         As for :func:`reconstruct.integrate`.
     rounds : int
-        Reweighting rounds after the first solve (one is enough on DiLiGenT: a
-        second changes the mean depth error by less than 10 %).
+        Reweighting rounds after the first solve. One brings every DiLiGenT object
+        within 1.35x of BiNI's error; a second lowers bear's and pot1's further but
+        raises cow's a little and costs about as much again.
     c : float
-        ``sigma`` of the Cauchy factor in units of the median absolute residual.
+        ``sigma`` of the Cauchy factor in units of the median absolute residual
+        (8: chosen on DiLiGenT among 1.5-20; 3-12 are within 10 % of each other).
     floor : float
         Smallest weight factor.
 
