@@ -107,7 +107,7 @@ def adaptive_integration(
         raises cow's a little and costs about as much again.
     c : float
         ``sigma`` of the Cauchy factor in units of the median absolute residual
-        (8: chosen on DiLiGenT among 1.5-20; 3-12 are within 10 % of each other).
+        (8: chosen on DiLiGenT among 1.5-20; 5-12 are within 5 % of each other).
     floor : float
         Smallest weight factor.
 
