@@ -260,7 +260,8 @@ def laplacian_matrix(wx, wy, mass, index):
     p = np.concatenate([index[:, :-1][ex], index[:-1, :][ey]])
     q = np.concatenate([index[:, 1:][ex], index[1:, :][ey]])
     w = np.concatenate([wx[ex], wy[ey]])
-    diag = np.bincount(p, w, minlength=n) + np.bincount(q, w, minlength=n)
+    diag = np.zeros(n)  # float even without edges (bincount of nothing is int)
+    diag += np.bincount(p, w, minlength=n) + np.bincount(q, w, minlength=n)
     diag += mass[index >= 0] if n else 0.0
     rows = np.concatenate([p, q, np.arange(n)])
     cols = np.concatenate([q, p, np.arange(n)])

@@ -210,6 +210,14 @@ def test_isolated_pixel_has_no_height():
     assert np.isfinite(h[2:6, 2:6]).all()
 
 
+@pytest.mark.parametrize("solver", ["direct", "multigrid"])
+def test_mask_without_neighbours_has_no_height(solver):
+    _, n = paraboloid(6, 6)
+    checkerboard = (np.add.outer(np.arange(6), np.arange(6)) % 2).astype(bool)
+    assert np.isnan(integrate(n, checkerboard, solver=solver)).all()
+    assert np.isnan(integrate(n, np.zeros((6, 6), bool), solver=solver)).all()
+
+
 @pytest.mark.parametrize("implementation", IMPLEMENTATIONS)
 def test_multigrid_agrees_with_direct_solve_with_weights(implementation):
     rng = np.random.default_rng(1)
