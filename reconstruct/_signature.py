@@ -184,7 +184,7 @@ class SignatureTable:
         span = np.maximum(uv.max(axis=0) - lo, 1e-12)
         n = t.shape[0]
         # about one entry per cell over the chart's bounding box
-        cell = float(np.sqrt(span[0] * span[1] / n)) * 1.2
+        cell = float(np.sqrt(span[0] * span[1] / n)) * self._aux.get("cell_factor", 1.2)
         gx = max(1, int(np.ceil(span[0] / cell)))
         gy = max(1, int(np.ceil(span[1] / cell)))
         ix = np.clip(((uv[:, 0] - lo[0]) / cell).astype(np.int64), 0, gx - 1)
@@ -229,6 +229,7 @@ class SignatureTable:
         refine: str = "affine",
         implementation: str = "numba",
         n_iter: int = 10,
+        max_ring=None,
     ):
         """Normals, albedo and residual of pixels from their intensities.
 
@@ -245,6 +246,11 @@ class SignatureTable:
             ``"numpy"`` is the reference (brute-force search, numpy refinement).
         n_iter : int
             Iterations of ``refine="gauss-newton"``.
+        max_ring : int, optional
+            Stop the grid search after this many rings of cells around the query's cell
+            even when the exactness bound is not yet met (the best entry found is then
+            approximate). Only signatures far from the table's surface (noise, shadows,
+            other materials) need many rings. ``None``: exact.
 
         Returns
         -------
@@ -299,6 +305,7 @@ class SignatureTable:
                 g["gnorm"],
                 self._ensure_aux()["max_step"],
                 refine == "affine",
+                np.int64(2**62 if max_ring is None else max_ring),
                 out_n,
                 out_a,
                 out_r,
@@ -431,6 +438,7 @@ def _numba_kernel():
         gnorm,
         max_step,
         affine,
+        max_ring,
         out_n,
         out_a,
         out_r,
@@ -504,6 +512,8 @@ def _numba_kernel():
                         break
                 elif bound >= 1e299:
                     break
+                if best_k >= 0 and ring >= max_ring:
+                    break  # approximate: far from the signature surface anyway
                 ring += 1
             k = best_k
             out_i[p] = k

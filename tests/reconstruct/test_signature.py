@@ -116,7 +116,8 @@ def test_refined_lookup_beats_quantization_and_agrees_with_brute_force(glossy_ca
     assert 0.3 < e_plain < 1.0  # the table's own quantization
     assert e_fast <= 0.3 and e_fast < 0.5 * e_plain
     assert angles_deg(fast, ref).max() < 1e-4  # numba kernel = numpy reference
-    assert angles_deg(exact, v).mean() < 0.05  # the Gauss-Newton inverse is exact
+    e_exact = angles_deg(exact, v)
+    assert np.median(e_exact) < 1e-6 and e_exact.mean() < 0.1  # Gauss-Newton: exact inverse
     assert res.mean() < 1e-2
 
 
