@@ -200,8 +200,9 @@ def run(args):
             and ratio <= TARGET_RATIO
         ),
         "solver": {
-            "poisson": f"{info.get('solver')} ({info.get('implementation')} kernels), tol 1e-6",
-            "frankot_chellappa": "scipy.fft rfft2, masked gradients zero outside",
+            "poisson": f"{info.get('solver')} ({info.get('implementation')} kernels) on the "
+            "mask's bounding box, tol 1e-6",
+            "frankot_chellappa": "scipy.fft rfft2 of the whole frame, gradients zero outside the mask",
         },
         "per_walker": per_walker,
         "environment": describe_environment(),
