@@ -9,24 +9,35 @@ geometry: the nose's bright side moves from left to right between frames.
 
 What we chose, and why
 ----------------------
-We align *gradient orientations of the log image*. ``log I = log(albedo) + log(shading)
-+ log(light power / r^2)``: the logarithm turns the light's power and its inverse-square
-fall-off into an additive, slowly varying term that the gradient removes; normalising the
-gradient to (nearly) unit length removes the remaining contrast differences, so what is
-left is where edges are and which way they face: albedo edges (eyebrows, lashes, lips,
-hair, skin marks) and the silhouette against the dark background, which are the same in
-every frame. Shading-only gradients do change with the light; a robust (Huber) weight
-lets the consistent structure win. Under a pure gain change the features are exactly
-invariant. We did not pick ECC (``cv2.findTransformECC``) because it has no similarity
-model (affine adds shear and anisotropic scale, which the data cannot constrain well on
-the shading-dominated cheeks) and takes one channel, while the orientation image has
-two; phase correlation gives translation only.
+We align the *high-pass of the log image* (``"log-highpass"``): ``log I = log(albedo) +
+log(shading) + log(light power / r^2)``. The logarithm turns the light's power and its
+inverse-square fall-off into additive, slowly varying terms, and subtracting a Gaussian
+blur (sigma 1.5 px) removes them together with most of the shading, which varies on the
+scale of the face's curvature. What is left is albedo texture (brows, lashes, lips, hair,
+skin marks) and the silhouette against the dark background, which every light shows
+alike; a Huber weight lets this consistent structure outvote what still changes (cast
+shadows, the terminator). On synthetic walkers this beat unit gradient orientations of
+the log image (``"gradient-orientation"``, kept as an option), whose orientation flips on
+shading edges between opposite lights, and plain intensity (``"intensity"``, the
+baseline), which is pulled several pixels toward matching the shading. We did not use
+ECC (``cv2.findTransformECC``): it has no similarity model (affine adds shear and
+anisotropic scale the data constrain poorly) and its full-image iterations are slower;
+phase correlation gives translation only.
+
+A frame lit from the side opposite the reference's light shares the least structure
+with it and is the least reliable on its own. Over the ~40 ms of a pass a walker moves at
+a nearly constant velocity, so by default (``model="constant-velocity"``) the per-frame
+estimates are combined into one velocity (scale rate, translation rate, rotation rate),
+weighted by elapsed time, with frames that disagree dropped; this also gives the warp of
+the dark frame, taken last, so that the ambient subtraction does not leave a moved
+ambient image at the silhouette.
 
 The solver is an inverse-compositional Lucas-Kanade (Baker and Matthews 2004) of a
-4-parameter similarity (scale, rotation, translation) on the two orientation channels,
-coarse to fine over a Gaussian pyramid, in float32, with Huber reweighting. The
-steepest-descent images of the reference are computed once per level, so an iteration
-costs one warp of each channel and a few reductions.
+4-parameter similarity (scale, rotation, translation), coarse to fine over a Gaussian
+pyramid (3 levels at 640x480; deeper pyramids let the shading dominate), in float32,
+on the 30 % of the reference's pixels with the strongest feature gradient (flat pixels
+add nothing to the normal equations), sampled with ``cv2.remap``: ~40-90 ms per
+640x480 frame on one core.
 
 Warps map *reference* pixel coordinates (column, row) to the pixel coordinates of the
 frame (the same convention as ``cv2.warpAffine(..., flags=WARP_INVERSE_MAP)``):
@@ -64,7 +75,7 @@ class Registration:
     shape : tuple of int
         Image size (H, W) the warps apply to.
     method : str
-        The alignment feature used (``"gradient-orientation"`` or ``"intensity"``).
+        The alignment feature used (one of ``REGISTRATION_METHODS``).
     residual_before : ndarray of shape (n_frames,)
         Robust RMS feature difference to the reference before alignment (0 for the
         reference).

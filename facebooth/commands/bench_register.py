@@ -209,7 +209,7 @@ def run(args):
                 }
             )
             if args.out:
-                _write_maps(Path(args.out), i, maps)
+                _write_maps(Path(args.out), i, maps, truth.face_mask)
             if timing is None:
                 t_ours, _ = median_time(lambda fs=moving: register_frames(fs), repeats=args.repeats)
                 t_plain, _ = median_time(
@@ -280,10 +280,14 @@ def run(args):
     return 0
 
 
-def _write_maps(out: Path, index: int, maps: dict) -> None:
+def _write_maps(out: Path, index: int, maps: dict, face) -> None:
     from facebooth._images import false_colour, write_png
 
-    panels = [false_colour(maps[k], lo=0.0, hi=20.0) for k in maps]
+    rows, cols = np.nonzero(face)
+    h, w = face.shape
+    r0, r1 = max(int(rows.min()) - 8, 0), min(int(rows.max()) + 9, h)
+    c0, c1 = max(int(cols.min()) - 8, 0), min(int(cols.max()) + 9, w)
+    panels = [false_colour(maps[k][r0:r1, c0:c1], lo=0.0, hi=20.0) for k in maps]
     write_png(out / f"walker{index:02d}_angular_error_0-20deg.png", np.hstack(panels))
     (out / "README.txt").write_text(
         "walkerNN_angular_error_0-20deg.png: EBPS angular error on the face (0 to 20 degrees,"

@@ -1,0 +1,30 @@
+"""facebooth bench register: runs on one walker, reports the acceptance figure, writes PNGs."""
+
+from __future__ import annotations
+
+import json
+
+from facebooth._cli import main
+
+
+def test_bench_register_one_walker(tmp_path, capsys):
+    out = tmp_path / "png"
+    code = main(
+        ["bench", "register", "--walkers", "1", "--repeats", "1", "--out", str(out), "--json"]
+    )
+    assert code in (0, None)
+    doc = json.loads(capsys.readouterr().out)
+    err = doc["mean_angular_error_deg"]
+    # Registration must undo most of the motion damage, and plain intensity must not.
+    assert err["registered"] < 0.5 * err["unregistered"]
+    assert err["registered"] < err["intensity"]
+    assert doc["ratio_registered_to_static"]["max"] < 1.3
+    assert doc["registration_error_px"]["mean"] < 0.5
+    assert doc["environment"]["blas_threads"] == 1
+    assert doc["time_s"]["register_per_frame"] > 0
+    assert (out / "walker00_angular_error_0-20deg.png").is_file()
+
+
+def test_bench_register_usage_errors(capsys):
+    assert main(["bench", "register", "--walkers", "0"]) == 2
+    assert "--walkers" in capsys.readouterr().err
