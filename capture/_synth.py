@@ -170,6 +170,22 @@ class SyntheticBooth:
         return params
 
     # -- rendering ------------------------------------------------------------------------
+    def render_truth(
+        self, subject: int, session: int = 0, *, params: dict | None = None
+    ) -> GroundTruth:
+        """Only the ground truth of a pass (no frames): geometry without shading.
+
+        The same as ``render_walker(subject, session)[1]`` at a fraction of the cost, for
+        training and testing code that needs true shapes only.
+        """
+        identity = self.identity(subject)
+        p = params if params is not None else self.session_parameters(subject, session)
+        face = build_face(identity, p["expression"])
+        rot = rotation_matrix(p["yaw"], p["pitch"], p["roll"])
+        centre0 = np.array([p["offset_m"][0], p["offset_m"][1], -p["distance_m"]])
+        scene0 = self._scene(face, rot, centre0, p["clothes_albedo"])
+        return self._truth(scene0, subject, session, p, centre0)
+
     def render_walker(
         self, subject: int, session: int = 0, *, motion: bool = True, params: dict | None = None
     ):
@@ -240,8 +256,8 @@ class SyntheticBooth:
         *,
         distance_m: float | None = None,
         albedo: float = 0.82,
-        specular: float = 0.22,
-        roughness: float = 0.24,
+        specular: float = 0.18,
+        roughness: float = 0.33,
         ambient: float = 0.03,
     ):
         """Render the reference sphere (semi-glossy white paint) at the subject position.

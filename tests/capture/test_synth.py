@@ -100,11 +100,12 @@ def test_reference_sphere_is_glossy_and_not_skin(booth):
     )
     area = truth.face_mask.sum()
     assert area == pytest.approx(np.pi * truth.extra["radius_px"] ** 2, rel=0.02)
+    matte, _ = booth.render_sphere(specular=0.0)
     lit = fs.frames - fs.dark
-    # A glossy finish: each light leaves a highlight far above the diffuse level.
-    for frame in lit:
-        values = frame[truth.face_mask]
-        assert values.max() > 1.25 * np.percentile(values, 90)
+    lit_matte = matte.frames - matte.dark
+    # A semi-glossy finish: each light leaves a highlight well above the matte paint's peak.
+    for frame, frame_matte in zip(lit, lit_matte, strict=True):
+        assert frame[truth.face_mask].max() > 1.1 * frame_matte[truth.face_mask].max()
 
 
 def test_same_seed_same_bytes_other_seed_other_people():

@@ -1,0 +1,66 @@
+"""Calibrating a rig from a frame set of its reference sphere."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from capture import FrameSet, Rig
+from capture._ambient import subtract_ambient
+from reconstruct import Calibration, calibrate_sphere, find_sphere
+
+
+def calibrate_rig(
+    sphere: FrameSet,
+    rig: Rig,
+    *,
+    degree: int = 6,
+    table_size: int = 10000,
+    albedo: float = 1.0,
+    rim: float = 0.04,
+    source: str | None = None,
+):
+    """EBPS calibration of ``rig`` from its reference sphere's frame set.
+
+    The dark frame is subtracted, the sphere's outline found, perspective sphere normals
+    computed with the rig's camera, and the shading functions fitted; pixels within the
+    saturation margin are left out of the fit.
+
+    Returns
+    -------
+    calibration : Calibration
+    outline : SphereOutline
+    frames : ndarray of shape (n_lights, H, W)
+        The ambient-free sphere frames.
+    """
+    if sphere.rig != rig.name:
+        raise ValueError(f"sphere frame set comes from rig {sphere.rig!r}, not {rig.name!r}")
+    if tuple(sphere.light_ids) != tuple(rig.light_ids):
+        raise ValueError(
+            f"sphere frame set lights {list(sphere.light_ids)} differ from the rig's {list(rig.light_ids)}"
+        )
+    ambient_free, _ = subtract_ambient(sphere, allow_missing_dark=True)
+    frames = ambient_free.frames
+    outline = find_sphere(frames)
+    saturation = None
+    if sphere.bit_depth is not None:
+        dark_max = float(np.max(sphere.dark)) if sphere.dark is not None else 0.0
+        saturation = 0.98 - dark_max
+    meta = {"outline_rms_px": outline.rms}
+    if source is not None:
+        meta["source"] = source
+    cal: Calibration = calibrate_sphere(
+        frames,
+        center=outline.center,
+        radius=outline.radius,
+        albedo=albedo,
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+        degree=degree,
+        table_size=table_size,
+        rim=rim,
+        saturation=saturation,
+        rig=rig.name,
+        light_ids=sphere.light_ids,
+        meta=meta,
+    )
+    return cal, outline, frames
