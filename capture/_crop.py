@@ -6,7 +6,9 @@ Two detectors, and the record of which one cropped:
   detector of the booth) on the mean ambient-free image. The linear frames are turned
   into 8 bits by histogram equalisation of their float values (rank-based: booth frames
   are dark and back-lit scenes have bright windows, and a plain percentile stretch
-  leaves the face in a few grey levels).
+  leaves the face in a few grey levels), after a light Gaussian smoothing and at about
+  240 rows (on the 640x480 Yale B ambient frames of yaleB11-B28 this finds 16 of the 17
+  faces, against 6 without the smoothing; the miss, yaleB15, is nearly black).
 - ``"bright"``: the booth's lights fall off with the square of the distance, so the near
   subject is bright in the ambient-free frames and the background is not, whatever the
   face looks like. Otsu's threshold on the mean image, the connected component nearest
@@ -33,6 +35,7 @@ DETECTORS = ("auto", "haar", "bright")
 HAAR_CASCADE = "haarcascade_frontalface_alt.xml"
 CROP_META_KEY = "crop"
 MIN_FACE_FRACTION = 0.2
+HAAR_ROWS = 240
 
 _cascade_cache: dict[str, cv2.CascadeClassifier] = {}
 
@@ -133,9 +136,22 @@ def _cascade() -> cv2.CascadeClassifier:
 
 def _haar(image: np.ndarray):
     """Best Haar detection (x, y, w, h) and its score, or (None, reason)."""
-    g8 = to_uint8_equalised(image)
-    h, w = g8.shape
-    min_side = max(24, int(MIN_FACE_FRACTION * min(h, w)))
+    h, w = image.shape
+    # Dark frames stretched by equalisation show their noise and quantisation as a grain
+    # that hides faces from the cascade: smooth first (sigma ~2 px at 480 rows), and
+    # detect at about 240 rows (faces in the booth are large; 4x fewer windows).
+    short = min(h, w)
+    smooth = cv2.GaussianBlur(image, (0, 0), max(1.0, 2.0 * short / 480.0))
+    factor = 1.0
+    if short >= 400:
+        factor = HAAR_ROWS / short
+        smooth = cv2.resize(
+            smooth,
+            (int(round(w * factor)), int(round(h * factor))),
+            interpolation=cv2.INTER_AREA,
+        )
+    g8 = to_uint8_equalised(smooth)
+    min_side = max(24, int(MIN_FACE_FRACTION * min(g8.shape)))
     boxes, _, weights = _cascade().detectMultiScale3(
         g8,
         scaleFactor=1.05,
@@ -145,7 +161,7 @@ def _haar(image: np.ndarray):
     )
     if len(boxes) == 0:
         return None, "no Haar detection"
-    boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
+    boxes = np.asarray(boxes, dtype=float).reshape(-1, 4) / factor
     weights = np.asarray(weights, dtype=float).ravel()
     # The booth photographs one person, centred: prefer large, central, confident boxes.
     centre = np.array([w / 2.0, h / 2.0])

@@ -96,17 +96,26 @@ def test_crop_errors():
 
 def test_haar_finds_yaleb_faces_in_ambient_frames(datasets):
     root = require_dataset(datasets, "yaleb_cropped")
+    paths = sorted(root.glob("yaleB*/yaleB*_P00_Ambient.pgm"))
+    paths = [p for p in paths if int(p.name[5:7]) >= 11]  # the 640x480 full frames
+    if len(paths) < 5:
+        pytest.skip(f"too few 640x480 Yale B ambient frames under {root}")
     found = {}
-    for subject in (11, 12, 13, 24, 27, 28):
-        path = root / f"yaleB{subject:02d}" / f"yaleB{subject:02d}_P00_Ambient.pgm"
-        if not path.exists():
-            pytest.skip(f"{path.name} not found")
+    for path in paths:
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float32)
         assert img.shape == (480, 640)
-        crop = crop_face(img, detector="haar")
+        try:
+            crop = crop_face(img, detector="haar")
+        except ValueError as exc:
+            assert "no face found" in str(exc)
+            continue
         assert crop.method == "haar"
-        found[subject] = crop.raw_box
+        found[path.name] = crop.raw_box
+    # Ambient-only frames of back-lit, dark faces; all but the nearly black ones.
+    assert len(found) >= 0.9 * len(paths), sorted(set(p.name for p in paths) - set(found))
     for x, y, w, h in found.values():
-        # A face of a person seated about a metre from the camera: ~200-300 px wide.
-        assert 180 <= w <= 320 and w == h
+        # A face of a person seated about a metre from the camera: ~200-300 px wide,
+        # in the middle band of the frame.
+        assert 180 <= w <= 320 and abs(w - h) <= 2
         assert 0 <= x and x + w <= 640 and 0 <= y and y + h <= 480
+        assert 120 <= x + w / 2 <= 520
