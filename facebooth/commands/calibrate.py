@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from facebooth._db import add_db_flag
 from facebooth._errors import UsageError
 from facebooth._output import add_json_flag, emit
 
@@ -20,7 +21,13 @@ def register(subparsers) -> None:
     )
     p.add_argument("frameset", help="frame-set folder of the reference sphere")
     p.add_argument("--rig", required=True, help="rig name (built-in) or rig file")
-    p.add_argument("--out", required=True, help="calibration folder to write")
+    p.add_argument("--out", default=None, help="calibration folder to write")
+    add_db_flag(p)
+    p.add_argument(
+        "--store",
+        action="store_true",
+        help="store the calibration in the gallery (--db) as the rig's active one",
+    )
     p.add_argument("--degree", type=int, default=6, help="monomial basis degree (default 6)")
     p.add_argument("--table-size", type=int, default=10000, help="signature table size")
     p.add_argument("--albedo", type=float, default=1.0, help="albedo of the sphere (default 1)")
@@ -32,44 +39,43 @@ def register(subparsers) -> None:
 
 def run(args):
     from capture import load_frameset, load_rig
+    from facebooth._booth import store_calibration
+    from facebooth._calibrate import calibrate_rig
     from facebooth._calibration_io import save_calibration
+    from facebooth._db import open_gallery
     from facebooth._images import false_colour, scalar_to_gray, write_png
-    from facebooth._pipeline import subtract_dark
-    from reconstruct import calibrate_sphere, find_sphere, render_virtual_sphere, sphere_normals
+    from reconstruct import render_virtual_sphere, sphere_normals
 
     if args.degree < 1:
         raise UsageError(f"--degree must be >= 1; got {args.degree}")
     if args.table_size < 100:
         raise UsageError(f"--table-size must be >= 100; got {args.table_size}")
+    if args.out is None and not args.store:
+        raise UsageError("give --out CAL (a calibration folder) or --store (the gallery), or both")
     rig = load_rig(args.rig)
     fs = load_frameset(args.frameset)
-    if fs.rig != rig.name:
-        raise ValueError(f"frame set {args.frameset} comes from rig {fs.rig!r}, not {rig.name!r}")
-    if tuple(fs.light_ids) != tuple(rig.light_ids):
-        raise ValueError(
-            f"frame set lights {list(fs.light_ids)} differ from the rig's {list(rig.light_ids)}"
-        )
-    frames = subtract_dark(fs)
-    outline = find_sphere(frames)
-    saturation = None
-    if fs.bit_depth is not None:
-        dark_max = float(np.max(fs.dark)) if fs.dark is not None else 0.0
-        saturation = 0.98 - dark_max
-    cal = calibrate_sphere(
-        frames,
-        center=outline.center,
-        radius=outline.radius,
-        albedo=args.albedo,
-        focal=rig.focal_px,
-        principal_point=rig.principal_point,
+    cal, outline, frames = calibrate_rig(
+        fs,
+        rig,
         degree=args.degree,
         table_size=args.table_size,
+        albedo=args.albedo,
         rim=args.rim,
-        saturation=saturation,
-        rig=rig.name,
-        light_ids=fs.light_ids,
-        meta={"source": str(args.frameset), "outline_rms_px": outline.rms},
+        source=str(args.frameset),
     )
+    stored_id = None
+    if args.store:
+        with open_gallery(args, create=True) as gallery:
+            stored_id = store_calibration(gallery, cal)
+    if args.out is None:
+        payload = {
+            "calibration_id": stored_id,
+            "rig": cal.rig,
+            "degree": cal.degree,
+            "residuals": dict(zip(fs.light_ids, cal.residuals.tolist(), strict=True)),
+        }
+        emit(args, payload, f"stored calibration {stored_id} for rig {cal.rig!r} in the gallery")
+        return 0
     path = save_calibration(cal, args.out, overwrite=args.overwrite)
     normals = sphere_normals(
         frames.shape[1:],
@@ -93,6 +99,7 @@ def run(args):
         rel_err.append(float(np.nanmean(diff[inside]) / max(np.mean(frames[i][inside]), 1e-12)))
     payload = {
         "calibration": str(path),
+        "calibration_id": stored_id,
         "rig": cal.rig,
         "degree": cal.degree,
         "table_size": int(cal.table_normals.shape[0]),
