@@ -358,6 +358,65 @@ def cone_distance(template: ConeTemplate, images) -> np.ndarray:
     return _ConeSolver(template.rays).distance(v)
 
 
+def _huber_fit(rays_t, x, c, n_iter):
+    """Huber-loss non-negative fit ``min_{a >= 0} sum rho_c(x - R^T a)`` by IRLS.
+
+    Starts from the least-squares NNLS fit and reweights by ``min(1, c / |r|)``; returns the
+    coefficients and ``sqrt(2 sum rho_c(r))`` at the last fit.
+    """
+    w = np.ones_like(x)
+    for _ in range(n_iter + 1):
+        sw = np.sqrt(w)
+        coef, _ = nnls(rays_t * sw[:, None], x * sw, maxiter=50 * rays_t.shape[1])
+        r = x - rays_t @ coef
+        w = np.minimum(1.0, c / np.maximum(np.abs(r), 1e-300))
+    ar = np.abs(r)
+    rho = np.where(ar <= c, 0.5 * ar * ar, c * ar - 0.5 * c * c)
+    return coef, float(np.sqrt(2.0 * np.sum(rho)))
+
+
+def _check_robust(threshold, n_iter):
+    if not (np.isfinite(threshold) and threshold > 0):
+        raise ValueError(f"threshold must be a positive number; got {threshold!r}")
+    if int(n_iter) != n_iter or n_iter < 0:
+        raise ValueError(f"n_iter must be a non-negative integer; got {n_iter!r}")
+    return float(threshold), int(n_iter)
+
+
+def robust_cone_distance(template: ConeTemplate, images, *, threshold=1.0, n_iter=3):
+    """Distance of images to the template's cone under a Huber loss (robust to highlights).
+
+    Each probe is scaled to unit norm and fitted by ``min_{a >= 0} sum_p rho_c(x_p -
+    (R^T a)_p)`` with the Huber function ``rho_c(r) = r^2 / 2`` for ``|r| <= c`` and
+    ``c |r| - c^2 / 2`` beyond, solved by iteratively reweighted NNLS starting from the
+    least-squares fit. The threshold is relative to the probe's root-mean-square grey level,
+    ``c = threshold / sqrt(P)``, so one probe has one loss for all templates and the
+    distances compare. Pixels the Lambertian cone cannot explain (specular highlights,
+    misplaced shadow edges, background) then count linearly instead of quadratically.
+
+    Parameters
+    ----------
+    template : ConeTemplate
+    images : ndarray of shape (n, H, W) or (H, W)
+    threshold : float
+        Huber threshold in units of the probe's RMS value (large values give
+        :func:`cone_distance`).
+    n_iter : int
+        Reweighting iterations after the least-squares fit (0 gives :func:`cone_distance`).
+
+    Returns
+    -------
+    ndarray of shape (n,)
+        ``sqrt(2 sum rho_c(r))`` in [0, 1]; never above :func:`cone_distance` (the Huber
+        loss starts below half the squared loss and every reweighted NNLS step lowers it).
+    """
+    threshold, n_iter = _check_robust(threshold, n_iter)
+    v = _unit(_probe_vectors(images, template.mask))
+    rays_t = template.rays.T.astype(np.float64)
+    c = threshold / np.sqrt(v.shape[1])
+    return np.array([_huber_fit(rays_t, x, c, n_iter)[1] for x in v])
+
+
 def render_lamp_photos(
     albedo,
     normals,
@@ -426,13 +485,18 @@ def render_lamp_photos(
     return np.stack(photos), lights
 
 
-def cone_projection(template: ConeTemplate, image):
+def cone_projection(template: ConeTemplate, image, *, loss="l2", threshold=1.0, n_iter=3):
     """The nearest image in the template's cone and its non-negative coefficients.
 
     Parameters
     ----------
     template : ConeTemplate
     image : ndarray of shape (H, W)
+    loss : {"l2", "huber"}
+        Least-squares fit (:func:`cone_distance`) or the robust fit of
+        :func:`robust_cone_distance`.
+    threshold, n_iter
+        Huber threshold (in units of the probe's RMS value) and reweighting iterations.
 
     Returns
     -------
@@ -441,17 +505,26 @@ def cone_projection(template: ConeTemplate, image):
     coefficients : ndarray of shape (n_generators,)
         The non-negative ``a``.
     distance : float
-        The relative distance, as :func:`cone_distance` gives it.
+        The relative distance, as :func:`cone_distance` (or :func:`robust_cone_distance`)
+        gives it.
     """
+    check_option("loss", loss, ("l2", "huber"))
     v = _probe_vectors(image, template.mask)[0]
     if v.ndim != 1 or np.asarray(image).ndim != 2:
         raise ValueError(f"image must have shape {template.mask.shape}; got {np.shape(image)}")
     rays = template.rays.astype(np.float64)
-    coef, rnorm = nnls(rays.T, v, maxiter=50 * len(rays))
+    norm = np.linalg.norm(v)
+    if loss == "huber":
+        threshold, n_iter = _check_robust(threshold, n_iter)
+        x = v / norm if norm > 0 else v
+        coef, dist = _huber_fit(rays.T, x, threshold / np.sqrt(v.size), n_iter)
+        coef = coef * norm
+    else:
+        coef, rnorm = nnls(rays.T, v, maxiter=50 * len(rays))
+        dist = float(rnorm / norm) if norm > 0 else 0.0
     fit = np.full(template.mask.shape, np.nan)
     fit[template.mask] = coef @ rays
-    norm = np.linalg.norm(v)
-    return fit, coef, float(rnorm / norm) if norm > 0 else 0.0
+    return fit, coef, dist
 
 
 class ConeMatcher:
@@ -461,6 +534,18 @@ class ConeMatcher:
     ----------
     method : {"cone", "subspace"}
         Exact cone distance by NNLS, or distance to the PCA subspace of each template.
+    loss : {"l2", "huber"}
+        Least-squares cone distance (:func:`cone_distance`) or the robust Huber distance
+        (:func:`robust_cone_distance`); ``"huber"`` needs ``method="cone"``.
+    threshold : float
+        Huber threshold in units of the probe's RMS grey level.
+    n_iter : int
+        Huber reweighting iterations.
+    shortlist : int, optional
+        With ``loss="huber"``, compute the robust distance only to the ``shortlist``
+        templates nearest by the least-squares distance; the others keep their
+        least-squares distance, which bounds their robust distance from above. None (the
+        default) computes it for every template.
 
     Attributes
     ----------
@@ -469,12 +554,27 @@ class ConeMatcher:
         Label of each template.
     """
 
-    def __init__(self, method="subspace"):
+    def __init__(self, method="subspace", *, loss="l2", threshold=1.0, n_iter=3, shortlist=None):
         self.method = method
+        self.loss = loss
+        self.threshold = threshold
+        self.n_iter = n_iter
+        self.shortlist = shortlist
 
     def fit(self, templates, labels=None):
         """Store the templates (all on one grid) and their labels (default 0..n-1)."""
         check_option("method", self.method, ("cone", "subspace"))
+        check_option("loss", self.loss, ("l2", "huber"))
+        if self.loss == "huber":
+            if self.method != "cone":
+                raise ValueError('loss="huber" needs method="cone"; got method="subspace"')
+            _check_robust(self.threshold, self.n_iter)
+            if self.shortlist is not None and (
+                int(self.shortlist) != self.shortlist or self.shortlist < 1
+            ):
+                raise ValueError(
+                    f"shortlist must be a positive integer or None; got {self.shortlist!r}"
+                )
         templates = list(templates)
         if not templates or not all(isinstance(t, ConeTemplate) for t in templates):
             raise ValueError("templates must be a non-empty sequence of ConeTemplate")
@@ -502,7 +602,25 @@ class ConeMatcher:
                 cols.append(self._solvers[k].distance(_unit(_probe_vectors(images, t.mask))))
             else:
                 cols.append(subspace_distance(t, images))
-        return np.stack(cols, axis=1)
+        d = np.stack(cols, axis=1)
+        if self.loss == "huber":
+            d = self._robust(images, d)
+        return d
+
+    def _robust(self, images, d):
+        n_templates = d.shape[1]
+        k = n_templates if self.shortlist is None else min(int(self.shortlist), n_templates)
+        near = np.argsort(d, axis=1, kind="stable")[:, :k]
+        out = d.copy()
+        for j, t in enumerate(self.templates_):
+            rows = np.flatnonzero(np.any(near == j, axis=1))
+            if rows.size:
+                imgs = np.asarray(images)
+                imgs = imgs[None] if imgs.ndim == 2 else imgs
+                out[rows, j] = robust_cone_distance(
+                    t, imgs[rows], threshold=self.threshold, n_iter=self.n_iter
+                )
+        return out
 
     def decision_function(self, images) -> np.ndarray:
         """Scores of shape (n_images, n_templates): minus the distances (higher is closer)."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_mask, float_dtype
+from reconstruct._checks import check_array, check_mask, check_normals, float_dtype
 
 
 def _check_images(images, mask):
@@ -295,3 +295,75 @@ def uncalibrated_photometric_stereo(
     b = b_star @ big_a
     lights = s_star @ np.linalg.inv(big_a).T
     return b.astype(float_dtype(images)), lights
+
+
+def height_normals(height, mask=None) -> np.ndarray:
+    """Unit normals of a height map by central differences (one-sided at the border).
+
+    The normals of an integrated surface are integrable by construction; replacing the raw
+    photometric-stereo normals by them removes the non-integrable part of the error (noise
+    and the bias of near-frontal lights).
+
+    Parameters
+    ----------
+    height : ndarray of shape (H, W)
+        Height toward the camera in pixel units; NaN where there is no surface.
+    mask : ndarray of shape (H, W), bool, optional
+        Pixels to keep (default: finite heights).
+
+    Returns
+    -------
+    ndarray of shape (H, W, 3)
+        ``(-dz/dx, -dz/dy, 1)`` normalised, x right, y up (``dz/dy = -dz/drow``), z toward
+        the camera; NaN outside the mask and where a difference is undefined.
+    """
+    h = check_array("height", height, ndim=2)
+    if h.dtype.kind not in "fiu":
+        raise ValueError(f"height must be numeric; got dtype {h.dtype}")
+    h = h.astype(float)
+    m = check_mask("mask", mask, h.shape) & np.isfinite(h)
+    if min(h.shape) < 2:
+        raise ValueError(f"height must be at least 2 x 2; got {h.shape}")
+    h = np.where(m, h, np.nan)
+    d_row, d_col = np.gradient(h)
+    n = np.stack([-d_col, d_row, np.ones_like(h)], axis=-1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    n[~m] = np.nan
+    return n.astype(float_dtype(height))
+
+
+def fit_albedo(images, lights, normals, mask=None, *, shadow_threshold=0.02, saturation=None):
+    """Least-squares albedo of known normals from images under known lights.
+
+    ``albedo = sum_k I_k (n . s_k) / sum_k (n . s_k)^2`` over the images where the pixel is
+    valid (:func:`valid_pixels`) and lit (``n . s_k > 0``).
+
+    Parameters
+    ----------
+    images : ndarray of shape (n, H, W)
+    lights : ndarray of shape (n, 3)
+        Light direction times intensity, x right, y up, z toward the camera.
+    normals : ndarray of shape (H, W, 3)
+        Unit normals; NaN where there is none.
+    mask : ndarray of shape (H, W), bool, optional
+    shadow_threshold, saturation : see :func:`valid_pixels`.
+
+    Returns
+    -------
+    ndarray of shape (H, W)
+        NaN where no image is valid and lit, or outside the mask.
+    """
+    x, m = _check_images(images, mask)
+    n = x.shape[0]
+    s = check_array("lights", lights, shape=(n, 3), finite=True, dtype=float)
+    nrm = check_normals("normals", normals)
+    if nrm.shape[:2] != x.shape[1:]:
+        raise ValueError(f"normals must have shape {x.shape[1:] + (3,)}; got {nrm.shape}")
+    shade = np.einsum("hwa,ka->khw", nrm.astype(float), s)
+    ok = valid_pixels(x, shadow_threshold=shadow_threshold, saturation=saturation)
+    ok &= m & (shade > 0) & np.isfinite(shade)
+    num = np.sum(np.where(ok, x * shade, 0.0), axis=0)
+    den = np.sum(np.where(ok, shade * shade, 0.0), axis=0)
+    albedo = np.full(x.shape[1:], np.nan)
+    np.divide(num, den, out=albedo, where=den > 0)
+    return albedo.astype(float_dtype(x))

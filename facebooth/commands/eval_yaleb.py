@@ -61,6 +61,31 @@ def register(subparsers) -> None:
         default="train",
         help="extra cone generators: the subject's real training images (default) or none",
     )
+    p.add_argument(
+        "--normals",
+        choices=("integrated", "ps"),
+        default="integrated",
+        help="cone normals: of the integrated height, albedo refitted (default), or the raw "
+        "photometric-stereo normals",
+    )
+    p.add_argument(
+        "--loss",
+        choices=("huber", "l2"),
+        default="huber",
+        help="cone distance: robust Huber NNLS (default) or least-squares NNLS",
+    )
+    p.add_argument(
+        "--huber-threshold",
+        type=float,
+        default=1.0,
+        help="Huber threshold in units of the probe's RMS grey level (default 1.0)",
+    )
+    p.add_argument(
+        "--shortlist",
+        type=int,
+        default=5,
+        help="robust distances to the SHORTLIST cones nearest by least squares (default 5)",
+    )
     p.add_argument("--eigenfaces", type=int, default=20, help="Eigenface components (20)")
     p.add_argument("--worst", type=int, default=12, help="worst probes to show (12)")
     add_json_flag(p)
@@ -76,10 +101,15 @@ def _data_dir(arg):
     return root / "yaleb_cropped"
 
 
-def build_cones(train, k, *, rays, dims, height_scale, extra, shadows):
-    """Photometric stereo + integration + cone template for subject index ``k``."""
+def build_cones(train, k, *, rays, dims, height_scale, extra, shadows, surface="integrated"):
+    """Photometric stereo + integration + cone template for subject index ``k``.
+
+    With ``surface="integrated"`` the cone uses the normals of the integrated height (which
+    are integrable, so the noise of seven near-frontal lights is smoothed away) and the
+    albedo refitted to them; with ``"ps"`` the raw photometric-stereo normals and albedo.
+    """
     import reconstruct
-    from recognition import cone_template, photometric_stereo
+    from recognition import cone_template, fit_albedo, height_normals, photometric_stereo
 
     sel = train.labels == k
     albedo, normals = photometric_stereo(train.images[sel], train.light_directions[sel])
@@ -92,6 +122,10 @@ def build_cones(train, k, *, rays, dims, height_scale, extra, shadows):
     normals = np.where(ok[..., None], normals, np.array([0.0, 0.0, 1.0]))
     albedo = np.where(ok, albedo, 0.0)
     height = reconstruct.integrate(normals)
+    if surface == "integrated":
+        normals = height_normals(height)
+        albedo = fit_albedo(train.images[sel], train.light_directions[sel], normals)
+        albedo = np.where(np.isfinite(albedo), albedo, 0.0)
     gens = train.images[sel] if extra == "train" else None
     return cone_template(
         albedo,
@@ -138,7 +172,9 @@ def evaluate(data, args):
         preds[name] = clf.classes_[np.argmax(scores[name], axis=1)]
 
     n_subj = len(data.subjects)
-    opts = dict(rays=args.rays, height_scale=args.height_scale, extra=args.extra)
+    opts = dict(
+        rays=args.rays, height_scale=args.height_scale, extra=args.extra, surface=args.normals
+    )
     t0 = time.perf_counter()
     cast = [
         build_cones(train, k, dims=args.dims, shadows="cast", **opts)
@@ -150,19 +186,23 @@ def evaluate(data, args):
         for k in progress(range(n_subj), total=n_subj, desc="cones (attached)")
     ]
     labels = np.arange(n_subj)
-    for name, temps, method in (
-        ("cones_attached", attached, "cone"),
-        ("cones_cast", cast, "cone"),
-        ("cones_cast_subspace", cast, "subspace"),
-    ):
-        m = ConeMatcher(method).fit(temps, labels)
+    robust = dict(loss="huber", threshold=args.huber_threshold, shortlist=args.shortlist, n_iter=3)
+    runs = [
+        ("cones_attached", attached, "cone", robust if args.loss == "huber" else {}),
+        ("cones_cast", cast, "cone", robust if args.loss == "huber" else {}),
+        ("cones_cast_subspace", cast, "subspace", {}),
+    ]
+    if args.loss == "huber":
+        runs += [("cones_attached_l2", attached, "cone", {}), ("cones_cast_l2", cast, "cone", {})]
+    for name, temps, method, kw in runs:
+        m = ConeMatcher(method, **kw).fit(temps, labels)
         t0 = time.perf_counter()
         scores[name] = m.decision_function(test.images)
         if name == "cones_cast":
             classify_per_probe = (time.perf_counter() - t0) / len(test.labels)
         preds[name] = labels[np.argmax(scores[name], axis=1)]
 
-    error_rate = {name: _error_rates(preds[name], test) for name in METHODS}
+    error_rate = {name: _error_rates(preds[name], test) for name in preds}
     failures = {}
     for name in ("cones_attached", "cones_cast", "cones_cast_subspace"):
         wrong = np.flatnonzero(preds[name] != test.labels)
@@ -206,7 +246,18 @@ def evaluate(data, args):
             "height_scale": args.height_scale,
             "extra_generators": args.extra,
             "eigenfaces_components": n_eig,
-            "surface": "calibrated photometric stereo of subset 1 + reconstruct.integrate (Poisson)",
+            "surface": "calibrated photometric stereo of subset 1 + reconstruct.integrate (Poisson)"
+            + (
+                "; cone normals of the integrated height, albedo refitted"
+                if args.normals == "integrated"
+                else "; cone normals from photometric stereo"
+            ),
+            "cone_distance": (
+                f"Huber NNLS (threshold {args.huber_threshold} x probe RMS, 3 reweightings, "
+                f"shortlist {args.shortlist} by least squares)"
+                if args.loss == "huber"
+                else "least-squares NNLS"
+            ),
             "bad_frames": "kept in the test sets, as in the literature",
         },
         "failures": failures,
@@ -219,7 +270,7 @@ def _summary(result) -> str:
         f"Yale B: {result['subjects']} subjects, trained on subset 1, error rate (%) on subsets 2-5",
         f"{'method':<22}" + "".join(f"{s:>8}" for s in TEST_SUBSETS),
     ]
-    for name in METHODS:
+    for name in result["error_rate"]:
         er = result["error_rate"][name]
         lines.append(f"{name:<22}" + "".join(f"{100 * er[str(s)]:8.1f}" for s in TEST_SUBSETS))
     t = result["time_s"]
@@ -230,7 +281,7 @@ def _summary(result) -> str:
     return "\n".join(lines)
 
 
-def _write_report(out: Path, result, extras, n_worst):
+def _write_report(out: Path, result, extras, n_worst, fit_kw):
     from facebooth._images import scalar_to_gray, write_png
     from facebooth._output import to_json
     from recognition import cone_projection
@@ -259,8 +310,8 @@ def _write_report(out: Path, result, extras, n_worst):
         )
         i = index[f["probe"]]
         img = test.images[i]
-        own, _, _ = cone_projection(cast[test.labels[i]], img)
-        other, _, _ = cone_projection(cast[preds["cones_cast"][i]], img)
+        own, _, _ = cone_projection(cast[test.labels[i]], img, **fit_kw)
+        other, _, _ = cone_projection(cast[preds["cones_cast"][i]], img, **fit_kw)
         hi = max(float(np.nanmax(img)), 1e-6)
         tiles.append(np.hstack([scalar_to_gray(a, lo=0, hi=hi) for a in (img, own, other)]))
     if tiles:
@@ -271,7 +322,7 @@ def _write_report(out: Path, result, extras, n_worst):
 def _table_md(result) -> str:
     rows = ["| method | " + " | ".join(f"subset {s}" for s in TEST_SUBSETS) + " |"]
     rows.append("|---" * (len(TEST_SUBSETS) + 1) + "|")
-    for name in METHODS:
+    for name in result["error_rate"]:
         er = result["error_rate"][name]
         rows.append(
             f"| {name} | " + " | ".join(f"{100 * er[str(s)]:.1f}%" for s in TEST_SUBSETS) + " |"
@@ -288,6 +339,10 @@ def run(args):
         raise UsageError(f"--dims must be at least 1; got {args.dims}")
     if not args.height_scale > 0:
         raise UsageError(f"--height-scale must be positive; got {args.height_scale}")
+    if not args.huber_threshold > 0:
+        raise UsageError(f"--huber-threshold must be positive; got {args.huber_threshold}")
+    if args.shortlist < 1:
+        raise UsageError(f"--shortlist must be at least 1; got {args.shortlist}")
     if min(args.size) < 8:
         raise UsageError(f"--size must be at least 8 x 8; got {args.size}")
     subjects = None
@@ -300,5 +355,8 @@ def run(args):
         result, extras = evaluate(data, args)
     result["environment"] = describe_environment()
     if args.out is not None:
-        _write_report(args.out, result, extras, args.worst)
+        fit_kw = {}
+        if args.loss == "huber":
+            fit_kw = dict(loss="huber", threshold=args.huber_threshold, n_iter=3)
+        _write_report(args.out, result, extras, args.worst, fit_kw)
     emit(args, result, _summary(result))

@@ -28,7 +28,7 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
     assert code == 0
     result = json.loads(capsys.readouterr().out)
     assert result["subjects"] == 3 and result["train_subset"] == 1
-    assert set(result["error_rate"]) == METHODS
+    assert set(result["error_rate"]) == METHODS | {"cones_attached_l2", "cones_cast_l2"}
     for rates in result["error_rate"].values():
         assert set(rates) == {"2", "3", "4", "5"}
         assert all(0.0 <= r <= 1.0 for r in rates.values())
@@ -53,6 +53,9 @@ def test_eval_yaleb_usage_errors(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("bad", [["--dims", "0"], ["--height-scale", "0"]])
+@pytest.mark.parametrize(
+    "bad",
+    [["--dims", "0"], ["--height-scale", "0"], ["--huber-threshold", "0"], ["--shortlist", "0"]],
+)
 def test_eval_yaleb_rejects_bad_options(tmp_path, capsys, bad):
     assert main(["eval", "yaleb", "--data", str(tmp_path), *bad]) == 2

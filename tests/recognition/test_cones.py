@@ -7,11 +7,13 @@ from recognition import (
     ConeMatcher,
     ConeTemplate,
     cone_distance,
+    cone_projection,
     cone_template,
     cone_template_from_rays,
     extreme_rays,
     random_light_directions,
     render_point_light,
+    robust_cone_distance,
     sphere_directions,
     subspace_distance,
 )
@@ -126,3 +128,63 @@ def test_templates_check_their_inputs():
         ConeMatcher("knn").fit([t])
     with pytest.raises(ValueError, match="not fitted"):
         ConeMatcher().predict(np.zeros(m.shape))
+
+
+def test_robust_distance_bounds_and_highlights():
+    alb_a, n_a, h_a, m_a = _ellipsoid(tex=0.3)
+    alb_b, n_b, h_b, m_b = _ellipsoid(a=9.0, b=15.0, c=6.0, tex=-0.3)
+    mask = m_a & m_b
+    ta = cone_template(alb_a, n_a, h_a, mask, n_rays=200, dims=None, shadows="attached")
+    tb = cone_template(alb_b, n_b, h_b, mask, n_rays=200, dims=None, shadows="attached")
+    lights = random_light_directions(6, seed=5, max_angle=75)
+    imgs = np.nan_to_num(
+        np.stack([render_point_light(alb_a, n_a, s, mask=mask, shadows="attached") for s in lights])
+    )
+    rng = np.random.default_rng(1)
+    noisy = imgs + rng.uniform(0, 0.2, size=imgs.shape) * mask
+    d_l2 = cone_distance(ta, noisy)
+    d_hub = robust_cone_distance(ta, noisy, threshold=0.5)
+    assert np.all(d_hub <= d_l2 + 1e-12)  # IRLS starts at the L2 fit and only lowers the loss
+    np.testing.assert_allclose(robust_cone_distance(ta, noisy, n_iter=0, threshold=1e9), d_l2)
+    # specular highlights: a few saturated pixels on each image
+    spec = imgs.copy()
+    rows, cols = np.nonzero(mask)
+    for k in range(len(spec)):
+        pick = rng.choice(rows.size, size=12, replace=False)
+        spec[k, rows[pick], cols[pick]] = 3 * spec[k].max()
+    own_l2, own_hub = cone_distance(ta, spec), robust_cone_distance(ta, spec, threshold=0.5)
+    other_l2, other_hub = cone_distance(tb, spec), robust_cone_distance(tb, spec, threshold=0.5)
+    assert np.all(own_hub < 0.7 * own_l2)  # the highlights count linearly, not squared
+    assert np.all(other_hub / own_hub > other_l2 / own_l2)  # and separate the objects better
+    m = ConeMatcher("cone", loss="huber", threshold=0.5).fit([ta, tb], ["a", "b"])
+    assert list(m.predict(spec)) == ["a"] * len(spec)
+    full = m.distances(spec)
+    short = (
+        ConeMatcher("cone", loss="huber", threshold=0.5, shortlist=1).fit([ta, tb]).distances(spec)
+    )
+    np.testing.assert_allclose(short[:, 0], full[:, 0])  # the nearest gets the robust distance
+    np.testing.assert_allclose(short[:, 1], cone_distance(tb, spec))  # the rest keep L2
+    fit, coef, dist = cone_projection(ta, spec[0], loss="huber", threshold=0.5)
+    np.testing.assert_allclose(dist, own_hub[0])
+    assert np.all(coef >= 0) and fit.shape == mask.shape and np.isnan(fit[~mask]).all()
+    # the robust fit follows the image where there are no highlights
+    clean = spec[0] == imgs[0]
+    err = np.abs(fit - imgs[0])[mask & clean]
+    assert np.median(err) < 0.02 * imgs[0].max()
+
+
+def test_robust_options_are_checked():
+    alb, n, h, m = _ellipsoid()
+    t = cone_template(alb, n, h, m, n_rays=20, dims=5, shadows="attached")
+    with pytest.raises(ValueError, match="threshold must be a positive number"):
+        robust_cone_distance(t, np.zeros(m.shape), threshold=0)
+    with pytest.raises(ValueError, match="n_iter must be a non-negative integer"):
+        robust_cone_distance(t, np.zeros(m.shape), n_iter=-1)
+    with pytest.raises(ValueError, match="loss must be one of"):
+        ConeMatcher("cone", loss="l1").fit([t])
+    with pytest.raises(ValueError, match='needs method="cone"'):
+        ConeMatcher("subspace", loss="huber").fit([t])
+    with pytest.raises(ValueError, match="shortlist must be a positive integer"):
+        ConeMatcher("cone", loss="huber", shortlist=0).fit([t])
+    with pytest.raises(ValueError, match="loss must be one of"):
+        cone_projection(t, np.zeros(m.shape), loss="l1")

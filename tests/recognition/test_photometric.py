@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 from recognition import (
+    fit_albedo,
     fit_gbr,
     gbr,
+    height_normals,
     integrability_transform,
     photometric_stereo,
     rank3_factorisation,
@@ -102,3 +104,41 @@ def test_gbr_and_fit_gbr_round_trip():
     assert resid < 1e-10
     with pytest.raises(ValueError, match="lam must be non-zero"):
         gbr(0, 0, 0)
+
+
+def _paraboloid(n=31):
+    """Height z = 20 - (x^2 + y^2) / 40 in pixel units and its analytic normals."""
+    r, c = np.mgrid[0:n, 0:n].astype(float)
+    x, y = c - n // 2, -(r - n // 2)
+    z = 20 - (x**2 + y**2) / 40
+    normals = np.stack([x / 20, y / 20, np.ones_like(z)], axis=-1)
+    return z, normals / np.linalg.norm(normals, axis=-1, keepdims=True)
+
+
+def test_height_normals_match_the_analytic_paraboloid():
+    z, truth = _paraboloid()
+    n = height_normals(z)
+    # central differences are exact on a quadratic; one-sided borders are off by a little
+    np.testing.assert_allclose(n[1:-1, 1:-1], truth[1:-1, 1:-1], atol=1e-12)
+    assert np.median(_angles(n, truth)) < 1e-6 and _angles(n, truth).max() < 2.0
+    hole = z.copy()
+    hole[10, 10] = np.nan
+    nh = height_normals(hole)
+    assert np.isnan(nh[10, 10]).all() and np.isnan(nh[10, 11]).all()  # no made-up value
+    assert np.isfinite(nh[20, 20]).all()
+    with pytest.raises(ValueError, match="height must be a 2-D array"):
+        height_normals(np.zeros(5))
+
+
+def test_fit_albedo_recovers_the_albedo_of_known_normals():
+    albedo, normals = _surface()
+    imgs = np.stack([render_point_light(albedo, normals, s, shadows="attached") for s in _LIGHTS])
+    fitted = fit_albedo(imgs, _LIGHTS, normals)
+    np.testing.assert_allclose(fitted, albedo, rtol=1e-10)
+    # a uniform gain of the lights divides the albedo by it
+    np.testing.assert_allclose(fit_albedo(imgs, 2 * _LIGHTS, normals), albedo / 2, rtol=1e-10)
+    holes = normals.copy()
+    holes[3, 4] = np.nan
+    assert np.isnan(fit_albedo(imgs, _LIGHTS, holes)[3, 4])
+    with pytest.raises(ValueError, match="normals must have shape"):
+        fit_albedo(imgs, _LIGHTS, normals[:-1])
