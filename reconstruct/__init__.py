@@ -5,6 +5,13 @@ everywhere: x to the image's right, y up, z toward the camera; the row index gro
 downward, so y = -row.
 """
 
+from reconstruct._accuracy import (
+    align_height,
+    angular_error,
+    angular_error_stats,
+    height_error_map,
+    height_error_stats,
+)
 from reconstruct._baselines import photoface_normals, sphere_light_directions, woodham_normals
 from reconstruct._ebps import Calibration, EBPSResult, calibrate_sphere, ebps_normals
 from reconstruct._flatbed import (
@@ -38,6 +45,9 @@ __all__: list[str] = [
     "SignatureTable",
     "SphereOutline",
     "WeightMask",
+    "align_height",
+    "angular_error",
+    "angular_error_stats",
     "calibrate_sphere",
     "ebps_normals",
     "estimate_light_azimuth",
@@ -48,6 +58,8 @@ __all__: list[str] = [
     "flatbed_lights",
     "flatbed_normals",
     "frankot_chellappa",
+    "height_error_map",
+    "height_error_stats",
     "height_to_mesh",
     "integrability",
     "integrate",
