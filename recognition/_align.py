@@ -14,10 +14,10 @@ lands on the same grid whatever the pose:
   between the normals and their mirror images), pointing to the image's right;
   y = z × x points up.
 
-The first nose-tip candidate is the most convex point at the nose's scale (the minimum
-of the height's Laplacian computed from the normals); nose tip, z axis and symmetry
-plane are then refined together for a few iterations. The
-surface is then resampled on a regular (u, v) grid of the canonical frame by casting
+The first nose-tip candidate is the most convex cap at the nose's scale (the minimum of
+the height's larger principal curvature, computed from the normals); nose tip, z axis
+and symmetry plane are then refined together for a few iterations. The surface is
+then resampled on a regular (u, v) grid of the canonical frame by casting
 rays along its z axis into the source height map (Newton's method on the height, with
 the slope taken from the normals), normals are rotated into the canonical frame, and
 the mask is carried (a cell is valid when its four source neighbours are).
@@ -209,12 +209,12 @@ def _drop_spikes(height, valid, sigma_px, tol_mm, rounds=2):
 
 
 def _initial_tip(surf, sigma_px, margin_px):
-    """The most convex point at the nose's scale: the minimum of the height's Laplacian.
+    """The most convex cap at the nose's scale (convex in every direction).
 
-    The Laplacian is the divergence of the height gradient ``(-n_x / n_z, -n_y / n_z)``
-    smoothed over ``sigma_px``, computed from the normals, not the height, so that
-    integration artefacts (spikes next to holes or at grazing edges) do not take the
-    place of the nose. Candidates lie at least ``margin_px`` inside the face's outer
+    The curvatures come from the derivatives of the height gradient
+    ``(-n_x / n_z, -n_y / n_z)`` smoothed over ``sigma_px``, computed from the normals,
+    not the height, so that integration artefacts (spikes next to holes or at grazing
+    edges) do not take the place of the nose. Candidates lie at least ``margin_px`` inside the face's outer
     outline (holes such as eyes and nostrils do not count as outline: the nose tip sits
     next to the nostrils).
     """
@@ -222,14 +222,20 @@ def _initial_tip(surf, sigma_px, margin_px):
     nz = np.clip(n[..., 2], 0.2, None)
     gx = _smooth(-n[..., 0] / nz, surf.valid, sigma_px)
     gy = _smooth(-n[..., 1] / nz, surf.valid, sigma_px)
-    lap = np.gradient(gx, axis=1) - np.gradient(gy, axis=0)  # d/dy = -d/drow
+    # Hessian of the height (per pixel; d/dy = -d/drow); a cap like the nose tip is
+    # convex in every direction, a ridge (a jaw-line crease) only across it, so the
+    # score is the larger (less convex) principal curvature, to be minimised.
+    hxx = np.gradient(gx, axis=1)
+    hyy = -np.gradient(gy, axis=0)
+    hxy = 0.5 * (-np.gradient(gx, axis=0) + np.gradient(gy, axis=1))
+    lam_max = 0.5 * (hxx + hyy) + np.sqrt(0.25 * (hxx - hyy) ** 2 + hxy**2)
     outline = ndimage.binary_fill_holes(surf.valid)
     inner = ndimage.binary_erosion(outline, iterations=max(2, int(margin_px))) & surf.valid
-    inner &= np.isfinite(lap)
+    inner &= np.isfinite(lam_max)
     if not inner.any():
         raise ValueError("no face found: no pixel lies well inside the face outline")
-    lap = np.where(inner, lap, np.inf)
-    r, c = np.unravel_index(np.argmin(lap), lap.shape)
+    lam_max = np.where(inner, lam_max, np.inf)
+    r, c = np.unravel_index(np.argmin(lam_max), lam_max.shape)
     return np.array([c * surf.s, -r * surf.s, surf.h[r, c]])
 
 
