@@ -136,3 +136,26 @@ def test_bad_inputs(frontal_render):
         align_face(h, n, m, -1.0)
     with pytest.raises(ValueError, match=r"normals must have shape \(H, W, 3\)"):
         align_face(h, n[..., :2], m, S)
+
+
+def test_synthetic_booth_sessions_align_alike():
+    """Two passes of one synthetic walker (different pose and expression) align alike."""
+    from capture import SyntheticBooth
+
+    booth = SyntheticBooth(seed=0)
+    faces, poses = [], []
+    for session in (0, 1):
+        _, truth = booth.render_walker(2, session, motion=False)
+        faces.append(
+            align_face(
+                truth.height_mm, truth.normals, truth.face_mask, truth.mm_per_pixel, truth.albedo
+            )
+        )
+        poses.append(truth.pose)
+    a, b = faces
+    both = a.mask & b.mask
+    assert both.sum() > 0.8 * min(a.mask.sum(), b.mask.sum())
+    assert np.median(_angle(a.normals[both], b.normals[both])) < 3.0
+    # pose differences between the passes are recovered (the person's own axis cancels)
+    assert b.yaw - a.yaw == pytest.approx(poses[1]["yaw"] - poses[0]["yaw"], abs=1.5)
+    assert b.roll - a.roll == pytest.approx(poses[1]["roll"] - poses[0]["roll"], abs=1.5)
