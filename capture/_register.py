@@ -9,17 +9,20 @@ geometry: the nose's bright side moves from left to right between frames.
 
 What we chose, and why
 ----------------------
-We align the *high-pass of the log image* (``"log-highpass"``): ``log I = log(albedo) +
-log(shading) + log(light power / r^2)``. The logarithm turns the light's power and its
-inverse-square fall-off into additive, slowly varying terms, and subtracting a Gaussian
-blur (sigma 1.5 px) removes them together with most of the shading, which varies on the
-scale of the face's curvature. What is left is albedo texture (brows, lashes, lips, hair,
-skin marks) and the silhouette against the dark background, which every light shows
-alike; a Huber weight lets this consistent structure outvote what still changes (cast
-shadows, the terminator). On synthetic walkers this beat unit gradient orientations of
-the log image (``"gradient-orientation"``, kept as an option), whose orientation flips on
-shading edges between opposite lights, and plain intensity (``"intensity"``, the
-baseline), which is pulled several pixels toward matching the shading. We did not use
+We align the *finest detail* of each frame (``"highpass"``): the frame minus its
+Gaussian blur at sigma 0.7 px, divided by its own mean magnitude. Shading, the light's
+power and its inverse-square fall-off vary on the scale of the face's curvature and
+are removed by the high-pass, the division removes the light's gain; what is left is
+fine albedo texture (brows, lashes, hair, skin marks) and sharp outlines, which every
+light shows alike, weighted by how brightly the frame shows them. A Huber weight lets
+this consistent structure outvote what still changes (cast-shadow edges, the
+terminator). We measured the alternatives on synthetic walkers (frames lit from four
+corners, RMS warp error over the face for frames registered one by one): this feature
+0.32 px; the log-image high-pass (``"log-highpass"``), which also amplifies the detail
+of shadowed, noisy regions where the lights differ most, 0.5-0.9 px; unit gradient
+orientations of the log image (``"gradient-orientation"``), which flip on shading
+edges between opposite lights, several pixels on the opposite-lit frame; plain
+intensity (``"intensity"``, the baseline) several pixels on most frames. We did not use
 ECC (``cv2.findTransformECC``): it has no similarity model (affine adds shear and
 anisotropic scale the data constrain poorly) and its full-image iterations are slower;
 phase correlation gives translation only.
@@ -35,9 +38,9 @@ ambient image at the silhouette.
 The solver is an inverse-compositional Lucas-Kanade (Baker and Matthews 2004) of a
 4-parameter similarity (scale, rotation, translation), coarse to fine over a Gaussian
 pyramid (3 levels at 640x480; deeper pyramids let the shading dominate), in float32,
-on the 30 % of the reference's pixels with the strongest feature gradient (flat pixels
-add nothing to the normal equations), sampled with ``cv2.remap``: ~40-90 ms per
-640x480 frame on one core.
+on the 15 % of the reference's pixels with the strongest feature gradient (flat pixels
+add nothing to the normal equations), sampled with ``cv2.remap``: ~20-40 ms per
+640x480 frame on one core (the accuracy is the same as with all pixels).
 
 Warps map *reference* pixel coordinates (column, row) to the pixel coordinates of the
 frame (the same convention as ``cv2.warpAffine(..., flags=WARP_INVERSE_MAP)``):
@@ -54,9 +57,10 @@ import numpy as np
 from capture._frameset import FrameSet
 from reconstruct._checks import check_array, check_mask, check_option
 
-REGISTRATION_METHODS = ("log-highpass", "gradient-orientation", "intensity")
+REGISTRATION_METHODS = ("highpass", "log-highpass", "gradient-orientation", "intensity")
 MOTION_MODELS = ("constant-velocity", "independent")
 HIGHPASS_SIGMA = 1.5
+FINE_SIGMA = 0.7
 INTERPOLATIONS = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}
 REGISTRATION_META_KEY = "registration"
 
@@ -163,6 +167,12 @@ def _features(image: np.ndarray, method: str, floor: float) -> np.ndarray:
     """Alignment channels of one (pyramid level of a) frame, shape (C, h, w), float32."""
     if method == "intensity":
         return image[None].astype(np.float32, copy=False)
+    if method == "highpass":
+        # Fine detail (difference of the frame and its blur), in units of its own mean
+        # magnitude so that the light's power does not matter.
+        detail = image - cv2.GaussianBlur(image, (0, 0), FINE_SIGMA)
+        scale = np.float32(float(np.mean(np.abs(detail))) + 1e-12)
+        return (detail / scale)[None]
     logi = np.log(image + np.float32(floor))
     if method == "log-highpass":
         # Detail of the log image at the scale of albedo texture; shading, light power
@@ -353,15 +363,15 @@ def register_frames(
     *,
     reference: int = 0,
     mask=None,
-    method: str = "log-highpass",
+    method: str = "highpass",
     model: str = "constant-velocity",
     timestamps=None,
     dark_timestamp=None,
     levels: int | None = None,
     finest_level: int = 0,
     max_iter: int = 20,
-    tol: float = 0.02,
-    keep_fraction: float = 0.3,
+    tol: float = 0.05,
+    keep_fraction: float = 0.15,
 ) -> Registration:
     """Find the similarity warps that bring every lit frame onto the reference frame.
 
@@ -377,12 +387,14 @@ def register_frames(
         truth, frame 0).
     mask : ndarray of shape (H, W) of bool, optional
         Reference pixels to align on (e.g. the face crop); default all pixels.
-    method : {"log-highpass", "gradient-orientation", "intensity"}
-        Alignment feature (see the module docstring). ``"log-highpass"`` (default) is
-        the log image minus its Gaussian blur (sigma 1.5 px): albedo texture and
-        silhouettes, which every light shows alike. ``"gradient-orientation"``: unit
-        gradients of the log image. ``"intensity"``: the frames themselves, normalised
-        for gain and bias, which the change of light misleads (kept as the baseline).
+    method : {"highpass", "log-highpass", "gradient-orientation", "intensity"}
+        Alignment feature (see the module docstring). ``"highpass"`` (default): the
+        frame minus its Gaussian blur (sigma 0.7 px), divided by its mean magnitude:
+        the finest texture and edges, which every light shows alike.
+        ``"log-highpass"``: the same on the log image (sigma 1.5 px).
+        ``"gradient-orientation"``: unit gradients of the log image. ``"intensity"``:
+        the frames themselves, normalised for gain and bias, which the change of light
+        misleads (kept as the baseline).
     model : {"constant-velocity", "independent"}
         ``"independent"``: one similarity per frame. ``"constant-velocity"`` (default,
         at least 3 frames): the walker moves at a constant velocity over the ~40 ms of

@@ -8,7 +8,7 @@ sphere of the same rig) are computed from
 - ``static``: the motion-free frames, ambient subtracted;
 - ``unregistered``: the moving frames, ambient subtracted as they are;
 - ``registered``: the moving frames registered with :func:`capture.register_frames`
-  (log-highpass features, constant-velocity model, the dark frame warped too), then
+  (high-pass features, constant-velocity model, the dark frame warped too), then
   ambient subtracted;
 - ``true_warps``: the moving frames warped with the true motion (the best any
   registration could do; what remains is the physics of moving under near lights);
@@ -16,7 +16,9 @@ sphere of the same rig) are computed from
   change of light misleads).
 
 The acceptance figure is ``ratio_registered_to_static``: mean angular error on the true
-face mask after registration over that of the motion-free walker (target <= 1.15).
+face mask after registration over that of the motion-free walker (target <= 1.15),
+given as the mean over walkers and the worst walker; ``ratio_true_warps_to_static``
+is the floor that the physics of moving under near lights leaves to any registration.
 Speed: registration time per frame, as a ratio to the PHOTOFACE 2010 analytic normals of
 one frame set measured in the same run, BLAS on one thread.
 """
@@ -163,6 +165,7 @@ def run(args):
             t0 = time.perf_counter()
             reg = register_frames(moving)
             t_reg = time.perf_counter() - t0
+            method, model = reg.method, reg.meta["model"]
             aligned = apply_registration(moving, reg)
             plain = register_frames(moving, method="intensity")
             true = _true_warps(rig, pm, n)
@@ -238,8 +241,8 @@ def run(args):
         "seed": args.seed,
         "max_shift_px": args.max_shift,
         "max_scale": args.max_scale,
-        "method": "log-highpass",
-        "model": "constant-velocity",
+        "method": method,
+        "model": model,
         "mean_angular_error_deg": {
             name: float(np.mean([w["mean_angular_error_deg"][name] for w in walkers]))
             for name in walkers[0]["mean_angular_error_deg"]
@@ -248,7 +251,8 @@ def run(args):
             "mean": float(ratios.mean()),
             "max": float(ratios.max()),
             "target": TARGET_RATIO,
-            "meets_target": bool(ratios.max() <= TARGET_RATIO),
+            "meets_target_mean": bool(ratios.mean() <= TARGET_RATIO),
+            "meets_target_every_walker": bool(ratios.max() <= TARGET_RATIO),
         },
         "ratio_true_warps_to_static": {
             "mean": float(oracle_ratios.mean()),

@@ -27,12 +27,12 @@ def _similarity(scale, tx, ty, centre):
     return np.array([[scale, 0.0, cx - scale * cx + tx], [0.0, scale, cy - scale * cy + ty]])
 
 
-def _corner_error(w_est, w_true, shape):
-    h, w = shape
-    pts = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1], [w / 2, h / 2]], float)
-    a = pts @ w_est[:, :2].T + w_est[:, 2]
-    b = pts @ w_true[:, :2].T + w_true[:, 2]
-    return float(np.max(np.linalg.norm(a - b, axis=1)))
+def _face_error(w_est, w_true, mask):
+    """RMS distance in pixels between two warps over the pixels of ``mask``."""
+    rows, cols = np.nonzero(mask)
+    pts = np.stack([cols, rows], axis=1)[::7].astype(float)
+    d = pts @ (w_est[:, :2] - w_true[:, :2]).T + (w_est[:, 2] - w_true[:, 2])
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
 
 def test_known_warps_recovered_despite_changing_light(static_walker):
@@ -40,6 +40,7 @@ def test_known_warps_recovered_despite_changing_light(static_walker):
     af, _ = subtract_ambient(fs)
     h, w = fs.shape
     centre = ((w - 1) / 2, (h - 1) / 2)
+    face = truth.face_mask
     # A walker: a constant velocity of (1.2, -0.8) px and +0.6 % scale per frame.
     true = [_similarity(1.0 / (1.0 - 0.006 * k), 1.2 * k, -0.8 * k, centre) for k in range(4)]
     frames = np.stack(
@@ -53,14 +54,14 @@ def test_known_warps_recovered_despite_changing_light(static_walker):
     ours = register_frames(frames)
     free = register_frames(frames, model="independent")
     plain = register_frames(frames, model="independent", method="intensity")
-    err_ours = [_corner_error(ours.warps[k], true[k], (h, w)) for k in range(1, 4)]
-    err_free = [_corner_error(free.warps[k], true[k], (h, w)) for k in (1, 3)]
-    err_plain = [_corner_error(plain.warps[k], true[k], (h, w)) for k in (1, 3)]
-    assert max(err_ours) < 0.5, err_ours
-    assert np.mean(err_ours) < 0.35, err_ours
+    err_ours = [_face_error(ours.warps[k], true[k], face) for k in range(1, 4)]
+    err_free = [_face_error(free.warps[k], true[k], face) for k in (1, 3)]
+    err_plain = [_face_error(plain.warps[k], true[k], face) for k in (1, 3)]
+    assert max(err_ours) < 0.2, err_ours
+    assert np.mean(err_ours) < 0.15, err_ours
     # Frames lit from a light next to the reference's align on their own too; plain
     # intensity alignment is pulled by the moving shading and is clearly worse.
-    assert max(err_free) < 0.8, err_free
+    assert max(err_free) < 0.45, err_free
     assert np.mean(err_plain) > 2.0 * np.mean(err_free), (err_plain, err_free)
     assert ours.warps[0] == pytest.approx(np.eye(3)[:2])
     assert ours.scale[3] == pytest.approx(1.0 / (1.0 - 0.018), abs=2e-3)
@@ -74,7 +75,7 @@ def test_constant_velocity_walker_and_dark_frame(booth, static_walker):
     cx, cy = booth.rig.principal_point
     vel = [2.0 * d / f, -1.5 * d / f, 0.008 * d]
     p["velocity_m_per_frame"] = vel
-    fs, _ = booth.render_walker(3, 1, params=p)
+    fs, truth = booth.render_walker(3, 1, params=p)
 
     def true_warp(k):
         sh = k * np.asarray(vel)
@@ -85,17 +86,17 @@ def test_constant_velocity_walker_and_dark_frame(booth, static_walker):
         )
 
     reg = register_frames(fs)
-    errs = [_corner_error(reg.warps[k], true_warp(k), fs.shape) for k in range(1, 4)]
-    assert max(errs) < 1.0, errs
-    assert np.mean(errs) < 0.6, errs
+    errs = [_face_error(reg.warps[k], true_warp(k), truth.face_mask) for k in range(1, 4)]
+    assert max(errs) < 0.5, errs
+    assert np.mean(errs) < 0.3, errs
     assert reg.dark_warp is not None
-    assert _corner_error(reg.dark_warp, true_warp(4), fs.shape) < 1.5
+    assert _face_error(reg.dark_warp, true_warp(4), truth.face_mask) < 0.7
     aligned = apply_registration(fs, reg)
-    assert aligned.meta["registration"]["method"] == "log-highpass"
+    assert aligned.meta["registration"]["method"] == "highpass"
     assert aligned.dark is not None and aligned.dark.shape == fs.shape
     # After alignment the ambient-free frames match the motion-free rendering better.
     p0 = dict(p, velocity_m_per_frame=[0.0, 0.0, 0.0])
-    still, truth = booth.render_walker(3, 1, params=p0)
+    still, _ = booth.render_walker(3, 1, params=p0)
     face = truth.face_mask
     ref = subtract_ambient(still)[0].frames
     before = subtract_ambient(fs)[0].frames
