@@ -44,7 +44,7 @@ def _angles(a, b):
 
 def run(args):
     from capture import SyntheticBooth, default_rig
-    from facebooth._pipeline import subtract_dark
+    from capture._ambient import subtract_ambient
     from reconstruct import (
         calibrate_sphere,
         ebps_normals,
@@ -61,7 +61,7 @@ def run(args):
     rig = default_rig()
     booth = SyntheticBooth(seed=args.seed, rig=rig)
     sphere, _ = booth.render_sphere()
-    sframes = subtract_dark(sphere)
+    sframes = subtract_ambient(sphere)[0].frames
     outline = find_sphere(sframes)
     cal = calibrate_sphere(
         sframes,
@@ -81,7 +81,7 @@ def run(args):
     walkers = []
     for subject in progress(range(args.walkers), total=args.walkers, desc="rendering"):
         fs, truth = booth.render_walker(subject=subject, session=0, motion=False)
-        walkers.append((subtract_dark(fs), truth))
+        walkers.append((subtract_ambient(fs)[0].frames, truth))
     cal.table.prepare("grid")
     methods = {
         "woodham": lambda f: woodham_normals(f, lights, inten)[0],
