@@ -8,10 +8,13 @@ sphere of the same rig) are computed from
 - ``static``: the motion-free frames, ambient subtracted;
 - ``unregistered``: the moving frames, ambient subtracted as they are;
 - ``registered``: the moving frames registered with :func:`capture.register_frames`
-  (high-pass features, constant-velocity model, the dark frame warped too), then
-  ambient subtracted;
-- ``true_warps``: the moving frames warped with the true motion (the best any
-  registration could do; what remains is the physics of moving under near lights);
+  (high-pass features, constant-velocity model, the dark frame warped too) and
+  :func:`capture.apply_registration` (with the inverse-square irradiance correction for
+  the approach to the lights), then ambient subtracted;
+- ``registered_no_irradiance``: the same without the irradiance correction;
+- ``true_warps``: the moving frames warped with the true motion, irradiance corrected
+  the same way (the best this registration could do; what remains is the physics of
+  moving under near lights: light directions change, cast shadows move);
 - ``intensity``: registered with plain intensity alignment (the baseline that the
   change of light misleads).
 
@@ -185,6 +188,9 @@ def run(args):
                 "static": subtract_ambient(still)[0].frames,
                 "unregistered": subtract_ambient(moving)[0].frames,
                 "registered": subtract_ambient(aligned)[0].frames,
+                "registered_no_irradiance": subtract_ambient(
+                    apply_registration(moving, reg, irradiance="none")
+                )[0].frames,
                 "true_warps": subtract_ambient(apply_registration(moving, oracle))[0].frames,
                 "intensity": subtract_ambient(apply_registration(moving, plain))[0].frames,
             }

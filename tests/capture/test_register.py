@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from capture import SyntheticBooth, apply_registration, register_frames, subtract_ambient
-from capture._register import Registration
+from capture._register import Registration, irradiance_gains
 
 
 @pytest.fixture(scope="module")
@@ -136,3 +136,34 @@ def test_register_input_errors():
         register_frames(frames - 1.0)
     with pytest.raises(ValueError, match="at least 3 frames"):
         register_frames(frames[:2])
+
+
+def test_irradiance_gains_inverse_square():
+    s = np.array([1.0, 1.01, 1.02])
+    warps = np.stack([np.array([[k, 0.0, 0.0], [0.0, k, 0.0]]) for k in s])
+    reg = Registration(
+        warps=warps,
+        reference=0,
+        shape=(10, 10),
+        method="intensity",
+        residual_before=np.zeros(3),
+        residual_after=np.zeros(3),
+        iterations=np.zeros(3, int),
+        converged=np.ones(3, bool),
+        overlap=np.ones(3),
+    )
+    lights = np.array([[0.8, 0.0, 0.0], [0.0, 0.6, 0.0], [-0.7, -0.2, 0.1]])
+    g = irradiance_gains(reg, lights, subject_distance_m=2.0)
+    for k in range(3):
+        near = np.array([0.0, 0.0, -2.0 / s[k]])
+        far = np.array([0.0, 0.0, -2.0])
+        expected = np.sum((lights[k] - near) ** 2) / np.sum((lights[k] - far) ** 2)
+        assert g[k] == pytest.approx(expected, rel=1e-12)
+    assert g[0] == 1.0 and g[2] < g[1] < 1.0
+    frames = np.full((3, 10, 10), 0.5, dtype=np.float32)
+    out = apply_registration(frames, reg, irradiance="inverse-square", light_positions=lights)
+    # Only the scale of the flash light changes here (the warps scale about the origin,
+    # so compare a pixel that stays inside).
+    assert out[2, 1, 1] == pytest.approx(0.5 * g[2], rel=1e-5)
+    with pytest.raises(ValueError, match="needs light_positions"):
+        apply_registration(frames, reg, irradiance="inverse-square")
