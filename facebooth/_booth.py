@@ -223,19 +223,22 @@ def face_vector(reconstruction: Reconstruction, models: BoothModels) -> np.ndarr
 def capture_data(
     frameset: FrameSet,
     reconstruction: Reconstruction,
+    vector: np.ndarray,
     models: BoothModels,
     *,
     calibration_id: int | None,
     session: str | None = None,
     booth_id: str | None = None,
     source_path=None,
+    extra_templates=(),
 ) -> CaptureData:
-    vector = face_vector(reconstruction, models)
+    """What the gallery stores of one enrolled capture: its hash, quality and templates."""
     quality = {k: float(v) for k, v in reconstruction.quality.items() if isinstance(v, int | float)}
+    templates = (TemplateData(TEMPLATE_KIND, models.template_version, vector), *extra_templates)
     return CaptureData(
         content_hash=frameset_hash(frameset),
         rig=frameset.rig,
-        templates=(TemplateData(TEMPLATE_KIND, models.template_version, vector),),
+        templates=templates,
         session=session,
         booth_id=booth_id,
         calibration_id=calibration_id,

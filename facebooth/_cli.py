@@ -20,6 +20,11 @@ from facebooth._errors import CommandError, UsageError
 COMMAND_MODULES = (
     "demo",
     "synth",
+    "train",
+    "enroll",
+    "identify",
+    "verify",
+    "watch",
     "calibrate",
     "reconstruct",
     "gallery",

@@ -48,6 +48,7 @@ class PipelineOptions:
     mask_sigma: float = 0.02
     integration: str = "poisson"
     min_mask_fraction: float = 0.02
+    min_signal: float = 0.02
     face_width_mm: float = NOMINAL_FACE_WIDTH_MM
 
 
@@ -150,6 +151,16 @@ def reconstruct_walker(
     except ValueError as exc:
         raise CaptureRejected(str(exc), "ambient") from None
     timings["ambient"] = time.perf_counter() - t0
+    # The booth's own light must dominate somewhere: the brightest 1 % of pixels of the
+    # ambient-free frames below ``min_signal`` of full scale means the flashes did not fire
+    # (or the subject is far out of range); relative thresholds further on would not notice.
+    signal = float(np.percentile(ambient_free.frames.max(axis=0), 99))
+    if signal < opts.min_signal:
+        raise CaptureRejected(
+            f"too dark: the booth's lights add at most {signal:.4f} of full scale "
+            f"(at least {opts.min_signal} expected); did the flashes fire?",
+            "ambient",
+        )
 
     t0 = time.perf_counter()
     try:
