@@ -39,7 +39,7 @@ The solver is an inverse-compositional Lucas-Kanade (Baker and Matthews 2004) of
 4-parameter similarity (scale, rotation, translation), coarse to fine over a Gaussian
 pyramid (3 levels at 640x480; deeper pyramids let the shading dominate), in float32,
 on the 15 % of the reference's pixels with the strongest feature gradient (flat pixels
-add nothing to the normal equations), sampled with ``cv2.remap``: ~20-40 ms per
+add nothing to the normal equations), sampled with ``cv2.remap``: ~15-40 ms per
 640x480 frame on one core (the accuracy is the same as with all pixels).
 
 Warps map *reference* pixel coordinates (column, row) to the pixel coordinates of the
@@ -435,7 +435,10 @@ def register_frames(
     The per-frame model is a similarity ``p -> s R (p - c) + c + t`` (scale ``s``,
     rotation ``R``, translation ``t``; ``c`` the image centre), estimated by
     inverse-compositional Lucas-Kanade with Huber weights, coarse to fine, in float32;
-    the solution is subpixel.
+    the solution is subpixel. Frames are registered in order of their time distance to
+    the reference, each starting from the constant-velocity prediction of those already
+    registered (the first from the identity), so a long pass stays within the basin of
+    convergence and few iterations are needed.
     """
     fs = frames if isinstance(frames, FrameSet) else None
     if fs is not None:
@@ -511,11 +514,21 @@ def register_frames(
     iterations = np.zeros(n, dtype=int)
     converged = np.ones(n, dtype=bool)
     overlap = np.ones(n)
-    for k in range(n):
-        if k == reference:
-            warps[k] = np.eye(3)
-            continue
-        m_full = np.eye(3)
+    centre_full = ((w - 1) / 2.0, (h - 1) / 2.0)
+    u_all = times - times[reference]
+    warps[reference] = np.eye(3)
+    done: list[int] = []
+    # Frames nearest in time to the reference first; each later one starts from the
+    # constant-velocity prediction of those already registered, so that a long pass
+    # (large total motion) stays inside the basin of convergence.
+    for k in sorted((k for k in range(n) if k != reference), key=lambda j: abs(u_all[j])):
+        if done:
+            stacked = np.stack([warps[j] for j in [reference, *done]])
+            u_done = np.array([u_all[j] for j in [reference, *done]])
+            vel, _ = _fit_constant_velocity(stacked, u_done, 0, centre_full)
+            m_full = _velocity_warp(vel, u_all[k], centre_full)
+        else:
+            m_full = np.eye(3)
         total_it = 0
         conv = False
         for lev in range(levels - 1, finest_level - 1, -1):
@@ -535,6 +548,7 @@ def register_frames(
         warps[k] = m_full
         iterations[k] = total_it
         converged[k] = conv
+        done.append(k)
 
     meta = {
         "levels": int(levels),
