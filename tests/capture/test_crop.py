@@ -119,3 +119,35 @@ def test_haar_finds_yaleb_faces_in_ambient_frames(datasets):
         assert 180 <= w <= 320 and abs(w - h) <= 2
         assert 0 <= x and x + w <= 640 and 0 <= y and y + h <= 480
         assert 120 <= x + w / 2 <= 520
+
+
+def _iou(a, b):
+    ax, ay, aw, ah = a
+    bx, by, bw, bh = b
+    iw = max(0, min(ax + aw, bx + bw) - max(ax, bx))
+    ih = max(0, min(ay + ah, by + bh) - max(ay, by))
+    inter = iw * ih
+    return inter / float(aw * ah + bw * bh - inter)
+
+
+def test_real_face_under_near_leds_both_detectors_agree(datasets):
+    # Queau et al.'s Human1: a real face under near LEDs plus an ambient frame (camera
+    # JPGs, so only qualitative: decoded with a 2.2 gamma, at 1/8 size).
+    root = require_dataset(datasets, "nearps_faces") / "Human1"
+    lit = sorted(root.glob("photometric_sample_jpg_000*.png"))
+    ambient = root / "photometric_sample_jpg_ambient.png"
+    if len(lit) < 3 or not ambient.exists():
+        pytest.skip(f"Human1 frames not found under {root}")
+
+    def load(path):
+        img = cv2.imread(str(path), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+        return (img.astype(np.float32) / 255.0) ** 2.2
+
+    frames = np.maximum(np.stack([load(p) for p in lit]) - load(ambient), 0.0)
+    haar = crop_face(frames, detector="haar")
+    bright = crop_face(frames, detector="bright")
+    assert haar.method == "haar" and bright.method == "bright"
+    assert _iou(haar.raw_box, bright.raw_box) > 0.5, (haar.raw_box, bright.raw_box)
+    h, w = frames.shape[1:]
+    x, y, bw, bh = haar.raw_box
+    assert 0.25 * w < x + bw / 2 < 0.75 * w and 0.15 * h < y + bh / 2 < 0.85 * h
