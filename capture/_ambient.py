@@ -45,7 +45,7 @@ def subtract_ambient(
     ambient_free : FrameSet
         ``frames - dark`` clipped at zero, of shape (n_lights, H, W), float32, with no dark
         frame. ``meta["ambient"]`` records what was done: ``subtracted`` (bool),
-        ``dark_mean``, ``clipped_fraction`` (pixels raised to zero, per light id),
+        ``dark_mean``, ``ambient_fraction`` (dark mean over lit mean), ``clipped_fraction`` (pixels raised to zero, per light id),
         ``saturation_level``, ``saturated_fraction`` (per light id) and
         ``saturated_any_fraction``.
     saturated : ndarray of shape (n_lights, H, W), bool
@@ -94,6 +94,11 @@ def subtract_ambient(
     record = {
         "subtracted": dark is not None,
         "dark_mean": None if dark is None else float(dark.mean()),
+        # Share of the lit frames' light that was ambient (a booth-quality figure: a high
+        # share means little flash light is left after the subtraction, i.e. more noise).
+        "ambient_fraction": None
+        if dark is None
+        else float(dark.mean() / max(float(frames.mean()), 1e-12)),
         "dark_timestamp": frameset.dark_timestamp,
         "clipped_fraction": {lid: float(m.mean()) for lid, m in zip(ids, negative, strict=True)},
         "saturation_level": level,

@@ -37,6 +37,7 @@ def test_subtract_ambient_values_clip_and_saturation():
     assert sat[2, 5, 6] and sat.sum() == 1
     rec = out.meta["ambient"]
     assert rec["subtracted"] is True
+    assert rec["ambient_fraction"] == pytest.approx(fs.dark.mean() / fs.frames.mean(), rel=1e-5)
     assert rec["clipped_fraction"]["L2"] == pytest.approx(1 / (12 * 16))
     assert rec["saturated_fraction"]["L3"] == pytest.approx(1 / (12 * 16))
     assert is_ambient_free(out) and not is_ambient_free(fs)
