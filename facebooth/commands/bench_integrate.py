@@ -53,16 +53,9 @@ def register(subparsers) -> None:
 
 def height_rmse_mm(height_mm, truth_mm, mask):
     """RMSE over ``mask`` after removing the best offset of each 4-connected component."""
-    import scipy.ndimage
+    from reconstruct import height_error_stats
 
-    ok = mask & np.isfinite(height_mm) & np.isfinite(truth_mm)
-    labels, n = scipy.ndimage.label(ok)
-    if n == 0:
-        return float("nan")
-    diff = (height_mm - truth_mm)[ok]
-    lab = labels[ok] - 1
-    offset = np.bincount(lab, diff, minlength=n) / np.bincount(lab, minlength=n)
-    return float(np.sqrt(np.mean((diff - offset[lab]) ** 2)))
+    return height_error_stats(height_mm, truth_mm, mask, per_component=True)["rmse"]
 
 
 def _walker(booth, cal, subject):
@@ -77,14 +70,15 @@ def _walker(booth, cal, subject):
 
 
 def _mean_angle_deg(a, b, mask):
-    cos = np.clip(np.sum(a[mask] * b[mask], axis=1), -1.0, 1.0)
-    return float(np.degrees(np.mean(np.arccos(cos))))
+    from reconstruct import angular_error_stats
+
+    return angular_error_stats(a, b, mask)["mean_deg"]
 
 
 def _offset_free_error(height_mm, truth_mm, mask):
-    ok = mask & np.isfinite(height_mm) & np.isfinite(truth_mm)
-    err = np.where(ok, height_mm - truth_mm, np.nan)
-    return err - np.nanmean(err) if ok.any() else err
+    from reconstruct import height_error_map
+
+    return height_error_map(height_mm, truth_mm, mask)
 
 
 def _write_walker(out, subject, h_fc, h_p, truth, mask, normals):

@@ -48,12 +48,16 @@ def register(subparsers) -> None:
 
 
 def made_mm(depth, truth):
-    """Mean absolute depth error after scaling by the median ratio truth / estimate."""
-    ok = np.isfinite(depth) & np.isfinite(truth)
-    if not ok.any():
+    """Mean absolute depth error after scaling by the median ratio truth / estimate.
+
+    Returns the error and the scaled estimate (NaN where either map has no value).
+    """
+    from reconstruct import align_height
+
+    scaled, compared = align_height(depth, truth, remove="scale")
+    if not compared.any():
         raise CommandError("the estimate and the ground truth share no pixel")
-    scale = np.median(truth[ok] / depth[ok])
-    return float(np.mean(np.abs(scale * depth[ok] - truth[ok]))), scale * depth
+    return float(np.mean(np.abs(scaled[compared] - truth[compared]))), scaled
 
 
 def _data_dir(arg):

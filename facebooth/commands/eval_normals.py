@@ -45,10 +45,10 @@ def checkerboard(shape, block: int = 8) -> np.ndarray:
 
 
 def angles_deg(a, b) -> np.ndarray:
-    a = np.asarray(a, dtype=np.float64)
-    b = np.asarray(b, dtype=np.float64)
-    cross = np.linalg.norm(np.cross(a, b), axis=-1)
-    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1)))
+    """Angles in degrees between normals of shape (..., 3) (:func:`reconstruct.angular_error`)."""
+    from reconstruct import angular_error
+
+    return angular_error(a, b)
 
 
 def half_sphere_test(frames, mask, truth=None, *, block=8, rim=0.04, **calib):
