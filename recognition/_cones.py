@@ -358,63 +358,101 @@ def cone_distance(template: ConeTemplate, images) -> np.ndarray:
     return _ConeSolver(template.rays).distance(v)
 
 
-def _huber_fit(rays_t, x, c, n_iter):
+def _gram_nnls(rays, w, x):
+    """``min_{a >= 0} ||sqrt(w) (R^T a - x)||`` through the Gram matrix ``R W R^T``.
+
+    With ``R W R^T = L L^T`` the objective is ``||L^T a - L^-1 R W x||^2`` plus a constant,
+    so NNLS runs on an (n, n) problem instead of a (P, n) one (same minimiser). A relative
+    jitter of 1e-10 on the diagonal keeps the factorisation defined for repeated or zero
+    generators. With fewer than 8 pixels per generator the (P, n) problem is solved
+    directly (it is then as cheap and not squared in condition).
+    """
+    n, p = rays.shape
+    if p < 8 * n:  # few pixels per generator: the direct problem is as small and better posed
+        sw = np.sqrt(w)
+        coef, _ = nnls((rays * sw).T, x * sw, maxiter=50 * n)
+        return coef
+    rw = rays * w
+    g = rw @ rays.T
+    g[np.diag_indices(n)] += 1e-10 * max(float(np.trace(g)) / n, 1e-300)
+    low = np.linalg.cholesky(g)
+    y = np.linalg.solve(low, rw @ x)
+    coef, _ = nnls(low.T, y, maxiter=50 * n)
+    return coef
+
+
+def _huber_fit(rays, x, threshold, scale, n_iter):
     """Huber-loss non-negative fit ``min_{a >= 0} sum rho_c(x - R^T a)`` by IRLS.
 
-    Starts from the least-squares NNLS fit and reweights by ``min(1, c / |r|)``; returns the
-    coefficients and ``sqrt(2 sum rho_c(r))`` at the last fit.
+    Starts from the least-squares NNLS fit, fixes the threshold ``c`` (``threshold`` times
+    the robust spread of its residuals, or times the probe's RMS value) and reweights by
+    ``min(1, c / |r|)``; each reweighted NNLS lowers the Huber loss (majorise-minimise).
+    Returns the coefficients and ``sqrt(2 sum rho_c(r))`` at the last fit.
+
+    ``rays`` has shape (n_generators, P) and ``x`` shape (P,).
     """
-    w = np.ones_like(x)
-    for _ in range(n_iter + 1):
-        sw = np.sqrt(w)
-        coef, _ = nnls(rays_t * sw[:, None], x * sw, maxiter=50 * rays_t.shape[1])
-        r = x - rays_t @ coef
+    coef = _gram_nnls(rays, np.ones_like(x), x)
+    r = x - coef @ rays
+    rms = np.sqrt(np.mean(x * x))
+    if scale == "mad":
+        c = threshold * max(1.4826 * float(np.median(np.abs(r))), 1e-6 * rms)
+    else:
+        c = threshold * rms
+    if c <= 0:  # an all-zero probe: the fit is exact
+        return coef, 0.0
+    for _ in range(n_iter):
         w = np.minimum(1.0, c / np.maximum(np.abs(r), 1e-300))
+        coef = _gram_nnls(rays, w, x)
+        r = x - coef @ rays
     ar = np.abs(r)
     rho = np.where(ar <= c, 0.5 * ar * ar, c * ar - 0.5 * c * c)
     return coef, float(np.sqrt(2.0 * np.sum(rho)))
 
 
-def _check_robust(threshold, n_iter):
+def _check_robust(threshold, n_iter, scale="mad"):
     if not (np.isfinite(threshold) and threshold > 0):
         raise ValueError(f"threshold must be a positive number; got {threshold!r}")
     if int(n_iter) != n_iter or n_iter < 0:
         raise ValueError(f"n_iter must be a non-negative integer; got {n_iter!r}")
+    check_option("scale", scale, ("mad", "rms"))
     return float(threshold), int(n_iter)
 
 
-def robust_cone_distance(template: ConeTemplate, images, *, threshold=1.0, n_iter=3):
+def robust_cone_distance(template: ConeTemplate, images, *, threshold=0.5, scale="mad", n_iter=3):
     """Distance of images to the template's cone under a Huber loss (robust to highlights).
 
     Each probe is scaled to unit norm and fitted by ``min_{a >= 0} sum_p rho_c(x_p -
     (R^T a)_p)`` with the Huber function ``rho_c(r) = r^2 / 2`` for ``|r| <= c`` and
-    ``c |r| - c^2 / 2`` beyond, solved by iteratively reweighted NNLS starting from the
-    least-squares fit. The threshold is relative to the probe's root-mean-square grey level,
-    ``c = threshold / sqrt(P)``, so one probe has one loss for all templates and the
-    distances compare. Pixels the Lambertian cone cannot explain (specular highlights,
-    misplaced shadow edges, background) then count linearly instead of quadratically.
+    ``c |r| - c^2 / 2`` beyond, solved by iteratively reweighted NNLS from the
+    least-squares fit. The threshold ``c`` is fixed after that fit: ``threshold`` times the
+    robust spread of its residuals (``scale="mad"``, 1.4826 times the median absolute
+    residual) or times the probe's root-mean-square value (``scale="rms"``). With ``"mad"``
+    a template that explains most pixels and misses a few (specular highlights, misplaced
+    shadow edges, background) pays linearly for the few, while one that misses everywhere
+    keeps a nearly quadratic loss.
 
     Parameters
     ----------
     template : ConeTemplate
     images : ndarray of shape (n, H, W) or (H, W)
     threshold : float
-        Huber threshold in units of the probe's RMS value (large values give
-        :func:`cone_distance`).
+        Huber threshold in units of ``scale`` (large values give :func:`cone_distance`).
+    scale : {"mad", "rms"}
     n_iter : int
-        Reweighting iterations after the least-squares fit (0 gives :func:`cone_distance`).
+        Reweighting iterations after the least-squares fit (0 gives the Huber loss of the
+        least-squares fit).
 
     Returns
     -------
     ndarray of shape (n,)
         ``sqrt(2 sum rho_c(r))`` in [0, 1]; never above :func:`cone_distance` (the Huber
-        loss starts below half the squared loss and every reweighted NNLS step lowers it).
+        loss of the least-squares fit is below half its squared residual and every
+        reweighted NNLS step lowers it).
     """
-    threshold, n_iter = _check_robust(threshold, n_iter)
+    threshold, n_iter = _check_robust(threshold, n_iter, scale)
     v = _unit(_probe_vectors(images, template.mask))
-    rays_t = template.rays.T.astype(np.float64)
-    c = threshold / np.sqrt(v.shape[1])
-    return np.array([_huber_fit(rays_t, x, c, n_iter)[1] for x in v])
+    rays = template.rays.astype(np.float64)
+    return np.array([_huber_fit(rays, x, threshold, scale, n_iter)[1] for x in v])
 
 
 def render_lamp_photos(
@@ -485,7 +523,9 @@ def render_lamp_photos(
     return np.stack(photos), lights
 
 
-def cone_projection(template: ConeTemplate, image, *, loss="l2", threshold=1.0, n_iter=3):
+def cone_projection(
+    template: ConeTemplate, image, *, loss="l2", threshold=0.5, scale="mad", n_iter=3
+):
     """The nearest image in the template's cone and its non-negative coefficients.
 
     Parameters
@@ -495,8 +535,9 @@ def cone_projection(template: ConeTemplate, image, *, loss="l2", threshold=1.0, 
     loss : {"l2", "huber"}
         Least-squares fit (:func:`cone_distance`) or the robust fit of
         :func:`robust_cone_distance`.
-    threshold, n_iter
-        Huber threshold (in units of the probe's RMS value) and reweighting iterations.
+    threshold, scale, n_iter
+        Huber threshold, its unit and the reweighting iterations (see
+        :func:`robust_cone_distance`).
 
     Returns
     -------
@@ -515,9 +556,9 @@ def cone_projection(template: ConeTemplate, image, *, loss="l2", threshold=1.0, 
     rays = template.rays.astype(np.float64)
     norm = np.linalg.norm(v)
     if loss == "huber":
-        threshold, n_iter = _check_robust(threshold, n_iter)
+        threshold, n_iter = _check_robust(threshold, n_iter, scale)
         x = v / norm if norm > 0 else v
-        coef, dist = _huber_fit(rays.T, x, threshold / np.sqrt(v.size), n_iter)
+        coef, dist = _huber_fit(rays, x, threshold, scale, n_iter)
         coef = coef * norm
     else:
         coef, rnorm = nnls(rays.T, v, maxiter=50 * len(rays))
@@ -538,7 +579,10 @@ class ConeMatcher:
         Least-squares cone distance (:func:`cone_distance`) or the robust Huber distance
         (:func:`robust_cone_distance`); ``"huber"`` needs ``method="cone"``.
     threshold : float
-        Huber threshold in units of the probe's RMS grey level.
+        Huber threshold in units of ``scale``.
+    scale : {"mad", "rms"}
+        Unit of the threshold: the robust spread of the least-squares residuals or the
+        probe's RMS value (see :func:`robust_cone_distance`).
     n_iter : int
         Huber reweighting iterations.
     shortlist : int, optional
@@ -554,10 +598,13 @@ class ConeMatcher:
         Label of each template.
     """
 
-    def __init__(self, method="subspace", *, loss="l2", threshold=1.0, n_iter=3, shortlist=None):
+    def __init__(
+        self, method="subspace", *, loss="l2", threshold=0.5, scale="mad", n_iter=3, shortlist=None
+    ):
         self.method = method
         self.loss = loss
         self.threshold = threshold
+        self.scale = scale
         self.n_iter = n_iter
         self.shortlist = shortlist
 
@@ -568,7 +615,7 @@ class ConeMatcher:
         if self.loss == "huber":
             if self.method != "cone":
                 raise ValueError('loss="huber" needs method="cone"; got method="subspace"')
-            _check_robust(self.threshold, self.n_iter)
+            _check_robust(self.threshold, self.n_iter, self.scale)
             if self.shortlist is not None and (
                 int(self.shortlist) != self.shortlist or self.shortlist < 1
             ):
@@ -589,38 +636,37 @@ class ConeMatcher:
             raise ValueError(f"labels must have shape ({len(templates)},); got {labels.shape}")
         self.templates_ = templates
         self.classes_ = labels
-        self._solvers = [_ConeSolver(t.rays) for t in templates] if self.method == "cone" else None
+        exact = self.method == "cone" and not (self.loss == "huber" and self.shortlist is None)
+        self._solvers = [_ConeSolver(t.rays) for t in templates] if exact else None
         return self
 
     def distances(self, images) -> np.ndarray:
         """Relative distances of shape (n_images, n_templates)."""
         if not hasattr(self, "templates_"):
             raise ValueError("this ConeMatcher is not fitted yet; call fit first")
+        imgs = np.asarray(images)
+        imgs = imgs[None] if imgs.ndim == 2 else imgs
+        if self.loss == "huber" and self.shortlist is None:
+            return np.stack([self._robust_to(t, imgs) for t in self.templates_], axis=1)
         cols = []
         for k, t in enumerate(self.templates_):
             if self.method == "cone":
-                cols.append(self._solvers[k].distance(_unit(_probe_vectors(images, t.mask))))
+                cols.append(self._solvers[k].distance(_unit(_probe_vectors(imgs, t.mask))))
             else:
-                cols.append(subspace_distance(t, images))
+                cols.append(subspace_distance(t, imgs))
         d = np.stack(cols, axis=1)
         if self.loss == "huber":
-            d = self._robust(images, d)
+            near = np.argsort(d, axis=1, kind="stable")[:, : int(self.shortlist)]
+            for j, t in enumerate(self.templates_):
+                rows = np.flatnonzero(np.any(near == j, axis=1))
+                if rows.size:
+                    d[rows, j] = self._robust_to(t, imgs[rows])
         return d
 
-    def _robust(self, images, d):
-        n_templates = d.shape[1]
-        k = n_templates if self.shortlist is None else min(int(self.shortlist), n_templates)
-        near = np.argsort(d, axis=1, kind="stable")[:, :k]
-        out = d.copy()
-        for j, t in enumerate(self.templates_):
-            rows = np.flatnonzero(np.any(near == j, axis=1))
-            if rows.size:
-                imgs = np.asarray(images)
-                imgs = imgs[None] if imgs.ndim == 2 else imgs
-                out[rows, j] = robust_cone_distance(
-                    t, imgs[rows], threshold=self.threshold, n_iter=self.n_iter
-                )
-        return out
+    def _robust_to(self, template, images):
+        return robust_cone_distance(
+            template, images, threshold=self.threshold, scale=self.scale, n_iter=self.n_iter
+        )
 
     def decision_function(self, images) -> np.ndarray:
         """Scores of shape (n_images, n_templates): minus the distances (higher is closer)."""

@@ -77,14 +77,19 @@ def register(subparsers) -> None:
     p.add_argument(
         "--huber-threshold",
         type=float,
-        default=1.0,
-        help="Huber threshold in units of the probe's RMS grey level (default 1.0)",
+        default=0.5,
+        help="Huber threshold in units of the robust spread (1.4826 MAD) of the least-squares "
+        "residuals (default 0.5)",
+    )
+    p.add_argument(
+        "--huber-iter", type=int, default=2, help="Huber reweighting iterations (default 2)"
     )
     p.add_argument(
         "--shortlist",
         type=int,
-        default=5,
-        help="robust distances to the SHORTLIST cones nearest by least squares (default 5)",
+        default=None,
+        help="robust distances only to the SHORTLIST cones nearest by least squares "
+        "(default: to every cone; a shortlist of 5 loses a third of the gain)",
     )
     p.add_argument("--eigenfaces", type=int, default=20, help="Eigenface components (20)")
     p.add_argument("--worst", type=int, default=12, help="worst probes to show (12)")
@@ -186,7 +191,12 @@ def evaluate(data, args):
         for k in progress(range(n_subj), total=n_subj, desc="cones (attached)")
     ]
     labels = np.arange(n_subj)
-    robust = dict(loss="huber", threshold=args.huber_threshold, shortlist=args.shortlist, n_iter=3)
+    robust = dict(
+        loss="huber",
+        threshold=args.huber_threshold,
+        shortlist=args.shortlist,
+        n_iter=args.huber_iter,
+    )
     runs = [
         ("cones_attached", attached, "cone", robust if args.loss == "huber" else {}),
         ("cones_cast", cast, "cone", robust if args.loss == "huber" else {}),
@@ -253,8 +263,13 @@ def evaluate(data, args):
                 else "; cone normals from photometric stereo"
             ),
             "cone_distance": (
-                f"Huber NNLS (threshold {args.huber_threshold} x probe RMS, 3 reweightings, "
-                f"shortlist {args.shortlist} by least squares)"
+                f"Huber NNLS (threshold {args.huber_threshold} x 1.4826 MAD of the "
+                f"least-squares residuals, {args.huber_iter} reweightings, "
+                + (
+                    "every cone)"
+                    if args.shortlist is None
+                    else f"shortlist of {args.shortlist} by least squares)"
+                )
                 if args.loss == "huber"
                 else "least-squares NNLS"
             ),
@@ -341,7 +356,9 @@ def run(args):
         raise UsageError(f"--height-scale must be positive; got {args.height_scale}")
     if not args.huber_threshold > 0:
         raise UsageError(f"--huber-threshold must be positive; got {args.huber_threshold}")
-    if args.shortlist < 1:
+    if args.huber_iter < 0:
+        raise UsageError(f"--huber-iter must be at least 0; got {args.huber_iter}")
+    if args.shortlist is not None and args.shortlist < 1:
         raise UsageError(f"--shortlist must be at least 1; got {args.shortlist}")
     if min(args.size) < 8:
         raise UsageError(f"--size must be at least 8 x 8; got {args.size}")
@@ -357,6 +374,6 @@ def run(args):
     if args.out is not None:
         fit_kw = {}
         if args.loss == "huber":
-            fit_kw = dict(loss="huber", threshold=args.huber_threshold, n_iter=3)
+            fit_kw = dict(loss="huber", threshold=args.huber_threshold, n_iter=args.huber_iter)
         _write_report(args.out, result, extras, args.worst, fit_kw)
     emit(args, result, _summary(result))

@@ -143,8 +143,12 @@ def test_robust_distance_bounds_and_highlights():
     rng = np.random.default_rng(1)
     noisy = imgs + rng.uniform(0, 0.2, size=imgs.shape) * mask
     d_l2 = cone_distance(ta, noisy)
-    d_hub = robust_cone_distance(ta, noisy, threshold=0.5)
-    assert np.all(d_hub <= d_l2 + 1e-12)  # IRLS starts at the L2 fit and only lowers the loss
+    for scale in ("mad", "rms"):
+        d_hub = robust_cone_distance(ta, noisy, threshold=0.5, scale=scale)
+        assert np.all(d_hub <= d_l2 + 1e-12)  # IRLS starts at the L2 fit, only lowers the loss
+        # with "mad" half the residuals lie beyond 0.67 c and count linearly; with "rms"
+        # (c = half the probe's RMS) the small noise stays quadratic
+        assert np.all(d_hub < 0.95 * d_l2) if scale == "mad" else np.allclose(d_hub, d_l2)
     np.testing.assert_allclose(robust_cone_distance(ta, noisy, n_iter=0, threshold=1e9), d_l2)
     # specular highlights: a few saturated pixels on each image
     spec = imgs.copy()
@@ -180,6 +184,8 @@ def test_robust_options_are_checked():
         robust_cone_distance(t, np.zeros(m.shape), threshold=0)
     with pytest.raises(ValueError, match="n_iter must be a non-negative integer"):
         robust_cone_distance(t, np.zeros(m.shape), n_iter=-1)
+    with pytest.raises(ValueError, match="scale must be one of"):
+        robust_cone_distance(t, np.zeros(m.shape), scale="std")
     with pytest.raises(ValueError, match="loss must be one of"):
         ConeMatcher("cone", loss="l1").fit([t])
     with pytest.raises(ValueError, match='needs method="cone"'):
