@@ -358,11 +358,38 @@ def _align_level(ref: _LevelData, image, m0, *, max_iter, tol):
     return m, it, converged, rms, overlap
 
 
+def flash_lit_mask(frames, dark, *, fraction: float = 0.1, shrink_px: int = 3) -> np.ndarray:
+    """Pixels of shape (H, W) where the booth's flashes add light to the mean frame.
+
+    The booth's near lights fall off with distance, so the subject is bright in
+    ``frames - dark`` and a background lit by the room alone is not. The region is where
+    the median over frames of ``frames - dark`` is above ``fraction`` of the 99th
+    percentile of its mean, shrunk by ``shrink_px`` pixels (the walker moves between the
+    frames and the dark frame, so the silhouette's band is unreliable).
+
+    Parameters
+    ----------
+    frames : ndarray of shape (n_frames, H, W)
+    dark : ndarray of shape (H, W)
+    """
+    arr = check_array("frames", frames, ndim=3)
+    d = check_array("dark", dark, shape=arr.shape[1:])
+    flash = arr - d[None]
+    top = float(np.percentile(flash.mean(axis=0), 99.0))
+    if not top > 0:
+        raise ValueError("frames add no light to the dark frame: did the flashes fire?")
+    # Lit by the flash in the mean and in the reference-like majority of frames.
+    lit = (np.median(flash, axis=0) > fraction * top).astype(np.uint8)
+    size = 2 * int(shrink_px) + 1
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    return cv2.erode(lit, kernel) > 0
+
+
 def register_frames(
     frames,
     *,
     reference: int = 0,
-    mask=None,
+    mask="auto",
     method: str = "highpass",
     model: str = "constant-velocity",
     timestamps=None,
@@ -385,8 +412,13 @@ def register_frames(
     reference : int
         Index of the frame the others are aligned to (for the synthetic booth's ground
         truth, frame 0).
-    mask : ndarray of shape (H, W) of bool, optional
-        Reference pixels to align on (e.g. the face crop); default all pixels.
+    mask : ndarray of shape (H, W) of bool, or {"auto", "flash-lit", "all"}
+        Reference pixels to align on (e.g. the face crop). ``"flash-lit"``: where the
+        booth's flashes add light (:func:`flash_lit_mask`), which leaves out whatever
+        only the room lights (a static background that would pin the warp to the
+        identity); needs a FrameSet with a dark frame. ``"auto"`` (default):
+        ``"flash-lit"`` for a FrameSet with a dark frame, all pixels otherwise. The
+        choice is recorded in ``meta["mask"]``.
     method : {"highpass", "log-highpass", "gradient-orientation", "intensity"}
         Alignment feature (see the module docstring). ``"highpass"`` (default): the
         frame minus its Gaussian blur (sigma 0.7 px), divided by its mean magnitude:
@@ -469,6 +501,16 @@ def register_frames(
         unit = "s"
         if len(np.unique(times)) != n:
             raise ValueError(f"timestamps must be distinct; got {times.tolist()}")
+    mask_kind = "given"
+    if isinstance(mask, str):
+        check_option("mask", mask, ("auto", "flash-lit", "all"))
+        dark = fs.dark if fs is not None else None
+        if mask == "flash-lit" and dark is None:
+            raise ValueError("mask='flash-lit' needs a FrameSet with a dark frame")
+        if mask == "all" or (mask == "auto" and dark is None):
+            mask, mask_kind = None, "all"
+        else:
+            mask, mask_kind = flash_lit_mask(arr, dark), "flash-lit"
     region = check_mask("mask", mask, (h, w))
     if not region.any():
         raise ValueError("mask must select at least one pixel; it is empty")
@@ -478,6 +520,12 @@ def register_frames(
             "frames must be non-negative linear intensities; got values down to "
             f"{float(arr.min()):.4g}"
         )
+    if fs is not None and fs.dark is not None:
+        # Align on the flash light only: a background lit by the room alone is the same
+        # in every frame and in the dark frame, and would pin the warp to the identity.
+        # (The dark frame is not aligned yet; that leaves a weak ambient image in a thin
+        # band along the silhouette, which the robust weights absorb.)
+        arr = np.maximum(arr - fs.dark.astype(np.float32)[None], 0.0)
     if levels is None:
         levels = 1
         while min(h, w) / 2.0**levels >= 96:
@@ -551,6 +599,8 @@ def register_frames(
         done.append(k)
 
     meta = {
+        "mask": mask_kind,
+        "mask_fraction": float(region.mean()),
         "levels": int(levels),
         "finest_level": int(finest_level),
         "model": model,

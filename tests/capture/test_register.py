@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from capture import SyntheticBooth, apply_registration, register_frames, subtract_ambient
+from capture import FrameSet, SyntheticBooth, apply_registration, register_frames, subtract_ambient
 from capture._register import Registration, irradiance_gains
 
 
@@ -167,3 +167,42 @@ def test_irradiance_gains_inverse_square():
     assert out[2, 1, 1] == pytest.approx(0.5 * g[2], rel=1e-5)
     with pytest.raises(ValueError, match="needs light_positions"):
         apply_registration(frames, reg, irradiance="inverse-square")
+
+
+def test_flash_lit_mask_ignores_a_static_background(static_walker):
+    fs, truth, _ = static_walker
+    af, _ = subtract_ambient(fs)
+    h, w = fs.shape
+    centre = ((w - 1) / 2, (h - 1) / 2)
+    face = truth.face_mask
+    true = [_similarity(1.0 / (1.0 - 0.006 * k), 1.5 * k, -1.0 * k, centre) for k in range(5)]
+    # A room-lit, high-contrast background that does not move (posters, a window frame).
+    rows, cols = np.mgrid[0:h, 0:w]
+    background = np.where(((rows // 12) + (cols // 12)) % 2 == 0, 0.35, 0.05).astype(np.float32)
+    subject = truth.object_mask.astype(np.float32)
+
+    def forward(img, k):
+        return cv2.warpAffine(img, true[k], (w, h), flags=cv2.INTER_LINEAR)
+
+    frames = []
+    for k in range(4):
+        cover = forward(subject, k)
+        frames.append(forward(af.frames[k], k) + background * (1.0 - cover))
+    dark = background * (1.0 - forward(subject, 4))
+    scene = FrameSet(
+        frames=np.stack(frames),
+        dark=dark,
+        light_ids=fs.light_ids,
+        timestamps=np.arange(4) * 0.01,
+        dark_timestamp=0.04,
+        light_positions=fs.light_positions,
+    )
+    lit = register_frames(scene)
+    # The raw frames alone (no dark frame to tell flash light from room light).
+    raw = register_frames(scene.frames, timestamps=scene.timestamps)
+    assert lit.meta["mask"] == "flash-lit" and raw.meta["mask"] == "all"
+    err_lit = [_face_error(lit.warps[k], true[k], face) for k in range(1, 4)]
+    err_raw = [_face_error(raw.warps[k], true[k], face) for k in range(1, 4)]
+    assert max(err_lit) < 0.3, err_lit
+    assert np.mean(err_raw) > 2.0 * np.mean(err_lit), (err_raw, err_lit)
+    assert _face_error(lit.dark_warp, true[4], face) < 0.5
