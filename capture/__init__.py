@@ -24,7 +24,13 @@ from capture._flatbed_sim import SimulatedFlatbed, simulate_flatbed
 from capture._frameset import FrameSet
 from capture._io import load_frameset, read_image, save_frameset
 from capture._manifest import ManifestEntry, read_manifest, write_manifest
-from capture._register import Registration, apply_registration, register_frames
+from capture._register import (
+    Registration,
+    apply_registration,
+    flash_lit_mask,
+    irradiance_gains,
+    register_frames,
+)
 from capture._rig import DEFAULT_RIG_NAME, Rig, default_rig, load_rig, save_rig
 from capture._seitz import PhotometricSet, load_seitz, read_seitz_lights, read_tga
 from capture._synth import GroundTruth, SyntheticBooth
@@ -61,6 +67,8 @@ __all__ = [
     "default_rig",
     "diligent_normal_objects",
     "find_checkerboard",
+    "flash_lit_mask",
+    "irradiance_gains",
     "is_ambient_free",
     "load_diligent",
     "load_diligent_normals",
