@@ -8,6 +8,7 @@ import pytest
 
 from capture import FrameSet, SyntheticBooth, apply_registration, register_frames, subtract_ambient
 from capture._register import Registration, irradiance_gains
+from tests.conftest import require_dataset
 
 
 @pytest.fixture(scope="module")
@@ -206,3 +207,43 @@ def test_flash_lit_mask_ignores_a_static_background(static_walker):
     assert max(err_lit) < 0.3, err_lit
     assert np.mean(err_raw) > 2.0 * np.mean(err_lit), (err_raw, err_lit)
     assert _face_error(lit.dark_warp, true[4], face) < 0.5
+
+
+def test_known_warps_on_real_yaleb_faces(datasets):
+    # Real faces under real lights from different sides (Yale B, subject 01). Their own
+    # small offsets are unknown (the subject may move between shots), so the known warp
+    # must be recovered on top of what the frames show unwarped: T_k o B_k.
+    root = require_dataset(datasets, "yaleb_cropped") / "yaleB01"
+    names = ["A+000E+00", "A+025E+00", "A-025E+00", "A+000E+20", "A+050E+00", "A-050E+00"]
+    paths = [root / f"yaleB01_P00{n}.pgm" for n in names]
+    if not all(p.exists() for p in paths):
+        pytest.skip(f"Yale B subject 01 frames not found under {root}")
+    ims = np.stack(
+        [(cv2.imread(str(p), cv2.IMREAD_UNCHANGED) / 255.0) ** 2.2 for p in paths]
+    ).astype(np.float32)
+    n, h, w = ims.shape
+    centre = ((w - 1) / 2, (h - 1) / 2)
+    true = [_similarity(1.0 / (1.0 - 0.006 * k), 1.0 * k, -0.6 * k, centre) for k in range(n)]
+    warped = np.stack(
+        [
+            cv2.warpAffine(
+                ims[k], true[k], (w, h), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT
+            )
+            for k in range(n)
+        ]
+    )
+    warped = np.maximum(warped, 0.0)
+    inner = np.zeros((h, w), dtype=bool)
+    inner[20:-20, 20:-20] = True
+    base = register_frames(ims, model="independent")
+    ours = register_frames(warped, model="independent")
+    plain = register_frames(warped, model="independent", method="intensity")
+    errs, errs_plain = [], []
+    for k in range(1, n):
+        expected = (np.vstack([true[k], [0, 0, 1]]) @ np.vstack([base.warps[k], [0, 0, 1]]))[:2]
+        errs.append(_face_error(ours.warps[k], expected, inner))
+        errs_plain.append(_face_error(plain.warps[k], true[k], inner))
+    assert max(errs) < 0.15, errs
+    # The frames' own offsets are small (a still subject); plain intensity is misled.
+    assert max(_face_error(base.warps[k], np.eye(3)[:2], inner) for k in range(1, n)) < 2.0
+    assert max(errs_plain) > 2.0, errs_plain
