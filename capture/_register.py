@@ -459,8 +459,10 @@ def register_frames(
     -------
     Registration
         Warps of shape (n_frames, 2, 3), residuals, iterations, overlap; with the
-        constant-velocity model also the free per-frame warps (``meta["free_warps"]``)
-        and the velocity.
+        constant-velocity model also the free per-frame warps (``meta["free_warps"]``),
+        the velocity, the frames kept in its fit (``meta["frames_in_fit"]``) and each
+        free warp's distance from the model (``meta["model_deviation_px"]``, at the
+        image corners).
 
     Notes
     -----
@@ -614,7 +616,11 @@ def register_frames(
         meta["free_warps"] = warps[:, :2].tolist()
         meta["velocity"] = velocity
         meta["frames_in_fit"] = used
-        warps = np.stack([_velocity_warp(velocity, uk, centre) for uk in u])
+        model_warps = np.stack([_velocity_warp(velocity, uk, centre) for uk in u])
+        # How far each frame's own estimate is from the smooth motion: large values on
+        # frames kept in the fit mean the walker did not move smoothly.
+        meta["model_deviation_px"] = _model_deviation(warps, model_warps, centre)
+        warps = model_warps
         if dark_timestamp is not None:
             dark_warp = _velocity_warp(velocity, float(dark_timestamp) - times[reference], centre)[
                 :2
@@ -690,6 +696,18 @@ def _fit_constant_velocity(warps, u, reference, centre, max_dev_px: float = 1.0)
         if devs[worst] <= max_dev_px or len(used) <= 2:
             return velocity, [int(k) for k in used]
         used.remove(worst)
+
+
+def _model_deviation(warps, model_warps, centre) -> list[float]:
+    """Largest distance (pixels, at the image corners) between free and model warps."""
+    cen = np.asarray(centre, dtype=float)
+    corners = np.array([[0, 0], [2 * cen[0], 0], [0, 2 * cen[1]], [2 * cen[0], 2 * cen[1]]])
+    out = []
+    for a, b in zip(warps, model_warps, strict=True):
+        pa = corners @ a[:2, :2].T + a[:2, 2]
+        pb = corners @ b[:2, :2].T + b[:2, 2]
+        out.append(float(np.max(np.linalg.norm(pa - pb, axis=1))))
+    return out
 
 
 def _rms_identity(ref: _LevelData, image) -> float:
