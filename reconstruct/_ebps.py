@@ -338,7 +338,7 @@ def ebps_normals(
         :func:`default_dark_threshold` of the frames.
     min_lit : int
         Pixels with fewer lit frames (at least 3) get no normal and are marked.
-    method : {"grid", "brute"}
+    method : {"grid", "grid-exact", "brute"}
     refine : {"affine", "gauss-newton", "none"}
     implementation : {"numba", "numpy"}
         See :meth:`SignatureTable.lookup`.
@@ -364,21 +364,36 @@ def ebps_normals(
     if dark_threshold is None:
         dark_threshold = default_dark_threshold(arr)
     dark_threshold = float(dark_threshold)
-    finite = np.all(np.isfinite(arr), axis=0)
-    n_lit = np.sum(np.where(np.isfinite(arr), arr, 0) > dark_threshold, axis=0)
-    valid = region & finite & (n_lit >= min_lit)
-    marked = region & ~valid
-    s = arr[:, valid].T  # (P, m)
-    normals = np.full((h, w, 3), np.nan, dtype=dtype)
-    albedo = np.full((h, w), np.nan, dtype=dtype)
-    residual = np.full((h, w), np.nan, dtype=dtype)
-    if s.shape[0]:
-        n, a, r, _ = calibration.table.lookup(
-            s, method=method, refine=refine, implementation=implementation
+    if method != "brute" and implementation == "numba" and refine != "gauss-newton":
+        frames_in = arr if arr.dtype in (np.float32, np.float64) else arr.astype(dtype)
+        out = calibration.table.run_kernel(
+            frames_in,
+            np.ascontiguousarray(region),
+            dark=dark_threshold,
+            min_lit=min_lit,
+            refine=refine,
+            search="exact" if method == "grid-exact" else "seeded",
+            out_dtype=dtype,
         )
-        normals[valid] = n
-        albedo[valid] = a
-        residual[valid] = r
+        normals, albedo, residual = out["normals"], out["albedo"], out["residual"]
+        valid, n_lit = out["valid"], out["n_lit"]
+        marked = region & ~valid
+    else:
+        finite = np.all(np.isfinite(arr), axis=0)
+        n_lit = np.sum(np.where(np.isfinite(arr), arr, 0) > dark_threshold, axis=0)
+        valid = region & finite & (n_lit >= min_lit)
+        marked = region & ~valid
+        s = arr[:, valid].T  # (P, m)
+        normals = np.full((h, w, 3), np.nan, dtype=dtype)
+        albedo = np.full((h, w), np.nan, dtype=dtype)
+        residual = np.full((h, w), np.nan, dtype=dtype)
+        if s.shape[0]:
+            n, a, r, _ = calibration.table.lookup(
+                s, method=method, refine=refine, implementation=implementation
+            )
+            normals[valid] = n
+            albedo[valid] = a
+            residual[valid] = r
     ran = "numpy" if method == "brute" else implementation
     return EBPSResult(
         normals=normals,

@@ -5,7 +5,7 @@ lights, so its *signature* ``s = S / ||S||`` depends on ``n`` only. The table ho
 normals spread uniformly over the visible hemisphere (a Fibonacci lattice) and their
 signatures ``t = L(n) / ||L(n)||``, with ``L`` the fitted shading model.
 
-Look-up (``method="grid"``)
+Look-up (``method="grid-exact"``)
     The signatures form a 2-D surface in the positive orthant of R^m. They are projected
     on the plane of their two principal directions (an orthonormal 2 x m matrix ``P``),
     and a uniform grid of that chart holds the entries of each cell (the 2-D hashing
@@ -16,8 +16,18 @@ Look-up (``method="grid"``)
     the answer is the *exact* nearest entry, otherwise the block grows by one ring of
     cells. Where the surface folds over in the chart (near the horizon, very different
     normals have nearly the same chart position) the search simply visits more entries;
-    it is never wrong. ``method="brute"`` is the reference: one BLAS product with the
-    whole table.
+    it is never wrong. In the compiled kernel (``reconstruct._ebps_kernel``) a descent
+    of the table's neighbour graph from a precomputed seed first brings ``d`` close to
+    its final value, so one scan of the cells within ``d`` certifies it.
+    ``method="brute"`` is the reference: one BLAS product with the whole table.
+
+Seeded look-up (``method="grid"``, the fast default)
+    A finer grid of the same chart stores, per cell, the entry nearest its centre in the
+    chart. The query starts from its cell's entry, except in cells flagged *ambiguous*
+    at build time (entries whose normals differ from the seed's by more than a few
+    table spacings project near the cell: the fold near the horizon), which get the
+    exact search. The refinement below then removes the table's quantization, whether
+    the start is the nearest entry or its neighbour (tested against the exact inverse).
 
 Refinement (``refine=``)
     ``"affine"``: one Gauss-Newton step on the continuous fitted model, precomputed per
@@ -38,11 +48,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from reconstruct._checks import check_array, check_option
+from reconstruct._ebps_kernel import get_kernel
 from reconstruct._shading import _check_coefficients, _check_degree, monomial_basis
 
-LOOKUP_METHODS = ("grid", "brute")
+LOOKUP_METHODS = ("grid", "grid-exact", "brute")
 REFINE_METHODS = ("affine", "gauss-newton", "none")
 IMPLEMENTATIONS = ("numba", "numpy")
+N_NEIGHBOURS = 8  # neighbour graph of the table (hemisphere neighbours of each entry)
+SEED_REFINEMENT = 2  # fine seed cells per coarse cell side
+AMBIGUITY_K = 32  # entries checked around each fine cell ...
+AMBIGUITY_RADIUS = 2.0  # ... within this many coarse cells in the chart ...
+AMBIGUITY_SPACINGS = 6.0  # ... whose normals differ from the seed's by more (table spacings)
+NORMAL_GRID_FRACTION = 0.5  # cell of the normal grid, in table spacings
 
 
 def fibonacci_hemisphere(n: int) -> np.ndarray:
@@ -193,6 +210,65 @@ class SignatureTable:
         order = np.argsort(cid, kind="stable")
         starts = np.searchsorted(cid[order], np.arange(gx * gy + 1)).astype(np.int64)
         e1, e2 = aux["e1"][order], aux["e2"][order]
+        rank = np.empty(n, dtype=np.int64)
+        rank[order] = np.arange(n)
+        # neighbour graph on the hemisphere, in sorted positions
+        from scipy.spatial import cKDTree
+
+        n_nbr = min(N_NEIGHBOURS, n - 1)
+        _, nb = cKDTree(self.normals).query(self.normals, k=n_nbr + 1)
+        nbr = rank[nb[:, 1:]][order]
+        # fine seed grid: the chart-nearest entry of each fine cell's centre
+        f_cell = cell / SEED_REFINEMENT
+        fgx = max(1, int(np.ceil(span[0] / f_cell)))
+        fgy = max(1, int(np.ceil(span[1] / f_cell)))
+        fx, fy = np.meshgrid(
+            lo[0] + (np.arange(fgx) + 0.5) * f_cell, lo[1] + (np.arange(fgy) + 0.5) * f_cell
+        )
+        centres = np.column_stack([fx.ravel(), fy.ravel()])
+        chart_tree = cKDTree(uv)
+        _, seed = chart_tree.query(centres)
+        # ambiguous fine cells: entries whose normals are far from the seed's project
+        # near the cell (the chart folds or is strongly compressed there)
+        dist, near_idx = chart_tree.query(
+            centres, k=AMBIGUITY_K, distance_upper_bound=AMBIGUITY_RADIUS * cell
+        )
+        found = np.isfinite(dist)
+        near_idx = np.where(found, near_idx, 0)
+        cos = np.einsum("fkc,fc->fk", self.normals[near_idx], self.normals[seed])
+        spacing = np.sqrt(2 * np.pi / n)
+        ambiguous = np.any(found & (cos < np.cos(AMBIGUITY_SPACINGS * spacing)), axis=1)
+        # normal grid: the nearest entry of each cell of the normals' (x, y) in [-1, 1]^2
+        n_cells = int(np.ceil(2.0 / (NORMAL_GRID_FRACTION * spacing)))
+        gc = -1.0 + (np.arange(n_cells) + 0.5) * 2.0 / n_cells
+        gxx, gyy = np.meshgrid(gc, gc)
+        q = np.column_stack([gxx.ravel(), gyy.ravel(), np.zeros(gxx.size)])
+        rr = np.hypot(q[:, 0], q[:, 1])
+        q[:, :2] /= np.maximum(rr, 1.0)[:, None]
+        q[:, 2] = np.sqrt(np.clip(1.0 - q[:, 0] ** 2 - q[:, 1] ** 2, 0.0, None))
+        _, n_seed = cKDTree(self.normals).query(q)
+        # d(L_i)/dn as a torque n x grad L_i: the change of L_i(R n) for a small rotation
+        _, jac = shading_and_jacobian(self.coefficients, self.degree, self.normals)
+        torque = np.cross(self.normals[:, None, :], jac)
+        # one record per entry, read by the kernel's refinement: signature (m), normal
+        # (3), tangents (2 x 3), pinv (2 x m), signature Jacobian (2 x m), ||L||, its
+        # gradient (2), torque (m x 3)
+        m = t.shape[1]
+        so = order
+        rec = np.concatenate(
+            [
+                t[so],
+                self.normals[so],
+                e1,
+                e2,
+                aux["pinv"][so].reshape(n, 2 * m),
+                np.transpose(aux["jt"][so], (0, 2, 1)).reshape(n, 2 * m),
+                self.norms[so, None],
+                aux["gnorm"][so],
+                torque[so].reshape(n, 3 * m),
+            ],
+            axis=1,
+        )
         grid = {
             "chart": chart,
             "origin": lo.astype(np.float64),
@@ -207,6 +283,15 @@ class SignatureTable:
             "jt": np.ascontiguousarray(aux["jt"][order]),
             "norms": np.ascontiguousarray(self.norms[order]),
             "gnorm": np.ascontiguousarray(aux["gnorm"][order]),
+            "nbr": np.ascontiguousarray(nbr, dtype=np.int64),
+            "f_cell": float(f_cell),
+            "f_shape": (fgy, fgx),
+            "f_seed": np.ascontiguousarray(rank[seed], dtype=np.int64),
+            "f_ambiguous": np.ascontiguousarray(ambiguous),
+            "n_cells": n_cells,
+            "n_seed": np.ascontiguousarray(rank[n_seed], dtype=np.int64),
+            "torque": np.ascontiguousarray(torque[order]),
+            "rec": np.ascontiguousarray(rec, dtype=np.float32),
         }
         aux["grid"] = grid
         return grid
@@ -214,9 +299,9 @@ class SignatureTable:
     def prepare(self, method="grid"):
         """Build the look-up structures now (otherwise done on the first look-up)."""
         check_option("method", method, LOOKUP_METHODS)
-        if method == "grid":
+        if method != "brute":
             self._ensure_grid()
-            _numba_kernel()
+            get_kernel()
         else:
             self._ensure_aux()
         return self
@@ -237,8 +322,9 @@ class SignatureTable:
         ----------
         intensities : ndarray of shape (P, m)
             Intensities of ``P`` pixels under the ``m`` lights (all with ``||S|| > 0``).
-        method : {"grid", "brute"}
-            Nearest-signature search: the exact 2-D grid search or brute force.
+        method : {"grid", "grid-exact", "brute"}
+            Start of the refinement: the seeded chart grid (fast), the certified exact
+            nearest entry by the chart grid, or the exact nearest by brute force.
         refine : {"affine", "gauss-newton", "none"}
             Refinement on the continuous model (see the module docstring).
         implementation : {"numba", "numpy"}
@@ -272,46 +358,32 @@ class SignatureTable:
                 f"intensities must have shape (P, {self.n_lights}) for a {self.n_lights}-light "
                 f"table; got {s_raw.shape}"
             )
-        if method == "grid" and implementation == "numpy":
+        if method != "brute" and implementation == "numpy":
             raise ValueError(
                 "implementation='numpy' runs method='brute' (the reference); "
                 "the grid search is compiled with numba"
             )
         if method == "brute" and implementation == "numba":
             implementation = "numpy"
-        if method == "grid":
-            g = self._ensure_grid()
-            kernel = _numba_kernel()
-            s_in = np.ascontiguousarray(s_raw, dtype=np.float64)
-            p = s_in.shape[0]
-            out_n = np.empty((p, 3))
-            out_a = np.empty(p)
-            out_r = np.empty(p)
-            out_i = np.empty(p, dtype=np.int64)
-            kernel(
-                s_in,
-                g["chart"],
-                g["origin"],
-                g["cell"],
-                g["shape"][0],
-                g["shape"][1],
-                g["starts"],
-                g["sig"],
-                g["normals"],
-                g["e"],
-                g["pinv"],
-                g["jt"],
-                g["norms"],
-                g["gnorm"],
-                self._ensure_aux()["max_step"],
-                refine == "affine",
-                np.int64(2**62 if max_ring is None else max_ring),
-                out_n,
-                out_a,
-                out_r,
-                out_i,
+        if method != "brute":
+            # (P, m) -> (m, 1, P): a view, the kernel reads any strides
+            frames = s_raw.T[:, None, :]
+            if frames.dtype not in (np.float32, np.float64):
+                frames = frames.astype(np.float64)
+            p = s_raw.shape[0]
+            out = self.run_kernel(
+                frames,
+                np.ones((1, p), dtype=bool),
+                dark=-np.inf,
+                min_lit=0,
+                refine=refine,
+                search="exact" if method == "grid-exact" else "seeded",
+                max_ring=max_ring,
+                want_index=True,
+                out_dtype=np.float64,
             )
-            index = g["order"][out_i]
+            out_n, out_a, out_r = out["normals"][0], out["albedo"][0], out["residual"][0]
+            index = out["index"][0]
             if refine != "gauss-newton":
                 return out_n, out_a, out_r, index
             start = self.normals[index]
@@ -328,6 +400,121 @@ class SignatureTable:
                 return start.copy(), norm / self.norms[index], res, index
         n, a, r = self.refine_gauss_newton(s_raw, start, n_iter=n_iter)
         return n, a, r, index
+
+    def run_kernel(
+        self,
+        frames,
+        region,
+        *,
+        dark,
+        min_lit,
+        refine="affine",
+        search="seeded",
+        n_steps=1,
+        max_ring=None,
+        near=None,
+        want_index=False,
+        out_dtype=None,
+    ):
+        """Run the compiled pixel kernel on frames (see ``reconstruct._ebps_kernel``).
+
+        Parameters
+        ----------
+        frames : ndarray of shape (m, H, W), float32 or float64
+            Read in place (any strides).
+        region : ndarray of shape (H, W) of bool
+        dark : float
+            A frame is lit at a pixel above this value.
+        min_lit : int
+            Pixels with fewer lit frames get no normal.
+        refine : {"affine", "none"}
+        search : {"seeded", "exact"}
+            Start from the fine chart cell's precomputed entry (exact search only in
+            ambiguous cells), or from the exact nearest entry everywhere.
+        n_steps : int
+            Affine steps of ``refine="affine"``.
+        max_ring : int, optional
+            Cap on the scan's half-width in coarse cells.
+        near : dict, optional
+            Near-light geometry: ``positions`` (m, 3), ``sphere_centre`` (3,),
+            ``sphere_radius``, ``focal``, ``principal_point``, ``depth`` ((H, W) or (1, 1)),
+            ``n_iter``.
+
+        Returns
+        -------
+        dict with ``normals`` (H, W, 3), ``albedo``, ``residual`` (H, W), ``valid``
+        (H, W) bool, ``n_lit`` (H, W) int64 and ``index`` (H, W) int64 (table entry, or
+        -1; only with ``want_index``).
+        """
+        g = self._ensure_grid()
+        kernel = get_kernel()
+        m, h, w = frames.shape
+        dtype = frames.dtype if out_dtype is None else np.dtype(out_dtype)
+        out = {
+            "normals": np.empty((h, w, 3), dtype=dtype),
+            "albedo": np.empty((h, w), dtype=dtype),
+            "residual": np.empty((h, w), dtype=dtype),
+            "valid": np.empty((h, w), dtype=bool),
+            "n_lit": np.empty((h, w), dtype=np.int64),
+            "index": np.empty((h, w) if want_index else (1, 1), dtype=np.int64),
+        }
+        if near is None:
+            lpos, centre, radius = np.zeros((m, 3)), np.zeros(3), 0.0
+            focal, ppx, ppy, depth, n_iter = 1.0, 0.0, 0.0, np.ones((1, 1)), 0
+        else:
+            lpos = np.ascontiguousarray(near["positions"], dtype=np.float64)
+            centre = np.ascontiguousarray(near["sphere_centre"], dtype=np.float64)
+            radius = float(near["sphere_radius"])
+            focal = float(near["focal"])
+            ppx, ppy = (float(v) for v in near["principal_point"])
+            depth = near["depth"]
+            n_iter = int(near["n_iter"])
+        kernel(
+            frames,
+            region,
+            float(dark),
+            int(min_lit),
+            g["chart"],
+            g["origin"],
+            g["cell"],
+            g["shape"][0],
+            g["shape"][1],
+            g["starts"],
+            g["sig"],
+            g["rec"],
+            g["nbr"],
+            g["f_cell"],
+            g["f_shape"][0],
+            g["f_shape"][1],
+            g["f_seed"],
+            g["f_ambiguous"],
+            g["n_cells"],
+            g["n_seed"],
+            self._ensure_aux()["max_step"],
+            int(n_steps) if refine == "affine" else 0,
+            search == "exact",
+            np.int64(-1 if max_ring is None else max_ring),
+            near is not None,
+            lpos,
+            centre,
+            radius,
+            focal,
+            ppx,
+            ppy,
+            depth,
+            n_iter,
+            out["normals"],
+            out["albedo"],
+            out["residual"],
+            out["valid"],
+            out["n_lit"],
+            out["index"],
+            bool(want_index),
+        )
+        if want_index:
+            valid = out["index"] >= 0
+            out["index"][valid] = g["order"][out["index"][valid]]
+        return out
 
     def _brute_index(self, s, chunk=8192):
         t = self.signatures
@@ -408,142 +595,3 @@ class SignatureTable:
             mu = np.where(better, mu * 0.3, mu * 10.0)
         albedo = norm / np.where(lnorm > 0, lnorm, np.nan)
         return n, albedo, np.sqrt(cost)
-
-
-_KERNEL = None
-
-
-def _numba_kernel():
-    """Compile (once, on first use) the grid look-up kernel."""
-    global _KERNEL
-    if _KERNEL is not None:
-        return _KERNEL
-    import numba
-
-    @numba.njit(cache=True, nogil=True)
-    def kernel(
-        s_in,
-        chart,
-        origin,
-        cell,
-        gy,
-        gx,
-        starts,
-        sig,
-        normals,
-        e,
-        pinv,
-        jt,
-        norms,
-        gnorm,
-        max_step,
-        affine,
-        max_ring,
-        out_n,
-        out_a,
-        out_r,
-        out_i,
-    ):
-        p_count, m = s_in.shape
-        s = np.empty(m)
-        for p in range(p_count):
-            nrm = 0.0
-            for j in range(m):
-                v = s_in[p, j]
-                s[j] = v
-                nrm += v * v
-            nrm = np.sqrt(nrm)
-            inv = 1.0 / nrm if nrm > 0 else 0.0
-            u = 0.0
-            v = 0.0
-            for j in range(m):
-                s[j] *= inv
-                u += chart[0, j] * s[j]
-                v += chart[1, j] * s[j]
-            fx = (u - origin[0]) / cell
-            fy = (v - origin[1]) / cell
-            cx = int(np.floor(fx))
-            cy = int(np.floor(fy))
-            cx = min(max(cx, 0), gx - 1)
-            cy = min(max(cy, 0), gy - 1)
-            best = -2.0
-            best_k = -1
-            ring = 0
-            while True:
-                r0 = cy - ring
-                r1 = cy + ring
-                for row in range(max(r0, 0), min(r1, gy - 1) + 1):
-                    edge_row = row == r0 or row == r1
-                    c0 = cx - ring
-                    c1 = cx + ring
-                    col = max(c0, 0)
-                    while col <= min(c1, gx - 1):
-                        if edge_row or col == c0 or col == c1:
-                            base = row * gx
-                            # contiguous run of cells on this row
-                            end_col = col
-                            if edge_row:
-                                end_col = min(c1, gx - 1)
-                            a = starts[base + col]
-                            b = starts[base + end_col + 1]
-                            for k in range(a, b):
-                                d = 0.0
-                                for j in range(m):
-                                    d += s[j] * sig[k, j]
-                                if d > best:
-                                    best = d
-                                    best_k = k
-                            col = end_col + 1
-                        else:
-                            col = c1
-                # distance from (fx, fy) to the outside of the searched block, in chart units
-                bound = 1e300
-                if cx - ring > 0:
-                    bound = min(bound, (fx - (cx - ring)) * cell)
-                if cx + ring < gx - 1:
-                    bound = min(bound, (cx + ring + 1 - fx) * cell)
-                if cy - ring > 0:
-                    bound = min(bound, (fy - (cy - ring)) * cell)
-                if cy + ring < gy - 1:
-                    bound = min(bound, (cy + ring + 1 - fy) * cell)
-                if best_k >= 0:
-                    dist2 = max(2.0 - 2.0 * best, 0.0)
-                    if bound >= 1e299 or (bound > 0 and dist2 <= bound * bound):
-                        break
-                elif bound >= 1e299:
-                    break
-                if best_k >= 0 and ring >= max_ring:
-                    break  # approximate: far from the signature surface anyway
-                ring += 1
-            k = best_k
-            out_i[p] = k
-            d0 = 0.0
-            d1 = 0.0
-            if affine:
-                for j in range(m):
-                    dj = s[j] - sig[k, j]
-                    d0 += pinv[k, 0, j] * dj
-                    d1 += pinv[k, 1, j] * dj
-                step = np.sqrt(d0 * d0 + d1 * d1)
-                if step > max_step:
-                    d0 *= max_step / step
-                    d1 *= max_step / step
-            nx = normals[k, 0] + d0 * e[k, 0, 0] + d1 * e[k, 1, 0]
-            ny = normals[k, 1] + d0 * e[k, 0, 1] + d1 * e[k, 1, 1]
-            nz = normals[k, 2] + d0 * e[k, 0, 2] + d1 * e[k, 1, 2]
-            ln = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
-            out_n[p, 0] = nx * ln
-            out_n[p, 1] = ny * ln
-            out_n[p, 2] = nz * ln
-            res = 0.0
-            for j in range(m):
-                dj = s[j] - sig[k, j] - jt[k, j, 0] * d0 - jt[k, j, 1] * d1
-                res += dj * dj
-            out_r[p] = np.sqrt(res)
-            lnorm = norms[k] + gnorm[k, 0] * d0 + gnorm[k, 1] * d1
-            if lnorm <= 0:
-                lnorm = norms[k]
-            out_a[p] = nrm / lnorm
-
-    _KERNEL = kernel
-    return _KERNEL

@@ -90,7 +90,7 @@ def test_grid_search_is_exact_nearest_even_near_horizon(glossy_calibration):
         s = s[(s > 1e-3).sum(axis=1) >= 1]
         s = s * (1 + 0.05 * rng.normal(size=s.shape))  # off the signature surface
         s = np.abs(s)
-        _, _, _, idx_grid = table.lookup(s, method="grid", refine="none")
+        _, _, _, idx_grid = table.lookup(s, method="grid-exact", refine="none")
         _, _, _, idx_brute = table.lookup(s, method="brute", refine="none")
         # ties aside, the same entry: compare signature distances
         sn = s / np.linalg.norm(s, axis=1, keepdims=True)
@@ -109,13 +109,17 @@ def test_refined_lookup_beats_quantization_and_agrees_with_brute_force(glossy_ca
     v, s = v[keep], s[keep] * rng.uniform(0.2, 1.0, size=(keep.sum(), 1))
     plain, _, _, _ = table.lookup(s, method="brute", refine="none", implementation="numpy")
     fast, alb, res, _ = table.lookup(s, method="grid", refine="affine", implementation="numba")
+    certified, _, _, _ = table.lookup(s, method="grid-exact", refine="affine")
     ref, _, _, _ = table.lookup(s, method="brute", refine="affine", implementation="numpy")
     exact, _, _, _ = table.lookup(s, method="brute", refine="gauss-newton")
     e_plain = angles_deg(plain, v).mean()
     e_fast = angles_deg(fast, v).mean()
     assert 0.3 < e_plain < 1.0  # the table's own quantization
     assert e_fast <= 0.3 and e_fast < 0.5 * e_plain
-    assert angles_deg(fast, ref).max() < 1e-4  # numba kernel = numpy reference
+    # the certified search + affine step of the kernel = the numpy reference (float32
+    # records); the seeded search may start one entry away, its step lands as close
+    assert angles_deg(certified, ref).max() < 1e-4
+    assert np.percentile(angles_deg(fast, ref), 99) < 0.1 and angles_deg(fast, ref).max() < 0.3
     e_exact = angles_deg(exact, v)
     assert np.median(e_exact) < 1e-6 and e_exact.mean() < 0.1  # Gauss-Newton: exact inverse
     assert res.mean() < 1e-2
