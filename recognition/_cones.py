@@ -6,7 +6,9 @@ lights form a convex cone: every image is a non-negative combination of the extr
 over the sphere. A template holds a sample of the extreme rays (for the exact cone distance
 by non-negative least squares) and a low-dimensional linear subspace fitted to them by an
 uncentred PCA (for the fast orthogonal-projection distance). A probe image is recognised by
-its nearest cone or subspace.
+its nearest cone or subspace. Real faces are not Lambertian: a robust cone distance (a Huber
+loss minimised by reweighted NNLS, :func:`robust_cone_distance`) lets the few pixels the cone
+cannot explain (specular highlights, misplaced shadow edges, background) count linearly.
 
 Axes: x to the image's right, y up, z toward the camera; row index grows downward. Heights
 are in pixel units. Probe and template must be on the same grid (align the probe first).

@@ -5,8 +5,11 @@ test on subsets 2-5; error rates per subset for correlation, Eigenfaces (with an
 the first three components), the 3-D linear subspace, the exact cones with attached or cast
 shadows, and the k-D subspace approximation of the cast-shadow cone. The cones are built
 per subject from calibrated photometric stereo of the subset-1 images (light directions from
-the file names) and a Poisson-integrated height. Frames flagged ``.pgm.bad`` stay in the
-test sets, as in the literature.
+the file names) and a Poisson-integrated height; by default the rays use the normals of
+that integrated height with the albedo refitted (``--normals``), and a probe's distance to a
+cone is the robust Huber NNLS distance (``--loss``; the least-squares NNLS figures are
+reported too, as ``cones_attached_l2`` and ``cones_cast_l2``). Frames flagged ``.pgm.bad``
+stay in the test sets, as in the literature.
 """
 
 from __future__ import annotations
@@ -276,8 +279,24 @@ def evaluate(data, args):
             "bad_frames": "kept in the test sets, as in the literature",
         },
         "failures": failures,
+        "error_sources": _error_sources(failures["cones_cast"]),
     }
     return result, (cast, test, preds, scores)
+
+
+def _error_sources(failures):
+    """Counts of the misclassified probes by subject, by light and by the .bad flag."""
+    from collections import Counter
+
+    by_subject = Counter(f["subject"] for f in failures)
+    by_light = Counter(f["probe"].split("_P00")[1].split(".")[0] for f in failures)
+    return {
+        "errors": len(failures),
+        "bad_frames": sum(f["bad_frame"] for f in failures),
+        "by_subject": dict(by_subject.most_common()),
+        "by_light": dict(by_light.most_common()),
+        "by_predicted": dict(Counter(f["predicted"] for f in failures).most_common()),
+    }
 
 
 def _summary(result) -> str:
@@ -306,6 +325,18 @@ def _write_report(out: Path, result, extras, n_worst, fit_kw):
     (out / "results.json").write_text(to_json(result) + "\n")
     md = ["# Yale B protocol (trained on subset 1)", "", _table_md(result), ""]
     worst = result["failures"]["cones_cast"][:n_worst]
+    src = result["error_sources"]
+    top = ", ".join(f"{k} {v}" for k, v in list(src["by_subject"].items())[:6])
+    lights = ", ".join(f"{k} {v}" for k, v in list(src["by_light"].items())[:6])
+    md += [
+        "## Where the cones_cast errors come from",
+        "",
+        f"{src['errors']} misclassified probes, {src['bad_frames']} of them frames flagged "
+        "`.pgm.bad` (kept in the test sets, as in the literature).",
+        f"By subject: {top or 'none'}.",
+        f"By light: {lights or 'none'}.",
+        "",
+    ]
     md += [
         "## Worst probes of cones_cast",
         "",

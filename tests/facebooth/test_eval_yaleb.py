@@ -41,6 +41,12 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
     assert er["cones_cast"]["5"] < er["correlation"]["5"]
     n_wrong = round(er["cones_cast"]["5"] * 57) + round(er["cones_cast"]["4"] * 42)
     assert len(result["failures"]["cones_cast"]) == n_wrong
+    src = result["error_sources"]
+    assert (
+        src["errors"] == n_wrong == sum(src["by_subject"].values()) == sum(src["by_light"].values())
+    )
+    assert "Huber NNLS" in result["config"]["cone_distance"]
+    assert "Where the cones_cast errors come from" in (out / "report.md").read_text()
     assert (out / "report.md").exists() and (out / "results.json").exists()
     if n_wrong:
         assert (out / "worst_cones_cast.png").exists()
@@ -59,3 +65,16 @@ def test_eval_yaleb_usage_errors(tmp_path, capsys):
 )
 def test_eval_yaleb_rejects_bad_options(tmp_path, capsys, bad):
     assert main(["eval", "yaleb", "--data", str(tmp_path), *bad]) == 2
+
+
+def test_eval_yaleb_least_squares_variant(datasets, capsys):
+    root = require_dataset(datasets, "yaleb_cropped")
+    code = main(
+        ["eval", "yaleb", "--data", str(root), "--subjects", "1", "2", "--size", "16", "14",
+         "--rays", "20", "--dims", "5", "--loss", "l2", "--normals", "ps", "--json"]
+    )  # fmt: skip
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["error_rate"]) == METHODS  # no robust variant keys without --loss huber
+    assert result["config"]["cone_distance"] == "least-squares NNLS"
+    assert result["config"]["surface"].endswith("cone normals from photometric stereo")
