@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-EVAL_TARGETS: tuple[str, ...] = ("integrate", "normals", "reconstruct", "yaleb")
+EVAL_TARGETS: tuple[str, ...] = ("identify", "integrate", "normals", "reconstruct", "yaleb")
 
 
 def register(subparsers) -> None:

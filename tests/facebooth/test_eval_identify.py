@@ -1,0 +1,78 @@
+"""facebooth eval identify and bench identify on tiny synthetic populations."""
+
+import csv
+import json
+
+from facebooth._cli import main
+
+
+def test_eval_identify_synthetic_writes_plots_and_report(tmp_path, capsys):
+    out = tmp_path / "eval"
+    args = [
+        "eval",
+        "identify",
+        "--synthetic",
+        "3",
+        "--sessions",
+        "2",
+        "--strangers",
+        "1",
+        "--train-people",
+        "4",
+    ]
+    assert main([*args, "--bootstrap", "20", "--workers", "2", "--out", str(out), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["matchers"]) == {"euclidean", "cosine", "within_scatter"}
+    for key in ("rank1", "rank5", "eer", "fnmr_at_fmr", "fnir_at_fpir", "fta"):
+        assert key in result
+    assert 0.0 <= result["rank1"] <= 1.0 and 0.0 <= result["fta"] <= 1.0
+    for name in ("cmc.png", "det.png", "scores.csv", "report.md", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    report = (out / "report.md").read_text()
+    assert "seed" in report.lower() and "synthetic booth" in report
+    rows = list(csv.reader((out / "scores.csv").open()))
+    assert len(rows) > 1
+
+
+def test_eval_identify_refuses_overlapping_training_subjects(tmp_path, capsys):
+    for name, subjects in (("test.csv", ["a", "b"]), ("train.csv", ["b", "c"])):
+        with (tmp_path / name).open("w") as f:
+            f.write("subject,session,path\n" + "".join(f"{s},0,{s}0\n" for s in subjects))
+    code = main(
+        [
+            "eval",
+            "identify",
+            "--manifest",
+            str(tmp_path / "test.csv"),
+            "--train-manifest",
+            str(tmp_path / "train.csv"),
+            "--calibration",
+            str(tmp_path / "nowhere"),
+        ]
+    )
+    assert code == 1
+    assert "must be disjoint" in capsys.readouterr().err
+
+
+def test_bench_identify_small(capsys):
+    args = [
+        "bench",
+        "identify",
+        "--subjects",
+        "3",
+        "--strangers",
+        "1",
+        "--train-people",
+        "4",
+        "--sessions",
+        "2",
+    ]
+    assert main([*args, "--workers", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["subjects"] == 3 and result["backend"] == "sqlite"
+    assert result["probes"] == result["mated_probes"] + result["nonmated_probes"]
+    assert result["nonmated_probes"] == 1 - sum(
+        f["subject"].startswith("x") for f in result["failed_captures"]
+    )
+    assert set(result["time_s"]) >= {"reconstruct_per_walker", "identify_per_probe"}
+    assert "0.01" in result["fnir_at_fpir"]
