@@ -25,6 +25,7 @@ from reconstruct._flatbed import (
 from reconstruct._integrate import frankot_chellappa, integrate
 from reconstruct._mask import WeightMask, weight_mask
 from reconstruct._mesh import Mesh, height_to_mesh
+from reconstruct._nearlight import NearLights
 from reconstruct._reconstruction import Reconstruction
 from reconstruct._shading import (
     evaluate_shading,
@@ -41,6 +42,7 @@ __all__: list[str] = [
     "EBPSResult",
     "FlatbedNormals",
     "Mesh",
+    "NearLights",
     "Reconstruction",
     "SignatureTable",
     "SphereOutline",

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from reconstruct._checks import check_array, check_mask, check_option, float_dtype
+from reconstruct._nearlight import NearLights, check_depth, near_light_numpy
 from reconstruct._shading import _check_degree, fit_shading
 from reconstruct._signature import (
     IMPLEMENTATIONS,
@@ -323,6 +324,8 @@ def ebps_normals(
     implementation: str = "numba",
     rig=None,
     light_ids=None,
+    near_lights=None,
+    depth=None,
 ) -> EBPSResult:
     """Normals, albedo and match residual of every pixel by example-based look-up.
 
@@ -344,6 +347,13 @@ def ebps_normals(
         See :meth:`SignatureTable.lookup`.
     rig, light_ids : optional
         Where the frames come from; checked against the calibration.
+    near_lights : NearLights, optional
+        Correct each pixel's observation for the falloff and direction of near point
+        lights at its 3-D point (see :class:`NearLights`); needs ``depth`` and
+        ``refine="affine"``.
+    depth : float or ndarray of shape (H, W), optional
+        Distance of the surface along the optical axis in metres (a face's distance from
+        its size, or an integrated depth map); finite and positive inside ``mask``.
 
     Returns
     -------
@@ -364,6 +374,21 @@ def ebps_normals(
     if dark_threshold is None:
         dark_threshold = default_dark_threshold(arr)
     dark_threshold = float(dark_threshold)
+    near = None
+    if near_lights is not None:
+        if not isinstance(near_lights, NearLights):
+            raise ValueError(f"near_lights must be a NearLights; got {type(near_lights).__name__}")
+        if near_lights.positions.shape[0] != m:
+            raise ValueError(
+                f"near_lights must place {m} lights; got {near_lights.positions.shape[0]}"
+            )
+        if refine != "affine":
+            raise ValueError(f"near_lights needs refine='affine'; got {refine!r}")
+        if depth is None:
+            raise ValueError("near_lights needs depth (metres along the optical axis)")
+        near = near_lights.kernel_params(check_depth(depth, (h, w), region))
+    elif depth is not None:
+        raise ValueError("depth is only used with near_lights")
     if method != "brute" and implementation == "numba" and refine != "gauss-newton":
         frames_in = arr if arr.dtype in (np.float32, np.float64) else arr.astype(dtype)
         out = calibration.table.run_kernel(
@@ -373,6 +398,7 @@ def ebps_normals(
             min_lit=min_lit,
             refine=refine,
             search="exact" if method == "grid-exact" else "seeded",
+            near=near,
             out_dtype=dtype,
         )
         normals, albedo, residual = out["normals"], out["albedo"], out["residual"]
@@ -387,10 +413,16 @@ def ebps_normals(
         normals = np.full((h, w, 3), np.nan, dtype=dtype)
         albedo = np.full((h, w), np.nan, dtype=dtype)
         residual = np.full((h, w), np.nan, dtype=dtype)
-        if s.shape[0]:
+        if s.shape[0] and near is not None:
+            rows, cols = np.nonzero(valid)
+            z = near["depth"]
+            z = np.full(rows.shape, z[0, 0]) if z.shape == (1, 1) else z[valid]
+            n, a, r = near_light_numpy(calibration.table, s, cols, rows, z, near_lights)
+        elif s.shape[0]:
             n, a, r, _ = calibration.table.lookup(
                 s, method=method, refine=refine, implementation=implementation
             )
+        if s.shape[0]:
             normals[valid] = n
             albedo[valid] = a
             residual[valid] = r

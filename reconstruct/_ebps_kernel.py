@@ -236,6 +236,23 @@ def _build():
                 for step_i in range(total):
                     if step_i > 0:
                         k2 = entry_of_normal(nx, ny, n_cells, n_seed)
+                        # descend to the entry nearest the normal (the grid's is close)
+                        bd = nx * rec[k2, o_n] + ny * rec[k2, o_n + 1] + nz * rec[k2, o_n + 2]
+                        for _ in range(64):
+                            bk = -1
+                            for q in range(nbr.shape[1]):
+                                j2 = nbr[k2, q]
+                                dq = (
+                                    nx * rec[j2, o_n]
+                                    + ny * rec[j2, o_n + 1]
+                                    + nz * rec[j2, o_n + 2]
+                                )
+                                if dq > bd:
+                                    bd = dq
+                                    bk = j2
+                            if bk < 0:
+                                break
+                            k2 = bk
                         if near and step_i >= n_steps:
                             k = k2
                             # correct S for the pixel's light geometry at entry k

@@ -516,6 +516,13 @@ class SignatureTable:
             out["index"][valid] = g["order"][out["index"][valid]]
         return out
 
+    def _torque(self):
+        """``n x grad L_i(n)`` of every entry: (N, m, 3) (zero where L_i is clipped)."""
+        if "torque" not in self._aux:
+            _, jac = shading_and_jacobian(self.coefficients, self.degree, self.normals)
+            self._aux["torque"] = np.cross(self.normals[:, None, :], jac)
+        return self._aux["torque"]
+
     def _brute_index(self, s, chunk=8192):
         t = self.signatures
         index = np.empty(s.shape[0], dtype=np.int64)
