@@ -46,6 +46,7 @@ def run(args):
     from capture import SyntheticBooth, default_rig
     from capture._ambient import subtract_ambient
     from reconstruct import (
+        NearLights,
         calibrate_sphere,
         ebps_normals,
         evaluate_shading,
@@ -83,14 +84,25 @@ def run(args):
         fs, truth = booth.render_walker(subject=subject, session=0, motion=False)
         walkers.append((subtract_ambient(fs)[0].frames, truth))
     cal.table.prepare("grid")
+    near = NearLights.from_calibration(
+        cal,
+        rig.light_positions,
+        sphere_radius_m=float(sphere.meta["radius_m"]),
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+    )
+    nominal = rig.subject_distance_m
     methods = {
         "woodham": lambda f: woodham_normals(f, lights, inten)[0],
         "photoface": lambda f: photoface_normals(f, lights, inten)[0],
         "ebps": lambda f: ebps_normals(f, cal).normals,
+        # near-light correction on a plane at the rig's nominal distance (no oracle)
+        "ebps_near": lambda f: ebps_normals(f, cal, near_lights=near, depth=nominal).normals,
     }
     times = {k: 0.0 for k in methods}
     errors = {k: [] for k in methods}
     lookup = []
+    oracle = []
     with benchmark_environment(1):
         ebps_normals(walkers[0][0][:, :8, :8], cal)  # compile the kernel outside the timing
         for frames, truth in walkers:
@@ -101,6 +113,10 @@ def run(args):
                 times[name] += t
                 ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
                 errors[name].append(_angles(normals[ok], truth.normals[ok]))
+            # the same correction at the walker's true distance (an oracle, for scale)
+            res = ebps_normals(frames, cal, near_lights=near, depth=truth.pose["distance_m"])
+            ok = truth.face_mask & res.valid
+            oracle.append(_angles(res.normals[ok], truth.normals[ok]))
             gt = truth.normals[truth.face_mask].astype(np.float64)
             s = evaluate_shading(cal.coefficients, gt, cal.degree)
             lit = (s > 1e-3 * s.max()).sum(axis=1) >= 3
@@ -113,11 +129,19 @@ def run(args):
         "walkers": args.walkers,
         "time_s": times,
         "ratio_ebps_to_woodham": times["ebps"] / times["woodham"],
+        "ratio_ebps_near_to_woodham": times["ebps_near"] / times["woodham"],
+        "pixels": "whole 640x480 frame for every method; errors over the skin mask",
         "angular_error_deg": {
             k: {"mean": float(v.mean()), "median": float(np.median(v))} for k, v in err.items()
         },
         "lookup_error_deg": {"mean": float(lk.mean()), "p99": float(np.percentile(lk, 99))},
-        "lookup_implementation": "numba grid search + affine refinement",
+        "ebps_near_true_distance_error_deg": {
+            "mean": float(np.concatenate(oracle).mean()),
+            "median": float(np.median(np.concatenate(oracle))),
+        },
+        "lookup_implementation": "numba kernel on the frames: seeded chart grid (exact search "
+        "in ambiguous cells) + one precomputed affine Gauss-Newton step; ebps_near adds "
+        "two near-light correction rounds (nominal distance plane)",
         "seed": args.seed,
         "repeats": args.repeats,
         "table_size": int(cal.table_normals.shape[0]),
@@ -127,6 +151,7 @@ def run(args):
     summary = (
         f"{args.walkers} walkers 640x480: EBPS {a['ebps']['mean']:.2f} deg, Woodham "
         f"{a['woodham']['mean']:.2f}, PHOTOFACE {a['photoface']['mean']:.2f}; EBPS/Woodham time "
-        f"{payload['ratio_ebps_to_woodham']:.1f}x; look-up error {lk.mean():.3f} deg"
+        f"{payload['ratio_ebps_to_woodham']:.1f}x; near-light EBPS {a['ebps_near']['mean']:.2f} deg "
+        f"({payload['ratio_ebps_near_to_woodham']:.1f}x); look-up error {lk.mean():.3f} deg"
     )
     emit(args, payload, summary)
