@@ -11,13 +11,20 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "demo",
         help="run the main job end to end on the synthetic booth",
-        description="Render a small synthetic booth session (reference sphere, walkers with ground "
-        "truth) and run the pipeline on it; writes everything under --out.",
+        description="Render a synthetic booth session (reference sphere, a training population, "
+        "people to enrol, later walkers and strangers), calibrate, train, enrol and identify; "
+        "writes everything under --out.",
     )
     p.add_argument(
         "--out", default="facebooth-demo", help="output folder (default ./facebooth-demo)"
     )
-    p.add_argument("--subjects", type=int, default=4, help="synthetic subjects (default 4)")
+    p.add_argument("--subjects", type=int, default=6, help="people to enrol (default 6)")
+    p.add_argument(
+        "--train-people",
+        type=int,
+        default=10,
+        help="people of the training population (default 10)",
+    )
     p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
     add_json_flag(p)
     p.set_defaults(func=run)
@@ -29,6 +36,10 @@ def run(args) -> int:
 
     if args.subjects < 2:
         raise UsageError(f"--subjects must be at least 2; got {args.subjects}")
-    result = run_demo(Path(args.out), subjects=args.subjects, seed=args.seed)
+    if args.train_people < 4:
+        raise UsageError(f"--train-people must be at least 4; got {args.train_people}")
+    result = run_demo(
+        Path(args.out), subjects=args.subjects, train_people=args.train_people, seed=args.seed
+    )
     emit(args, result["summary"], result["text"])
     return 0
