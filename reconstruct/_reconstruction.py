@@ -51,7 +51,9 @@ class Reconstruction:
         for name in ("albedo", "residual", "weight", "mask", "height"):
             a = np.asarray(getattr(self, name))
             if a.shape != shape:
-                raise ValueError(f"{name} must have the normals' image shape {shape}; got {a.shape}")
+                raise ValueError(
+                    f"{name} must have the normals' image shape {shape}; got {a.shape}"
+                )
         if not (np.isfinite(self.mm_per_pixel) and self.mm_per_pixel > 0):
             raise ValueError(f"mm_per_pixel must be positive; got {self.mm_per_pixel!r}")
 

@@ -7,7 +7,14 @@ from __future__ import annotations
 
 import importlib
 
-BENCH_TARGETS: tuple[str, ...] = ("flatbed", "identify", "integrate", "normals", "pipeline", "register")
+BENCH_TARGETS: tuple[str, ...] = (
+    "flatbed",
+    "identify",
+    "integrate",
+    "normals",
+    "pipeline",
+    "register",
+)
 
 
 def register(subparsers) -> None:

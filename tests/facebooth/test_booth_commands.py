@@ -110,7 +110,9 @@ def test_bad_input_is_refused_clearly(booth_data, capsys, tmp_path):
     from capture import load_frameset, save_frameset
 
     fs = load_frameset(_walker(root, 7, 1))
-    dark = fs.replace(frames=np.repeat(fs.dark[None] + 0.001, fs.n_lights, axis=0))  # lights barely fired
+    dark = fs.replace(
+        frames=np.repeat(fs.dark[None] + 0.001, fs.n_lights, axis=0)
+    )  # lights barely fired
     save_frameset(dark, tmp_path / "dark")
     assert (
         main(

@@ -19,7 +19,9 @@ def _flat(h=40, w=50, value=0.5, n=4):
 def test_weight_formula_before_morphology():
     frames, normals, residual = _flat()
     residual[:, 25:] = 0.02  # delta = 0.02 * ||S|| / sigma = 0.02 * 1.0 / 0.02 = 1
-    wm = weight_mask(frames, normals, residual, sigma=0.02, open_size=0, close_size=0, min_weight=0.0)
+    wm = weight_mask(
+        frames, normals, residual, sigma=0.02, open_size=0, close_size=0, min_weight=0.0
+    )
     s2 = 4 * 0.5**2
     np.testing.assert_allclose(wm.raw_weight[:, :25], s2, rtol=1e-6)
     np.testing.assert_allclose(wm.raw_weight[:, 25:], s2 * np.exp(-0.5), rtol=1e-6)
@@ -69,7 +71,9 @@ def test_option_checks():
 def walker_reconstruction():
     booth = SyntheticBooth(seed=0)
     sphere, _ = booth.render_sphere()
-    cal = calibrate_sphere(np.clip(sphere.frames - sphere.dark, 0, None), rig=sphere.rig, light_ids=sphere.light_ids)
+    cal = calibrate_sphere(
+        np.clip(sphere.frames - sphere.dark, 0, None), rig=sphere.rig, light_ids=sphere.light_ids
+    )
     fs, truth = booth.render_walker(1, 0, motion=False)
     frames = np.clip(fs.frames - fs.dark, 0, None)
     return frames, ebps_normals(frames, cal), truth
