@@ -14,11 +14,11 @@ lands on the same grid whatever the pose:
   between the normals and their mirror images), pointing to the image's right;
   y = z × x points up.
 
-The first nose-tip candidate is the most convex cap at the nose's scale (the minimum of
-the height's larger principal curvature, computed from the normals); nose tip, z axis
-and symmetry plane are then refined together for a few iterations. The surface is
-then resampled on a regular (u, v) grid of the canonical frame by casting
-rays along its z axis into the source height map (Newton's method on the height, with
+Nose-tip candidates are the most convex caps at the nose's scale (minima of the
+height's larger principal curvature, computed from the normals); of those with
+mirror-symmetric surroundings the most forward one is kept, and nose tip, z axis and
+symmetry plane are then refined together for a few iterations. The surface is then
+resampled on a regular (u, v) grid of the canonical frame by casting rays along its z axis into the source height map (Newton's method on the height, with
 the slope taken from the normals), normals are rotated into the canonical frame, and
 the mask is carried (a cell is valid when its four source neighbours are).
 
@@ -208,15 +208,15 @@ def _drop_spikes(height, valid, sigma_px, tol_mm, rounds=2):
     return v
 
 
-def _initial_tip(surf, sigma_px, margin_px):
-    """The most convex cap at the nose's scale (convex in every direction).
+def _initial_tips(surf, sigma_px, margin_px, separation_px, n_candidates=4):
+    """Nose-tip candidates: the most convex caps at the nose's scale, best first.
 
     The curvatures come from the derivatives of the height gradient
     ``(-n_x / n_z, -n_y / n_z)`` smoothed over ``sigma_px``, computed from the normals,
     not the height, so that integration artefacts (spikes next to holes or at grazing
     edges) do not take the place of the nose. Candidates lie at least ``margin_px`` inside the face's outer
     outline (holes such as eyes and nostrils do not count as outline: the nose tip sits
-    next to the nostrils).
+    next to the nostrils); candidates are at least ``separation_px`` apart.
     """
     n = surf.n
     nz = np.clip(n[..., 2], 0.2, None)
@@ -235,8 +235,18 @@ def _initial_tip(surf, sigma_px, margin_px):
     if not inner.any():
         raise ValueError("no face found: no pixel lies well inside the face outline")
     lam_max = np.where(inner, lam_max, np.inf)
-    r, c = np.unravel_index(np.argmin(lam_max), lam_max.shape)
-    return np.array([c * surf.s, -r * surf.s, surf.h[r, c]])
+    rr, cc = np.mgrid[0 : lam_max.shape[0], 0 : lam_max.shape[1]]
+    tips = []
+    for _ in range(int(n_candidates)):
+        i = int(np.argmin(lam_max))
+        if not np.isfinite(lam_max.flat[i]) or lam_max.flat[i] >= 0:
+            break  # no convex cap left
+        r, c = np.unravel_index(i, lam_max.shape)
+        tips.append(np.array([c * surf.s, -r * surf.s, surf.h[r, c]]))
+        lam_max[(rr - r) ** 2 + (cc - c) ** 2 < separation_px**2] = np.inf
+    if not tips:
+        raise ValueError("no face found: no convex cap (nose) inside the face outline")
+    return tips
 
 
 def _facing_axis(P, N, tip, radius):
@@ -373,6 +383,7 @@ def align_face(
     centre_mm=(0.0, 5.0),
     radius_mm=70.0,
     n_iter=3,
+    max_tilt_deg=35.0,
 ):
     """Bring a reconstructed face to the canonical grid (pose corrected, fixed size).
 
@@ -400,6 +411,9 @@ def align_face(
         where symmetry is measured.
     n_iter : int
         Refinement rounds of nose tip, z axis and symmetry plane.
+    max_tilt_deg : float
+        Largest angle between the face's facing axis and the camera axis accepted for a
+        nose-tip candidate (pose plus the person's own axis).
 
     Returns
     -------
@@ -453,10 +467,34 @@ def align_face(
         sigma_px,
     )
     P, N, _, _ = surf.points()
-    tip = _initial_tip(surf, 6.0 / s, 25.0 / s)
     radius = float(radius_mm)
     sym_spacing = max(2.0, 2 * s)
-    R = _frame_from_z(_facing_axis(P, N, tip, radius), np.array([1.0, 0.0, 0.0]))
+    # Several convex caps may compete (chin, cheek creases of a mesh outline): keep the
+    # one whose surroundings face the camera within the booth's range and are about as
+    # mirror-symmetric as the most symmetric candidate's, and of those the most forward
+    # one along that candidate's facing axis (the nose tip, not the chin).
+    found = []
+    for cand in _initial_tips(surf, 6.0 / s, 25.0 / s, 25.0 / s):
+        try:
+            z = _facing_axis(P, N, cand, radius)
+        except ValueError:
+            continue
+        if z[2] < np.cos(np.deg2rad(max_tilt_deg)):
+            continue
+        Rc = _frame_from_z(z, np.array([1.0, 0.0, 0.0]))
+        try:
+            sym_deg = _symmetry(surf, Rc, cand, radius, sym_spacing, coarse=True)[3]
+        except ValueError:
+            continue
+        found.append((sym_deg, cand, Rc))
+    if not found:
+        raise ValueError(
+            f"no face found: no nose-tip candidate with skin facing the camera within "
+            f"{max_tilt_deg:g} degrees around it"
+        )
+    best_sym, _, best_R = min(found, key=lambda f: f[0])
+    ok = [f for f in found if f[0] <= 1.5 * best_sym + 1.0]
+    _, tip, R = max(ok, key=lambda f: float(f[1] @ best_R[2]))
     rms = sym_deg = np.nan
     for it in range(max(1, int(n_iter))):
         z = _facing_axis(P, N, tip, radius)
