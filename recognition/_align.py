@@ -18,9 +18,10 @@ Nose-tip candidates are the most convex caps at the nose's scale (minima of the
 height's larger principal curvature, computed from the normals); of those with
 mirror-symmetric surroundings the most forward one is kept, and nose tip, z axis and
 symmetry plane are then refined together for a few iterations. The surface is then
-resampled on a regular (u, v) grid of the canonical frame by casting rays along its z axis into the source height map (Newton's method on the height, with
-the slope taken from the normals), normals are rotated into the canonical frame, and
-the mask is carried (a cell is valid when its four source neighbours are).
+resampled on a regular (u, v) grid of the canonical frame by casting rays along its z
+axis into the source height map (Newton's method on the height, with the slope taken
+from the normals), normals are rotated into the canonical frame, and the mask is
+carried (a cell is valid when its four source neighbours are).
 
 Source coordinates: x = column * mm_per_pixel (to the right), y = -row * mm_per_pixel
 (up), z = height in mm (toward the camera). The camera is treated as orthographic at
