@@ -18,12 +18,15 @@ def calibrate_rig(
     albedo: float = 1.0,
     rim: float = 0.04,
     source: str | None = None,
+    sphere_radius_m: float | None = None,
 ):
     """EBPS calibration of ``rig`` from its reference sphere's frame set.
 
     The dark frame is subtracted, the sphere's outline found, perspective sphere normals
     computed with the rig's camera, and the shading functions fitted; pixels within the
-    saturation margin are left out of the fit.
+    saturation margin are left out of the fit. The sphere's physical radius (given, or the
+    frame set's ``meta["radius_m"]``) is kept in the calibration's metadata: it places the
+    sphere in 3-D for the near-light correction of the pipeline.
 
     Returns
     -------
@@ -46,6 +49,11 @@ def calibrate_rig(
         dark_max = float(np.max(sphere.dark)) if sphere.dark is not None else 0.0
         saturation = 0.98 - dark_max
     meta = {"outline_rms_px": outline.rms}
+    radius = sphere_radius_m if sphere_radius_m is not None else sphere.meta.get("radius_m")
+    if radius is not None:
+        if not (float(radius) > 0):
+            raise ValueError(f"sphere_radius_m must be positive; got {radius!r}")
+        meta["sphere_radius_m"] = float(radius)
     if source is not None:
         meta["source"] = source
     cal: Calibration = calibrate_sphere(

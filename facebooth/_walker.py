@@ -17,7 +17,14 @@ from capture import FrameSet, Rig
 from capture._ambient import subtract_ambient
 from capture._crop import apply_crop, crop_face
 from capture._register import apply_registration, register_frames
-from reconstruct import Calibration, Reconstruction, ebps_normals, integrate, weight_mask
+from reconstruct import (
+    Calibration,
+    NearLights,
+    Reconstruction,
+    ebps_normals,
+    integrate,
+    weight_mask,
+)
 
 # Breadth of the reliable face region (the weight mask: skin from cheek to cheek at its
 # widest rows; 95th percentile of the row widths), about 137 mm (+- 4 %) on the synthetic
@@ -49,6 +56,7 @@ class PipelineOptions:
     integration: str = "poisson"
     min_mask_fraction: float = 0.02
     min_signal: float = 0.02
+    near_light: bool = True
     face_width_mm: float = NOMINAL_FACE_WIDTH_MM
 
 
@@ -203,6 +211,54 @@ def reconstruct_walker(
         raise CaptureRejected(f"only {100 * fraction:.1f} % of the face box is reliable", "mask")
 
     t0 = time.perf_counter()
+    # Near lights: the sphere taught the shading at its own place; the face is elsewhere
+    # (closer or farther, off the axis). With the face's distance from its width, a second
+    # look-up divides out each light's fall-off and turns its direction to the face's place.
+    near = "off (disabled)"
+    sphere_radius = (
+        calibration.meta.get("sphere_radius_m") if isinstance(calibration.meta, dict) else None
+    )
+    if mm_per_pixel is None:
+        est_mm_per_pixel, est_distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
+    else:
+        est_mm_per_pixel, est_distance = mm_per_pixel, mm_per_pixel * rig.focal_px / 1000.0
+    if opts.near_light and sphere_radius is None:
+        near = "off (the calibration does not know the sphere's radius)"
+    elif opts.near_light:
+        t0 = time.perf_counter()
+        x0, y0 = crop.box[0], crop.box[1]
+        lights = NearLights.from_calibration(
+            calibration,
+            rig.light_positions,
+            sphere_radius_m=float(sphere_radius),
+            focal=rig.focal_px,
+            principal_point=rig.principal_point,
+            frames_origin=(x0, y0),
+        )
+        ebps = ebps_normals(
+            np.where(sat, np.nan, frames) if sat.any() else frames,
+            calibration,
+            method=opts.lookup_method,
+            refine="affine",
+            implementation=opts.implementation,
+            near_lights=lights,
+            depth=est_distance,
+        )
+        wm = weight_mask(
+            np.nan_to_num(frames),
+            ebps.normals,
+            ebps.residual,
+            sigma=opts.mask_sigma,
+            centre=(w / 2, h / 2),
+        )
+        timings["near_light"] = time.perf_counter() - t0
+        near = f"on (depth {est_distance:.3f} m)"
+        fraction = float(wm.mask.mean())
+        if fraction < opts.min_mask_fraction:
+            raise CaptureRejected(
+                f"only {100 * fraction:.1f} % of the face box is reliable", "mask"
+            )
+
     # The closing fills small holes of the mask (nostrils, eye corners) that have no
     # normal; the integrated region is the part with one.
     mask = wm.mask & ebps.valid
@@ -210,12 +266,8 @@ def reconstruct_walker(
     height_px = integrate(normals, mask, weight=wm.weight, method=opts.integration)
     timings["integrate"] = time.perf_counter() - t0
 
-    if mm_per_pixel is None:
-        mm_per_pixel, distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
-        scale_source = "face_width"
-    else:
-        distance = mm_per_pixel * rig.focal_px / 1000.0
-        scale_source = "given"
+    scale_source = "face_width" if mm_per_pixel is None else "given"
+    mm_per_pixel, distance = est_mm_per_pixel, est_distance
     details["scale"] = {
         "mm_per_pixel": mm_per_pixel,
         "distance_m": distance,
@@ -232,6 +284,7 @@ def reconstruct_walker(
         if wm.mask.any()
         else float("nan"),
         "distance_m": distance,
+        "near_light": near,
     }
     timings["total"] = float(sum(timings.values()))
     recon = Reconstruction(
