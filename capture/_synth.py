@@ -27,6 +27,15 @@ from capture._synth_render import (
 )
 
 FRAME_INTERVAL_S = 0.010
+
+
+def _sample_grid(grid, gx, gy):
+    """Bilinear samples of a face-grid map at (column, row) points (1 outside)."""
+    from capture._synth_render import _sample
+
+    return _sample(grid.astype(np.float32), gx, gy, border=1.0)
+
+
 WALL_DISTANCE_M = 5.0
 WALL_ALBEDO = 0.25
 # Labels of GroundTruth.regions.
@@ -482,34 +491,51 @@ class SyntheticBooth:
         return out
 
     def _direct(self, scene, k, shadow_local):
-        pos = self.rig.light_positions[k]
-        to_light = pos[None, None, :] - scene["point"]
-        r2 = np.sum(to_light**2, axis=-1)
-        to_light /= np.sqrt(r2)[..., None]
-        to_view = -scene["point"] / np.linalg.norm(scene["point"], axis=-1, keepdims=True)
-        rad = brdf_radiance(
-            scene["normal"],
-            to_light,
-            to_view,
-            scene["albedo"],
-            scene["specular"],
-            scene["roughness"],
-            scene["f0"],
+        """Radiance of light ``k`` in every pixel (before exposure).
+
+        The wall behind the subject never moves: its radiance is computed once per light
+        and booth; only the pixels of the subject (or sphere) are shaded per frame.
+        """
+        out = self._wall_direct(k).copy()
+        idx = np.flatnonzero(scene["object"])
+        if idx.size == 0:
+            return out
+        point = scene["point"].reshape(-1, 3)[idx]
+        rad, irradiance = self._shade(
+            k,
+            point,
+            scene["normal"].reshape(-1, 3)[idx],
+            *(scene[key].reshape(-1)[idx] for key in ("albedo", "specular", "roughness", "f0")),
         )
-        irradiance = self.rig.light_intensities[k] / r2
-        shade = np.ones(r2.shape)
+        shade = np.ones(idx.size)
         if shadow_local is not None and scene["grid"] is not None:
-            g = scene["grid"]
-            s = cv2.remap(
-                shadow_local.astype(np.float32),
-                g[..., 0].astype(np.float32),
-                g[..., 1].astype(np.float32),
-                cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=1.0,
+            g = scene["grid"].reshape(-1, 2)[idx]
+            s = _sample_grid(shadow_local, g[:, 0], g[:, 1])
+            shade = np.where(scene["head"].reshape(-1)[idx], s, 1.0)
+        out.reshape(-1)[idx] = irradiance * rad * shade
+        return out
+
+    def _shade(self, k, point, normal, albedo, specular, roughness, f0):
+        pos = self.rig.light_positions[k]
+        to_light = pos[None, :] - point
+        r2 = np.sum(to_light**2, axis=-1)
+        to_light /= np.sqrt(r2)[:, None]
+        to_view = -point / np.linalg.norm(point, axis=-1, keepdims=True)
+        rad = brdf_radiance(normal, to_light, to_view, albedo, specular, roughness, f0)
+        return rad, self.rig.light_intensities[k] / r2
+
+    def _wall_direct(self, k):
+        cache = self.__dict__.setdefault("_wall_cache", {})
+        if k not in cache:
+            wall = self._background()
+            rad, irradiance = self._shade(
+                k,
+                wall["point"].reshape(-1, 3),
+                wall["normal"].reshape(-1, 3),
+                *(wall[key].reshape(-1) for key in ("albedo", "specular", "roughness", "f0")),
             )
-            shade = np.where(scene["head"], s, 1.0)
-        return irradiance * rad * shade
+            cache[k] = (irradiance * rad).reshape(wall["albedo"].shape)
+        return cache[k]
 
     def _ambient(self, scene, level):
         # Soft room light from above and in front: brighter on upward-facing surfaces.
