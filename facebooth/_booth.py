@@ -214,9 +214,13 @@ def frameset_hash(frameset: FrameSet) -> str:
     return h.hexdigest()
 
 
-def face_vector(reconstruction: Reconstruction, models: BoothModels) -> np.ndarray:
-    """The normal-map descriptor of a reconstruction, float32 of shape (d,)."""
-    aligned = align(reconstruction)
+def face_vector(reconstruction: Reconstruction, models: BoothModels, *, aligned=None) -> np.ndarray:
+    """The normal-map descriptor of a reconstruction, float32 of shape (d,).
+
+    ``aligned`` (the reconstruction's :func:`align` result) saves aligning it again.
+    """
+    if aligned is None:
+        aligned = align(reconstruction)
     return models.descriptor.transform([aligned])[0].astype(np.float32)
 
 

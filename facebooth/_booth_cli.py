@@ -49,11 +49,12 @@ class BoothContext:
     def __exit__(self, *exc):
         self.close()
 
-    def reconstruct(self, path, *, subject_id=None):
+    def reconstruct(self, path, *, subject_id=None, return_aligned=False):
         """Load and reconstruct one frame set; a rejected capture is stored as an event.
 
-        Returns (frameset, reconstruction, details). Raises :class:`CaptureRejected`
-        (after storing the failed-capture event).
+        Returns (frameset, reconstruction, details, vector), and the aligned face as a
+        fifth item with ``return_aligned`` (aligned once for both). Raises
+        :class:`CaptureRejected` (after storing the failed-capture event).
         """
         path = Path(path)
         frameset = load_frameset(path)
@@ -64,13 +65,20 @@ class BoothContext:
         calibration, _ = self.calibration
         try:
             recon, details = reconstruct_walker(frameset, calibration, self.rig, self.options)
-            vector = _booth.face_vector(recon, self.models) if self.models is not None else None
+            aligned = _booth.align(recon) if return_aligned else None
+            vector = (
+                _booth.face_vector(recon, self.models, aligned=aligned)
+                if self.models is not None
+                else None
+            )
         except CaptureRejected as exc:
             self._failed(exc.reason, exc.stage, frameset, path, subject_id)
             raise
         except ValueError as exc:  # alignment: "no face found" and the like
             self._failed(str(exc), "align", frameset, path, subject_id)
             raise CaptureRejected(str(exc), "align") from None
+        if return_aligned:
+            return frameset, recon, details, vector, aligned
         return frameset, recon, details, vector
 
     def _failed(self, reason, stage, frameset, path, subject_id):

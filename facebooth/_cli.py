@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "train",
     "enroll",
     "identify",
+    "identify-image",
     "verify",
     "watch",
     "calibrate",

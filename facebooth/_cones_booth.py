@@ -62,6 +62,8 @@ NOSE_BELOW_CENTRE = 0.11
 HAAR_BOX_MM = 144.0
 SEARCH_PX = 24.0
 METHODS = ("subspace", "cone")
+# Decision threshold on the distance when the gallery stores none (see the bench).
+DEFAULT_DISTANCE_THRESHOLD = 0.15
 
 
 def cone_version(grid_size: int, *, n_rays=N_RAYS, dims=DIMS, height_scale=HEIGHT_SCALE) -> str:
@@ -173,12 +175,7 @@ def unpack_template(matrix, version: str, *, subject="", template_id=-1, capture
 def load_cones(gallery, version: str | None = None) -> list[BoothCone]:
     """Every cone template of the gallery (of ``version``, default: the only one stored)."""
     if version is None:
-        versions = sorted({v for k, v, _s, _n in gallery.template_kinds() if k == CONE_KIND})
-        if not versions:
-            raise ValueError("the gallery holds no cone templates: enrol people first")
-        if len(versions) > 1:
-            raise ValueError(f"the gallery holds several cone template versions {versions}")
-        version = versions[0]
+        version = _stored_version(gallery)
     stored = gallery.templates(CONE_KIND, version)
     return [
         unpack_template(
@@ -368,7 +365,12 @@ def _levenberg_marquardt(residual, x0, lo, hi, steps, *, n_iter=20, rtol=1e-4):
 # -- identification -------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ImageMatch:
-    """One candidate of :func:`identify_image` (lower distance is better)."""
+    """One candidate of :func:`identify_image`.
+
+    ``distance`` is the relative distance of the photo to the candidate's cone subspace
+    (or cone) at the fitted pose, in [0, 1], lower is better; ``similarity`` is
+    ``1 - distance`` (higher is better; the score stored in the identify event).
+    """
 
     subject: str
     distance: float
@@ -379,10 +381,16 @@ class ImageMatch:
 
 @dataclass(frozen=True)
 class ImageIdentification:
+    """A 1:N search with one photo: candidates best first, the decision, the event.
+
+    ``threshold`` is on the distance (known when the best distance is at most it).
+    """
+
     candidates: tuple
-    crop: dict
+    crops: tuple
     decision: str
     threshold: float
+    threshold_source: str
     event_id: int | None
     version: str
 
@@ -451,7 +459,7 @@ def rank_photo(
             best[t.subject] = ImageMatch(
                 t.subject,
                 d,
-                float(np.sqrt(max(0.0, 1.0 - d * d))),
+                1.0 - d,
                 t.template_id,
                 {
                     "nose_tip_px": [float(r), float(c)],
@@ -536,3 +544,90 @@ def _spacing(cone: BoothCone) -> float:
         raise ValueError("template covers fewer than 2 grid cells")
     du = np.diff(np.unique(np.round(p[:, 0], 4)))
     return float(np.min(du)) if du.size else 1.0
+
+
+def distance_threshold(gallery, version: str) -> tuple[float, str]:
+    """The decision threshold on the cone distance: the gallery's, else the default.
+
+    A threshold stored with ``gallery.set_threshold("cone", version, value)`` is on the
+    similarity ``1 - distance``; without one, :data:`DEFAULT_DISTANCE_THRESHOLD` applies.
+    """
+    from gallery_db import NotFoundError
+
+    try:
+        stored = gallery.threshold(CONE_KIND, version)
+    except NotFoundError:
+        return DEFAULT_DISTANCE_THRESHOLD, "default"
+    return 1.0 - float(stored.value), "gallery"
+
+
+def identify_image(
+    gallery,
+    image,
+    *,
+    top_k: int = 5,
+    px_per_mm=None,
+    method: str = "subspace",
+    booth_id=None,
+    rig=None,
+    version=None,
+) -> ImageIdentification:
+    """Identify one ordinary grey photo against the gallery's cone templates.
+
+    Parameters
+    ----------
+    gallery : gallery_db.Gallery
+    image : ndarray of shape (H, W)
+        Linear grey photo, rows downward.
+    top_k : int
+        Candidates to return and record.
+    px_per_mm : float, optional
+        Nominal scale at the face (``1 / rig.mm_per_pixel()``); default from the face box.
+    method : {"subspace", "cone"}
+        Final distance (see :func:`rank_photo`).
+    booth_id, rig : str, optional
+        Recorded in the event.
+    version : str, optional
+        Template version (default: the only cone version stored).
+
+    Returns
+    -------
+    ImageIdentification
+        The identify event (template kind ``"cone"``) is stored with the candidates'
+        similarities ``1 - distance`` as scores.
+    """
+    if int(top_k) < 1:
+        raise ValueError(f"top_k must be at least 1; got {top_k!r}")
+    cones = load_cones(gallery, version)
+    version = version or _stored_version(gallery)
+    matches, crops = rank_photo(image, cones, px_per_mm=px_per_mm, method=method, top_k=top_k)
+    threshold, source = distance_threshold(gallery, version)
+    decision = "known" if matches[0].distance <= threshold else "unknown"
+    event = gallery.record_identification(
+        [(m.subject, m.similarity) for m in matches],
+        decision=decision,
+        threshold=1.0 - threshold,
+        capture_hash=image_hash(image),
+        booth_id=booth_id,
+        rig=rig,
+        template_kind=CONE_KIND,
+        template_version=version,
+    )
+    return ImageIdentification(
+        tuple(matches),
+        tuple(c.to_dict() for c in crops),
+        decision,
+        threshold,
+        source,
+        event,
+        version,
+    )
+
+
+def _stored_version(gallery) -> str:
+    versions = sorted({v for k, v, _s, _n in gallery.template_kinds() if k == CONE_KIND})
+    if not versions:
+        raise ValueError("the gallery holds no cone templates: enrol people first")
+    if len(versions) > 1:
+        raise ValueError(f"the gallery holds several cone template versions {versions}; give one")
+    return versions[0]

@@ -10,6 +10,7 @@ import importlib
 BENCH_TARGETS: tuple[str, ...] = (
     "flatbed",
     "identify",
+    "identify-image",
     "integrate",
     "normals",
     "pipeline",
@@ -23,4 +24,4 @@ def register(subparsers) -> None:
     )
     sub = parser.add_subparsers(dest="target", metavar="TARGET", required=True)
     for name in BENCH_TARGETS:
-        importlib.import_module(f"facebooth.commands.bench_{name}").register(sub)
+        importlib.import_module(f"facebooth.commands.bench_{name.replace('-', '_')}").register(sub)

@@ -1,5 +1,8 @@
 """``facebooth enroll``: reconstruct a person's frame sets, build templates, store them.
 
+Each capture gets the normal-map descriptor of the active models and an illumination-cone
+template (kind ``"cone"``, for ``facebooth identify-image``).
+
 One subject is one transaction: a frame set that cannot be reconstructed refuses the
 whole enrolment (the failure is stored as a failed-capture event, nothing is enrolled).
 With ``--manifest`` every subject of a labelled manifest is enrolled (each in its own
@@ -38,13 +41,16 @@ def register(subparsers) -> None:
 
 def _enrol_one(ctx, subject, paths, *, name=None, sessions=None, add=False):
     from facebooth import _booth
+    from facebooth._cones_booth import cone_template_data
 
     calibration, calibration_id = ctx.calibration
     if not add and ctx.gallery.has_subject(subject):
         raise ValueError(f"subject {subject!r} is already enrolled (use --add to add captures)")
     captures = []
     for i, path in enumerate(paths):
-        frameset, recon, _details, vector = ctx.reconstruct(path, subject_id=subject)
+        frameset, recon, _details, vector, aligned = ctx.reconstruct(
+            path, subject_id=subject, return_aligned=True
+        )
         captures.append(
             _booth.capture_data(
                 frameset,
@@ -55,6 +61,7 @@ def _enrol_one(ctx, subject, paths, *, name=None, sessions=None, add=False):
                 session=sessions[i] if sessions else None,
                 booth_id=ctx.booth_id,
                 source_path=path,
+                extra_templates=(cone_template_data(aligned),),
             )
         )
     if add:
