@@ -15,8 +15,9 @@ lands on the same grid whatever the pose:
   y = z × x points up.
 
 Nose-tip candidates are the most convex caps at the nose's scale (minima of the
-height's larger principal curvature, computed from the normals); of those with
-mirror-symmetric surroundings the most forward one is kept, and nose tip, z axis and
+height's larger principal curvature, computed from the normals); the most convex one is
+kept unless another's surroundings are far more mirror-symmetric and face the camera far
+more squarely; nose tip, z axis and
 symmetry plane are then refined together for a few iterations. The surface is then
 resampled on a regular (u, v) grid of the canonical frame by casting rays along its z
 axis into the source height map (Newton's method on the height, with the slope taken
@@ -471,9 +472,8 @@ def align_face(
     radius = float(radius_mm)
     sym_spacing = max(2.0, 2 * s)
     # Several convex caps may compete (chin, cheek creases of a mesh outline): keep the
-    # one whose surroundings face the camera within the booth's range and are about as
-    # mirror-symmetric as the most symmetric candidate's, and of those the most forward
-    # one along that candidate's facing axis (the nose tip, not the chin).
+    # most convex one whose score (median normal asymmetry + tilt of the facing axis, in
+    # degrees) is within 15 degrees of the best candidate's.
     found = []
     for cand in _initial_tips(surf, 6.0 / s, 25.0 / s, 25.0 / s):
         try:
@@ -487,15 +487,15 @@ def align_face(
             sym_deg = _symmetry(surf, Rc, cand, radius, sym_spacing, coarse=True)[3]
         except ValueError:
             continue
-        found.append((sym_deg, cand, Rc))
+        tilt_deg = float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
+        found.append((sym_deg + tilt_deg, cand, Rc))
     if not found:
         raise ValueError(
             f"no face found: no nose-tip candidate with skin facing the camera within "
             f"{max_tilt_deg:g} degrees around it"
         )
-    best_sym, _, best_R = min(found, key=lambda f: f[0])
-    ok = [f for f in found if f[0] <= 1.5 * best_sym + 1.0]
-    _, tip, R = max(ok, key=lambda f: float(f[1] @ best_R[2]))
+    best = min(f[0] for f in found)
+    _, tip, R = next(f for f in found if f[0] <= best + 15.0)  # most convex acceptable
     rms = sym_deg = np.nan
     for it in range(max(1, int(n_iter))):
         z = _facing_axis(P, N, tip, radius)
