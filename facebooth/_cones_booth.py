@@ -67,8 +67,15 @@ DEFAULT_DISTANCE_THRESHOLD = 0.15
 
 
 def cone_version(grid_size: int, *, n_rays=N_RAYS, dims=DIMS, height_scale=HEIGHT_SCALE) -> str:
-    """The template version: ``cone-v1.r{rays}.d{dims}.h{height scale}.g{grid}``."""
-    return f"cone-v1.r{int(n_rays)}.d{int(dims)}.h{height_scale:g}.g{int(grid_size)}"
+    """The template version ``cone-v1.r{rays}.d{dims}.h{height scale in %}.g{grid}``.
+
+    E.g. ``cone-v1.r80.d11.h70.g64``: 80 rays, 11-D subspace, shadow-test height x 0.70,
+    64 x 64 grid.
+    """
+    return (
+        f"cone-v1.r{int(n_rays)}.d{int(dims)}.h{int(round(100 * float(height_scale)))}"
+        f".g{int(grid_size)}"
+    )
 
 
 def cone_template_data(
@@ -150,8 +157,11 @@ class BoothCone:
 
 
 def _parse_version(version: str) -> dict:
-    parts = dict(p[0:1] and (p[0], p[1:]) for p in version.split(".")[1:])
+    head, *fields = str(version).split(".")
+    parts = {f[:1]: f[1:] for f in fields if f[:1].isalpha()}
     try:
+        if head != "cone-v1":
+            raise KeyError(head)
         return {"dims": int(parts["d"]), "grid": int(parts["g"])}
     except (KeyError, ValueError):
         raise ValueError(f"cone template version {version!r} is not cone-v1.r*.d*.h*.g*") from None

@@ -7,6 +7,8 @@
 3. The descriptor, matcher and threshold are trained on the training population.
 4. The people are enrolled (one transaction each).
 5. Every later walker is identified; the events are stored.
+6. A grey photo of one enrolled person under a random lamp is identified by the cone
+   templates stored at enrolment (``identify-image``).
 Outputs: the reconstruction files of one walker, an identification summary PNG, the
 gallery (SQLite) and a table on stdout.
 """
@@ -113,6 +115,7 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
             )
             if example is None:
                 example = (e, frameset, recon, details)
+        photo = _lamp_photo(ctx.gallery, out, seed)
     e, frameset, recon, details = example
     report = write_reconstruction(
         recon, details, out / "reconstruction", light_ids=frameset.light_ids
@@ -144,6 +147,10 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
             f"{k} {v * 1000:.0f} ms" for k, v in report.get("timings_s", recon.timings).items()
         )
         + ")",
+        f"photo of {photo['truth']} (a later session) under a lamp the booth never used "
+        f"({photo['lamp_angle_deg']:.0f} deg off axis), identify-image: {photo['decision']}, "
+        f"best {photo['best']} (cone distance {photo['distance']:.3f}) "
+        f"{'ok' if photo['best'] == photo['truth'] else 'WRONG'}: {photo['png']}",
         f"identification summary: {summary_png}",
         f"walker frames: {overview}",
         f"gallery: {db_path}",
@@ -155,6 +162,7 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
         "walkers": table,
         "correct": n_ok,
         "threshold": models.threshold,
+        "photo": photo,
         "files": {
             "reconstruction": str(out / "reconstruction"),
             "identification_summary_png": str(summary_png),
@@ -163,6 +171,32 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
         },
     }
     return {"summary": payload, "text": "\n".join(lines)}
+
+
+def _lamp_photo(gallery, out: Path, seed: int) -> dict:
+    """One grey photo of enrolled person 0 under a random lamp, identified by its cones."""
+    from capture import SyntheticBooth
+    from capture._synth_photo import render_photo
+    from facebooth._cones_booth import identify_image
+    from facebooth._images import write_png
+    from recognition import random_light_directions
+
+    booth = SyntheticBooth(seed=seed)
+    light = random_light_directions(1, seed=seed + 11, max_angle=60.0)[0]
+    image, _ = render_photo(booth, 0, 1, light, seed=seed)
+    png = write_png(out / "photo_lamp.png", np.rint(np.clip(image, 0, 1) * 65535).astype(np.uint16))
+    result = identify_image(
+        gallery, image, top_k=3, px_per_mm=1.0 / booth.rig.mm_per_pixel(), booth_id="demo-booth"
+    )
+    best = result.candidates[0]
+    return {
+        "truth": "s0000",
+        "lamp_angle_deg": float(np.degrees(np.arccos(light[2]))),
+        "decision": result.decision,
+        "best": best.subject,
+        "distance": best.distance,
+        "png": str(png),
+    }
 
 
 def _summary_png(rows, threshold, path) -> Path:

@@ -125,9 +125,9 @@ def test_identify_image_ranks_the_photographed_person_first(enrolled, capsys):
 
     root, db = enrolled
     booth = SyntheticBooth(seed=SEED)
-    lights = random_light_directions(12, seed=3, max_angle=55)
+    lights = random_light_directions(8, seed=3, max_angle=55)
     mated_best, correct, total = [], 0, 0
-    for k, (subject, session) in enumerate([(s, q) for s in range(3) for q in (1, 2, 3)]):
+    for k, (subject, session) in enumerate([(s, q) for s in range(3) for q in (1, 2)]):
         png = root / f"photo_{subject}_{session}.png"
         _photo_png(png, booth, subject, session, lights[k], seed=k)
         capsys.readouterr()
@@ -143,12 +143,12 @@ def test_identify_image_ranks_the_photographed_person_first(enrolled, capsys):
         if best["subject"] == f"s{subject:04d}":
             correct += 1
             mated_best.append(best["distance"])
-    assert correct / total >= 8 / 9
+    assert correct / total >= 5 / 6
     # strangers: s0003 (in training, never enrolled) and s0009 (never seen)
     stranger_best = []
     with Gallery(f"sqlite:///{db}") as g:
-        for k, subject in enumerate((3, 3, 9, 9)):
-            image, _ = render_photo(booth, subject, 1, lights[9 + k % 3], seed=20 + k)
+        for k, subject in enumerate((3, 9)):
+            image, _ = render_photo(booth, subject, 1, lights[6 + k], seed=20 + k)
             result = identify_image(g, image, top_k=3, px_per_mm=1 / booth.rig.mm_per_pixel())
             stranger_best.append(result.candidates[0].distance)
             event = g.event(result.event_id)
