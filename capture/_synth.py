@@ -240,22 +240,8 @@ class SyntheticBooth:
                     read_noise=self.read_noise,
                 )
             )
-        fs = FrameSet(
-            frames=np.stack(frames[:n]),
-            dark=frames[n],
-            light_ids=self.rig.light_ids,
-            rig=self.rig.name,
-            light_positions=self.rig.light_positions,
-            timestamps=np.arange(n) * FRAME_INTERVAL_S,
-            dark_timestamp=n * FRAME_INTERVAL_S,
-            exposure_s=0.004,
-            bit_depth=self.bit_depth,
-            meta={
-                "synthetic": True,
-                "booth_seed": self.seed,
-                "subject": int(subject),
-                "session": int(session),
-            },
+        fs = self._frameset(
+            np.stack(frames[:n]), frames[n], {"subject": int(subject), "session": int(session)}
         )
         return fs, truth
 
@@ -318,22 +304,8 @@ class SyntheticBooth:
             full_well=self.full_well,
             read_noise=self.read_noise,
         )
-        fs = FrameSet(
-            frames=np.stack(frames),
-            dark=dark,
-            light_ids=self.rig.light_ids,
-            rig=self.rig.name,
-            light_positions=self.rig.light_positions,
-            timestamps=np.arange(n) * FRAME_INTERVAL_S,
-            dark_timestamp=n * FRAME_INTERVAL_S,
-            exposure_s=0.004,
-            bit_depth=self.bit_depth,
-            meta={
-                "synthetic": True,
-                "booth_seed": self.seed,
-                "object": "reference_sphere",
-                "radius_m": radius_m,
-            },
+        fs = self._frameset(
+            np.stack(frames), dark, {"object": "reference_sphere", "radius_m": radius_m}
         )
         cx, cy = self.rig.principal_point
         f = self.rig.focal_px
@@ -358,6 +330,22 @@ class SyntheticBooth:
         return fs, truth
 
     # -- internals ------------------------------------------------------------------------
+    def _frameset(self, frames, dark, meta) -> FrameSet:
+        """The booth's frame set: lit frames every 10 ms in flash order, then the dark one."""
+        n = frames.shape[0]
+        return FrameSet(
+            frames=frames,
+            dark=dark,
+            light_ids=self.rig.light_ids,
+            rig=self.rig.name,
+            light_positions=self.rig.light_positions,
+            timestamps=np.arange(n) * FRAME_INTERVAL_S,
+            dark_timestamp=n * FRAME_INTERVAL_S,
+            exposure_s=0.004,
+            bit_depth=self.bit_depth,
+            meta={"synthetic": True, "booth_seed": self.seed, **meta},
+        )
+
     def _background(self):
         rays = self._rays
         t = WALL_DISTANCE_M / -rays[..., 2]

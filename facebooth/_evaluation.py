@@ -121,3 +121,27 @@ def split_ok(results):
 def median(values) -> float:
     values = list(values)
     return float(np.median(values)) if values else float("nan")
+
+
+def synthetic_train_test(
+    *, seed, face_model, subjects, sessions, strangers, train_people, workers=None
+):
+    """A disjoint synthetic training population and a test population, through the pipeline.
+
+    Returns ``(booth, train, test)``: the booth, and the processed captures of
+    ``train_people`` x ``sessions`` training people and of ``subjects`` x ``sessions``
+    test people plus ``strangers`` never-enrolled walkers.
+    """
+    booth, calibration = booth_calibration(seed, face_model)
+    common = {
+        "seed": seed,
+        "face_model": face_model,
+        "calibration": calibration,
+        "workers": workers,
+    }
+    train_jobs = population_jobs(train_people, sessions, 0, first=TRAIN_SUBJECT_OFFSET)
+    train = process_synthetic(train_jobs, desc="training people", **common)
+    test = process_synthetic(
+        population_jobs(subjects, sessions, strangers), desc="test walkers", **common
+    )
+    return booth, train, test

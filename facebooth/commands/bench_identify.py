@@ -67,14 +67,7 @@ def run(args) -> int:
 def _run(args) -> int:
     from facebooth import _booth
     from facebooth._benchenv import describe_environment
-    from facebooth._evaluation import (
-        TRAIN_SUBJECT_OFFSET,
-        booth_calibration,
-        median,
-        population_jobs,
-        process_synthetic,
-        split_ok,
-    )
+    from facebooth._evaluation import median, split_ok, synthetic_train_test
     from gallery_db import CaptureData, Gallery, TemplateData
     from recognition import evaluate_scores
 
@@ -83,20 +76,14 @@ def _run(args) -> int:
             "need --subjects >= 2, --sessions >= 2, --train-people >= 4, --strangers >= 0"
         )
     t_start = time.perf_counter()
-    booth, calibration = booth_calibration(args.seed, args.face_model)
-    common = {
-        "seed": args.seed,
-        "face_model": args.face_model,
-        "calibration": calibration,
-        "workers": args.workers,
-    }
-    train = process_synthetic(
-        population_jobs(args.train_people, args.sessions, 0, first=TRAIN_SUBJECT_OFFSET),
-        desc="training people",
-        **common,
-    )
-    test = process_synthetic(
-        population_jobs(args.subjects, args.sessions, args.strangers), desc="test walkers", **common
+    booth, train, test = synthetic_train_test(
+        seed=args.seed,
+        face_model=args.face_model,
+        subjects=args.subjects,
+        sessions=args.sessions,
+        strangers=args.strangers,
+        train_people=args.train_people,
+        workers=args.workers,
     )
     train_ok, train_failed = split_ok(train)
     models = _booth.train_models(

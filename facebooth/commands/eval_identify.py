@@ -100,12 +100,7 @@ def run(args) -> int:
 
 def _run(args) -> int:
     from facebooth import _booth
-    from facebooth._evaluation import (
-        TRAIN_SUBJECT_OFFSET,
-        booth_calibration,
-        population_jobs,
-        process_synthetic,
-    )
+    from facebooth._evaluation import synthetic_train_test
     from facebooth._report import write_identification_evaluation
 
     synthetic = args.synthetic is not None
@@ -119,20 +114,14 @@ def _run(args) -> int:
         if args.synthetic < 2 or args.sessions < 2 or args.train_people < 4:
             raise UsageError("need --synthetic >= 2, --sessions >= 2 and --train-people >= 4")
         strangers = args.synthetic // 2 if args.strangers is None else args.strangers
-        _booth_obj, calibration = booth_calibration(args.seed, args.face_model)
-        common = {
-            "seed": args.seed,
-            "face_model": args.face_model,
-            "calibration": calibration,
-            "workers": args.workers,
-        }
-        train = process_synthetic(
-            population_jobs(args.train_people, args.sessions, 0, first=TRAIN_SUBJECT_OFFSET),
-            desc="training",
-            **common,
-        )
-        test = process_synthetic(
-            population_jobs(args.synthetic, args.sessions, strangers), desc="test", **common
+        _booth_obj, train, test = synthetic_train_test(
+            seed=args.seed,
+            face_model=args.face_model,
+            subjects=args.synthetic,
+            sessions=args.sessions,
+            strangers=strangers,
+            train_people=args.train_people,
+            workers=args.workers,
         )
         data = (
             f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}): {args.synthetic} subjects x "
