@@ -60,7 +60,7 @@ _HEADER = 4
 # pose search, which then moves by up to SEARCH_PX.
 NOSE_BELOW_CENTRE = 0.11
 HAAR_BOX_MM = 144.0
-SEARCH_PX = 24.0
+SEARCH_PX = 36.0
 METHODS = ("subspace", "cone")
 # Decision threshold on the distance when the gallery stores none (see the bench).
 DEFAULT_DISTANCE_THRESHOLD = 0.15
@@ -281,7 +281,7 @@ def initial_pose(crop, *, px_per_mm=None) -> np.ndarray:
     return np.array([x + w / 2, y + h / 2 + NOSE_BELOW_CENTRE * h, np.log(k), 0.0, 0.0, 0.0])
 
 
-def photo_to_grid(photo, template: BoothCone, start, *, search_px=SEARCH_PX, max_angle_deg=25.0):
+def photo_to_grid(photo, template: BoothCone, start, *, search_px=None, max_angle_deg=25.0):
     """Bring a prepared photo onto a candidate's grid by the pose nearest its cone.
 
     Parameters
@@ -291,8 +291,9 @@ def photo_to_grid(photo, template: BoothCone, start, *, search_px=SEARCH_PX, max
     template : BoothCone
     start : ndarray of shape (6,)
         Starting pose (:func:`initial_pose`).
-    search_px : float
-        How far (pixels) the nose tip may move from the start.
+    search_px : float, optional
+        How far (pixels) the nose tip may move from the start (default
+        :data:`SEARCH_PX`).
     max_angle_deg : float
         Bound on yaw, pitch and roll.
 
@@ -300,6 +301,7 @@ def photo_to_grid(photo, template: BoothCone, start, *, search_px=SEARCH_PX, max
     -------
     PhotoFit
     """
+    search_px = SEARCH_PX if search_px is None else float(search_px)
     start = np.asarray(start, dtype=np.float64)
     pts = template.points_mm
     basis = template.cone.basis.astype(np.float64)
