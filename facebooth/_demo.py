@@ -215,7 +215,7 @@ def _summary_png(rows, threshold, path) -> Path:
     for ax in axes.ravel():
         ax.axis("off")
     for ax, r in zip(axes.ravel(), shown, strict=False):
-        ax.imshow(normals_to_rgb(np.nan_to_num(r["normals"], nan=0.0)))
+        ax.imshow(normals_to_rgb(r["normals"]))  # pixels without a normal are black
         colour = "green" if r["correct"] else "red"
         ax.set_title(
             f"{r['walker']}\n{r['decision']}: {r['best']} ({r['score']:.2f})",
