@@ -62,8 +62,10 @@ NOSE_BELOW_CENTRE = 0.11
 HAAR_BOX_MM = 144.0
 SEARCH_PX = 36.0
 METHODS = ("subspace", "cone")
-# Decision threshold on the distance when the gallery stores none (see the bench).
-DEFAULT_DISTANCE_THRESHOLD = 0.15
+# Decision threshold on the distance when the gallery stores none: the equal-error point
+# of known/unknown measured by ``facebooth bench identify-image`` (20 people, 100 photos,
+# 10 strangers, seed 0: EER 0.10 at distance 0.104).
+DEFAULT_DISTANCE_THRESHOLD = 0.10
 
 
 def cone_version(grid_size: int, *, n_rays=N_RAYS, dims=DIMS, height_scale=HEIGHT_SCALE) -> str:
