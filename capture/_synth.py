@@ -6,7 +6,9 @@ Everything is deterministic for a seed: person ``i`` of booth seed ``s`` is draw
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -17,7 +19,9 @@ from capture._synth_face import FaceModel, PcaFaceModel, build_face, sample_iden
 from capture._synth_render import (
     F0_PAINT,
     F0_SKIN,
+    _sample,
     brdf_radiance,
+    cast_head,
     ellipsoid_hit,
     head_surface,
     pixel_rays,
@@ -31,9 +35,12 @@ FRAME_INTERVAL_S = 0.010
 
 def _sample_grid(grid, gx, gy):
     """Bilinear samples of a face-grid map at (column, row) points (1 outside)."""
-    from capture._synth_render import _sample
-
     return _sample(grid.astype(np.float32), gx, gy, border=1.0)
+
+
+def _room_light(level, albedo, normal_y):
+    # Soft room light from above and in front: brighter on upward-facing surfaces.
+    return level * albedo * np.clip(0.6 + 0.4 * normal_y, 0.0, None)
 
 
 WALL_DISTANCE_M = 5.0
@@ -88,6 +95,98 @@ class GroundTruth:
     extra: dict = field(default_factory=dict)
 
 
+@dataclass(eq=False)
+class _Scene:
+    """What the camera sees, kept compact: the object's pixels; every other pixel sees the wall.
+
+    Attributes
+    ----------
+    shape : tuple (H, W)
+    index : ndarray of shape (N,), intp
+        Flat (row-major) indices of the object's pixels, increasing.
+    point, normal : ndarray of shape (N, 3)
+        Surface points (metres) and unit normals in camera axes.
+    albedo, specular, roughness, f0 : ndarray of shape (N,)
+        Material.
+    head, skin : ndarray of shape (N,), bool
+    regions : ndarray of shape (N,), int8
+        Indices into ``REGION_NAMES``.
+    grid : ndarray of shape (N, 2), or None
+        Face-grid (column, row) coordinates of head pixels (-10 on other pixels); None
+        when there is no head (the sphere).
+    wall : dict
+        The booth's full-frame wall maps (read-only), keyed like the full-frame maps.
+    """
+
+    shape: tuple
+    index: np.ndarray
+    point: np.ndarray
+    normal: np.ndarray
+    albedo: np.ndarray
+    specular: np.ndarray
+    roughness: np.ndarray
+    f0: np.ndarray
+    head: np.ndarray
+    skin: np.ndarray
+    regions: np.ndarray
+    grid: np.ndarray | None
+    wall: dict
+
+    def __getitem__(self, key):
+        """Full-frame map of ``key`` (H, W[, k]) with the wall's values off the object.
+
+        Keys: the wall's (``point``, ``normal``, ``albedo``, ``specular``, ``roughness``,
+        ``f0``), ``object``, ``head``, ``skin``, ``regions`` and ``grid`` (None without a
+        head). This is the form in which :mod:`capture._synth_photo` shades a scene.
+        """
+        h, w = self.shape
+        if key == "object":
+            out = np.zeros(h * w, dtype=bool)
+            out[self.index] = True
+            return out.reshape(h, w)
+        if key in ("head", "skin", "regions"):
+            values = getattr(self, key)
+            out = np.zeros(h * w, dtype=values.dtype)
+            out[self.index] = values
+            return out.reshape(h, w)
+        if key == "grid":
+            if self.grid is None:
+                return None
+            out = np.full((h * w, 2), -10.0)
+            out[self.index] = self.grid
+            return out.reshape(h, w, 2)
+        if key in self.wall:
+            out = np.array(self.wall[key])
+            out.reshape((h * w,) + out.shape[2:])[self.index] = getattr(self, key)
+            return out
+        raise KeyError(key)
+
+    @cached_property
+    def slots(self) -> np.ndarray:
+        """(H, W) float32: each object pixel's position in the compact arrays, -1 elsewhere.
+
+        Float32 (exact below 2**24) so that ``cv2.remap`` can look it up.
+        """
+        out = np.full(self.shape, -1.0, dtype=np.float32)
+        out.reshape(-1)[self.index] = np.arange(self.index.size, dtype=np.float32)
+        return out
+
+    @cached_property
+    def linear_sources(self) -> dict:
+        """The maps that a motion warp interpolates, full-frame float32 (wall included)."""
+        h, w = self.shape
+        out = {}
+        for key in ("albedo", "specular", "roughness", "f0"):
+            img = np.array(self.wall[key], dtype=np.float32)
+            img.reshape(-1)[self.index] = getattr(self, key)
+            out[key] = img
+        for i in range(3):
+            img = np.array(self.wall["normal"][..., i], dtype=np.float32)
+            img.reshape(-1)[self.index] = self.normal[:, i]
+            out[f"normal{i}"] = img
+        return out
+
+
 class SyntheticBooth:
     """A booth that renders synthetic walkers and the reference sphere for a rig.
 
@@ -132,6 +231,10 @@ class SyntheticBooth:
         cx, cy = self.rig.principal_point
         self._rays = pixel_rays(w, h, self.rig.focal_px, cx, cy)
         self._identities: dict[int, FaceModel] = {}
+        # Built on first use and kept: the wall's maps and its radiance per light.
+        self._wall: dict | None = None
+        self._wall_cache: dict[int, np.ndarray] = {}
+        self._pixel_grid: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- people ---------------------------------------------------------------------------
     def identity(self, subject: int) -> FaceModel:
@@ -219,18 +322,15 @@ class SyntheticBooth:
         rng = np.random.default_rng(p["noise_seed"])
         n = self.rig.n_lights
         shadows_local = [shadow_map(face, rot.T @ d) for d in self.rig.light_directions_at(centre0)]
-        frames = []
-        truth = None
         scene0 = self._scene(face, rot, centre0, p["clothes_albedo"])
         truth = self._truth(scene0, subject, session, p, centre0)
+        frames = []
         for k in range(n + 1):  # n lit frames, then the dark frame
             scene = self._moved(scene0, k * vel, -centre0[2])
-            ambient = self._ambient(scene, p["ambient"])
             if k < n:
-                direct = self._direct(scene, k, shadows_local[k])
-                signal = self.exposure * (direct + ambient)
+                signal = self._signal(scene, p["ambient"], k, shadows_local[k])
             else:
-                signal = self.exposure * ambient
+                signal = self._signal(scene, p["ambient"])
             frames.append(
                 sensor(
                     signal,
@@ -269,28 +369,32 @@ class SyntheticBooth:
         """
         d = self.rig.subject_distance_m if distance_m is None else float(distance_m)
         centre = np.array([0.0, 0.0, -d])
-        rays = self._rays
-        t = ellipsoid_hit(rays, centre, np.full(3, radius_m))
-        hit = np.isfinite(t)
-        point = rays * t[..., None]
-        normal = (point - centre) / radius_m
-        scene = self._background()
-        scene["point"] = np.where(hit[..., None], point, scene["point"])
-        scene["normal"] = np.where(hit[..., None], normal, scene["normal"])
-        scene["albedo"] = np.where(hit, albedo, scene["albedo"])
-        scene["specular"] = np.where(hit, specular, scene["specular"])
-        scene["roughness"] = np.where(hit, roughness, scene["roughness"])
-        scene["f0"] = np.where(hit, F0_PAINT, scene["f0"])
-        scene["object"] = hit
-        scene["skin"] = hit
+        t = self._ellipsoid_hit(centre, np.full(3, radius_m))
+        index = np.flatnonzero(np.isfinite(t))
+        point = self._rays.reshape(-1, 3)[index] * t[index][:, None]
+        m = index.size
+        scene = _Scene(
+            shape=self._rays.shape[:2],
+            index=index,
+            point=point,
+            normal=(point - centre) / radius_m,
+            albedo=np.full(m, albedo, dtype=np.float64),
+            specular=np.full(m, specular, dtype=np.float64),
+            roughness=np.full(m, roughness, dtype=np.float64),
+            f0=np.full(m, F0_PAINT),
+            head=np.zeros(m, dtype=bool),
+            skin=np.ones(m, dtype=bool),
+            regions=np.full(m, REGION_SKIN, dtype=np.int8),
+            grid=None,
+            wall=self._background(),
+        )
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 2**20, 7]))
         n = self.rig.n_lights
         frames = []
-        ambient = self._ambient(scene, ambient)
         for k in range(n):
             frames.append(
                 sensor(
-                    self.exposure * (self._direct(scene, k, None) + ambient),
+                    self._signal(scene, ambient, k, None),
                     rng,
                     bit_depth=self.bit_depth,
                     full_well=self.full_well,
@@ -298,7 +402,7 @@ class SyntheticBooth:
                 )
             )
         dark = sensor(
-            self.exposure * ambient,
+            self._signal(scene, ambient),
             rng,
             bit_depth=self.bit_depth,
             full_well=self.full_well,
@@ -312,17 +416,16 @@ class SyntheticBooth:
         # The sphere's outline is a slightly elongated ellipse off-axis; on the axis it is a
         # circle of radius f * r / sqrt(d^2 - r^2).
         radius_px = f * radius_m / np.sqrt(d**2 - radius_m**2)
-        normals = np.where(hit[..., None], normal, np.nan).astype(np.float32)
+        normals, height_mm, depth_m, albedo_map = self._truth_maps(scene)
+        hit = scene["object"]
         truth = GroundTruth(
             normals=normals,
-            height_mm=np.where(
-                hit, (point[..., 2] + self.rig.subject_distance_m) * 1000.0, np.nan
-            ).astype(np.float32),
-            depth_m=np.where(hit, -point[..., 2], np.nan).astype(np.float32),
-            albedo=np.where(hit, albedo, 0.0).astype(np.float32),
+            height_mm=height_mm,
+            depth_m=depth_m,
+            albedo=albedo_map,
             face_mask=hit,
             object_mask=hit,
-            regions=np.where(hit, REGION_SKIN, REGION_BACKGROUND).astype(np.int8),
+            regions=scene["regions"],
             mm_per_pixel=self.rig.mm_per_pixel(d),
             pose={"distance_m": d},
             extra={"centre_px": (cx, cy), "radius_px": float(radius_px), "radius_m": radius_m},
@@ -346,85 +449,154 @@ class SyntheticBooth:
             meta={"synthetic": True, "booth_seed": self.seed, **meta},
         )
 
-    def _background(self):
-        rays = self._rays
-        t = WALL_DISTANCE_M / -rays[..., 2]
-        point = rays * t[..., None]
-        h, w, _ = rays.shape
-        normal = np.zeros((h, w, 3))
-        normal[..., 2] = 1.0
-        return {
-            "point": point,
-            "normal": normal,
-            "albedo": np.full((h, w), WALL_ALBEDO),
-            "specular": np.zeros((h, w)),
-            "roughness": np.full((h, w), 0.5),
-            "f0": np.full((h, w), F0_SKIN),
-            "object": np.zeros((h, w), dtype=bool),
-            "skin": np.zeros((h, w), dtype=bool),
-            "regions": np.zeros((h, w), dtype=np.int8),
-            "head": np.zeros((h, w), dtype=bool),
-            "grid": None,
-        }
+    def _background(self) -> dict:
+        """Full-frame maps (H, W[, 3]) of the wall behind the subject (built once, read-only)."""
+        if self._wall is None:
+            rays = self._rays
+            t = WALL_DISTANCE_M / -rays[..., 2]
+            point = rays * t[..., None]
+            h, w, _ = rays.shape
+            normal = np.zeros((h, w, 3))
+            normal[..., 2] = 1.0
+            wall = {
+                "point": point,
+                "normal": normal,
+                "albedo": np.full((h, w), WALL_ALBEDO),
+                "specular": np.zeros((h, w)),
+                "roughness": np.full((h, w), 0.5),
+                "f0": np.full((h, w), F0_SKIN),
+            }
+            for a in wall.values():
+                a.flags.writeable = False
+            self._wall = wall
+        return self._wall
 
-    def _scene(self, face, rot, centre, clothes_albedo):
-        scene = self._background()
-        head = head_surface(self._rays, face, rot, centre)
-        # Neck (skin, but not the face) and shoulders (clothes): ellipsoids below the head.
-        t_head = np.where(head["hit"], head["t"], np.inf)
+    def _window(self, centre, axes):
+        """Pixel rows and columns (r0, r1, c0, c1) that can see an axis-aligned ellipsoid.
+
+        The image of the ellipsoid lies in that of its bounding box, whose corners'
+        images bound it (perspective maps convex sets to convex sets); 2 pixels of margin.
+        None when no pixel can see it.
+        """
+        w, h = self.rig.image_size
+        corners = centre + np.array(list(itertools.product((-1.0, 1.0), repeat=3))) * axes
+        if np.any(corners[:, 2] >= 0):  # reaches behind the camera: every pixel may see it
+            return 0, h, 0, w
+        f = self.rig.focal_px
+        cx, cy = self.rig.principal_point
+        cols = cx + f * corners[:, 0] / -corners[:, 2]
+        rows = cy - f * corners[:, 1] / -corners[:, 2]
+        c0 = max(int(np.floor(cols.min())) - 2, 0)
+        c1 = min(int(np.ceil(cols.max())) + 3, w)
+        r0 = max(int(np.floor(rows.min())) - 2, 0)
+        r1 = min(int(np.ceil(rows.max())) + 3, h)
+        if c0 >= c1 or r0 >= r1:
+            return None
+        return r0, r1, c0, c1
+
+    def _ellipsoid_hit(self, centre, axes) -> np.ndarray:
+        """Ray parameters (H * W,) of an ellipsoid's first hits (NaN where missed)."""
+        h, w, _ = self._rays.shape
+        t = np.full((h, w), np.nan)
+        win = self._window(centre, axes)
+        if win is not None:
+            r0, r1, c0, c1 = win
+            t[r0:r1, c0:c1] = ellipsoid_hit(self._rays[r0:r1, c0:c1], centre, axes)
+        return t.reshape(-1)
+
+    def _scene(self, face, rot, centre, clothes_albedo) -> _Scene:
+        """Head (ray-cast face), neck and shoulders, whichever is nearest in each pixel."""
+        rays = self._rays.reshape(-1, 3)
+        t_cast = cast_head(self._rays, face, rot, centre).reshape(-1)
+        hit = np.isfinite(t_cast)
+        t_head = np.where(hit, t_cast, np.inf)
         best = t_head.copy()
-        points = {}
+        # Neck (skin, but not the face) and shoulders (clothes): ellipsoids below the head.
+        parts = {}
         for name, offset, axes in (
             ("neck", (0.0, -0.115, -0.045), (0.056, 0.075, 0.055)),
             ("body", (0.0, -0.265, -0.07), (0.23, 0.12, 0.12)),
         ):
             c = centre + np.array(offset)
             ax = np.array(axes)
-            t = ellipsoid_hit(self._rays, c, ax)
+            t = self._ellipsoid_hit(c, ax)
             t = np.where(np.isfinite(t), t, np.inf)
-            front = t < best
-            best = np.where(front, t, best)
-            pt = self._rays * np.where(np.isfinite(t), t, 0.0)[..., None]
+            best = np.where(t < best, t, best)
+            parts[name] = (t, c, ax)
+        is_head = hit & (t_head <= best)
+        t_neck, t_body = parts["neck"][0], parts["body"][0]
+        neck = np.isfinite(t_neck) & (t_neck <= best) & ~is_head
+        body = np.isfinite(t_body) & (t_body <= best) & ~is_head & ~neck
+        index = np.flatnonzero(is_head | neck | body)
+        m = index.size
+        sel = {"head": is_head[index], "neck": neck[index], "body": body[index]}
+
+        point = np.empty((m, 3))
+        normal = np.empty((m, 3))
+        albedo = np.empty(m)
+        specular = np.empty(m)
+        roughness = np.empty(m)
+        skin = np.zeros(m, dtype=bool)
+        hair = np.zeros(m, dtype=bool)
+        grid = np.full((m, 2), -10.0)
+        on_head = sel["head"]
+        hidx = index[on_head]
+        hs = head_surface(rays[hidx], t_cast[hidx], face, rot, centre)
+        point[on_head] = hs["point"]
+        normal[on_head] = hs["normal"]
+        albedo[on_head] = hs["albedo"]
+        specular[on_head] = hs["specular"]
+        roughness[on_head] = hs["roughness"]
+        skin[on_head] = hs["skin"]
+        hair[on_head] = hs["hair"]
+        grid[on_head] = hs["grid"]
+        for name in ("neck", "body"):
+            t, c, ax = parts[name]
+            pidx = index[sel[name]]
+            pt = rays[pidx] * t[pidx][:, None]
             nrm = (pt - c) / ax**2
             nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-12)
-            points[name] = (t, pt, nrm)
-        is_head = head["hit"] & (t_head <= best)
-        neck = np.isfinite(points["neck"][0]) & (points["neck"][0] <= best) & ~is_head
-        body = np.isfinite(points["body"][0]) & (points["body"][0] <= best) & ~is_head & ~neck
-        scene["point"] = np.where(is_head[..., None], head["point"], scene["point"])
-        scene["normal"] = np.where(is_head[..., None], head["normal"], scene["normal"])
-        for name, sel in (("neck", neck), ("body", body)):
-            scene["point"] = np.where(sel[..., None], points[name][1], scene["point"])
-            scene["normal"] = np.where(sel[..., None], points[name][2], scene["normal"])
+            point[sel[name]] = pt
+            normal[sel[name]] = nrm
         skin_tone = float(face.albedo[face.skin].mean()) if face.skin.any() else 0.5
-        weave = 1.0 + 0.15 * np.sin(self._rays[..., 0] * 6000.0) * np.sin(
-            self._rays[..., 1] * 5000.0
+        bidx = index[sel["body"]]
+        weave = 1.0 + 0.15 * np.sin(rays[bidx, 0] * 6000.0) * np.sin(rays[bidx, 1] * 5000.0)
+        albedo[sel["body"]] = clothes_albedo * weave
+        albedo[sel["neck"]] = skin_tone * 0.95
+        specular[sel["neck"]] = 0.04
+        specular[sel["body"]] = 0.0
+        roughness[sel["neck"]] = 0.4
+        roughness[sel["body"]] = 0.5
+        regions = np.full(m, REGION_BACKGROUND, dtype=np.int8)
+        regions[sel["body"]] = REGION_CLOTHES
+        regions[sel["neck"]] = REGION_NECK
+        regions[on_head] = REGION_OTHER_HEAD
+        regions[hair] = REGION_HAIR
+        regions[skin] = REGION_SKIN
+        return _Scene(
+            shape=self._rays.shape[:2],
+            index=index,
+            point=point,
+            normal=normal,
+            albedo=albedo,
+            specular=specular,
+            roughness=roughness,
+            f0=np.full(m, F0_SKIN),
+            head=on_head,
+            skin=skin,
+            regions=regions,
+            grid=grid,
+            wall=self._background(),
         )
-        albedo = np.where(body, clothes_albedo * weave, scene["albedo"])
-        albedo = np.where(neck, skin_tone * 0.95, albedo)
-        scene["albedo"] = np.where(is_head, head["albedo"], albedo)
-        scene["specular"] = np.where(is_head, head["specular"], np.where(neck, 0.04, 0.0))
-        scene["roughness"] = np.where(is_head, head["roughness"], np.where(neck, 0.4, 0.5))
-        scene["f0"] = np.full(is_head.shape, F0_SKIN)
-        scene["object"] = is_head | body | neck
-        scene["skin"] = head["skin"] & is_head
-        regions = np.full(is_head.shape, REGION_BACKGROUND, dtype=np.int8)
-        regions[body] = REGION_CLOTHES
-        regions[neck] = REGION_NECK
-        regions[is_head] = REGION_OTHER_HEAD
-        regions[is_head & head["hair"]] = REGION_HAIR
-        regions[scene["skin"]] = REGION_SKIN
-        scene["regions"] = regions
-        scene["head"] = is_head
-        scene["grid"] = head["grid"]
-        return scene
 
-    def _moved(self, scene, shift_m, distance_m):
+    def _moved(self, scene: _Scene, shift_m, distance_m) -> _Scene:
         """The scene after the person moved rigidly by ``shift_m`` (metres, camera axes).
 
         For the few millimetres a walker moves between frames the image motion is a
         similarity (translation plus the scale change of coming closer), so the frame-0
         geometry is warped instead of ray-cast again; the background wall stays put.
+        Material and normals are interpolated bilinearly (normals renormalised), the
+        rest is taken from the nearest source pixel.
         """
         shift = np.asarray(shift_m, dtype=np.float64)
         if not np.any(shift):
@@ -433,75 +605,75 @@ class SyntheticBooth:
         cx, cy = self.rig.principal_point
         d_new = distance_m - shift[2]
         scale = distance_m / d_new
-        h, w = scene["albedo"].shape
-        cols, rows = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+        if self._pixel_grid is None:
+            h, w = scene.shape
+            self._pixel_grid = tuple(
+                np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+            )
+        cols, rows = self._pixel_grid
         src_c = ((cols - cx - f * shift[0] / d_new) / scale + cx).astype(np.float32)
         src_r = ((rows - cy + f * shift[1] / d_new) / scale + cy).astype(np.float32)
-        obj = (
-            cv2.remap(
-                scene["object"].astype(np.uint8), src_c, src_r, cv2.INTER_NEAREST, borderValue=0
-            )
-            > 0
-        )
-        out = dict(self._background())
+        slot = cv2.remap(scene.slots, src_c, src_r, cv2.INTER_NEAREST, borderValue=-1.0).reshape(-1)
+        index = np.flatnonzero(slot >= 0)
+        src = slot[index].astype(np.intp)
+        map_c = src_c.reshape(-1)[index]
+        map_r = src_r.reshape(-1)[index]
+        lin = scene.linear_sources
 
-        def warp(a, interp=cv2.INTER_LINEAR):
-            a32 = np.ascontiguousarray(a, dtype=np.float32)
-            return cv2.remap(a32, src_c, src_r, interp, borderMode=cv2.BORDER_REPLICATE).astype(
-                np.float64
-            )
+        def warp(key):
+            return _sample(lin[key], map_c, map_r, mode=cv2.BORDER_REPLICATE).astype(np.float64)
 
-        for key in ("albedo", "specular", "roughness", "f0"):
-            out[key] = np.where(obj, warp(scene[key]), out[key])
-        normal = np.stack([warp(scene["normal"][..., i]) for i in range(3)], axis=-1)
+        normal = np.stack([warp(f"normal{i}") for i in range(3)], axis=-1)
         normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
-        out["normal"] = np.where(obj[..., None], normal, out["normal"])
-        point = (
-            np.stack([warp(scene["point"][..., i], cv2.INTER_NEAREST) for i in range(3)], axis=-1)
-            + shift
+        # Positions go through float32 as the maps do (the old full-frame warp did too).
+        point = scene.point[src].astype(np.float32).astype(np.float64) + shift
+        grid = None
+        if scene.grid is not None:
+            grid = scene.grid[src].astype(np.float32).astype(np.float64)
+        return _Scene(
+            shape=scene.shape,
+            index=index,
+            point=point,
+            normal=normal,
+            albedo=warp("albedo"),
+            specular=warp("specular"),
+            roughness=warp("roughness"),
+            f0=warp("f0"),
+            head=scene.head[src],
+            skin=scene.skin[src],
+            regions=scene.regions[src],
+            grid=grid,
+            wall=scene.wall,
         )
-        out["point"] = np.where(obj[..., None], point, out["point"])
-        out["regions"] = cv2.remap(
-            scene["regions"].astype(np.uint8), src_c, src_r, cv2.INTER_NEAREST, borderValue=0
-        ).astype(np.int8)
-        for key in ("skin", "head"):
-            out[key] = (
-                cv2.remap(
-                    scene[key].astype(np.uint8), src_c, src_r, cv2.INTER_NEAREST, borderValue=0
-                )
-                > 0
-            )
-        out["object"] = obj
-        if scene["grid"] is not None:
-            out["grid"] = np.stack(
-                [warp(scene["grid"][..., i], cv2.INTER_NEAREST) for i in range(2)], axis=-1
-            )
+
+    def _signal(self, scene: _Scene, level: float, k: int | None = None, shadow_local=None):
+        """Sensor signal (H, W) before noise: light ``k`` (None: no flash) plus room light."""
+        ambient_wall = _room_light(level, WALL_ALBEDO, 0.0)
+        ambient = _room_light(level, scene.albedo, scene.normal[:, 1])
+        if k is None:
+            out = np.full(scene.shape, self.exposure * ambient_wall)
+            on_object = self.exposure * ambient
+        else:
+            out = self.exposure * (self._wall_direct(k) + ambient_wall)
+            on_object = self.exposure * (self._direct(scene, k, shadow_local) + ambient)
+        out.reshape(-1)[scene.index] = on_object
         return out
 
-    def _direct(self, scene, k, shadow_local):
-        """Radiance of light ``k`` in every pixel (before exposure).
+    def _direct(self, scene: _Scene, k, shadow_local):
+        """Radiance of light ``k`` (N,) on the object's pixels (before exposure).
 
         The wall behind the subject never moves: its radiance is computed once per light
-        and booth; only the pixels of the subject (or sphere) are shaded per frame.
+        and booth (:meth:`_wall_direct`); only the subject's (or sphere's) pixels are
+        shaded per frame.
         """
-        out = self._wall_direct(k).copy()
-        idx = np.flatnonzero(scene["object"])
-        if idx.size == 0:
-            return out
-        point = scene["point"].reshape(-1, 3)[idx]
         rad, irradiance = self._shade(
-            k,
-            point,
-            scene["normal"].reshape(-1, 3)[idx],
-            *(scene[key].reshape(-1)[idx] for key in ("albedo", "specular", "roughness", "f0")),
+            k, scene.point, scene.normal, scene.albedo, scene.specular, scene.roughness, scene.f0
         )
-        shade = np.ones(idx.size)
-        if shadow_local is not None and scene["grid"] is not None:
-            g = scene["grid"].reshape(-1, 2)[idx]
-            s = _sample_grid(shadow_local, g[:, 0], g[:, 1])
-            shade = np.where(scene["head"].reshape(-1)[idx], s, 1.0)
-        out.reshape(-1)[idx] = irradiance * rad * shade
-        return out
+        shade = np.ones(scene.index.size)
+        if shadow_local is not None and scene.grid is not None:
+            s = _sample_grid(shadow_local, scene.grid[:, 0], scene.grid[:, 1])
+            shade = np.where(scene.head, s, 1.0)
+        return irradiance * rad * shade
 
     def _shade(self, k, point, normal, albedo, specular, roughness, f0):
         pos = self.rig.light_positions[k]
@@ -513,8 +685,7 @@ class SyntheticBooth:
         return rad, self.rig.light_intensities[k] / r2
 
     def _wall_direct(self, k):
-        cache = self.__dict__.setdefault("_wall_cache", {})
-        if k not in cache:
+        if k not in self._wall_cache:
             wall = self._background()
             rad, irradiance = self._shade(
                 k,
@@ -522,28 +693,45 @@ class SyntheticBooth:
                 wall["normal"].reshape(-1, 3),
                 *(wall[key].reshape(-1) for key in ("albedo", "specular", "roughness", "f0")),
             )
-            cache[k] = (irradiance * rad).reshape(wall["albedo"].shape)
-        return cache[k]
+            radiance = (irradiance * rad).reshape(wall["albedo"].shape)
+            radiance.flags.writeable = False
+            self._wall_cache[k] = radiance
+        return self._wall_cache[k]
 
     def _ambient(self, scene, level):
-        # Soft room light from above and in front: brighter on upward-facing surfaces.
-        up = 0.6 + 0.4 * scene["normal"][..., 1]
-        return level * scene["albedo"] * np.clip(up, 0.0, None)
+        """Room light (H, W) in every pixel of ``scene`` (full frame)."""
+        return _room_light(level, scene["albedo"], scene["normal"][..., 1])
 
-    def _truth(self, scene, subject, session, p, centre):
-        obj = scene["object"]
-        point = scene["point"]
-        normals = np.where(obj[..., None], scene["normal"], np.nan).astype(np.float32)
+    def _truth_maps(self, scene: _Scene):
+        """Full-frame float32 normals, height (mm), depth (m) and albedo of the object."""
+        h, w = scene.shape
+        idx = scene.index
+        z = scene.point[:, 2]
+        normals = np.full((h * w, 3), np.nan, dtype=np.float32)
+        normals[idx] = scene.normal
+        height = np.full(h * w, np.nan, dtype=np.float32)
+        height[idx] = (z + self.rig.subject_distance_m) * 1000.0
+        depth = np.full(h * w, np.nan, dtype=np.float32)
+        depth[idx] = -z
+        albedo = np.zeros(h * w, dtype=np.float32)
+        albedo[idx] = scene.albedo
+        return (
+            normals.reshape(h, w, 3),
+            height.reshape(h, w),
+            depth.reshape(h, w),
+            albedo.reshape(h, w),
+        )
+
+    def _truth(self, scene: _Scene, subject, session, p, centre):
+        normals, height_mm, depth_m, albedo = self._truth_maps(scene)
         return GroundTruth(
             normals=normals,
-            height_mm=np.where(
-                obj, (point[..., 2] + self.rig.subject_distance_m) * 1000.0, np.nan
-            ).astype(np.float32),
-            depth_m=np.where(obj, -point[..., 2], np.nan).astype(np.float32),
-            albedo=np.where(obj, scene["albedo"], 0.0).astype(np.float32),
-            face_mask=scene["skin"].copy(),
-            regions=scene["regions"].copy(),
-            object_mask=obj.copy(),
+            height_mm=height_mm,
+            depth_m=depth_m,
+            albedo=albedo,
+            face_mask=scene["skin"],
+            regions=scene["regions"],
+            object_mask=scene["object"],
             mm_per_pixel=self.rig.mm_per_pixel(-centre[2]),
             subject=int(subject),
             session=int(session),

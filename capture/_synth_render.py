@@ -68,35 +68,67 @@ def pixel_rays(width: int, height: int, focal: float, cx: float, cy: float) -> n
     return np.stack([(cols - cx) / focal, -(rows - cy) / focal, -np.ones_like(cols)], axis=-1)
 
 
-def _sample(grid: np.ndarray, gx: np.ndarray, gy: np.ndarray, *, border=NO_SURFACE) -> np.ndarray:
-    """Bilinear samples of ``grid`` at (column, row) coordinates ``gx, gy`` of any shape."""
+def _sample(
+    grid: np.ndarray,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    *,
+    border=NO_SURFACE,
+    mode: int = cv2.BORDER_CONSTANT,
+    interpolation: int = cv2.INTER_LINEAR,
+) -> np.ndarray:
+    """Samples of ``grid`` at (column, row) coordinates ``gx, gy`` of any shape.
+
+    ``cv2.remap`` with border ``mode`` (``border`` is the constant border's value).
+    """
     gx = np.asarray(gx)
     gy = np.asarray(gy)
     if gx.ndim != 2 or max(gx.shape) >= 32767:  # cv2.remap wants 2-D maps under SHRT_MAX
         n = gx.size
         width = 1024
         pad = (-n) % width
-        fx = np.concatenate([gx.ravel(), np.full(pad, -10.0)]).reshape(-1, width)
-        fy = np.concatenate([gy.ravel(), np.full(pad, -10.0)]).reshape(-1, width)
-        return _sample(grid, fx, fy, border=border).ravel()[:n].reshape(gx.shape)
+        fx = np.concatenate([gx.ravel(), np.full(pad, -10.0, dtype=gx.dtype)]).reshape(-1, width)
+        fy = np.concatenate([gy.ravel(), np.full(pad, -10.0, dtype=gy.dtype)]).reshape(-1, width)
+        out = _sample(grid, fx, fy, border=border, mode=mode, interpolation=interpolation)
+        return out.ravel()[:n].reshape(gx.shape)
     return cv2.remap(
         grid,
         gx.astype(np.float32),
         gy.astype(np.float32),
-        interpolation=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
+        interpolation=interpolation,
+        borderMode=mode,
         borderValue=float(border),
     )
 
 
 def cast_head(
     rays: np.ndarray, face: FaceGrid, rotation: np.ndarray, centre_m: np.ndarray, *, steps: int = 36
-):
-    """Ray-cast the face's height field seen through ``rays`` (only rays near the head).
+) -> np.ndarray:
+    """Ray-cast the face's height field seen through ``rays``.
 
-    Returns the ray parameter t (NaN where the ray misses) such that the hit point is
-    ``t * ray``, and the hit's face-grid coordinates.
+    Each ray is walked in ``steps`` steps from the plane just above the highest point of
+    the face (in the face's axes) to 5 mm behind the head's centre, and the first step
+    that goes below the surface is bisected 10 times. Only rays that pass over the
+    bounding box of the head's grid cells are cast: any other ray sees only
+    ``NO_SURFACE`` and cannot cross.
+
+    Parameters
+    ----------
+    rays : ndarray of shape (H, W, 3)
+        Ray directions in camera axes.
+    face : FaceGrid
+    rotation : ndarray of shape (3, 3)
+        Face axes to camera axes.
+    centre_m : ndarray of shape (3,)
+        The head's centre in camera axes (metres).
+
+    Returns
+    -------
+    t : ndarray of shape (H, W)
+        Ray parameter of the hit (the point is ``t * ray``); NaN where the ray misses.
     """
+    from capture._synth_kernels import get_kernels
+
     h, w, _ = rays.shape
     # Local coordinates along the ray: L(t) = R^T (t d - C) * 1000 = t * e - o.
     rt = rotation.T
@@ -104,102 +136,86 @@ def cast_head(
     o = (rt @ centre_m) * 1000.0
     # The ray's w decreases with t (the face looks at the camera). Walk from w = w_top to
     # w = w_bottom and find the first crossing below the surface.
-    valid_h = face.height[face.height > NO_SURFACE / 2]
-    w_top = float(valid_h.max()) + 2.0
+    valid = face.height > NO_SURFACE / 2
+    w_top = float(face.height[valid].max()) + 2.0
     w_bot = -5.0
+    # (u, v) box of the head's cells, two cells wider: a bilinear sample outside it reads
+    # only NO_SURFACE cells.
+    rows = np.flatnonzero(valid.any(axis=1))
+    cols = np.flatnonzero(valid.any(axis=0))
+    u_lo = face.u0 + face.step * (cols[0] - 2)
+    u_hi = face.u0 + face.step * (cols[-1] + 2)
+    v_lo = face.v0 - face.step * (rows[-1] + 2)
+    v_hi = face.v0 - face.step * (rows[0] - 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         t_top = (w_top + o[2]) / e[:, 2]
         t_bot = (w_bot + o[2]) / e[:, 2]
-    t_hit = np.full(h * w, np.nan)
-    # Only rays whose (u, v) passes through the grid's box are cast.
     u_a, v_a = t_top * e[:, 0] - o[0], t_top * e[:, 1] - o[1]
     u_b, v_b = t_bot * e[:, 0] - o[0], t_bot * e[:, 1] - o[1]
-    gu_max = face.u0 + face.step * (face.height.shape[1] - 1)
-    gv_min = face.v0 - face.step * (face.height.shape[0] - 1)
     near = (
-        (np.maximum(u_a, u_b) > face.u0)
-        & (np.minimum(u_a, u_b) < gu_max)
-        & (np.maximum(v_a, v_b) > gv_min)
-        & (np.minimum(v_a, v_b) < face.v0)
+        (np.maximum(u_a, u_b) > u_lo)
+        & (np.minimum(u_a, u_b) < u_hi)
+        & (np.maximum(v_a, v_b) > v_lo)
+        & (np.minimum(v_a, v_b) < v_hi)
     )
     idx = np.flatnonzero(near)
-    if idx.size == 0:
-        return t_hit.reshape(h, w), None
-    ts = np.linspace(0.0, 1.0, steps)
-    ee = e[idx]
-    ta, tb = t_top[idx], t_bot[idx]
-
-    def gap(t):  # ray height minus surface height: > 0 above the surface
-        u = t * ee[:, 0] - o[0]
-        v = t * ee[:, 1] - o[1]
-        wr = t * ee[:, 2] - o[2]
-        gx, gy = face.to_grid(u, v)
-        hs = _sample(face.height, gx, gy)
-        return wr - hs
-
-    lo = ta.copy()
-    hi = np.full(idx.size, np.nan)
-    prev = gap(ta)
-    found = np.zeros(idx.size, dtype=bool)
-    for s in ts[1:]:
-        t = ta + s * (tb - ta)
-        g = gap(t)
-        cross = ~found & (prev > 0) & (g <= 0)
-        hi[cross] = t[cross]
-        found |= cross
-        lo = np.where(found, lo, t)
-        prev = np.where(found, prev, g)
-    # Bisection on the bracket [lo, hi].
-    sel = np.flatnonzero(found)
-    lo_s, hi_s = lo[sel], hi[sel]
-    ee_all, idx_all = ee, idx
-    ee = ee_all[sel]
-    for _ in range(10):
-        mid = 0.5 * (lo_s + hi_s)
-        g = gap(mid)
-        above = g > 0
-        lo_s = np.where(above, mid, lo_s)
-        hi_s = np.where(above, hi_s, mid)
-    t_final = 0.5 * (lo_s + hi_s)
-    t_hit[idx_all[sel]] = t_final
-    ee = ee_all
-    return t_hit.reshape(h, w), o
+    t_hit = np.full(h * w, np.nan)
+    if idx.size:
+        t_hit[idx] = get_kernels().march(
+            np.ascontiguousarray(e[idx]),
+            t_top[idx],
+            t_bot[idx],
+            o,
+            np.ascontiguousarray(face.height, dtype=np.float32),
+            float(face.u0),
+            float(face.v0),
+            float(face.step),
+            np.linspace(0.0, 1.0, steps),
+            10,
+            NO_SURFACE,
+        )
+    return t_hit.reshape(h, w)
 
 
-def head_surface(rays, face: FaceGrid, rotation, centre_m) -> dict:
-    """Hit points, normals and maps of the head for every pixel (NaN where missed)."""
-    h, w, _ = rays.shape
-    t, o = cast_head(rays, face, rotation, centre_m)
-    hit = np.isfinite(t)
-    point = rays * t[..., None]
+def head_surface(rays, t, face: FaceGrid, rotation, centre_m) -> dict:
+    """Hit points, normals and maps of the head at given ray hits.
+
+    Parameters
+    ----------
+    rays : ndarray of shape (K, 3)
+        Directions of rays that hit the head.
+    t : ndarray of shape (K,)
+        Their hits' ray parameters (from :func:`cast_head`).
+    face, rotation, centre_m
+        As for :func:`cast_head`.
+
+    Returns
+    -------
+    dict
+        ``point`` and ``normal`` (K, 3) in camera axes; ``albedo``, ``specular``,
+        ``roughness`` (K,) float32; ``skin`` and ``hair`` (K,) bool; ``grid`` (K, 2): the
+        hits' face-grid (column, row) coordinates.
+    """
+    point = rays * t[:, None]
     rt = rotation.T
-    local = (point.reshape(-1, 3) @ rt.T - (rt @ centre_m)) * 1000.0
+    local = (point @ rt.T - (rt @ centre_m)) * 1000.0
     gx, gy = face.to_grid(local[:, 0], local[:, 1])
-    gx = gx.reshape(h, w)
-    gy = gy.reshape(h, w)
-    gx[~hit] = -10
-    gy[~hit] = -10
     n_local = face.local_normals()
     n_px = np.stack(
         [_sample(n_local[..., k], gx, gy, border=0.0) for k in range(3)], axis=-1
     ).astype(np.float64)
     n_cam = n_px @ rotation.T
     n_cam /= np.maximum(np.linalg.norm(n_cam, axis=-1, keepdims=True), 1e-12)
-    skin = _sample(face.skin.astype(np.float32), gx, gy, border=0.0) > 0.99
-    hair = _sample(face.hair.astype(np.float32), gx, gy, border=0.0) > 0.5
-    maps = {
-        "t": t,
-        "hit": hit,
+    return {
         "point": point,
         "normal": n_cam,
         "albedo": _sample(face.albedo, gx, gy, border=0.0),
         "specular": _sample(face.specular, gx, gy, border=0.0),
         "roughness": _sample(face.roughness, gx, gy, border=0.3),
-        "skin": skin & hit,
-        "hair": hair & hit,
+        "skin": _sample(face.skin.astype(np.float32), gx, gy, border=0.0) > 0.99,
+        "hair": _sample(face.hair.astype(np.float32), gx, gy, border=0.0) > 0.5,
         "grid": np.stack([gx, gy], axis=-1),
     }
-    return maps
 
 
 def ellipsoid_hit(rays, centre, axes):

@@ -186,3 +186,97 @@ def test_pca_face_model_errors(tmp_path):
     np.savez(tmp_path / "sfm_shape_3448.npz", mean=np.zeros((3, 3)))
     with pytest.raises(ValueError, match="not a Surrey Face Model"):
         PcaFaceModel(tmp_path)
+
+
+def test_bilinear_kernel_is_cv2_remap():
+    # The ray march samples the face's height field with a compiled copy of cv2.remap's
+    # bilinear interpolation (1/32-pixel coordinates, constant border).
+    from capture._synth_kernels import get_kernels
+
+    rng = np.random.default_rng(3)
+    img = (rng.normal(size=(61, 47)) * 50).astype(np.float32)
+    gx = rng.uniform(-3.0, 50.0, 20000)
+    gy = rng.uniform(-3.0, 64.0, 20000)
+    ours = get_kernels().sample(img, gx, gy, -1000.0)
+    ref = cv2.remap(
+        img,
+        gx.astype(np.float32).reshape(20, -1),
+        gy.astype(np.float32).reshape(20, -1),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=-1000.0,
+    ).ravel()
+    # OpenCV's own vector and scalar paths differ in the last bit; a coordinate rounded
+    # to the wrong 1/32 pixel would differ by ~1.
+    np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-3)
+
+
+def _march_reference(rays, face, rotation, centre_m, steps=36):
+    """The vectorised ray march (every ray walks all steps) with cv2.remap samples."""
+    from capture._synth_face import NO_SURFACE
+    from capture._synth_render import _sample
+
+    rt = rotation.T
+    e = rays.reshape(-1, 3) @ rt.T * 1000.0
+    o = (rt @ centre_m) * 1000.0
+    w_top = float(face.height[face.height > NO_SURFACE / 2].max()) + 2.0
+    ta = (w_top + o[2]) / e[:, 2]
+    tb = (-5.0 + o[2]) / e[:, 2]
+    height = face.height.astype(np.float32)
+
+    def gap(t):
+        gx, gy = face.to_grid(t * e[:, 0] - o[0], t * e[:, 1] - o[1])
+        return t * e[:, 2] - o[2] - _sample(height, gx, gy, border=NO_SURFACE)
+
+    lo, hi = ta.copy(), np.full(ta.shape, np.nan)
+    prev = gap(ta)
+    found = np.zeros(ta.shape, dtype=bool)
+    for s in np.linspace(0.0, 1.0, steps)[1:]:
+        t = ta + s * (tb - ta)
+        g = gap(t)
+        cross = ~found & (prev > 0) & (g <= 0)
+        hi[cross] = t[cross]
+        found |= cross
+        lo = np.where(found, lo, t)
+        prev = np.where(found, prev, g)
+    for _ in range(10):
+        mid = 0.5 * (lo + hi)
+        above = gap(mid) > 0
+        lo = np.where(above, mid, lo)
+        hi = np.where(above, hi, mid)
+    return np.where(found, 0.5 * (lo + hi), np.nan).reshape(rays.shape[:-1])
+
+
+def test_head_ray_cast_matches_the_vectorised_march(booth):
+    from capture._synth_face import build_face
+    from capture._synth_render import cast_head, rotation_matrix
+
+    p = booth.session_parameters(1, 0)
+    face = build_face(booth.identity(1), p["expression"])
+    rot = rotation_matrix(p["yaw"], p["pitch"], p["roll"])
+    centre = np.array([p["offset_m"][0], p["offset_m"][1], -p["distance_m"]])
+    rays = booth._rays[::3, ::3]  # every third pixel keeps the reference quick
+    ours = cast_head(rays, face, rot, centre)
+    ref = _march_reference(rays, face, rot, centre)
+    hit = np.isfinite(ref)
+    assert hit.sum() > 3000
+    assert np.mean(np.isfinite(ours) == hit) > 0.9995
+    both = hit & np.isfinite(ours)
+    # The same steps and bisections: the same t but where a sample's last bit flips a sign.
+    assert np.mean(ours[both] == ref[both]) > 0.999
+    np.testing.assert_allclose(ours[both], ref[both], rtol=1e-4)
+
+
+def test_ellipsoid_windows_lose_no_pixel(booth):
+    # Ellipsoids are intersected only in the pixel window of their bounding box.
+    from capture._synth_render import ellipsoid_hit
+
+    for centre, axes in (
+        ((0.0, 0.0, -2.0), (0.06, 0.06, 0.06)),
+        ((0.1, -0.25, -1.9), (0.23, 0.12, 0.12)),  # runs off the image's bottom and sides
+        ((0.3, 0.2, -1.0), (0.05, 0.2, 0.05)),  # off-centre, near
+        ((5.0, 0.0, -1.0), (0.1, 0.1, 0.1)),  # outside the field of view
+    ):
+        full = ellipsoid_hit(booth._rays, np.array(centre), np.array(axes)).reshape(-1)
+        ours = booth._ellipsoid_hit(np.array(centre), np.array(axes))
+        np.testing.assert_array_equal(ours, full)
