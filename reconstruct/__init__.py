@@ -13,6 +13,7 @@ from reconstruct._accuracy import (
     height_error_stats,
 )
 from reconstruct._baselines import photoface_normals, sphere_light_directions, woodham_normals
+from reconstruct._depth import DistanceEstimate, estimate_distance
 from reconstruct._ebps import Calibration, EBPSResult, calibrate_sphere, ebps_normals
 from reconstruct._flatbed import (
     FlatbedNormals,
@@ -39,6 +40,7 @@ from reconstruct._sphere import SphereOutline, find_sphere, sphere_normals, sphe
 
 __all__: list[str] = [
     "Calibration",
+    "DistanceEstimate",
     "EBPSResult",
     "FlatbedNormals",
     "Mesh",
@@ -52,6 +54,7 @@ __all__: list[str] = [
     "angular_error_stats",
     "calibrate_sphere",
     "ebps_normals",
+    "estimate_distance",
     "estimate_light_azimuth",
     "evaluate_shading",
     "fibonacci_hemisphere",

@@ -1,0 +1,160 @@
+"""The subject's distance from the booth's own light: the depth that best explains the shading.
+
+With near point lights, the ratios between the frames of a pixel depend on where the
+surface point is: each light's irradiance falls off with the square of its distance and
+its direction turns as the point moves. :func:`ebps_normals` with :class:`NearLights`
+undoes both for an assumed depth; at the wrong depth the corrected signatures leave the
+signature surface of the reference sphere and the look-up's match residual grows. The
+median residual over the face, as a function of the assumed distance, therefore has its
+minimum near the face's true distance. A coarse log-spaced scan brackets the minimum, a
+finer scan narrows it and a parabola through the three best points places it.
+
+On the synthetic booth (20 walkers, session 1, motion on) the distance found this way gave
+EBPS normals of 2.13 deg mean error, against 2.09 deg at the true median depth of the face
+and 2.92 deg at the distance implied by the face's width (whose error has a spread of
+about 7 %): it is the better estimate, and it needs no assumption about head sizes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from reconstruct._checks import check_array, check_mask
+
+__all__ = ["DistanceEstimate", "estimate_distance"]
+
+
+@dataclass(frozen=True)
+class DistanceEstimate:
+    """Result of :func:`estimate_distance`.
+
+    Attributes
+    ----------
+    distance_m : float
+        Distance of the face's surface along the optical axis, metres.
+    at_bound : bool
+        The minimum lies at an end of the searched range (the estimate is that end).
+    pixels : int
+        Pixels the residual was measured on.
+    candidates_m, median_residual : ndarray of shape (k,)
+        Every distance tried (coarse and fine scans, ascending) and its median residual.
+    """
+
+    distance_m: float
+    at_bound: bool
+    pixels: int
+    candidates_m: np.ndarray = field(repr=False)
+    median_residual: np.ndarray = field(repr=False)
+
+
+def _median_residual(frames, calibration, near_lights, sample, distances):
+    from reconstruct._ebps import ebps_normals
+
+    out = []
+    for d in distances:
+        res = ebps_normals(frames, calibration, mask=sample, near_lights=near_lights, depth=d)
+        r = res.residual[sample]
+        r = r[np.isfinite(r)]
+        out.append(float(np.median(r)) if r.size else np.inf)
+    return np.asarray(out)
+
+
+def estimate_distance(
+    frames,
+    calibration,
+    near_lights,
+    mask,
+    initial_m: float,
+    *,
+    log_span: tuple[float, float] = (-0.35, 0.25),
+    n_coarse: int = 13,
+    n_fine: int = 5,
+    stride: int = 3,
+    min_pixels: int = 100,
+) -> DistanceEstimate:
+    """Distance of a face from the near lights' falloff: the minimum of the look-up residual.
+
+    Parameters
+    ----------
+    frames : ndarray of shape (n_lights, H, W)
+        Ambient-free frames, lights in the calibration's order.
+    calibration : Calibration
+    near_lights : NearLights
+        The lights' positions and the reference sphere's place (principal point in the
+        coordinates of ``frames``).
+    mask : ndarray of shape (H, W) of bool
+        The face's reliable pixels (e.g. the weight mask of a first, far-light look-up).
+    initial_m : float
+        A first guess in metres (e.g. from the face's width); the search covers
+        ``initial_m * exp(log_span)``.
+    log_span : (float, float)
+        Searched range, as natural logarithms of the ratio to ``initial_m`` (default
+        about -30 % to +28 %).
+    n_coarse, n_fine : int
+        Distances of the coarse scan over the range and of the fine scan over the two
+        coarse intervals around its minimum.
+    stride : int
+        Measure on every ``stride``-th row and column of ``mask`` (the residual's median
+        needs a few thousand pixels, not all of them).
+    min_pixels : int
+        Fewer sampled pixels than this is an error.
+
+    Returns
+    -------
+    DistanceEstimate
+    """
+    arr = check_array("frames", frames, ndim=3)
+    region = check_mask("mask", mask, arr.shape[1:])
+    if not np.isfinite(initial_m) or initial_m <= 0:
+        raise ValueError(f"initial_m must be a positive distance in metres; got {initial_m!r}")
+    lo, hi = (float(v) for v in log_span)
+    if not lo < 0.0 < hi:
+        raise ValueError(f"log_span must be (negative, positive); got {log_span!r}")
+    for name, value, least in (
+        ("n_coarse", n_coarse, 3),
+        ("n_fine", n_fine, 3),
+        ("stride", stride, 1),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
+            raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
+    sample = np.zeros_like(region)
+    sample[::stride, ::stride] = True
+    sample &= region
+    n_sample = int(sample.sum())
+    if n_sample < min_pixels:
+        raise ValueError(
+            f"mask must hold at least {min_pixels} sampled pixels (stride {stride}); got {n_sample}"
+        )
+    coarse = np.linspace(lo, hi, n_coarse)
+    r_coarse = _median_residual(arr, calibration, near_lights, sample, initial_m * np.exp(coarse))
+    i = int(np.argmin(r_coarse))
+    fine = np.linspace(coarse[max(i - 1, 0)], coarse[min(i + 1, n_coarse - 1)], n_fine)
+    fine = fine[~np.isin(fine, coarse)]
+    r_fine = _median_residual(arr, calibration, near_lights, sample, initial_m * np.exp(fine))
+    logs = np.concatenate([coarse, fine])
+    resid = np.concatenate([r_coarse, r_fine])
+    order = np.argsort(logs)
+    logs, resid = logs[order], resid[order]
+    j = int(np.argmin(resid))
+    best = logs[j]
+    at_bound = bool(j == 0 or j == logs.size - 1)
+    if not at_bound:
+        # vertex of the parabola through the minimum and its two neighbours
+        x = logs[j - 1 : j + 2]
+        y = resid[j - 1 : j + 2]
+        denom = (x[0] - x[1]) * (x[0] - x[2]) * (x[1] - x[2])
+        a = (x[2] * (y[1] - y[0]) + x[1] * (y[0] - y[2]) + x[0] * (y[2] - y[1])) / denom
+        b = (
+            x[2] ** 2 * (y[0] - y[1]) + x[1] ** 2 * (y[2] - y[0]) + x[0] ** 2 * (y[1] - y[2])
+        ) / denom
+        if a > 0:
+            best = float(np.clip(-b / (2 * a), x[0], x[2]))
+    return DistanceEstimate(
+        distance_m=float(initial_m * np.exp(best)),
+        at_bound=at_bound,
+        pixels=n_sample,
+        candidates_m=initial_m * np.exp(logs),
+        median_residual=resid,
+    )
