@@ -22,6 +22,7 @@ from reconstruct import (
     NearLights,
     Reconstruction,
     ebps_normals,
+    estimate_distance,
     integrate,
     weight_mask,
 )
@@ -31,6 +32,8 @@ from reconstruct import (
 # population, whose head breadths are those of adults. It
 # sets the height's scale when no range is known, as PHOTOFACE normalised faces by size.
 NOMINAL_FACE_WIDTH_MM = 137.0
+
+PROJECTIONS = ("perspective", "orthographic")
 
 
 class CaptureRejected(ValueError):
@@ -54,10 +57,18 @@ class PipelineOptions:
     implementation: str = "numba"
     mask_sigma: float = 0.02
     integration: str = "poisson"
+    projection: str = "perspective"
     min_mask_fraction: float = 0.02
     min_signal: float = 0.02
     near_light: bool = True
+    photometric_distance: bool = True
     face_width_mm: float = NOMINAL_FACE_WIDTH_MM
+
+    def __post_init__(self):
+        if self.projection not in PROJECTIONS:
+            raise ValueError(
+                f"projection must be one of {', '.join(PROJECTIONS)}; got {self.projection!r}"
+            )
 
 
 def check_calibration_matches(frameset: FrameSet, calibration: Calibration) -> None:
@@ -210,18 +221,23 @@ def reconstruct_walker(
     if fraction < opts.min_mask_fraction:
         raise CaptureRejected(f"only {100 * fraction:.1f} % of the face box is reliable", "mask")
 
-    t0 = time.perf_counter()
     # Near lights: the sphere taught the shading at its own place; the face is elsewhere
-    # (closer or farther, off the axis). With the face's distance from its width, a second
-    # look-up divides out each light's fall-off and turns its direction to the face's place.
+    # (closer or farther, off the axis). A second look-up divides out each light's
+    # fall-off and turns its direction to the face's place, at the distance where the
+    # look-up's residual is least (the face's width gives the first guess; heads differ
+    # too much in size for it to be more than that).
     near = "off (disabled)"
     sphere_radius = (
         calibration.meta.get("sphere_radius_m") if isinstance(calibration.meta, dict) else None
     )
-    if mm_per_pixel is None:
-        est_mm_per_pixel, est_distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
+    width_mm_per_pixel, width_distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
+    if mm_per_pixel is not None:
+        scale_source = "given"
+        distance = mm_per_pixel * rig.focal_px / 1000.0
     else:
-        est_mm_per_pixel, est_distance = mm_per_pixel, mm_per_pixel * rig.focal_px / 1000.0
+        scale_source = "face_width"
+        mm_per_pixel, distance = width_mm_per_pixel, width_distance
+    details["distance"] = {"face_width_m": width_distance}
     if opts.near_light and sphere_radius is None:
         near = "off (the calibration does not know the sphere's radius)"
     elif opts.near_light:
@@ -235,14 +251,23 @@ def reconstruct_walker(
             principal_point=rig.principal_point,
             frames_origin=(x0, y0),
         )
+        looked_up = np.where(sat, np.nan, frames) if sat.any() else frames
+        if scale_source == "face_width" and opts.photometric_distance:
+            est = estimate_distance(looked_up, calibration, lights, wm.mask & ebps.valid, distance)
+            details["distance"].update(
+                photometric_m=est.distance_m, at_bound=est.at_bound, pixels=est.pixels
+            )
+            distance = est.distance_m
+            mm_per_pixel = distance * 1000.0 / rig.focal_px
+            scale_source = "photometric"
         ebps = ebps_normals(
-            np.where(sat, np.nan, frames) if sat.any() else frames,
+            looked_up,
             calibration,
             method=opts.lookup_method,
             refine="affine",
             implementation=opts.implementation,
             near_lights=lights,
-            depth=est_distance,
+            depth=distance,
         )
         wm = weight_mask(
             np.nan_to_num(frames),
@@ -252,7 +277,7 @@ def reconstruct_walker(
             centre=(w / 2, h / 2),
         )
         timings["near_light"] = time.perf_counter() - t0
-        near = f"on (depth {est_distance:.3f} m)"
+        near = f"on (depth {distance:.3f} m, {scale_source})"
         fraction = float(wm.mask.mean())
         if fraction < opts.min_mask_fraction:
             raise CaptureRejected(
@@ -263,17 +288,30 @@ def reconstruct_walker(
     # normal; the integrated region is the part with one.
     mask = wm.mask & ebps.valid
     normals = np.where(mask[..., None], ebps.normals, np.nan)
-    height_px = integrate(normals, mask, weight=wm.weight, method=opts.integration)
+    t0 = time.perf_counter()
+    if opts.projection == "perspective":
+        # The camera is perspective and the face spans several degrees of view: the
+        # normals give the log-depth's gradient along each pixel's ray, and the distance
+        # (the depth's one free scale) is the one found above. Integrating them as if
+        # orthographic bends the relief by a few per cent at the face's sides.
+        k = rig.intrinsics.copy()
+        k[0, 2] -= crop.box[0]
+        k[1, 2] -= crop.box[1]
+        relative = integrate(normals, mask, weight=wm.weight, method=opts.integration, intrinsics=k)
+        # each component has geometric-mean depth 1; heights toward the camera in mm
+        height = (1.0 - relative) * (distance * 1000.0)
+    else:
+        height = integrate(normals, mask, weight=wm.weight, method=opts.integration)
+        height = height * mm_per_pixel
     timings["integrate"] = time.perf_counter() - t0
 
-    scale_source = "face_width" if mm_per_pixel is None else "given"
-    mm_per_pixel, distance = est_mm_per_pixel, est_distance
     details["scale"] = {
         "mm_per_pixel": mm_per_pixel,
         "distance_m": distance,
         "source": scale_source,
+        "projection": opts.projection,
     }
-    height = (height_px * mm_per_pixel).astype(np.float32)
+    height = height.astype(np.float32)
     quality = {
         **{k: v for k, v in cropped.meta.get("ambient", {}).items() if k != "subtracted"},
         "crop_method": crop.method,
