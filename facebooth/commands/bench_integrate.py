@@ -1,19 +1,23 @@
 """``facebooth bench integrate``: weighted Poisson against Frankot-Chellappa on synthetic walkers.
 
 Seeded synthetic walkers at the booth's 640x480 (no motion, so that only integration
-is measured) go through ambient subtraction, EBPS normals (calibrated on the booth's
-reference sphere) and the weight mask; the masked normals are then integrated by
-Frankot-Chellappa (FFT) and by the weighted multi-scale Poisson solver with the
-weight map. Times are medians of repeated runs with BLAS limited to one thread,
-summed over the walkers; heights are compared with the ground truth in mm after
-removing the best offset of each connected component of the mask (both methods
-leave the offset free). The same two integrators also run on the ground-truth normals
-over the same mask, which separates what integration loses from the errors of the
+is measured) go through the booth's pipeline up to the normals (ambient subtraction,
+crop, EBPS calibrated on the booth's reference sphere with the near-light correction at
+the photometric distance, and the weight mask); the masked normals, placed back on the
+camera's 640x480 grid, are then integrated by Frankot-Chellappa (FFT) and by the
+weighted multi-scale Poisson solver with the weight map, both as perspective normals
+(the log-depth's gradient, with the camera's intrinsics) and scaled by the same
+distance. Times are medians of repeated runs with BLAS limited to one thread, averaged
+over the walkers; heights are compared with the ground truth in mm after removing the
+best offset of each connected component of the mask (both methods leave the offset
+free). The same two integrators also run on the ground-truth normals over the same mask
+at the true distance, which separates what integration loses from the errors of the
 EBPS normals themselves.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -58,15 +62,54 @@ def height_rmse_mm(height_mm, truth_mm, mask):
     return height_error_stats(height_mm, truth_mm, mask, per_component=True)["rmse"]
 
 
-def _walker(booth, cal, subject):
-    from reconstruct import ebps_normals, weight_mask
+@dataclass
+class Scene:
+    """Normals to integrate and what to compare the result with.
+
+    ``intrinsics`` None: orthographic normals, heights in pixels times
+    ``truth.mm_per_pixel``. Otherwise perspective normals (camera matrix of the
+    normals' grid) and depths scaled by ``distance_m`` (the pipeline's estimate) or
+    ``true_distance_m`` (for the ground-truth normals).
+    """
+
+    normals: np.ndarray
+    mask: np.ndarray
+    weight: np.ndarray
+    truth: object
+    intrinsics: np.ndarray | None = None
+    distance_m: float | None = None
+    true_distance_m: float | None = None
+
+
+def _height_mm(result, scene, *, true_scale=False):
+    """Height toward the camera in mm from an integrator's output."""
+    if scene.intrinsics is None:
+        return result * float(scene.truth.mm_per_pixel)
+    d = scene.true_distance_m if true_scale else scene.distance_m
+    # each component has geometric-mean depth 1 (see reconstruct.integrate)
+    return (1.0 - result) * (1000.0 * d)
+
+
+def _walker(booth, cal, rig, subject):
+    from facebooth._pipeline import uncrop
+    from facebooth._walker import PipelineOptions, reconstruct_walker
 
     fs, truth = booth.render_walker(subject, 0, motion=False)
-    frames = np.clip(fs.frames - fs.dark, 0, None)
-    res = ebps_normals(frames, cal)
-    wm = weight_mask(frames, res.normals, res.residual)
-    mask = wm.mask & np.all(np.isfinite(res.normals), axis=2)
-    return res.normals, mask, wm.weight, truth
+    recon, details = reconstruct_walker(fs, cal, rig, PipelineOptions(register=False))
+    box, size = details["crop"]["box"], details["crop"]["image_size"]
+    normals = uncrop(recon.normals, box, size)
+    mask = uncrop(recon.mask, box, size, fill=False) & np.all(np.isfinite(normals), axis=2)
+    weight = uncrop(recon.weight, box, size, fill=0.0)
+    depth = truth.depth_m[mask & np.isfinite(truth.depth_m)].astype(np.float64)
+    return Scene(
+        normals=normals,
+        mask=mask,
+        weight=weight,
+        truth=truth,
+        intrinsics=rig.intrinsics,
+        distance_m=float(details["scale"]["distance_m"]),
+        true_distance_m=float(np.exp(np.mean(np.log(depth)))),
+    )
 
 
 def _mean_angle_deg(a, b, mask):
@@ -102,17 +145,16 @@ def _write_walker(out, subject, h_fc, h_p, truth, mask, normals):
 
 
 def _scenes(seed, walkers):
-    """Yield (EBPS normals, mask, weight, ground truth) of ``walkers`` synthetic walkers."""
+    """Yield a :class:`Scene` of each of ``walkers`` synthetic walkers."""
     from capture import SyntheticBooth
-    from reconstruct import calibrate_sphere
+    from facebooth._calibrate import calibrate_rig
 
     booth = SyntheticBooth(seed=seed)
     sphere, _ = booth.render_sphere()
-    cal = calibrate_sphere(
-        np.clip(sphere.frames - sphere.dark, 0, None), rig=sphere.rig, light_ids=sphere.light_ids
-    )
+    rig = booth.rig
+    cal, _, _ = calibrate_rig(sphere, rig)
     for subject in range(walkers):
-        yield _walker(booth, cal, subject)
+        yield _walker(booth, cal, rig, subject)
 
 
 def run(args):
@@ -129,28 +171,41 @@ def run(args):
     scenes = _scenes(args.seed, args.walkers)
     with benchmark_environment():
         for subject in progress(range(args.walkers), desc="walkers"):
-            normals, mask, weight, truth = next(scenes)
+            scene = next(scenes)
+            normals, mask, weight, truth = scene.normals, scene.mask, scene.weight, scene.truth
+            k = scene.intrinsics
             size = list(mask.shape)
-            s = float(truth.mm_per_pixel)
             t_fc, h_fc = median_time(
-                lambda n=normals, m=mask: frankot_chellappa(n, m), repeats=args.repeats
+                lambda n=normals, m=mask, k=k: frankot_chellappa(n, m, intrinsics=k),
+                repeats=args.repeats,
             )
             t_p, (h_p, info) = median_time(
-                lambda n=normals, m=mask, w=weight: integrate(
-                    n, m, weight=w, implementation=args.implementation, return_info=True
+                lambda n=normals, m=mask, w=weight, k=k: integrate(
+                    n,
+                    m,
+                    weight=w,
+                    intrinsics=k,
+                    implementation=args.implementation,
+                    return_info=True,
                 ),
                 repeats=args.repeats,
             )
-            e_fc = height_rmse_mm(h_fc * s, truth.height_mm, mask)
-            e_p = height_rmse_mm(h_p * s, truth.height_mm, mask)
+            h_fc = _height_mm(h_fc, scene)
+            h_p = _height_mm(h_p, scene)
+            e_fc = height_rmse_mm(h_fc, truth.height_mm, mask)
+            e_p = height_rmse_mm(h_p, truth.height_mm, mask)
             # the same integrators on the true normals over the same mask: what the
             # integration itself loses, apart from the errors of the EBPS normals
             mt = mask & np.all(np.isfinite(truth.normals), axis=2)
             tn = truth.normals
-            e_fc_true = height_rmse_mm(frankot_chellappa(tn, mt) * s, truth.height_mm, mt)
-            e_p_true = height_rmse_mm(integrate(tn, mt, weight=weight) * s, truth.height_mm, mt)
+            fc_true = _height_mm(frankot_chellappa(tn, mt, intrinsics=k), scene, true_scale=True)
+            p_true = _height_mm(
+                integrate(tn, mt, weight=weight, intrinsics=k), scene, true_scale=True
+            )
+            e_fc_true = height_rmse_mm(fc_true, truth.height_mm, mt)
+            e_p_true = height_rmse_mm(p_true, truth.height_mm, mt)
             if args.out is not None:
-                _write_walker(args.out, subject, h_fc * s, h_p * s, truth, mask, normals)
+                _write_walker(args.out, subject, h_fc, h_p, truth, mask, normals)
             errors_true["frankot_chellappa"].append(e_fc_true)
             errors_true["poisson"].append(e_p_true)
             times["frankot_chellappa"] += t_fc

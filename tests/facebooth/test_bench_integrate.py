@@ -24,7 +24,7 @@ def _scenes(seed, walkers):
     for _ in range(walkers):
         noisy = n + 0.02 * rng.standard_normal(n.shape)
         noisy /= np.linalg.norm(noisy, axis=-1, keepdims=True)
-        yield noisy, mask, np.ones(mask.shape), truth
+        yield bench_integrate.Scene(noisy, mask, np.ones(mask.shape), truth)
 
 
 def test_bench_integrate_report(monkeypatch, capsys, tmp_path):
