@@ -118,6 +118,22 @@ def split_ok(results):
     return ok, failed
 
 
+def trainable(results):
+    """The accepted captures of the people accepted at least twice (what training needs).
+
+    Returns ``(kept, dropped)``: the kept captures, and the people (sorted) left out
+    because the pipeline accepted fewer than two of their captures.
+    """
+    ok = [r for r in results if r.aligned is not None]
+    counts = {}
+    for r in ok:
+        counts[r.subject] = counts.get(r.subject, 0) + 1
+    people = sorted({r.subject for r in results})
+    dropped = [p for p in people if counts.get(p, 0) < 2]
+    keep = set(people) - set(dropped)
+    return [r for r in ok if r.subject in keep], dropped
+
+
 def median(values) -> float:
     values = list(values)
     return float(np.median(values)) if values else float("nan")

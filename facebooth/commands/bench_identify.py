@@ -67,7 +67,7 @@ def run(args) -> int:
 def _run(args) -> int:
     from facebooth import _booth
     from facebooth._benchenv import describe_environment
-    from facebooth._evaluation import median, split_ok, synthetic_train_test
+    from facebooth._evaluation import median, split_ok, synthetic_train_test, trainable
     from gallery_db import CaptureData, Gallery, TemplateData
     from recognition import evaluate_scores
 
@@ -85,7 +85,8 @@ def _run(args) -> int:
         train_people=args.train_people,
         workers=args.workers,
     )
-    train_ok, train_failed = split_ok(train)
+    _, train_failed = split_ok(train)
+    train_ok, train_dropped = trainable(train)
     models = _booth.train_models(
         [r.aligned for r in train_ok],
         [r.subject for r in train_ok],
@@ -157,6 +158,10 @@ def _run(args) -> int:
         "matcher": args.matcher,
         "threshold": models.threshold,
         "train_people": args.train_people,
+        "train_people_used": len({r.subject for r in train_ok}),
+        "train_failed_captures": [
+            {"subject": r.subject, "session": r.session, "reason": r.reason} for r in train_failed
+        ],
         "face_model": args.face_model or "procedural",
         "seed": args.seed,
         "environment": describe_environment(),

@@ -100,7 +100,7 @@ def run(args) -> int:
 
 def _run(args) -> int:
     from facebooth import _booth
-    from facebooth._evaluation import synthetic_train_test
+    from facebooth._evaluation import synthetic_train_test, trainable
     from facebooth._report import write_identification_evaluation
 
     synthetic = args.synthetic is not None
@@ -147,7 +147,7 @@ def _run(args) -> int:
         train = _manifest_captures(train_entries, calibration, rig, "training")
         test = _manifest_captures(test_entries, calibration, rig, "test")
         data = f"manifest {args.manifest} ({len(test_entries)} captures); training manifest {args.train_manifest}"
-    train_ok = [r for r in train if r.aligned is not None]
+    train_ok, train_dropped = trainable(train)
     ok = [r for r in test if r.aligned is not None]
     fta = sum(r.aligned is None for r in test) / max(len(test), 1)
     gallery = [r for r in ok if r.session in gallery_sessions and not r.subject.startswith("x")]
@@ -198,6 +198,16 @@ def _run(args) -> int:
         for r in test
         if r.aligned is None
     ]
+    payload["training"] = {
+        "people_used": len(set(yt)),
+        "captures_used": len(yt),
+        "people_dropped": train_dropped,
+        "failed_captures": [
+            {"subject": r.subject, "session": r.session, "reason": r.reason}
+            for r in train
+            if r.aligned is None
+        ],
+    }
     best = payload.get("best_matcher")
     text = (
         f"best matcher {best}: rank-1 {payload['rank1']:.4f}, EER {payload['eer']:.4f}, FNIR at FPIR 0.003 "

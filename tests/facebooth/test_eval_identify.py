@@ -76,3 +76,27 @@ def test_bench_identify_small(capsys):
     )
     assert set(result["time_s"]) >= {"reconstruct_per_walker", "identify_per_probe"}
     assert "0.01" in result["fnir_at_fpir"]
+
+
+def test_training_keeps_the_people_accepted_twice():
+    from facebooth._evaluation import ProcessedCapture, trainable
+
+    def cap(subject, session, ok):
+        return ProcessedCapture(
+            subject, session, object() if ok else None, None if ok else "x", 0.1
+        )
+
+    results = [
+        cap("a", "0", True), cap("a", "1", True), cap("a", "2", False),
+        cap("b", "0", True), cap("b", "1", False),
+        cap("c", "0", False), cap("c", "1", False),
+        cap("d", "0", True), cap("d", "1", True),
+    ]  # fmt: skip
+    kept, dropped = trainable(results)
+    assert dropped == ["b", "c"]
+    assert [(r.subject, r.session) for r in kept] == [
+        ("a", "0"),
+        ("a", "1"),
+        ("d", "0"),
+        ("d", "1"),
+    ]
