@@ -1,6 +1,6 @@
 """The compiled EBPS pixel kernel: frames in, normals, albedo and residual out, in one pass.
 
-One numba function reads the frames where they lie (``(m, H, W)``, any strides, float32
+The pixel kernel reads the frames where they lie (``(m, H, W)``, any strides, float32
 or float64), decides which pixels are lit and, for each one:
 
 1. normalises the observation ``S`` into the signature ``s`` and projects it on the 2-D
@@ -23,47 +23,104 @@ or float64), decides which pixels are lit and, for each one:
    (``reconstruct._nearlight``), each time at the entry nearest the current normal,
    and steps again.
 
-It compiles on first call (never at import). The numpy references are the brute-force
+How it is made fast (single-threaded, on purpose: it is compared with one-thread BLAS):
+
+- one kernel is compiled per light count ``m`` (:func:`get_kernel`), so every loop over
+  the lights has a constant trip count and unrolls;
+- it works on runs of ``CHUNK`` pixels of a row in stages: (a) read, count lit frames,
+  validity; (b) near-light falloff; (c) unit signature and chart cell, a branch-free
+  loop over the pixels that LLVM vectorises (four pixels per AVX2 instruction); (d)
+  seed entry (a vectorised gather) and, in ambiguous cells, the exact search; (e) the
+  refinement. Split this way the chain of dependent divisions, square roots and table
+  loads of one pixel no longer stalls the next one;
+- the default far-light step (e) runs branch-free over runs of pixels that are (nearly)
+  all valid: whether a step is clipped to ``max_step`` is a select, not a branch (that
+  branch was mispredicted often enough to cost a quarter of the kernel's time); runs
+  with many invalid pixels (a mask) and the near-light corrections and extra steps go
+  through the general per-pixel loop;
+- the per-entry record read by (e) holds only what the far-light step needs, packed in
+  the order it is read (``RECORD_FIELDS``), 128 bytes per entry for 4 lights; the
+  near-light torques and the normals the descents read are separate float32 arrays.
+
+Every stage does the same floating-point operations in the same order as the
+one-function kernel it replaced (outputs checked bitwise equal on the bench's
+walkers, far and near, seeded and exact, when it replaced it).
+
+They compile on first call (never at import). The numpy references are the brute-force
 path of :meth:`reconstruct.SignatureTable.lookup` and ``reconstruct._nearlight``.
 """
 
 from __future__ import annotations
 
-_KERNEL = None
+CHUNK = 512  # pixels of a row per stage: the stage buffers stay in the L1/L2 cache
+
+# Fields of an entry's record, in order, with their sizes for m lights:
+# signature t (m), pinv of the tangent Jacobian (2 x m, row-major), normal (3),
+# tangents e1, e2 (2 x 3), tangent Jacobian of the signature (its 2 columns, m each),
+# ||L(n)|| (1) and its tangent gradient (2).
+RECORD_FIELDS = (
+    ("signature", 1, 0),
+    ("pinv", 2, 0),
+    ("normal", 0, 3),
+    ("tangents", 0, 6),
+    ("jacobian", 2, 0),
+    ("lnorm", 0, 1),
+    ("lnorm_gradient", 0, 2),
+)  # (name, multiple of m, constant): the field's size is multiple * m + constant
+
+_PIXEL_KERNELS: dict = {}
 
 
-def get_kernel():
-    """The compiled kernel (compiled on the first call, cached on disk by numba)."""
-    global _KERNEL
-    if _KERNEL is None:
-        _KERNEL = _build()
-    return _KERNEL
+def record_offsets(m: int) -> dict:
+    """Offset of each field of ``RECORD_FIELDS`` for ``m`` lights, and ``"size"``."""
+    out = {}
+    o = 0
+    for name, per_light, const in RECORD_FIELDS:
+        out[name] = o
+        o += per_light * m + const
+    out["size"] = o
+    return out
 
 
-def _build():
+def get_kernel(m: int):
+    """The compiled pixel kernel for ``m`` lights (built on first use; cached on disk)."""
+    m = int(m)
+    if m not in _PIXEL_KERNELS:
+        _PIXEL_KERNELS[m] = _build_pixel_kernel(m)
+    return _PIXEL_KERNELS[m]
+
+
+def _build_pixel_kernel(M):
     import numba
     import numpy as np
 
-    jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+    opts = dict(cache=True, nogil=True, error_model="numpy")
+    off = record_offsets(M)
+    R_P = off["pinv"]
+    R_N = off["normal"]
+    R_E = off["tangents"]
+    R_J = off["jacobian"]
+    R_L = off["lnorm"]
+    CH = CHUNK
 
-    @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
-    def dot_sig(s, sig, k, m):
+    @numba.njit(inline="always", **opts)
+    def dot_sig(s, sig, k):
         d = 0.0
-        for j in range(m):
+        for j in range(M):
             d += s[j] * sig[k, j]
         return d
 
-    @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
-    def nearest_exact(s, m, seed, chart, origin, cell, gy, gx, starts, sig, nbr, max_ring):
+    @numba.njit(inline="always", **opts)
+    def nearest_exact(s, seed, chart, origin, cell, gy, gx, starts, sig, nbr, max_ring):
         """Exact nearest entry (sorted index) to the unit signature ``s``."""
         k = seed
-        best = dot_sig(s, sig, k, m)
+        best = dot_sig(s, sig, k)
         n_nbr = nbr.shape[1]
         for _ in range(1024):
             bk = -1
             for q in range(n_nbr):
                 j = nbr[k, q]
-                d = dot_sig(s, sig, j, m)
+                d = dot_sig(s, sig, j)
                 if d > best:
                     best = d
                     bk = j
@@ -72,7 +129,7 @@ def _build():
             k = bk
         u = 0.0
         v = 0.0
-        for j in range(m):
+        for j in range(M):
             u += chart[0, j] * s[j]
             v += chart[1, j] * s[j]
         fx = (u - origin[0]) / cell
@@ -93,19 +150,117 @@ def _build():
             a = starts[row * gx + c0]
             b = starts[row * gx + c1 + 1]
             for q in range(a, b):
-                d = dot_sig(s, sig, q, m)
+                d = dot_sig(s, sig, q)
                 if d > best:
                     best = d
                     k = q
         return k
 
-    @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")
-    def entry_of_normal(nx, ny, n_cells, n_seed):
+    @numba.njit(inline="always", **opts)
+    def entry_of_normal(nx, ny, nz, n_cells, n_seed, n32, nbr):
+        """The entry nearest a unit normal: the normal grid's entry, then a descent."""
         ix = min(max(int((nx + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
         iy = min(max(int((ny + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
-        return n_seed[iy * n_cells + ix]
+        k = n_seed[iy * n_cells + ix]
+        bd = nx * n32[k, 0] + ny * n32[k, 1] + nz * n32[k, 2]
+        for _ in range(64):
+            bk = -1
+            for q in range(nbr.shape[1]):
+                j = nbr[k, q]
+                dq = nx * n32[j, 0] + ny * n32[j, 1] + nz * n32[j, 2]
+                if dq > bd:
+                    bd = dq
+                    bk = j
+            if bk < 0:
+                break
+            k = bk
+        return k
 
-    @jit
+    @numba.njit(inline="always", **opts)
+    def affine_step(sb, i, k, rec, max_step):
+        """The affine Gauss-Newton step of entry ``k`` for the signature ``sb[:, i]``.
+
+        Returns the step ``(d0, d1)`` in the entry's tangent coordinates (at most
+        ``max_step`` long) and the unit normal it reaches.
+        """
+        d0 = 0.0
+        d1 = 0.0
+        for j in range(M):
+            dj = sb[j, i] - rec[k, j]
+            d0 += rec[k, R_P + j] * dj
+            d1 += rec[k, R_P + M + j] * dj
+        step = np.sqrt(d0 * d0 + d1 * d1)
+        # a select, not a branch: whether a step is clipped is unpredictable (a
+        # mispredicted branch here cost a quarter of the far-light kernel's time)
+        sc = max_step / step if step > max_step else 1.0
+        d0 *= sc
+        d1 *= sc
+        nx = rec[k, R_N] + d0 * rec[k, R_E] + d1 * rec[k, R_E + 3]
+        ny = rec[k, R_N + 1] + d0 * rec[k, R_E + 1] + d1 * rec[k, R_E + 4]
+        nz = rec[k, R_N + 2] + d0 * rec[k, R_E + 2] + d1 * rec[k, R_E + 5]
+        ln = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+        return d0, d1, nx * ln, ny * ln, nz * ln
+
+    @numba.njit(inline="always", **opts)
+    def residual_and_lnorm(sb, i, k, rec, d0, d1):
+        """``||s - t_k - J_k d||`` and ``||L||`` at the step ``d`` (the entry's if <= 0)."""
+        res = 0.0
+        for j in range(M):
+            dj = sb[j, i] - rec[k, j] - rec[k, R_J + j] * d0 - rec[k, R_J + M + j] * d1
+            res += dj * dj
+        lnorm = rec[k, R_L] + rec[k, R_L + 1] * d0 + rec[k, R_L + 2] * d1
+        lnorm = lnorm if lnorm > 0 else np.float64(rec[k, R_L])
+        return np.sqrt(res), lnorm
+
+    @numba.njit(inline="always", **opts)
+    def near_correct(sb, i, k, rec, torque, rawb, rp2b, lhb, lpos, s_centre, s_radius, rot):
+        """Bring the pixel's observation back to the sphere's light geometry at entry k.
+
+        Writes the unit corrected signature into ``sb[:, i]`` and returns its norm.
+        """
+        qx = s_centre[0] + s_radius * rec[k, R_N]
+        qy = s_centre[1] + s_radius * rec[k, R_N + 1]
+        qz = s_centre[2] + s_radius * rec[k, R_N + 2]
+        an = 0.0
+        sn2 = 0.0
+        for j in range(M):
+            ox = lpos[j, 0] - qx
+            oy = lpos[j, 1] - qy
+            oz = lpos[j, 2] - qz
+            o2 = ox * ox + oy * oy + oz * oz
+            io = 1.0 / np.sqrt(o2)
+            ox *= io
+            oy *= io
+            oz *= io
+            ax = lhb[3 * j, i]
+            ay = lhb[3 * j + 1, i]
+            az = lhb[3 * j + 2, i]
+            # rotation vector from the pixel's light direction to the sphere point's
+            wx = ay * oz - az * oy
+            wy = az * ox - ax * oz
+            wz = ax * oy - ay * ox
+            # angle / sin(angle) = 1 + sin^2 / 6 + O(sin^4); the angles are a few degrees
+            sc = 1.0 + (wx * wx + wy * wy + wz * wz) / 6.0
+            t = sc * (wx * torque[k, 3 * j] + wy * torque[k, 3 * j + 1] + wz * torque[k, 3 * j + 2])
+            rot[j] = t
+            a = rec[k, R_L] * rec[k, j] + t
+            an += a * a
+            x = rawb[j, i] * rp2b[j, i] / o2
+            sb[j, i] = x
+            sn2 += x * x
+        rho = np.sqrt(sn2 / an) if an > 0 else 0.0
+        nrm = 0.0
+        for j in range(M):
+            x = sb[j, i] - rho * rot[j]
+            sb[j, i] = x
+            nrm += x * x
+        nrm = np.sqrt(nrm)
+        inv = 1.0 / nrm if nrm > 0 else 0.0
+        for j in range(M):
+            sb[j, i] *= inv
+        return nrm
+
+    @numba.njit(**opts)
     def kernel(
         frames,
         region,
@@ -118,7 +273,6 @@ def _build():
         gx,
         starts,
         sig,
-        rec,
         nbr,
         f_cell,
         f_gy,
@@ -127,6 +281,9 @@ def _build():
         f_ambiguous,
         n_cells,
         n_seed,
+        n32,
+        rec,
+        torque,
         max_step,
         n_steps,
         exact,
@@ -148,194 +305,161 @@ def _build():
         out_idx,
         want_idx,
     ):
-        m, h, w = frames.shape
-        # offsets in an entry's record (see SignatureTable._ensure_grid)
-        o_n = m
-        o_e = m + 3
-        o_p = m + 9
-        o_j = 3 * m + 9
-        o_l = 5 * m + 9
-        o_t = 5 * m + 12
-        raw = np.empty(m)
-        s = np.empty(m)
-        rp2 = np.empty(m)
-        rot = np.empty(m)
-        lhat = np.empty((m, 3))
+        h = frames.shape[1]
+        w = frames.shape[2]
+        # stage buffers, one column per pixel of the run
+        sb = np.empty((M, CH))  # the observation, then its unit signature
+        ok = np.empty(CH, dtype=np.bool_)
+        cellb = np.empty(CH, dtype=np.int64)
+        kb = np.empty(CH, dtype=np.int64)
+        nrmb = np.empty(CH)
+        nb = CH if near else 1
+        rawb = np.empty((M, nb))  # near: the observation before the falloff
+        rp2b = np.empty((M, nb))  # near: squared distances pixel point -> lights
+        lhb = np.empty((3 * M, nb))  # near: unit directions pixel point -> lights
+        q = np.empty(M)  # the signature given to the exact search
+        rot = np.empty(M)  # scratch of the near-light correction
+        # falloff of the first near pass: relative to the sphere's front point
+        front2 = np.empty(M)
+        for j in range(M):
+            ox = lpos[j, 0] - s_centre[0]
+            oy = lpos[j, 1] - s_centre[1]
+            oz = lpos[j, 2] - s_centre[2] - s_radius
+            front2[j] = ox * ox + oy * oy + oz * oz
         const_depth = depth.shape[0] == 1 and depth.shape[1] == 1
+        lean = not near and n_steps == 1  # the default: one step, from the start entry
+        ox0 = origin[0]
+        oy0 = origin[1]
         nan = np.nan
         for r in range(h):
-            for c in range(w):
-                n_lit = 0
-                finite = True
-                for j in range(m):
-                    x = frames[j, r, c]
-                    raw[j] = x
-                    if not np.isfinite(x):
-                        finite = False
-                    elif x > dark:
-                        n_lit += 1
-                out_nlit[r, c] = n_lit
-                ok = region[r, c] and finite and n_lit >= min_lit
-                out_valid[r, c] = ok
-                if not ok:
-                    out_n[r, c, 0] = nan
-                    out_n[r, c, 1] = nan
-                    out_n[r, c, 2] = nan
-                    out_a[r, c] = nan
-                    out_r[r, c] = nan
-                    if want_idx:
-                        out_idx[r, c] = -1
-                    continue
+            for c0 in range(0, w, CH):
+                nc = min(CH, w - c0)
+                # (a) values, lit count, validity
+                n_ok = 0
+                for i in range(nc):
+                    c = c0 + i
+                    z = 0.0
+                    n_lit = 0
+                    for j in range(M):
+                        x = np.float64(frames[j, r, c])
+                        sb[j, i] = x
+                        z += x - x  # NaN when x is NaN or infinite
+                        n_lit += x > dark
+                    out_nlit[r, c] = n_lit
+                    v = region[r, c] and z == 0.0 and n_lit >= min_lit
+                    out_valid[r, c] = v
+                    ok[i] = v
+                    n_ok += v
+                # (b) near lights: falloff relative to the sphere's front point
                 if near:
-                    z = depth[0, 0] if const_depth else depth[r, c]
-                    px = (c - ppx) / focal * z
-                    py = -(r - ppy) / focal * z
-                    pz = -z
-                    for j in range(m):
-                        lx = lpos[j, 0] - px
-                        ly = lpos[j, 1] - py
-                        lz = lpos[j, 2] - pz
-                        r2 = lx * lx + ly * ly + lz * lz
-                        rp2[j] = r2
-                        il = 1.0 / np.sqrt(r2)
-                        lhat[j, 0] = lx * il
-                        lhat[j, 1] = ly * il
-                        lhat[j, 2] = lz * il
-                        # first pass: falloff relative to the sphere's front point
-                        ox = lpos[j, 0] - s_centre[0]
-                        oy = lpos[j, 1] - s_centre[1]
-                        oz = lpos[j, 2] - s_centre[2] - s_radius
-                        s[j] = raw[j] * r2 / (ox * ox + oy * oy + oz * oz)
-                else:
-                    for j in range(m):
-                        s[j] = raw[j]
-                nrm = 0.0
-                for j in range(m):
-                    nrm += s[j] * s[j]
-                nrm = np.sqrt(nrm)
-                inv = 1.0 / nrm if nrm > 0 else 0.0
-                u = 0.0
-                v = 0.0
-                for j in range(m):
-                    s[j] *= inv
-                    u += chart[0, j] * s[j]
-                    v += chart[1, j] * s[j]
-                ix = min(max(int(np.floor((u - origin[0]) / f_cell)), 0), f_gx - 1)
-                iy = min(max(int(np.floor((v - origin[1]) / f_cell)), 0), f_gy - 1)
-                k = f_seed[iy * f_gx + ix]
-                if exact or f_ambiguous[iy * f_gx + ix]:
-                    k = nearest_exact(
-                        s, m, k, chart, origin, cell, gy, gx, starts, sig, nbr, max_ring
-                    )
-                total = n_steps + (near_iter if near else 0)
-                d0 = 0.0
-                d1 = 0.0
-                nx = rec[k, o_n]
-                ny = rec[k, o_n + 1]
-                nz = rec[k, o_n + 2]
-                for step_i in range(total):
-                    if step_i > 0:
-                        k2 = entry_of_normal(nx, ny, n_cells, n_seed)
-                        # descend to the entry nearest the normal (the grid's is close)
-                        bd = nx * rec[k2, o_n] + ny * rec[k2, o_n + 1] + nz * rec[k2, o_n + 2]
-                        for _ in range(64):
-                            bk = -1
-                            for q in range(nbr.shape[1]):
-                                j2 = nbr[k2, q]
-                                dq = (
-                                    nx * rec[j2, o_n]
-                                    + ny * rec[j2, o_n + 1]
-                                    + nz * rec[j2, o_n + 2]
-                                )
-                                if dq > bd:
-                                    bd = dq
-                                    bk = j2
-                            if bk < 0:
-                                break
-                            k2 = bk
-                        if near and step_i >= n_steps:
-                            k = k2
-                            # correct S for the pixel's light geometry at entry k
-                            qx = s_centre[0] + s_radius * rec[k, o_n]
-                            qy = s_centre[1] + s_radius * rec[k, o_n + 1]
-                            qz = s_centre[2] + s_radius * rec[k, o_n + 2]
-                            an = 0.0
-                            sn2 = 0.0
-                            for j in range(m):
-                                ox = lpos[j, 0] - qx
-                                oy = lpos[j, 1] - qy
-                                oz = lpos[j, 2] - qz
-                                o2 = ox * ox + oy * oy + oz * oz
-                                io = 1.0 / np.sqrt(o2)
-                                ox *= io
-                                oy *= io
-                                oz *= io
-                                ax = lhat[j, 0]
-                                ay = lhat[j, 1]
-                                az = lhat[j, 2]
-                                # rotation vector from the pixel's light direction to the
-                                # sphere point's
-                                wx = ay * oz - az * oy
-                                wy = az * ox - ax * oz
-                                wz = ax * oy - ay * ox
-                                # angle / sin(angle) = 1 + sin^2 / 6 + O(sin^4); the
-                                # angles are a few degrees
-                                sc = 1.0 + (wx * wx + wy * wy + wz * wz) / 6.0
-                                t = sc * (
-                                    wx * rec[k, o_t + 3 * j]
-                                    + wy * rec[k, o_t + 3 * j + 1]
-                                    + wz * rec[k, o_t + 3 * j + 2]
-                                )
-                                rot[j] = t
-                                a = rec[k, o_l] * rec[k, j] + t
-                                an += a * a
-                                x = raw[j] * rp2[j] / o2
-                                s[j] = x
-                                sn2 += x * x
-                            rho = np.sqrt(sn2 / an) if an > 0 else 0.0
-                            nrm = 0.0
-                            for j in range(m):
-                                x = s[j] - rho * rot[j]
-                                s[j] = x
-                                nrm += x * x
-                            nrm = np.sqrt(nrm)
-                            inv = 1.0 / nrm if nrm > 0 else 0.0
-                            for j in range(m):
-                                s[j] *= inv
-                        elif k2 == k:
-                            continue
-                        else:
-                            k = k2
+                    for i in range(nc):
+                        c = c0 + i
+                        zd = depth[0, 0] if const_depth else depth[r, c]
+                        px = (c - ppx) / focal * zd
+                        py = -(r - ppy) / focal * zd
+                        pz = -zd
+                        for j in range(M):
+                            lx = lpos[j, 0] - px
+                            ly = lpos[j, 1] - py
+                            lz = lpos[j, 2] - pz
+                            r2 = lx * lx + ly * ly + lz * lz
+                            rp2b[j, i] = r2
+                            il = 1.0 / np.sqrt(r2)
+                            lhb[3 * j, i] = lx * il
+                            lhb[3 * j + 1, i] = ly * il
+                            lhb[3 * j + 2, i] = lz * il
+                            x = sb[j, i]
+                            rawb[j, i] = x
+                            sb[j, i] = x * r2 / front2[j]
+                # (c) unit signature and fine chart cell (branch-free: vectorised);
+                # invalid pixels get a zero signature so that their cell is defined
+                for i in range(nc):
+                    a = 0.0
+                    for j in range(M):
+                        a += sb[j, i] * sb[j, i]
+                    nrm = np.sqrt(a)
+                    nrmb[i] = nrm
+                    inv = 1.0 / nrm if nrm > 0 else 0.0
+                    v = ok[i]
+                    u = 0.0
+                    vv = 0.0
+                    for j in range(M):
+                        x = sb[j, i] * inv if v else 0.0
+                        sb[j, i] = x
+                        u += chart[0, j] * x
+                        vv += chart[1, j] * x
+                    ix = min(max(int(np.floor((u - ox0) / f_cell)), 0), f_gx - 1)
+                    iy = min(max(int(np.floor((vv - oy0) / f_cell)), 0), f_gy - 1)
+                    cellb[i] = iy * f_gx + ix
+                # (d) start entry: the cell's seed (a gather, vectorised), or the exact
+                # search
+                for i in range(nc):
+                    kb[i] = f_seed[cellb[i]]
+                for i in range(nc):
+                    if ok[i] and (exact or f_ambiguous[cellb[i]]):
+                        for j in range(M):
+                            q[j] = sb[j, i]
+                        kb[i] = nearest_exact(
+                            q, kb[i], chart, origin, cell, gy, gx, starts, sig, nbr, max_ring
+                        )
+                # (e) refinement and outputs
+                if lean and 8 * n_ok >= 7 * nc:
+                    # (nearly) all valid: branch-free over the run, NaN selected at the
+                    # end (invalid pixels have a zero signature and a defined entry)
+                    for i in range(nc):
+                        c = c0 + i
+                        k = kb[i]
+                        d0, d1, nx, ny, nz = affine_step(sb, i, k, rec, max_step)
+                        res, lnorm = residual_and_lnorm(sb, i, k, rec, d0, d1)
+                        v = ok[i]
+                        out_n[r, c, 0] = nx if v else nan
+                        out_n[r, c, 1] = ny if v else nan
+                        out_n[r, c, 2] = nz if v else nan
+                        out_r[r, c] = res if v else nan
+                        out_a[r, c] = nrmb[i] / lnorm if v else nan
+                        if want_idx:
+                            out_idx[r, c] = k if v else -1
+                    continue
+                for i in range(nc):
+                    c = c0 + i
+                    if not ok[i]:
+                        out_n[r, c, 0] = nan
+                        out_n[r, c, 1] = nan
+                        out_n[r, c, 2] = nan
+                        out_a[r, c] = nan
+                        out_r[r, c] = nan
+                        if want_idx:
+                            out_idx[r, c] = -1
+                        continue
+                    k = kb[i]
+                    nrm = nrmb[i]
                     d0 = 0.0
                     d1 = 0.0
-                    for j in range(m):
-                        dj = s[j] - rec[k, j]
-                        d0 += rec[k, o_p + j] * dj
-                        d1 += rec[k, o_p + m + j] * dj
-                    step = np.sqrt(d0 * d0 + d1 * d1)
-                    if step > max_step:
-                        d0 *= max_step / step
-                        d1 *= max_step / step
-                    nx = rec[k, o_n] + d0 * rec[k, o_e] + d1 * rec[k, o_e + 3]
-                    ny = rec[k, o_n + 1] + d0 * rec[k, o_e + 1] + d1 * rec[k, o_e + 4]
-                    nz = rec[k, o_n + 2] + d0 * rec[k, o_e + 2] + d1 * rec[k, o_e + 5]
-                    ln = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
-                    nx *= ln
-                    ny *= ln
-                    nz *= ln
-                if want_idx:
-                    out_idx[r, c] = k
-                out_n[r, c, 0] = nx
-                out_n[r, c, 1] = ny
-                out_n[r, c, 2] = nz
-                res = 0.0
-                for j in range(m):
-                    dj = s[j] - rec[k, j] - rec[k, o_j + j] * d0 - rec[k, o_j + m + j] * d1
-                    res += dj * dj
-                out_r[r, c] = np.sqrt(res)
-                lnorm = rec[k, o_l] + rec[k, o_l + 1] * d0 + rec[k, o_l + 2] * d1
-                if lnorm <= 0:
-                    lnorm = rec[k, o_l]
-                out_a[r, c] = nrm / lnorm
+                    nx = np.float64(rec[k, R_N])
+                    ny = np.float64(rec[k, R_N + 1])
+                    nz = np.float64(rec[k, R_N + 2])
+                    total = n_steps + (near_iter if near else 0)
+                    for step_i in range(total):
+                        if step_i > 0:
+                            k2 = entry_of_normal(nx, ny, nz, n_cells, n_seed, n32, nbr)
+                            if near and step_i >= n_steps:
+                                k = k2
+                                nrm = near_correct(
+                                    sb, i, k, rec, torque, rawb, rp2b, lhb, lpos, s_centre,
+                                    s_radius, rot,
+                                )  # fmt: skip
+                            elif k2 == k:
+                                continue
+                            else:
+                                k = k2
+                        d0, d1, nx, ny, nz = affine_step(sb, i, k, rec, max_step)
+                    res, lnorm = residual_and_lnorm(sb, i, k, rec, d0, d1)
+                    if want_idx:
+                        out_idx[r, c] = k
+                    out_n[r, c, 0] = nx
+                    out_n[r, c, 1] = ny
+                    out_n[r, c, 2] = nz
+                    out_r[r, c] = res
+                    out_a[r, c] = nrm / lnorm
 
     return kernel

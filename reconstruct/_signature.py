@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from reconstruct._checks import check_array, check_option
-from reconstruct._ebps_kernel import get_kernel
+from reconstruct._ebps_kernel import get_kernel, record_offsets
 from reconstruct._shading import _check_coefficients, _check_degree, monomial_basis
 
 LOOKUP_METHODS = ("grid", "grid-exact", "brute")
@@ -250,25 +250,27 @@ class SignatureTable:
         # d(L_i)/dn as a torque n x grad L_i: the change of L_i(R n) for a small rotation
         _, jac = shading_and_jacobian(self.coefficients, self.degree, self.normals)
         torque = np.cross(self.normals[:, None, :], jac)
-        # one record per entry, read by the kernel's refinement: signature (m), normal
-        # (3), tangents (2 x 3), pinv (2 x m), signature Jacobian (2 x m), ||L||, its
-        # gradient (2), torque (m x 3)
+        # one record per entry, read by the kernel's refinement, fields in the order of
+        # reconstruct._ebps_kernel.RECORD_FIELDS (the order the far-light step reads
+        # them): signature (m), pinv (2 x m), normal (3), tangents (2 x 3), signature
+        # Jacobian (2 x m), ||L||, its gradient (2)
         m = t.shape[1]
         so = order
         rec = np.concatenate(
             [
                 t[so],
+                aux["pinv"][so].reshape(n, 2 * m),
                 self.normals[so],
                 e1,
                 e2,
-                aux["pinv"][so].reshape(n, 2 * m),
                 np.transpose(aux["jt"][so], (0, 2, 1)).reshape(n, 2 * m),
                 self.norms[so, None],
                 aux["gnorm"][so],
-                torque[so].reshape(n, 3 * m),
             ],
             axis=1,
         )
+        if rec.shape[1] != record_offsets(m)["size"]:
+            raise AssertionError("the record layout disagrees with the kernel's")
         grid = {
             "chart": chart,
             "origin": lo.astype(np.float64),
@@ -292,6 +294,10 @@ class SignatureTable:
             "n_seed": np.ascontiguousarray(rank[n_seed], dtype=np.int64),
             "torque": np.ascontiguousarray(torque[order]),
             "rec": np.ascontiguousarray(rec, dtype=np.float32),
+            # the near-light correction's torques (m x 3 per entry) and the normals the
+            # descents read, as float32 like the records
+            "torque32": np.ascontiguousarray(torque[so].reshape(n, 3 * m), dtype=np.float32),
+            "n32": np.ascontiguousarray(self.normals[so], dtype=np.float32),
         }
         aux["grid"] = grid
         return grid
@@ -301,7 +307,7 @@ class SignatureTable:
         check_option("method", method, LOOKUP_METHODS)
         if method != "brute":
             self._ensure_grid()
-            get_kernel()
+            get_kernel(self.n_lights)
         else:
             self._ensure_aux()
         return self
@@ -447,8 +453,8 @@ class SignatureTable:
         -1; only with ``want_index``).
         """
         g = self._ensure_grid()
-        kernel = get_kernel()
         m, h, w = frames.shape
+        kernel = get_kernel(m)
         dtype = frames.dtype if out_dtype is None else np.dtype(out_dtype)
         out = {
             "normals": np.empty((h, w, 3), dtype=dtype),
@@ -481,7 +487,6 @@ class SignatureTable:
             g["shape"][1],
             g["starts"],
             g["sig"],
-            g["rec"],
             g["nbr"],
             g["f_cell"],
             g["f_shape"][0],
@@ -490,6 +495,9 @@ class SignatureTable:
             g["f_ambiguous"],
             g["n_cells"],
             g["n_seed"],
+            g["n32"],
+            g["rec"],
+            g["torque32"],
             self._ensure_aux()["max_step"],
             int(n_steps) if refine == "affine" else 0,
             search == "exact",

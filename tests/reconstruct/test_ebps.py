@@ -124,3 +124,25 @@ def test_calibration_validates_itself(spheres):
         Calibration(**{**kw, "table_signatures": cal.table_signatures[:10]})
     with pytest.raises(ValueError, match="light_ids must name 4 lights"):
         Calibration(**{**kw, "light_ids": ("a", "b")})
+
+
+def test_a_mask_changes_no_value_inside_it(spheres):
+    # full runs of valid pixels take the kernel's branch-free path, masked ones its
+    # per-pixel path: the same numbers
+    cal, (frames, _, _) = spheres["glossy"]
+    inner = frames[:, 40:90, 40:90].copy()  # inside the disc: every pixel lit
+    inner[1, 5, 5] = np.nan
+    inner[2, 7, 9] = np.inf
+    full = ebps_normals(inner, cal)
+    assert full.valid.sum() == inner[0].size - 2
+    for sl in (np.s_[5, 5], np.s_[7, 9]):
+        assert not full.valid[sl] and full.marked[sl] and np.isnan(full.normals[sl]).all()
+    mask = np.random.default_rng(6).random(inner.shape[1:]) < 0.5
+    part = ebps_normals(inner, cal, mask=mask)
+    assert part.dark_threshold == full.dark_threshold
+    np.testing.assert_array_equal(part.valid, full.valid & mask)
+    np.testing.assert_array_equal(part.n_lit, full.n_lit)
+    for name in ("normals", "albedo", "residual"):
+        a, b = getattr(part, name), getattr(full, name)
+        np.testing.assert_array_equal(a[part.valid], b[part.valid])
+        assert np.isnan(a[~part.valid]).all()
