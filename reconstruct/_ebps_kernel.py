@@ -1,4 +1,4 @@
-"""The compiled EBPS pixel kernel: frames in, normals, albedo and residual out, in one pass.
+"""The compiled EBPS kernels: frames in, normals, albedo and residual out, in one pass.
 
 The pixel kernel reads the frames where they lie (``(m, H, W)``, any strides, float32
 or float64), decides which pixels are lit and, for each one:
@@ -46,6 +46,11 @@ Every stage does the same floating-point operations in the same order as the
 one-function kernel it replaced (outputs checked bitwise equal on the bench's
 walkers, far and near, seeded and exact, when it replaced it).
 
+:func:`get_threshold_kernel` compiles the pass of
+:func:`reconstruct._ebps.default_dark_threshold`: the per-pixel maximum over the frames,
+keeping only the largest values (a bounded min-heap), from which the percentile's two
+order statistics are read exactly.
+
 They compile on first call (never at import). The numpy references are the brute-force
 path of :meth:`reconstruct.SignatureTable.lookup` and ``reconstruct._nearlight``.
 """
@@ -69,6 +74,7 @@ RECORD_FIELDS = (
 )  # (name, multiple of m, constant): the field's size is multiple * m + constant
 
 _PIXEL_KERNELS: dict = {}
+_THRESHOLD_KERNELS = None
 
 
 def record_offsets(m: int) -> dict:
@@ -88,6 +94,14 @@ def get_kernel(m: int):
     if m not in _PIXEL_KERNELS:
         _PIXEL_KERNELS[m] = _build_pixel_kernel(m)
     return _PIXEL_KERNELS[m]
+
+
+def get_threshold_kernel():
+    """The per-pixel-maximum kernel of the dark threshold, compiled on first use."""
+    global _THRESHOLD_KERNELS
+    if _THRESHOLD_KERNELS is None:
+        _THRESHOLD_KERNELS = _build_threshold()
+    return _THRESHOLD_KERNELS
 
 
 def _build_pixel_kernel(M):
@@ -463,3 +477,62 @@ def _build_pixel_kernel(M):
                     out_a[r, c] = nrm / lnorm
 
     return kernel
+
+
+def _build_threshold():
+    import numba
+    import numpy as np
+
+    @numba.njit(cache=True, nogil=True, error_model="numpy")
+    def top_peaks(frames, heap):
+        """The largest per-pixel maxima over the frames (NaN ignored, finite ones only).
+
+        Keeps the ``heap.shape[0]`` largest finite maxima in ``heap`` (of the frames'
+        dtype; a min-heap, in heap order) and returns how many pixels have a finite
+        maximum; ``heap`` then holds ``min(that, heap.shape[0])`` values.
+        """
+        m, h, w = frames.shape
+        cap = heap.shape[0]
+        n = 0
+        row = np.empty(w, dtype=heap.dtype)  # the frames' dtype
+        for r in range(h):
+            # the row's maxima first (a branch-free loop: vectorised), then the heap
+            for c in range(w):
+                row[c] = -np.inf
+            for j in range(m):
+                for c in range(w):
+                    x = frames[j, r, c]
+                    row[c] = x if x > row[c] else row[c]  # NaN never wins: ignored
+            for c in range(w):
+                p = row[c]
+                if not p - p == 0.0:
+                    continue  # no finite maximum
+                if n < cap:
+                    # push: sift up
+                    i = n
+                    while i > 0:
+                        up = (i - 1) // 2
+                        if heap[up] <= p:
+                            break
+                        heap[i] = heap[up]
+                        i = up
+                    heap[i] = p
+                elif p > heap[0]:
+                    # replace the smallest kept: sift down
+                    i = 0
+                    while True:
+                        a = 2 * i + 1
+                        if a >= cap:
+                            break
+                        b = a + 1
+                        if b < cap and heap[b] < heap[a]:
+                            a = b
+                        if heap[a] >= p:
+                            break
+                        heap[i] = heap[a]
+                        i = a
+                    heap[i] = p
+                n += 1
+        return n
+
+    return top_peaks

@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from reconstruct import (
     sphere_normals,
     woodham_normals,
 )
+from reconstruct._ebps import default_dark_threshold
 from tests.reconstruct._spheres import LIGHTS, angles_deg, render_sphere
 
 
@@ -146,3 +149,41 @@ def test_a_mask_changes_no_value_inside_it(spheres):
         a, b = getattr(part, name), getattr(full, name)
         np.testing.assert_array_equal(a[part.valid], b[part.valid])
         assert np.isnan(a[~part.valid]).all()
+
+
+def _dark_threshold_reference(frames, fraction=0.01):
+    """The definition in numpy: the percentile of the finite per-pixel maxima."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels
+        peak = np.nanmax(np.asarray(frames), axis=0)
+    finite = peak[np.isfinite(peak)]
+    return 0.0 if finite.size == 0 else float(fraction * np.percentile(finite, 99.9))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_dark_threshold_is_the_numpy_percentile(dtype):
+    rng = np.random.default_rng(5)
+    holes = rng.random((4, 120, 160))
+    gappy = rng.random((4, 120, 160))
+    gappy[holes < 0.1] = np.nan
+    gappy[holes > 0.98] = np.inf
+    gappy[(holes > 0.5) & (holes < 0.52)] = -np.inf
+    cases = [
+        rng.random((4, 120, 160)),
+        rng.exponential(size=(3, 50, 70)) ** 4,  # a long bright tail
+        np.round(rng.random((4, 40, 40)) * 5),  # ties everywhere
+        np.sort(rng.random((4, 200 * 150)), axis=1).reshape(4, 200, 150),  # ascending
+        rng.random((4, 1, 1)),
+        rng.random((3, 7)),  # not 3-D
+        gappy,
+    ]
+    for frames in cases:
+        frames = frames.astype(dtype)
+        got = default_dark_threshold(frames)
+        want = _dark_threshold_reference(frames)
+        # the same order statistics; numpy interpolates float32 data in float32
+        np.testing.assert_allclose(got, want, rtol=1e-12 if dtype == np.float64 else 1e-6)
+        np.testing.assert_allclose(default_dark_threshold(frames * 37.5), 37.5 * got, rtol=1e-6)
+    assert default_dark_threshold(np.full((3, 4, 4), np.nan, dtype=dtype)) == 0.0
+    ints = np.arange(12, dtype=np.uint16).reshape(3, 4)
+    assert default_dark_threshold(ints) == _dark_threshold_reference(ints)
