@@ -17,7 +17,7 @@ about 7 %): it is the better estimate, and it needs no assumption about head siz
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -49,16 +49,42 @@ class DistanceEstimate:
     median_residual: np.ndarray = field(repr=False)
 
 
-def _median_residual(frames, calibration, near_lights, sample, distances):
+def _median_residual(frames, calibration, near_lights, sample, dark, distances):
     from reconstruct._ebps import ebps_normals
 
     out = []
     for d in distances:
-        res = ebps_normals(frames, calibration, mask=sample, near_lights=near_lights, depth=d)
+        res = ebps_normals(
+            frames,
+            calibration,
+            mask=sample,
+            dark_threshold=dark,
+            near_lights=near_lights,
+            depth=d,
+        )
         r = res.residual[sample]
         r = r[np.isfinite(r)]
         out.append(float(np.median(r)) if r.size else np.inf)
     return np.asarray(out)
+
+
+def _subsampled(frames, near_lights, region, stride):
+    """Every ``stride``-th pixel of ``region``'s bounding box, as frames of their own.
+
+    A subsampled grid is the image of a camera with focal ``f / stride`` whose principal
+    point moves with the box's corner, so the near-light geometry stays exact.
+    """
+    rows = np.flatnonzero(region.any(axis=1))
+    cols = np.flatnonzero(region.any(axis=0))
+    r0, c0 = int(rows[0]), int(cols[0])
+    box = (slice(r0, int(rows[-1]) + 1, stride), slice(c0, int(cols[-1]) + 1, stride))
+    ppx, ppy = near_lights.principal_point
+    lights = replace(
+        near_lights,
+        focal=near_lights.focal / stride,
+        principal_point=((ppx - c0) / stride, (ppy - r0) / stride),
+    )
+    return np.ascontiguousarray(frames[(slice(None), *box)]), lights, region[box]
 
 
 def estimate_distance(
@@ -119,20 +145,25 @@ def estimate_distance(
     ):
         if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
             raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
-    sample = np.zeros_like(region)
-    sample[::stride, ::stride] = True
-    sample &= region
-    n_sample = int(sample.sum())
+    n_sample = int(region[::stride, ::stride].sum())
     if n_sample < min_pixels:
         raise ValueError(
             f"mask must hold at least {min_pixels} sampled pixels (stride {stride}); got {n_sample}"
         )
+    from reconstruct._ebps import default_dark_threshold
+
+    # the whole frames' threshold, as the full look-up would use
+    dark = default_dark_threshold(arr)
+    small, lights, sample = _subsampled(arr, near_lights, region, stride)
+    n_sample = int(sample.sum())
     coarse = np.linspace(lo, hi, n_coarse)
-    r_coarse = _median_residual(arr, calibration, near_lights, sample, initial_m * np.exp(coarse))
+    r_coarse = _median_residual(
+        small, calibration, lights, sample, dark, initial_m * np.exp(coarse)
+    )
     i = int(np.argmin(r_coarse))
     fine = np.linspace(coarse[max(i - 1, 0)], coarse[min(i + 1, n_coarse - 1)], n_fine)
     fine = fine[~np.isin(fine, coarse)]
-    r_fine = _median_residual(arr, calibration, near_lights, sample, initial_m * np.exp(fine))
+    r_fine = _median_residual(small, calibration, lights, sample, dark, initial_m * np.exp(fine))
     logs = np.concatenate([coarse, fine])
     resid = np.concatenate([r_coarse, r_fine])
     order = np.argsort(logs)
