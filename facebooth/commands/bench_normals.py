@@ -8,6 +8,13 @@ normals). Every method runs on the whole frame. Times are medians over repeated 
 in this process with BLAS limited to one thread, summed over the walkers; angular
 errors are over the ground-truth skin mask where the method returned a normal.
 
+``ebps_near`` is the booth's whole normal stage: the EBPS look-up, the weight mask, the
+face's distance found photometrically (:func:`reconstruct.estimate_distance`, first
+guess from the face's width) and the near-light look-up at that distance over the
+face's mask (dilated by 7 pixels; the first look-up's normals elsewhere); its time
+counts all four. ``ebps_near_true_distance_error_deg`` is the near-light look-up at the
+geometric-mean true depth of the skin (an oracle, for scale).
+
 ``lookup_error_deg`` measures the look-up alone: the skin pixels' true normals are
 rendered through the fitted shading model itself and looked up again (grid search plus
 the affine refinement); the angle to the true normal is then the distance to the exact
@@ -16,6 +23,7 @@ inverse of the fitted model.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from facebooth._benchenv import benchmark_environment, describe_environment, median_time
@@ -45,13 +53,16 @@ def _angles(a, b):
 def run(args):
     from capture import SyntheticBooth, default_rig
     from capture._ambient import subtract_ambient
+    from facebooth._walker import NOMINAL_FACE_WIDTH_MM, estimate_mm_per_pixel
     from reconstruct import (
         NearLights,
         calibrate_sphere,
         ebps_normals,
+        estimate_distance,
         evaluate_shading,
         find_sphere,
         photoface_normals,
+        weight_mask,
         woodham_normals,
     )
 
@@ -91,18 +102,33 @@ def run(args):
         focal=rig.focal_px,
         principal_point=rig.principal_point,
     )
-    nominal = rig.subject_distance_m
+    h, w = rig.image_size[1], rig.image_size[0]
+
+    def ebps_near(frames):
+        # the pipeline's normal stage on the whole frame (see the module's docstring)
+        first = ebps_normals(frames, cal)
+        wm = weight_mask(frames, first.normals, first.residual, centre=(w / 2, h / 2))
+        face = wm.mask & first.valid
+        _, guess = estimate_mm_per_pixel(face, rig, NOMINAL_FACE_WIDTH_MM)
+        found = estimate_distance(frames, cal, near, face, guess)
+        distances.append(found.distance_m)
+        # the second look-up only where the face is (as the pipeline does on its crop)
+        region = cv2.dilate(face.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
+        second = ebps_normals(frames, cal, mask=region, near_lights=near, depth=found.distance_m)
+        return np.where(region[..., None], second.normals, first.normals)
+
+    distances = []
     methods = {
         "woodham": lambda f: woodham_normals(f, lights, inten)[0],
         "photoface": lambda f: photoface_normals(f, lights, inten)[0],
         "ebps": lambda f: ebps_normals(f, cal).normals,
-        # near-light correction on a plane at the rig's nominal distance (no oracle)
-        "ebps_near": lambda f: ebps_normals(f, cal, near_lights=near, depth=nominal).normals,
+        "ebps_near": ebps_near,
     }
     times = {k: 0.0 for k in methods}
     errors = {k: [] for k in methods}
     lookup = []
     oracle = []
+    true_distances = []
     with benchmark_environment(1):
         ebps_normals(walkers[0][0][:, :8, :8], cal)  # compile the kernel outside the timing
         for frames, truth in walkers:
@@ -113,8 +139,10 @@ def run(args):
                 times[name] += t
                 ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
                 errors[name].append(_angles(normals[ok], truth.normals[ok]))
-            # the same correction at the walker's true distance (an oracle, for scale)
-            res = ebps_normals(frames, cal, near_lights=near, depth=truth.pose["distance_m"])
+            # the same correction at the skin's true (geometric-mean) depth: an oracle
+            true_depth = float(np.exp(np.mean(np.log(truth.depth_m[truth.face_mask]))))
+            true_distances.append(true_depth)
+            res = ebps_normals(frames, cal, near_lights=near, depth=true_depth)
             ok = truth.face_mask & res.valid
             oracle.append(_angles(res.normals[ok], truth.normals[ok]))
             gt = truth.normals[truth.face_mask].astype(np.float64)
@@ -139,9 +167,15 @@ def run(args):
             "mean": float(np.concatenate(oracle).mean()),
             "median": float(np.median(np.concatenate(oracle))),
         },
+        "distance_m": {
+            # the same estimate in every run of a walker: the first of each
+            "photometric": distances[:: args.repeats + 1],
+            "true_skin_mean": true_distances,
+        },
         "lookup_implementation": "numba kernel on the frames: seeded chart grid (exact search "
         "in ambiguous cells) + one precomputed affine Gauss-Newton step; ebps_near adds "
-        "two near-light correction rounds (nominal distance plane)",
+        "the weight mask, the photometric distance and a near-light look-up with two "
+        "correction rounds at it",
         "seed": args.seed,
         "repeats": args.repeats,
         "table_size": int(cal.table_normals.shape[0]),
