@@ -39,8 +39,8 @@ How it is made fast (single-threaded, on purpose: it is compared with one-thread
   with many invalid pixels (a mask) and the near-light corrections and extra steps go
   through the general per-pixel loop;
 - the per-entry record read by (e) holds only what the far-light step needs, packed in
-  the order it is read (``RECORD_FIELDS``), 128 bytes per entry for 4 lights; the
-  near-light torques and the normals the descents read are separate float32 arrays.
+  the order it is read (``RECORD_FIELDS``), 256 bytes (float64) per entry for 4 lights;
+  the near-light torques and the normals the descents read are separate arrays.
 
 Every stage does the same floating-point operations in the same order as the
 one-function kernel it replaced (outputs checked bitwise equal on the bench's
@@ -171,17 +171,17 @@ def _build_pixel_kernel(M):
         return k
 
     @numba.njit(inline="always", **opts)
-    def entry_of_normal(nx, ny, nz, n_cells, n_seed, n32, nbr):
+    def entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr):
         """The entry nearest a unit normal: the normal grid's entry, then a descent."""
         ix = min(max(int((nx + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
         iy = min(max(int((ny + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
         k = n_seed[iy * n_cells + ix]
-        bd = nx * n32[k, 0] + ny * n32[k, 1] + nz * n32[k, 2]
+        bd = nx * tnormals[k, 0] + ny * tnormals[k, 1] + nz * tnormals[k, 2]
         for _ in range(64):
             bk = -1
             for q in range(nbr.shape[1]):
                 j = nbr[k, q]
-                dq = nx * n32[j, 0] + ny * n32[j, 1] + nz * n32[j, 2]
+                dq = nx * tnormals[j, 0] + ny * tnormals[j, 1] + nz * tnormals[j, 2]
                 if dq > bd:
                     bd = dq
                     bk = j
@@ -295,7 +295,7 @@ def _build_pixel_kernel(M):
         f_ambiguous,
         n_cells,
         n_seed,
-        n32,
+        tnormals,
         rec,
         torque,
         max_step,
@@ -455,7 +455,7 @@ def _build_pixel_kernel(M):
                     total = n_steps + (near_iter if near else 0)
                     for step_i in range(total):
                         if step_i > 0:
-                            k2 = entry_of_normal(nx, ny, nz, n_cells, n_seed, n32, nbr)
+                            k2 = entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
                             if near and step_i >= n_steps:
                                 k = k2
                                 nrm = near_correct(
