@@ -109,16 +109,19 @@ def test_refined_lookup_beats_quantization_and_agrees_with_brute_force(glossy_ca
     v, s = v[keep], s[keep] * rng.uniform(0.2, 1.0, size=(keep.sum(), 1))
     plain, _, _, _ = table.lookup(s, method="brute", refine="none", implementation="numpy")
     fast, alb, res, _ = table.lookup(s, method="grid", refine="affine", implementation="numba")
-    certified, _, _, _ = table.lookup(s, method="grid-exact", refine="affine")
-    ref, _, _, _ = table.lookup(s, method="brute", refine="affine", implementation="numpy")
+    certified, c_alb, c_res, _ = table.lookup(s, method="grid-exact", refine="affine")
+    ref, r_alb, r_res, _ = table.lookup(s, method="brute", refine="affine", implementation="numpy")
     exact, _, _, _ = table.lookup(s, method="brute", refine="gauss-newton")
     e_plain = angles_deg(plain, v).mean()
     e_fast = angles_deg(fast, v).mean()
     assert 0.3 < e_plain < 1.0  # the table's own quantization
     assert e_fast <= 0.3 and e_fast < 0.5 * e_plain
-    # the certified search + affine step of the kernel = the numpy reference (float32
-    # records); the seeded search may start one entry away, its step lands as close
-    assert angles_deg(certified, ref).max() < 1e-4
+    # the certified search + affine step of the kernel = the numpy reference (float64
+    # records: to rounding); the seeded search may start one entry away, its step lands
+    # as close
+    assert angles_deg(certified, ref).max() < 1e-9
+    np.testing.assert_allclose(c_alb, r_alb, rtol=1e-12)
+    np.testing.assert_allclose(c_res, r_res, rtol=0, atol=1e-12)
     assert np.percentile(angles_deg(fast, ref), 99) < 0.1 and angles_deg(fast, ref).max() < 0.3
     e_exact = angles_deg(exact, v)
     assert np.median(e_exact) < 1e-6 and e_exact.mean() < 0.1  # Gauss-Newton: exact inverse
