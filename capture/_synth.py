@@ -10,17 +10,16 @@ import itertools
 from dataclasses import dataclass, field
 from functools import cached_property
 
-import cv2
 import numpy as np
 
 from capture._frameset import FrameSet
 from capture._rig import Rig, default_rig
 from capture._synth_face import FaceModel, PcaFaceModel, build_face, sample_identity
+from capture._synth_kernels import get_kernels
 from capture._synth_render import (
     F0_PAINT,
     F0_SKIN,
     _sample,
-    brdf_radiance,
     cast_head,
     ellipsoid_hit,
     head_surface,
@@ -172,19 +171,20 @@ class _Scene:
         return out
 
     @cached_property
-    def linear_sources(self) -> dict:
-        """The maps that a motion warp interpolates, full-frame float32 (wall included)."""
+    def warp_sources(self) -> np.ndarray:
+        """(7, H, W) float32: the maps a motion warp interpolates, wall included.
+
+        Albedo, specular, roughness, f0 and the normal's three components.
+        """
         h, w = self.shape
-        out = {}
-        for key in ("albedo", "specular", "roughness", "f0"):
-            img = np.array(self.wall[key], dtype=np.float32)
-            img.reshape(-1)[self.index] = getattr(self, key)
-            out[key] = img
+        out = np.empty((7, h * w), dtype=np.float32)
+        for i, key in enumerate(("albedo", "specular", "roughness", "f0")):
+            out[i] = self.wall[key].reshape(-1)
+            out[i, self.index] = getattr(self, key)
         for i in range(3):
-            img = np.array(self.wall["normal"][..., i], dtype=np.float32)
-            img.reshape(-1)[self.index] = self.normal[:, i]
-            out[f"normal{i}"] = img
-        return out
+            out[4 + i] = self.wall["normal"][..., i].reshape(-1)
+            out[4 + i, self.index] = self.normal[:, i]
+        return out.reshape(7, h, w)
 
 
 class SyntheticBooth:
@@ -234,7 +234,6 @@ class SyntheticBooth:
         # Built on first use and kept: the wall's maps and its radiance per light.
         self._wall: dict | None = None
         self._wall_cache: dict[int, np.ndarray] = {}
-        self._pixel_grid: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- people ---------------------------------------------------------------------------
     def identity(self, subject: int) -> FaceModel:
@@ -605,25 +604,16 @@ class SyntheticBooth:
         cx, cy = self.rig.principal_point
         d_new = distance_m - shift[2]
         scale = distance_m / d_new
-        if self._pixel_grid is None:
-            h, w = scene.shape
-            self._pixel_grid = tuple(
-                np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-            )
-        cols, rows = self._pixel_grid
-        src_c = ((cols - cx - f * shift[0] / d_new) / scale + cx).astype(np.float32)
-        src_r = ((rows - cy + f * shift[1] / d_new) / scale + cy).astype(np.float32)
-        slot = cv2.remap(scene.slots, src_c, src_r, cv2.INTER_NEAREST, borderValue=-1.0).reshape(-1)
-        index = np.flatnonzero(slot >= 0)
-        src = slot[index].astype(np.intp)
-        map_c = src_c.reshape(-1)[index]
-        map_r = src_r.reshape(-1)[index]
-        lin = scene.linear_sources
-
-        def warp(key):
-            return _sample(lin[key], map_c, map_r, mode=cv2.BORDER_REPLICATE).astype(np.float64)
-
-        normal = np.stack([warp(f"normal{i}") for i in range(3)], axis=-1)
+        index, src, values = get_kernels().warp_lookup(
+            scene.slots,
+            scene.warp_sources,
+            float(cx),
+            float(cy),
+            float(f * shift[0] / d_new),
+            float(f * shift[1] / d_new),
+            float(scale),
+        )
+        normal = values[:, 4:].astype(np.float64)
         normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
         # Positions go through float32 as the maps do (the old full-frame warp did too).
         point = scene.point[src].astype(np.float32).astype(np.float64) + shift
@@ -635,10 +625,10 @@ class SyntheticBooth:
             index=index,
             point=point,
             normal=normal,
-            albedo=warp("albedo"),
-            specular=warp("specular"),
-            roughness=warp("roughness"),
-            f0=warp("f0"),
+            albedo=values[:, 0].astype(np.float64),
+            specular=values[:, 1].astype(np.float64),
+            roughness=values[:, 2].astype(np.float64),
+            f0=values[:, 3].astype(np.float64),
             head=scene.head[src],
             skin=scene.skin[src],
             regions=scene.regions[src],
@@ -666,34 +656,37 @@ class SyntheticBooth:
         and booth (:meth:`_wall_direct`); only the subject's (or sphere's) pixels are
         shaded per frame.
         """
-        rad, irradiance = self._shade(
+        radiance = self._shade(
             k, scene.point, scene.normal, scene.albedo, scene.specular, scene.roughness, scene.f0
         )
         shade = np.ones(scene.index.size)
         if shadow_local is not None and scene.grid is not None:
             s = _sample_grid(shadow_local, scene.grid[:, 0], scene.grid[:, 1])
             shade = np.where(scene.head, s, 1.0)
-        return irradiance * rad * shade
+        return radiance * shade
 
     def _shade(self, k, point, normal, albedo, specular, roughness, f0):
-        pos = self.rig.light_positions[k]
-        to_light = pos[None, :] - point
-        r2 = np.sum(to_light**2, axis=-1)
-        to_light /= np.sqrt(r2)[:, None]
-        to_view = -point / np.linalg.norm(point, axis=-1, keepdims=True)
-        rad = brdf_radiance(normal, to_light, to_view, albedo, specular, roughness, f0)
-        return rad, self.rig.light_intensities[k] / r2
+        """Radiance (N,) of light ``k`` at points (N, 3) with normals (N, 3) and material."""
+        return get_kernels().shade(
+            point,
+            normal,
+            albedo,
+            specular,
+            roughness,
+            f0,
+            self.rig.light_positions[k],
+            float(self.rig.light_intensities[k]),
+        )
 
     def _wall_direct(self, k):
         if k not in self._wall_cache:
             wall = self._background()
-            rad, irradiance = self._shade(
+            radiance = self._shade(
                 k,
                 wall["point"].reshape(-1, 3),
                 wall["normal"].reshape(-1, 3),
                 *(wall[key].reshape(-1) for key in ("albedo", "specular", "roughness", "f0")),
-            )
-            radiance = (irradiance * rad).reshape(wall["albedo"].shape)
+            ).reshape(wall["albedo"].shape)
             radiance.flags.writeable = False
             self._wall_cache[k] = radiance
         return self._wall_cache[k]

@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 
 from capture._synth_face import NO_SURFACE, FaceGrid
+from capture._synth_kernels import get_kernels, height_bound
 
 F0_SKIN = 0.028
 F0_PAINT = 0.045
@@ -127,8 +128,6 @@ def cast_head(
     t : ndarray of shape (H, W)
         Ray parameter of the hit (the point is ``t * ray``); NaN where the ray misses.
     """
-    from capture._synth_kernels import get_kernels
-
     h, w, _ = rays.shape
     # Local coordinates along the ray: L(t) = R^T (t d - C) * 1000 = t * e - o.
     rt = rotation.T
@@ -161,12 +160,14 @@ def cast_head(
     idx = np.flatnonzero(near)
     t_hit = np.full(h * w, np.nan)
     if idx.size:
+        height = np.ascontiguousarray(face.height, dtype=np.float32)
         t_hit[idx] = get_kernels().march(
             np.ascontiguousarray(e[idx]),
             t_top[idx],
             t_bot[idx],
             o,
-            np.ascontiguousarray(face.height, dtype=np.float32),
+            height,
+            height_bound(height, np.float32(NO_SURFACE)),
             float(face.u0),
             float(face.v0),
             float(face.step),
@@ -295,9 +296,14 @@ def sensor(
     full_well: float,
     read_noise: float,
 ):
-    """Shot and read noise, clipping and quantisation; returns float32 in [0, 1]."""
-    s = np.clip(signal, 0.0, None)
-    noisy = s + rng.normal(size=s.shape) * np.sqrt(s / full_well + read_noise**2)
-    top = float(2**bit_depth - 1)
-    codes = np.rint(np.clip(noisy, 0.0, 1.0) * top)
-    return (codes / top).astype(np.float32)
+    """Shot and read noise, clipping and quantisation; returns float32 in [0, 1].
+
+    Per pixel: ``s = max(signal, 0)``, ``s + z * sqrt(s / full_well + read_noise**2)``
+    with ``z`` from ``rng.normal(size=signal.shape)``, clipped to [0, 1] and rounded to
+    the ``2**bit_depth - 1`` codes.
+    """
+    signal = np.ascontiguousarray(signal, dtype=np.float64)
+    noise = rng.normal(size=signal.shape)
+    return get_kernels().sensor_codes(
+        signal, noise, float(full_well), float(read_noise) ** 2, float(2**bit_depth - 1)
+    )
