@@ -15,7 +15,6 @@ import numpy as np
 from capture._frameset import FrameSet
 from capture._rig import Rig, default_rig
 from capture._synth_face import FaceModel, PcaFaceModel, build_face, sample_identity
-from capture._synth_kernels import get_kernels
 from capture._synth_render import (
     F0_PAINT,
     F0_SKIN,
@@ -162,29 +161,22 @@ class _Scene:
 
     @cached_property
     def slots(self) -> np.ndarray:
-        """(H, W) float32: each object pixel's position in the compact arrays, -1 elsewhere.
-
-        Float32 (exact below 2**24) so that ``cv2.remap`` can look it up.
-        """
-        out = np.full(self.shape, -1.0, dtype=np.float32)
-        out.reshape(-1)[self.index] = np.arange(self.index.size, dtype=np.float32)
+        """(H, W) int32: each object pixel's position in the compact arrays, -1 elsewhere."""
+        out = np.full(self.shape, -1, dtype=np.int32)
+        out.reshape(-1)[self.index] = np.arange(self.index.size, dtype=np.int32)
         return out
 
     @cached_property
-    def warp_sources(self) -> np.ndarray:
-        """(7, H, W) float32: the maps a motion warp interpolates, wall included.
+    def warp_material(self) -> tuple[np.ndarray, np.ndarray]:
+        """What a motion warp interpolates, float32 as the warp reads it.
 
-        Albedo, specular, roughness, f0 and the normal's three components.
+        Returns (N, 7) for the object's pixels and (7,) for the wall (uniform in both):
+        albedo, specular, roughness, f0 and the normal's three components.
         """
-        h, w = self.shape
-        out = np.empty((7, h * w), dtype=np.float32)
-        for i, key in enumerate(("albedo", "specular", "roughness", "f0")):
-            out[i] = self.wall[key].reshape(-1)
-            out[i, self.index] = getattr(self, key)
-        for i in range(3):
-            out[4 + i] = self.wall["normal"][..., i].reshape(-1)
-            out[4 + i, self.index] = self.normal[:, i]
-        return out.reshape(7, h, w)
+        keys = ("albedo", "specular", "roughness", "f0")
+        obj = np.column_stack([getattr(self, k) for k in keys] + [self.normal])
+        wall = [self.wall[k].flat[0] for k in keys] + list(self.wall["normal"][0, 0])
+        return obj.astype(np.float32), np.array(wall, dtype=np.float32)
 
 
 class SyntheticBooth:
@@ -604,35 +596,35 @@ class SyntheticBooth:
         cx, cy = self.rig.principal_point
         d_new = distance_m - shift[2]
         scale = distance_m / d_new
-        index, src, values = get_kernels().warp_lookup(
-            scene.slots,
-            scene.warp_sources,
-            float(cx),
-            float(cy),
-            float(f * shift[0] / d_new),
-            float(f * shift[1] / d_new),
-            float(scale),
+        h, w = scene.shape
+        # The source pixel of destination (column c, row r) is (xs[c], ys[r]), float32 as
+        # cv2.remap's maps.
+        xs = ((np.arange(w, dtype=np.float32) - cx - f * shift[0] / d_new) / scale + cx).astype(
+            np.float32
         )
-        normal = values[:, 4:].astype(np.float64)
-        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
-        # Positions go through float32 as the maps do (the old full-frame warp did too).
-        point = scene.point[src].astype(np.float32).astype(np.float64) + shift
-        grid = None
-        if scene.grid is not None:
-            grid = scene.grid[src].astype(np.float32).astype(np.float64)
+        ys = ((np.arange(h, dtype=np.float32) - cy + f * shift[1] / d_new) / scale + cy).astype(
+            np.float32
+        )
+        from capture._synth_kernels import warp_scene
+
+        material, wall = scene.warp_material
+        grid = scene.grid if scene.grid is not None else np.zeros((scene.index.size, 2))
+        index, src, values, normal, point, grid_new = warp_scene(
+            scene.slots, material, wall, xs, ys, scene.point, shift, grid
+        )
         return _Scene(
             shape=scene.shape,
             index=index,
             point=point,
             normal=normal,
-            albedo=values[:, 0].astype(np.float64),
-            specular=values[:, 1].astype(np.float64),
-            roughness=values[:, 2].astype(np.float64),
-            f0=values[:, 3].astype(np.float64),
+            albedo=values[:, 0],
+            specular=values[:, 1],
+            roughness=values[:, 2],
+            f0=values[:, 3],
             head=scene.head[src],
             skin=scene.skin[src],
             regions=scene.regions[src],
-            grid=grid,
+            grid=grid_new if scene.grid is not None else None,
             wall=scene.wall,
         )
 
@@ -667,7 +659,9 @@ class SyntheticBooth:
 
     def _shade(self, k, point, normal, albedo, specular, roughness, f0):
         """Radiance (N,) of light ``k`` at points (N, 3) with normals (N, 3) and material."""
-        return get_kernels().shade(
+        from capture._synth_kernels import shade
+
+        return shade(
             point,
             normal,
             albedo,

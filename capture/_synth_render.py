@@ -23,7 +23,6 @@ import cv2
 import numpy as np
 
 from capture._synth_face import NO_SURFACE, FaceGrid
-from capture._synth_kernels import get_kernels, height_bound
 
 F0_SKIN = 0.028
 F0_PAINT = 0.045
@@ -128,6 +127,8 @@ def cast_head(
     t : ndarray of shape (H, W)
         Ray parameter of the hit (the point is ``t * ray``); NaN where the ray misses.
     """
+    from capture._synth_kernels import height_bound, march
+
     h, w, _ = rays.shape
     # Local coordinates along the ray: L(t) = R^T (t d - C) * 1000 = t * e - o.
     rt = rotation.T
@@ -161,7 +162,7 @@ def cast_head(
     t_hit = np.full(h * w, np.nan)
     if idx.size:
         height = np.ascontiguousarray(face.height, dtype=np.float32)
-        t_hit[idx] = get_kernels().march(
+        t_hit[idx] = march(
             np.ascontiguousarray(e[idx]),
             t_top[idx],
             t_bot[idx],
@@ -302,8 +303,10 @@ def sensor(
     with ``z`` from ``rng.normal(size=signal.shape)``, clipped to [0, 1] and rounded to
     the ``2**bit_depth - 1`` codes.
     """
+    from capture._synth_kernels import sensor_codes
+
     signal = np.ascontiguousarray(signal, dtype=np.float64)
     noise = rng.normal(size=signal.shape)
-    return get_kernels().sensor_codes(
+    return sensor_codes(
         signal, noise, float(full_well), float(read_noise) ** 2, float(2**bit_depth - 1)
     )

@@ -191,13 +191,13 @@ def test_pca_face_model_errors(tmp_path):
 def test_bilinear_kernel_is_cv2_remap():
     # The ray march samples the face's height field with a compiled copy of cv2.remap's
     # bilinear interpolation (1/32-pixel coordinates, constant border).
-    from capture._synth_kernels import get_kernels
+    from capture._synth_kernels import sample
 
     rng = np.random.default_rng(3)
     img = (rng.normal(size=(61, 47)) * 50).astype(np.float32)
     gx = rng.uniform(-3.0, 50.0, 20000)
     gy = rng.uniform(-3.0, 64.0, 20000)
-    ours = get_kernels().sample(img, gx, gy, -1000.0)
+    ours = sample(img, gx, gy, -1000.0)
     ref = cv2.remap(
         img,
         gx.astype(np.float32).reshape(20, -1),
