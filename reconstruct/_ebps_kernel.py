@@ -364,9 +364,23 @@ def _build_pixel_kernel(M):
                     out_valid[r, c] = v
                     ok[i] = v
                     n_ok += v
+                if n_ok == 0:
+                    # nothing to look up in this run (outside a mask, dark background)
+                    for i in range(nc):
+                        c = c0 + i
+                        out_n[r, c, 0] = nan
+                        out_n[r, c, 1] = nan
+                        out_n[r, c, 2] = nan
+                        out_a[r, c] = nan
+                        out_r[r, c] = nan
+                        if want_idx:
+                            out_idx[r, c] = -1
+                    continue
                 # (b) near lights: falloff relative to the sphere's front point
                 if near:
                     for i in range(nc):
+                        if not ok[i]:
+                            continue  # its signature is zeroed in (c)
                         c = c0 + i
                         zd = depth[0, 0] if const_depth else depth[r, c]
                         px = (c - ppx) / focal * zd
