@@ -40,6 +40,76 @@ def _fma_f32(typingctx, a, b, c):
     return sig, codegen
 
 
+@numba.extending.intrinsic
+def _fma_f64(typingctx, a, b, c):
+    sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+@numba.njit(inline="always", **_OPTS)
+def _row_times(p0, p1, p2, m, j):
+    # Row j of m times (p0, p1, p2) in OpenBLAS's order (what numpy's matmul gave):
+    # the first product, then two fused multiply-adds.
+    return _fma_f64(p2, m[j, 2], _fma_f64(p1, m[j, 1], p0 * m[j, 0]))
+
+
+@numba.njit(**_OPTS)
+def rotate(points, matrix):
+    """``points @ matrix.T`` for points (N, 3) and a (3, 3) matrix, without BLAS.
+
+    numpy hands this product to BLAS, whose threads cost more than the product on a
+    busy machine; the result is the same to the bit.
+    """
+    out = np.empty((points.shape[0], 3))
+    for i in range(points.shape[0]):
+        p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
+        for j in range(3):
+            out[i, j] = _row_times(p0, p1, p2, matrix, j)
+    return out
+
+
+@numba.njit(**_OPTS)
+def head_rays(rays, rt, o, w_top, w_bot, u_lo, u_hi, v_lo, v_hi):
+    """The rays (N, 3) that pass over a (u, v) box between two heights of the face.
+
+    A ray's local coordinates are ``t * e - o`` with ``e = 1000 R^T d`` (mm); it enters
+    the plane ``w = w_top`` at ``t_top`` and leaves ``w = w_bot`` at ``t_bot``.
+
+    Returns the rays' indices, their ``e`` (K, 3), ``t_top`` and ``t_bot`` (K,).
+    """
+    n = rays.shape[0]
+    idx = np.empty(n, dtype=np.int64)
+    ee = np.empty((n, 3))
+    ta = np.empty(n)
+    tb = np.empty(n)
+    k = 0
+    for i in range(n):
+        r0, r1, r2 = rays[i, 0], rays[i, 1], rays[i, 2]
+        e0 = _row_times(r0, r1, r2, rt, 0) * 1000.0
+        e1 = _row_times(r0, r1, r2, rt, 1) * 1000.0
+        e2 = _row_times(r0, r1, r2, rt, 2) * 1000.0
+        t_top = (w_top + o[2]) / e2
+        t_bot = (w_bot + o[2]) / e2
+        u_a, v_a = t_top * e0 - o[0], t_top * e1 - o[1]
+        u_b, v_b = t_bot * e0 - o[0], t_bot * e1 - o[1]
+        if (
+            max(u_a, u_b) > u_lo
+            and min(u_a, u_b) < u_hi
+            and max(v_a, v_b) > v_lo
+            and min(v_a, v_b) < v_hi
+        ):
+            idx[k] = i
+            ee[k, 0], ee[k, 1], ee[k, 2] = e0, e1, e2
+            ta[k] = t_top
+            tb[k] = t_bot
+            k += 1
+    return idx[:k].copy(), ee[:k].copy(), ta[:k].copy(), tb[:k].copy()
+
+
 @numba.njit(inline="always", **_OPTS)
 def _fma32(a, b, c):
     return _fma_f32(np.float32(a), np.float32(b), np.float32(c))
@@ -96,33 +166,15 @@ def sample(img, gx, gy, cval):
 
 
 @numba.njit(inline="always", **_OPTS)
-def _gap(t, e0, e1, e2, o0, o1, o2, height, bound, u0, v0, step, inv_step, cval):
-    """Ray height minus surface height at ray parameter t (> 0: above the surface).
+def _grid_xy(u, v, u0, v0, step, inv_step):
+    """Face-grid (column, row) of local (u, v), float32 as ``cv2.remap`` maps.
 
-    Where the ray is clearly above every cell that the sample would read (``bound``),
-    returns 1.0 without sampling: only the sign of the gap is ever used.
+    ``inv_step`` > 0 only where it is exactly 1 / step (step a power of two), so that
+    multiplying by it is dividing by step.
     """
-    u = t * e0 - o0
-    v = t * e1 - o1
-    wr = t * e2 - o2
-    if inv_step > 0.0:  # step is a power of two: x * (1 / step) == x / step exactly
-        gx = np.float32((u - u0) * inv_step)
-        gy = np.float32((v0 - v) * inv_step)
-    else:
-        gx = np.float32((u - u0) / step)
-        gy = np.float32((v0 - v) / step)
-    # The sample reads cells [fy, fy + 2] x [fx, fx + 2] at most; bound[fy + 2, fx + 2]
-    # is their highest height. The bilinear sum exceeds its largest term by rounding
-    # only (< 1e-3 mm for heights within 1000 mm).
-    fx = np.int64(np.floor(gx)) + 2
-    fy = np.int64(np.floor(gy)) + 2
-    if fx >= 0 and fx < bound.shape[1] and fy >= 0 and fy < bound.shape[0]:
-        top = np.float64(bound[fy, fx])
-    else:
-        top = np.float64(cval)
-    if wr - top > 0.01:
-        return 1.0
-    return wr - np.float64(_bilinear(height, gx, gy, cval))
+    if inv_step > 0:
+        return np.float32((u - u0) * inv_step), np.float32((v0 - v) * inv_step)
+    return np.float32((u - u0) / step), np.float32((v0 - v) / step)
 
 
 @numba.njit(**_OPTS)
@@ -130,106 +182,96 @@ def march(ee, ta, tb, o, height, bound, u0, v0, step, ts, n_bisect, cval):
     """First crossing of each ray ``t * ee[i] - o`` into the height field (NaN: none).
 
     The ray is walked from ``ta`` to ``tb`` at the fractions ``ts``; the first step
-    that goes from above the surface to on or below it is bisected ``n_bisect``
-    times. ``bound`` (Gv + 3, Gu + 3): the highest height of the 3 x 3 cells from
-    (row - 2, column - 2), ``cval`` off the grid (see :func:`height_bound`).
+    that goes from above the surface to on or below it is bisected ``n_bisect`` times.
+    Only the sign of the gap between ray and surface decides, so a step where the ray
+    is more than 0.01 mm above ``bound`` (from :func:`height_bound`: the highest cell a
+    sample there could read) is above the surface without sampling it; the bilinear sum
+    exceeds its largest term by rounding only (< 1e-3 mm for heights within 1000 mm).
 
-    Rays go in groups of ``B`` through each step together: one ray's steps depend on
-    each other (a chain of latencies), a group's rays do not.
+    Rays go through the steps in groups of ``B``, the bound test of a group in one
+    loop: one ray's steps depend on each other, a group's rays do not.
     """
-    B = 16
+    B = 64
     n = ee.shape[0]
     out = np.full(n, np.nan)
     mant, _ = math.frexp(step)
     inv_step = 1.0 / step if mant == 0.5 else -1.0
     cv = np.float32(cval)
     o0, o1, o2 = o[0], o[1], o[2]
+    bh, bw = bound.shape
     n_steps = ts.shape[0]
+    # Per group: start, extent and direction of the rays, and their march state.
+    a = np.empty(B)
+    d = np.empty(B)
+    e0 = np.empty(B)
+    e1 = np.empty(B)
+    e2 = np.empty(B)
     lo = np.empty(B)
     hi = np.empty(B)
-    prev = np.empty(B)
-    active = np.zeros(B, dtype=np.bool_)
+    above = np.empty(B, dtype=np.bool_)
+    active = np.empty(B, dtype=np.bool_)
+    near = np.empty(B, dtype=np.bool_)
+    t_k = np.empty(B)
+    w_k = np.empty(B)
+    x_k = np.empty(B, dtype=np.float32)
+    y_k = np.empty(B, dtype=np.float32)
     for start in range(0, n, B):
         m = min(B, n - start)
+        for j in range(B):
+            i = min(start + j, n - 1)  # a short last group repeats its last ray
+            a[j] = ta[i]
+            d[j] = tb[i] - ta[i]
+            e0[j] = ee[i, 0]
+            e1[j] = ee[i, 1]
+            e2[j] = ee[i, 2]
         for j in range(m):
-            i = start + j
-            lo[j] = ta[i]
+            lo[j] = a[j]
             hi[j] = np.nan
-            prev[j] = _gap(
-                ta[i],
-                ee[i, 0],
-                ee[i, 1],
-                ee[i, 2],
-                o0,
-                o1,
-                o2,
-                height,
-                bound,
-                u0,
-                v0,
-                step,
-                inv_step,
-                cv,
-            )
             active[j] = True
+            x, y = _grid_xy(a[j] * e0[j] - o0, a[j] * e1[j] - o1, u0, v0, step, inv_step)
+            g = a[j] * e2[j] - o2 - np.float64(_bilinear(height, x, y, cv))
+            above[j] = g > 0
         n_active = m
         for k in range(1, n_steps):
             if n_active == 0:
                 break
             s = ts[k]
+            for j in range(B):
+                t = a[j] + s * d[j]
+                wr = t * e2[j] - o2
+                x, y = _grid_xy(t * e0[j] - o0, t * e1[j] - o1, u0, v0, step, inv_step)
+                fx = min(max(np.floor(x) + np.float32(3.0), np.float32(0.0)), np.float32(bw - 1))
+                fy = min(max(np.floor(y) + np.float32(3.0), np.float32(0.0)), np.float32(bh - 1))
+                near[j] = wr - np.float64(bound[np.int32(fy), np.int32(fx)]) <= 0.01
+                t_k[j] = t
+                w_k[j] = wr
+                x_k[j] = x
+                y_k[j] = y
             for j in range(m):
                 if not active[j]:
                     continue
-                i = start + j
-                t = ta[i] + s * (tb[i] - ta[i])
-                g = _gap(
-                    t,
-                    ee[i, 0],
-                    ee[i, 1],
-                    ee[i, 2],
-                    o0,
-                    o1,
-                    o2,
-                    height,
-                    bound,
-                    u0,
-                    v0,
-                    step,
-                    inv_step,
-                    cv,
-                )
-                if prev[j] > 0 and g <= 0:
-                    hi[j] = t
-                    active[j] = False
-                    n_active -= 1
+                if near[j]:
+                    g = w_k[j] - np.float64(_bilinear(height, x_k[j], y_k[j], cv))
+                    if above[j] and g <= 0:
+                        hi[j] = t_k[j]
+                        active[j] = False
+                        n_active -= 1
+                        continue
+                    above[j] = g > 0
                 else:
-                    lo[j] = t
-                    prev[j] = g
+                    above[j] = True
+                lo[j] = t_k[j]
         for _ in range(n_bisect):
             for j in range(m):
                 if np.isnan(hi[j]):
                     continue
-                i = start + j
                 mid = 0.5 * (lo[j] + hi[j])
-                g = _gap(
-                    mid,
-                    ee[i, 0],
-                    ee[i, 1],
-                    ee[i, 2],
-                    o0,
-                    o1,
-                    o2,
-                    height,
-                    bound,
-                    u0,
-                    v0,
-                    step,
-                    inv_step,
-                    cv,
-                )
-                above = g > 0
-                lo[j] = mid if above else lo[j]
-                hi[j] = hi[j] if above else mid
+                x, y = _grid_xy(mid * e0[j] - o0, mid * e1[j] - o1, u0, v0, step, inv_step)
+                g = mid * e2[j] - o2 - np.float64(_bilinear(height, x, y, cv))
+                if g > 0:
+                    lo[j] = mid
+                else:
+                    hi[j] = mid
         for j in range(m):
             if not np.isnan(hi[j]):
                 out[start + j] = 0.5 * (lo[j] + hi[j])
@@ -393,11 +435,14 @@ def sensor_codes(signal, noise, full_well, read_var, top):
 
 
 def height_bound(height, cval):
-    """Highest height (Gv + 3, Gu + 3) of the 3 x 3 cells from (row - 2, column - 2).
+    """Bound (Gv + 5, Gu + 5) on the cells that a bilinear sample reads.
 
-    Entry ``[fy + 2, fx + 2]`` bounds every cell that a bilinear sample at a point with
-    ``floor`` coordinates (fx, fy) reads; cells off the grid count as ``cval``.
+    A sample at a point whose ``floor`` coordinates are (fx, fy) reads cells in rows
+    fy..fy + 2 and columns fx..fx + 2 (its 1/32-pixel rounding may move it to the next
+    cell); entry ``[fy + 3, fx + 3]`` is their highest height, cells off the grid
+    counting as ``cval``. The outermost entries are ``cval``: indices clamped into the
+    table stay correct bounds off the grid.
     """
-    pad = np.pad(height, ((2, 3), (2, 3)), constant_values=cval)
+    pad = np.pad(height, ((3, 4), (3, 4)), constant_values=cval)
     cols = np.maximum(np.maximum(pad[:, :-2], pad[:, 1:-1]), pad[:, 2:])
     return np.maximum(np.maximum(cols[:-2], cols[1:-1]), cols[2:])

@@ -127,12 +127,11 @@ def cast_head(
     t : ndarray of shape (H, W)
         Ray parameter of the hit (the point is ``t * ray``); NaN where the ray misses.
     """
-    from capture._synth_kernels import height_bound, march
+    from capture._synth_kernels import head_rays, height_bound, march
 
     h, w, _ = rays.shape
     # Local coordinates along the ray: L(t) = R^T (t d - C) * 1000 = t * e - o.
     rt = rotation.T
-    e = rays.reshape(-1, 3) @ rt.T * 1000.0
     o = (rt @ centre_m) * 1000.0
     # The ray's w decreases with t (the face looks at the camera). Walk from w = w_top to
     # w = w_bottom and find the first crossing below the surface.
@@ -143,29 +142,24 @@ def cast_head(
     # only NO_SURFACE cells.
     rows = np.flatnonzero(valid.any(axis=1))
     cols = np.flatnonzero(valid.any(axis=0))
-    u_lo = face.u0 + face.step * (cols[0] - 2)
-    u_hi = face.u0 + face.step * (cols[-1] + 2)
-    v_lo = face.v0 - face.step * (rows[-1] + 2)
-    v_hi = face.v0 - face.step * (rows[0] - 2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_top = (w_top + o[2]) / e[:, 2]
-        t_bot = (w_bot + o[2]) / e[:, 2]
-    u_a, v_a = t_top * e[:, 0] - o[0], t_top * e[:, 1] - o[1]
-    u_b, v_b = t_bot * e[:, 0] - o[0], t_bot * e[:, 1] - o[1]
-    near = (
-        (np.maximum(u_a, u_b) > u_lo)
-        & (np.minimum(u_a, u_b) < u_hi)
-        & (np.maximum(v_a, v_b) > v_lo)
-        & (np.minimum(v_a, v_b) < v_hi)
+    idx, e, t_top, t_bot = head_rays(
+        np.ascontiguousarray(rays.reshape(-1, 3), dtype=np.float64),
+        np.ascontiguousarray(rt),
+        o,
+        w_top,
+        w_bot,
+        face.u0 + face.step * (cols[0] - 2),
+        face.u0 + face.step * (cols[-1] + 2),
+        face.v0 - face.step * (rows[-1] + 2),
+        face.v0 - face.step * (rows[0] - 2),
     )
-    idx = np.flatnonzero(near)
     t_hit = np.full(h * w, np.nan)
     if idx.size:
         height = np.ascontiguousarray(face.height, dtype=np.float32)
         t_hit[idx] = march(
-            np.ascontiguousarray(e[idx]),
-            t_top[idx],
-            t_bot[idx],
+            e,
+            t_top,
+            t_bot,
             o,
             height,
             height_bound(height, np.float32(NO_SURFACE)),
@@ -198,15 +192,17 @@ def head_surface(rays, t, face: FaceGrid, rotation, centre_m) -> dict:
         ``roughness`` (K,) float32; ``skin`` and ``hair`` (K,) bool; ``grid`` (K, 2): the
         hits' face-grid (column, row) coordinates.
     """
+    from capture._synth_kernels import rotate
+
     point = rays * t[:, None]
     rt = rotation.T
-    local = (point @ rt.T - (rt @ centre_m)) * 1000.0
+    local = (rotate(point, np.ascontiguousarray(rt)) - (rt @ centre_m)) * 1000.0
     gx, gy = face.to_grid(local[:, 0], local[:, 1])
     n_local = face.local_normals()
     n_px = np.stack(
         [_sample(n_local[..., k], gx, gy, border=0.0) for k in range(3)], axis=-1
     ).astype(np.float64)
-    n_cam = n_px @ rotation.T
+    n_cam = rotate(n_px, np.ascontiguousarray(rotation))
     n_cam /= np.maximum(np.linalg.norm(n_cam, axis=-1, keepdims=True), 1e-12)
     return {
         "point": point,
