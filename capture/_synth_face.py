@@ -59,14 +59,10 @@ class FaceGrid:
         cached = getattr(self, "_normals", None)
         if cached is not None:
             return cached
-        safe = np.where(self.height > NO_SURFACE / 2, self.height.astype(np.float64), np.nan)
-        dh_du = np.zeros_like(safe)
-        dh_dv = np.zeros_like(safe)
-        dh_du[:, 1:-1] = (safe[:, 2:] - safe[:, :-2]) / (2 * self.step)
-        dh_dv[1:-1, :] = -(safe[2:, :] - safe[:-2, :]) / (2 * self.step)  # rows go down in v
-        n = np.stack([-dh_du, -dh_dv, np.ones_like(dh_du)], axis=-1)
-        n /= np.linalg.norm(n, axis=-1, keepdims=True)
-        n = np.nan_to_num(n).astype(np.float32)
+        from capture._synth_kernels import height_normals
+
+        # Central differences; (0, 0, 0) where a neighbour has no surface.
+        n = height_normals(np.ascontiguousarray(self.height), NO_SURFACE / 2, float(self.step))
         object.__setattr__(self, "_normals", n)
         return n
 
@@ -182,6 +178,27 @@ def _gauss(U, V, u0, v0, su, sv, amp):
     gu = np.exp(-0.5 * ((U[0, :] - u0) / su) ** 2)
     gv = np.exp(-0.5 * ((V[:, 0] - v0) / sv) ** 2)
     return amp * np.outer(gv, gu)
+
+
+def _darken(albedo, U, V, depth, u0, v0, sigma):
+    """``albedo *= 1 - depth * gaussian`` in place, where it changes anything.
+
+    The Gaussian (``_gauss`` with amplitude 1) is an outer product; where either factor
+    is below 1e-17, ``depth * g`` (depth < 1) is below half the spacing of doubles just
+    under 1, so the factor ``1 - depth * g`` is exactly 1. Only the window of rows and
+    columns above that is multiplied: the same values as the full-grid product.
+    """
+    if not 0.0 <= depth < 1.0:
+        raise ValueError(f"depth must be in [0, 1); got {depth}")
+    gu = np.exp(-0.5 * ((U[0, :] - u0) / sigma) ** 2)
+    gv = np.exp(-0.5 * ((V[:, 0] - v0) / sigma) ** 2)
+    cols = np.flatnonzero(gu >= 1e-17)
+    rows = np.flatnonzero(gv >= 1e-17)
+    if cols.size == 0 or rows.size == 0:
+        return
+    c0, c1 = cols[0], cols[-1] + 1
+    r0, r1 = rows[0], rows[-1] + 1
+    albedo[r0:r1, c0:c1] *= 1.0 - depth * np.outer(gv[r0:r1], gu[c0:c1])
 
 
 def _bilateral(U, V, p, key):
@@ -300,7 +317,7 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
     for _ in range(int(rng.integers(15, 40))):
         bu, bv = rng.uniform(-60, 60), rng.uniform(-80, 55)
         s = rng.uniform(0.8, 2.0)
-        albedo *= 1.0 - rng.uniform(0.1, 0.3) * _gauss(U, V, bu, bv, s, s, 1.0)
+        _darken(albedo, U, V, rng.uniform(0.1, 0.3), bu, bv, s)
     eye_f = p["eyeball"]
     eyes = np.zeros(U.shape, dtype=bool)
     for sign in (1.0, -1.0):

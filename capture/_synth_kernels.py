@@ -434,6 +434,44 @@ def sensor_codes(signal, noise, full_well, read_var, top):
     return out.reshape(signal.shape)
 
 
+@numba.njit(**_OPTS)
+def height_normals(height, floor, step):
+    """Unit normals (Gv, Gu, 3) of a height field by central differences (float32).
+
+    Cells at or below ``floor`` have no surface; a normal that needs one is (0, 0, 0),
+    as are the gradient's edge terms (zero differences at the grid's border). The same
+    operations as ``np.linalg.norm`` and ``np.nan_to_num`` on the stacked gradient.
+    """
+    gv, gu = height.shape
+    out = np.zeros((gv, gu, 3), dtype=np.float32)
+    two_step = 2 * step
+    for r in range(gv):
+        for c in range(gu):
+            du = 0.0
+            dv = 0.0
+            if 0 < c < gu - 1:
+                a = height[r, c + 1]
+                b = height[r, c - 1]
+                if a > floor and b > floor:
+                    du = (np.float64(a) - np.float64(b)) / two_step
+                else:
+                    continue
+            if 0 < r < gv - 1:
+                a = height[r + 1, c]
+                b = height[r - 1, c]
+                if a > floor and b > floor:
+                    dv = -(np.float64(a) - np.float64(b)) / two_step  # rows go down in v
+                else:
+                    continue
+            nx = -du
+            ny = -dv
+            norm = np.sqrt((nx * nx + ny * ny) + 1.0)
+            out[r, c, 0] = nx / norm
+            out[r, c, 1] = ny / norm
+            out[r, c, 2] = 1.0 / norm
+    return out
+
+
 def height_bound(height, cval):
     """Bound (Gv + 5, Gu + 5) on the cells that a bilinear sample reads.
 
