@@ -11,11 +11,12 @@ its signature, t_r the matched table signature and sigma the noise level of the
 observations (same units as S). Then:
 
 1. w = 0 where the normal's z component is below ``min_nz`` (epsilon_1, grazing);
-2. w is normalised to [0, 1] (divided by its 99th percentile, clipped) and set to 0
+2. w is normalised to [0, 1] (divided by its 95th percentile, clipped) and set to 0
    where below ``min_weight`` (epsilon_2);
 3. grey-scale opening with a circular ``open_size`` kernel (removes thin bridges and
    speckle such as hair strands);
-4. only the most central connected component of w > 0 is kept (the face);
+4. only the largest connected component of w > 0 that reaches within a quarter of the
+   image's smaller side of the centre is kept (the face);
 5. grey-scale closing with a circular ``close_size`` kernel (fills small holes: nostrils,
    eye corners).
 
@@ -69,6 +70,7 @@ def weight_mask(
     open_size: int = 5,
     close_size: int = 6,
     centre=None,
+    scale_percentile: float = 95.0,
 ) -> WeightMask:
     """Weight map and mask of a reconstruction (see the module docstring).
 
@@ -88,6 +90,15 @@ def weight_mask(
         Diameters in pixels of the circular opening and closing kernels (0 skips a step).
     centre : (float, float), optional
         (column, row) the kept component should be nearest to; default: the image centre.
+    scale_percentile : float
+        The step-1 weights are divided by this percentile of their positive values
+        before the ``min_weight`` threshold. A high percentile is set by the brightest
+        few per cent of the crop (eyes, highlights), and with the quadratic brightness
+        term it then cuts dark skin out of the mask. On face crops of the synthetic booth
+        (10 walkers each) the 99th kept 60 % of the true face on average (20 % at worst)
+        for PCA faces and 76 % (65 %) for procedural ones, the 95th 77 % (64 %) and 87 %
+        (77 %), both letting in under 4 % of non-face; the 90th let the neck and the
+        clothes in on whole frames.
 
     Returns
     -------
@@ -101,6 +112,8 @@ def weight_mask(
         raise ValueError(f"sigma must be a positive number; got {sigma!r}")
     if not -1.0 <= min_nz <= 1.0:
         raise ValueError(f"min_nz must lie in [-1, 1]; got {min_nz!r}")
+    if not 0.0 < scale_percentile <= 100.0:
+        raise ValueError(f"scale_percentile must lie in (0, 100]; got {scale_percentile!r}")
     if not 0.0 <= min_weight <= 1.0:
         raise ValueError(f"min_weight must lie in [0, 1]; got {min_weight!r}")
     for name, value in (("open_size", open_size), ("close_size", close_size)):
@@ -116,7 +129,7 @@ def weight_mask(
     if positive.size == 0:
         empty = np.zeros((h, w), dtype=np.float32)
         return WeightMask(empty, empty > 0, raw.astype(np.float32), _centre(centre, w, h))
-    scale = float(np.percentile(positive, 99))
+    scale = float(np.percentile(positive, scale_percentile))
     weight = np.clip(raw / scale, 0.0, 1.0)
     weight[weight < min_weight] = 0.0
     weight = weight.astype(np.float32)
@@ -138,11 +151,15 @@ def _centre(centre, w, h):
     return (cx, cy)
 
 
-def _central_component(binary: np.ndarray, centre) -> np.ndarray:
-    """The connected component (8-neighbour) containing ``centre``, else the nearest one.
+def _central_component(binary: np.ndarray, centre, *, radius_fraction: float = 0.25) -> np.ndarray:
+    """The largest connected component (8-neighbour) reaching near ``centre``.
 
-    Components smaller than 0.5 % of the largest are ignored, so that a speck next to the
-    centre does not win over the face.
+    Candidates are the components that have a pixel within ``radius_fraction`` of the
+    image's smaller side from ``centre``; the largest of them is the face. (The
+    component *at* the centre is not enough: the crop's centre often falls on the nose,
+    whose ridge of cast shadows and highlights can cut a small piece off the face.)
+    Without a candidate, the component nearest the centre. Components smaller than
+    0.5 % of the largest are ignored, so that a speck does not win.
     """
     n, labels, stats, _ = cv2.connectedComponentsWithStats(binary.astype(np.uint8), connectivity=8)
     if n <= 1:
@@ -150,12 +167,12 @@ def _central_component(binary: np.ndarray, centre) -> np.ndarray:
     areas = stats[1:, cv2.CC_STAT_AREA]
     big = np.flatnonzero(areas >= 0.005 * areas.max()) + 1
     cx, cy = centre
-    r, c = (
-        int(round(min(max(cy, 0), binary.shape[0] - 1))),
-        int(round(min(max(cx, 0), binary.shape[1] - 1))),
-    )
-    if labels[r, c] in big:
-        return labels == labels[r, c]
     rows, cols = np.nonzero(np.isin(labels, big))
-    nearest = np.argmin((rows - cy) ** 2 + (cols - cx) ** 2)
+    d2 = (rows - cy) ** 2 + (cols - cx) ** 2
+    radius = radius_fraction * min(binary.shape)
+    near = np.unique(labels[rows[d2 <= radius**2], cols[d2 <= radius**2]])
+    if near.size:
+        best = near[np.argmax(stats[near, cv2.CC_STAT_AREA])]
+        return labels == best
+    nearest = np.argmin(d2)
     return labels == labels[rows[nearest], cols[nearest]]

@@ -68,12 +68,18 @@ def test_option_checks():
 
 
 @pytest.fixture(scope="module")
-def walker_reconstruction():
+def booth_and_calibration():
     booth = SyntheticBooth(seed=0)
     sphere, _ = booth.render_sphere()
     cal = calibrate_sphere(
         np.clip(sphere.frames - sphere.dark, 0, None), rig=sphere.rig, light_ids=sphere.light_ids
     )
+    return booth, cal
+
+
+@pytest.fixture(scope="module")
+def walker_reconstruction(booth_and_calibration):
+    booth, cal = booth_and_calibration
     fs, truth = booth.render_walker(1, 0, motion=False)
     frames = np.clip(fs.frames - fs.dark, 0, None)
     return frames, ebps_normals(frames, cal), truth
@@ -90,3 +96,33 @@ def test_mask_keeps_the_face_and_excludes_background_hair_and_clothes(walker_rec
     hair = truth.regions == REGION_HAIR
     assert (wm.mask & hair).sum() < 0.1 * hair.sum()
     assert (wm.mask & ~truth.face_mask).sum() < 0.1 * wm.mask.sum()
+
+
+def test_dark_skin_keeps_its_mask(walker_reconstruction, booth_and_calibration):
+    # Halving the skin's brightness (a darker skin tone; eyes, hair and clothes unchanged)
+    # must not cut the face out: with the brightest few per cent setting the scale and a
+    # quadratic brightness term, a 99th-percentile normalisation kept about a third.
+    frames, _, truth = walker_reconstruction
+    skin = truth.regions == REGION_SKIN
+    darker = frames.copy()
+    darker[:, skin] *= 0.5
+    _, cal = booth_and_calibration
+    res = ebps_normals(darker, cal)
+    wm = weight_mask(darker, res.normals, res.residual)
+    assert (wm.mask & skin).sum() > 0.75 * skin.sum()
+    assert (wm.mask & ~truth.face_mask).sum() < 0.1 * wm.mask.sum()
+
+
+def test_the_face_is_the_largest_component_near_the_centre():
+    # a small blob on the centre (the tip of a nose cut off by its shadows) and the
+    # face's large region beside it: the face wins; a far larger region away does not
+    w = np.zeros((200, 200), np.float32)
+    w[95:106, 95:106] = 1.0
+    w[60:160, 115:190] = 1.0
+    w[:40, :200] = 1.0
+    res = np.zeros((200, 200))
+    normals = np.zeros((200, 200, 3))
+    normals[..., 2] = 1.0
+    frames = np.stack([w, w, w])
+    wm = weight_mask(frames, normals, res, open_size=0, close_size=0)
+    assert wm.mask[100, 150] and not wm.mask[100, 100] and not wm.mask[10, 10]
