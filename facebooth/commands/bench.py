@@ -15,6 +15,7 @@ BENCH_TARGETS: tuple[str, ...] = (
     "normals",
     "pipeline",
     "register",
+    "render",
 )
 
 

@@ -1,0 +1,32 @@
+"""facebooth bench render: one tiny run reports its schema with positive times."""
+
+from __future__ import annotations
+
+import json
+
+from facebooth._cli import main
+from facebooth.commands.bench import BENCH_TARGETS
+
+
+def test_bench_render_one_walker(capsys):
+    assert "render" in BENCH_TARGETS
+    code = main(["bench", "render", "--walkers", "1", "--repeats", "1", "--json"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["size"] == [480, 640]
+    assert doc["walkers"] == 1
+    for key in ("render_walker_s", "render_walker_still_s"):
+        assert set(doc[key]) == {"median", "max"}
+        assert 0 < doc[key]["median"] <= doc[key]["max"]
+    assert doc["render_sphere_s"] > 0
+    assert doc["environment"]["blas_threads"] == 1
+
+
+def test_bench_render_summary_and_usage_errors(capsys):
+    assert main(["bench", "render", "--walkers", "1", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out.strip()
+    assert len(out.splitlines()) == 1 and out.startswith("render 640x480, 1 walkers: moving ")
+    assert main(["bench", "render", "--walkers", "0"]) == 2
+    assert "--walkers" in capsys.readouterr().err
+    assert main(["bench", "render", "--repeats", "0"]) == 2
+    assert "--repeats" in capsys.readouterr().err
