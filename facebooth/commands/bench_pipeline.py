@@ -36,7 +36,7 @@ from facebooth._output import add_json_flag, emit, progress
 
 TARGET_RATIO = 3.0
 TARGET_RMSE_FRACTION = 1.0 / 3.0
-STAGES = ("ambient", "register", "crop", "normals", "mask", "integrate")
+STAGES = ("ambient", "register", "crop", "normals", "mask", "near_light", "integrate")
 
 
 def register(subparsers) -> None:
@@ -211,7 +211,9 @@ def run(args):
                     "time_s": {
                         "photoface2010": float(np.median(t_theirs)),
                         "facebooth": float(np.median(t_ours)),
-                        "stages": {s: float(np.median([st[s] for st in stages])) for s in STAGES},
+                        "stages": {
+                            s: float(np.median([st.get(s, 0.0) for st in stages])) for s in STAGES
+                        },
                     },
                     "height_rmse_mm": {
                         "photoface2010": ev_pf["rmse_mm"],
@@ -310,9 +312,10 @@ def _summary(args, per_walker, rejected, options):
         "error_metric": (
             "height RMSE (mm) against the synthetic ground truth over the true skin mask "
             "intersected with each pipeline's reconstructed mask, after removing the offset "
-            "(the mean difference); each pipeline with its own pixel size (facebooth: from "
-            "the face width; 2010: the nominal subject distance); *_true_scale with the true "
-            "pixel size; per_walker height_rmse_mm_common_pixels on the pixels both "
+            "(the mean difference); each pipeline with its own scale (facebooth: perspective "
+            "depth at the photometric distance; 2010: orthographic at the nominal subject "
+            "distance); *_true_scale rescaled by the ratio of the ground truth's pixel size "
+            "(at the head's centre) to the pipeline's; per_walker height_rmse_mm_common_pixels on the pixels both "
             "reconstructed"
         ),
         "timing": (
@@ -323,8 +326,9 @@ def _summary(args, per_walker, rejected, options):
             "facebooth": (
                 f"register ({'on' if options.register else 'off'}), ambient, crop "
                 f"({options.crop_detector}), EBPS {options.lookup_method}/"
-                f"{options.lookup_refine} ({options.implementation}), weight mask, "
-                f"{options.integration} integration"
+                f"{options.lookup_refine} ({options.implementation}), weight mask, photometric "
+                f"distance and near-light EBPS ({'on' if options.near_light else 'off'}), "
+                f"{options.integration} integration ({options.projection})"
             ),
             "photoface2010": (
                 "ambient, the same crop, PHOTOFACE analytic normals, Frankot-Chellappa"
