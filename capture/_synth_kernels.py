@@ -284,6 +284,28 @@ def _clamp(i, n):
 
 
 @numba.njit(**_OPTS)
+def _warp_axis(coords, n):
+    """Per destination column (or row): the nearest source pixel (-1: off the image), the
+    two bilinear neighbours (border replicated) and the weight of the second, as
+    ``cv2.remap`` rounds float32 maps (nearest: half to even; bilinear: 1/32 pixel).
+    """
+    m = coords.shape[0]
+    nearest = np.empty(m, dtype=np.int64)
+    first = np.empty(m, dtype=np.int64)
+    second = np.empty(m, dtype=np.int64)
+    frac = np.empty(m, dtype=np.float32)
+    for i in range(m):
+        x = coords[i]
+        xr = np.int64(np.rint(x))
+        nearest[i] = xr if 0 <= xr < n else -1
+        xi = np.int64(np.rint(x * np.float32(32.0)))
+        first[i] = _clamp(xi >> 5, n)
+        second[i] = _clamp((xi >> 5) + 1, n)
+        frac[i] = np.float32(xi & 31) * np.float32(1.0 / 32.0)
+    return nearest, first, second, frac
+
+
+@numba.njit(**_OPTS)
 def warp_scene(slots, material, wall, xs, ys, point, shift, grid):
     """A scene after a similarity warp: the pixels that land on the object, and theirs.
 
@@ -291,9 +313,9 @@ def warp_scene(slots, material, wall, xs, ys, point, shift, grid):
     ``slots`` (H, W) at the nearest pixel (rounded half to even, as
     ``cv2.INTER_NEAREST``; -1: the wall) and the (N, 7) ``material`` (the wall's
     ``wall`` (7,) off the object) bilinearly, as ``cv2.remap`` with the border
-    replicated. The three last channels are a normal, renormalised. Points (N, 3)
-    and grid coordinates (N, 2) are the nearest source pixel's through float32,
-    points moved by ``shift`` (3,).
+    replicated. The three last channels are a normal, renormalised. Points (N, 3) and
+    grid coordinates (N, 2) are the nearest source pixel's through float32, points
+    moved by ``shift`` (3,).
 
     Returns
     -------
@@ -305,36 +327,39 @@ def warp_scene(slots, material, wall, xs, ys, point, shift, grid):
     grid : (M, 2) float64
     """
     h, w = slots.shape
-    index = np.empty(h * w, dtype=np.int64)
-    src = np.empty(h * w, dtype=np.int64)
-    values = np.empty((h * w, 4))
-    normal = np.empty((h * w, 3))
-    point_out = np.empty((h * w, 3))
-    grid_out = np.empty((h * w, 2))
-    sample = np.empty(7, dtype=np.float32)
-    one = np.float32(1.0)
+    col_n, col_a, col_b, col_f = _warp_axis(xs, w)
+    row_n, row_a, row_b, row_f = _warp_axis(ys, h)
     n = 0
     for r in range(h):
-        y = ys[r]
-        yr = np.int64(np.rint(y))
-        if yr < 0 or yr >= h:
+        if row_n[r] < 0:
             continue
-        yi = np.int64(np.rint(y * np.float32(32.0)))
-        ay = np.float32(yi & 31) * np.float32(1.0 / 32.0)
-        r0 = _clamp(yi >> 5, h)
-        r1 = _clamp((yi >> 5) + 1, h)
         for c in range(w):
-            x = xs[c]
-            xr = np.int64(np.rint(x))
-            if xr < 0 or xr >= w:
+            if col_n[c] >= 0 and slots[row_n[r], col_n[c]] >= 0:
+                n += 1
+    index = np.empty(n, dtype=np.int64)
+    src = np.empty(n, dtype=np.int64)
+    values = np.empty((n, 4))
+    normal = np.empty((n, 3))
+    point_out = np.empty((n, 3))
+    grid_out = np.empty((n, 2))
+    sample = np.empty(7, dtype=np.float32)
+    one = np.float32(1.0)
+    j = 0
+    for r in range(h):
+        if row_n[r] < 0:
+            continue
+        ay = row_f[r]
+        r0 = row_a[r]
+        r1 = row_b[r]
+        for c in range(w):
+            if col_n[c] < 0:
                 continue
-            s = slots[yr, xr]
+            s = slots[row_n[r], col_n[c]]
             if s < 0:
                 continue
-            xi = np.int64(np.rint(x * np.float32(32.0)))
-            ax = np.float32(xi & 31) * np.float32(1.0 / 32.0)
-            c0 = _clamp(xi >> 5, w)
-            c1 = _clamp((xi >> 5) + 1, w)
+            ax = col_f[c]
+            c0 = col_a[c]
+            c1 = col_b[c]
             w0 = (one - ay) * (one - ax)
             w1 = (one - ay) * ax
             w2 = ay * (one - ax)
@@ -352,30 +377,23 @@ def warp_scene(slots, material, wall, xs, ys, point, shift, grid):
                 acc = _fma32(p10, w2, acc)
                 acc = _fma32(p01, w1, acc)
                 sample[k] = _fma32(p00, w0, acc)
-            index[n] = r * w + c
-            src[n] = s
+            index[j] = r * w + c
+            src[j] = s
             for k in range(4):
-                values[n, k] = np.float64(sample[k])
+                values[j, k] = np.float64(sample[k])
             nx = np.float64(sample[4])
             ny = np.float64(sample[5])
             nz = np.float64(sample[6])
             norm = max(np.sqrt((nx * nx + ny * ny) + nz * nz), 1e-12)
-            normal[n, 0] = nx / norm
-            normal[n, 1] = ny / norm
-            normal[n, 2] = nz / norm
+            normal[j, 0] = nx / norm
+            normal[j, 1] = ny / norm
+            normal[j, 2] = nz / norm
             for k in range(3):
-                point_out[n, k] = np.float64(np.float32(point[s, k])) + shift[k]
+                point_out[j, k] = np.float64(np.float32(point[s, k])) + shift[k]
             for k in range(2):
-                grid_out[n, k] = np.float64(np.float32(grid[s, k]))
-            n += 1
-    return (
-        index[:n].copy(),
-        src[:n].copy(),
-        values[:n].copy(),
-        normal[:n].copy(),
-        point_out[:n].copy(),
-        grid_out[:n].copy(),
-    )
+                grid_out[j, k] = np.float64(np.float32(grid[s, k]))
+            j += 1
+    return index, src, values, normal, point_out, grid_out
 
 
 @numba.njit(inline="always", **_OPTS)
@@ -470,6 +488,16 @@ def height_normals(height, floor, step):
             out[r, c, 1] = ny / norm
             out[r, c, 2] = 1.0 / norm
     return out
+
+
+@numba.njit(**_OPTS)
+def shadow_step(blocked, sampled, height, rise):
+    """``blocked |= sampled > height + rise + 0.2`` (all (Gv, Gu); the sum in float64)."""
+    gv, gu = height.shape
+    for r in range(gv):
+        for c in range(gu):
+            if sampled[r, c] > np.float64(height[r, c]) + rise + 0.2:
+                blocked[r, c] = True
 
 
 def height_bound(height, cval):

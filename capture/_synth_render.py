@@ -247,6 +247,8 @@ def shadow_map(
         return cv2.resize(lit, face.height.shape[::-1], interpolation=cv2.INTER_LINEAR)
     du, dv = dl[0] / horiz, dl[1] / horiz
     rise = dl[2] / horiz  # mm of height gained per mm travelled toward the light
+    from capture._synth_kernels import shadow_step
+
     rows, cols = np.mgrid[0 : hgt.shape[0], 0 : hgt.shape[1]].astype(np.float32)
     blocked = np.zeros(hgt.shape, dtype=bool)
     n_steps = int(max_mm / step)
@@ -257,7 +259,7 @@ def shadow_map(
         hs = cv2.remap(
             hgt, gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=NO_SURFACE
         )
-        blocked |= hs > hgt + rise * s + 0.2
+        shadow_step(blocked, hs, hgt, float(rise * s))
     lit[blocked] = 0.0
     lit = cv2.GaussianBlur(lit, (3, 3), 0)
     return cv2.resize(lit, face.height.shape[::-1], interpolation=cv2.INTER_LINEAR)
