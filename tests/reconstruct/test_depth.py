@@ -3,19 +3,7 @@
 import numpy as np
 import pytest
 
-from reconstruct import NearLights, calibrate_sphere, ebps_normals, estimate_distance
-from tests.reconstruct.test_nearlight import FOCAL, LIGHTS, PP, RADIUS, _render
-
-
-@pytest.fixture(scope="module", params=[0.0, 0.3], ids=["lambert", "glossy"])
-def scene(request):
-    gloss = request.param
-    frames, _, _, _ = _render((0.0, 0.0, -2.0), gloss)
-    cal = calibrate_sphere(frames, focal=FOCAL, principal_point=PP, table_size=10000)
-    near = NearLights.from_calibration(
-        cal, LIGHTS, sphere_radius_m=RADIUS, focal=FOCAL, principal_point=PP
-    )
-    return cal, near, _render((0.05, -0.03, -1.75), gloss)
+from reconstruct import ebps_normals, estimate_distance
 
 
 @pytest.mark.parametrize("initial", [1.5, 2.0])
