@@ -232,8 +232,12 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
     p = dict(identity.params)
     U, V = _grid()
 
+    # Terms that vary along one axis only are computed on one row (or column) and
+    # broadcast: the same operations per grid point, on 1/401 (1/541) of the points.
+    Vc = V[:, :1]
+    Ur = U[:1, :]
     a, b, c = p["head_a"], p["head_b"], p["head_c"]
-    taper = 1.0 - p["jaw_taper"] * np.clip(-V / b, 0.0, 1.0) ** 2
+    taper = 1.0 - p["jaw_taper"] * np.clip(-Vc / b, 0.0, 1.0) ** 2
     r2 = (U / (a * taper)) ** 2 + (V / b) ** 2
     inside = r2 < 1.0
     base = c * np.sqrt(np.clip(1.0 - r2 ** p["front_flatness"], 0.0, None))
@@ -254,9 +258,9 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
 
     # Nose: a ridge rising from the bridge to the tip, then falling to the philtrum.
     bridge_v, tip_v, tip_h, width = p["bridge_v"], p["tip_v"], p["tip_height"], p["nose_width"]
-    t = np.clip((bridge_v - V) / (bridge_v - tip_v), 0.0, 1.0)
-    along = np.where(V >= tip_v, 0.25 + 0.75 * t**1.3, np.exp(-0.5 * ((V - tip_v) / 5.0) ** 2))
-    above = np.where(V > bridge_v, np.exp(-0.5 * ((V - bridge_v) / 6.0) ** 2), 1.0)
+    t = np.clip((bridge_v - Vc) / (bridge_v - tip_v), 0.0, 1.0)
+    along = np.where(Vc >= tip_v, 0.25 + 0.75 * t**1.3, np.exp(-0.5 * ((Vc - tip_v) / 5.0) ** 2))
+    above = np.where(Vc > bridge_v, np.exp(-0.5 * ((Vc - bridge_v) / 6.0) ** 2), 1.0)
     sigma_u = width * (0.55 + 0.45 * t)
     feat += tip_h * along * above * np.exp(-0.5 * (U / sigma_u) ** 2)
     feat += _bilateral(U, V, p, "ala")
@@ -291,8 +295,8 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
 
     rng = np.random.default_rng(identity.texture_seed)
     # Hair: above a curved hairline and on the sides of the upper head, with volume and strands.
-    hairline = p["hairline"] + p["hair_curve"] * U**2 * 2.0
-    hair = inside & ((V > hairline) | ((np.abs(U) > 0.84 * a) & (V > 5.0)))
+    hairline = p["hairline"] + p["hair_curve"] * Ur**2 * 2.0
+    hair = inside & ((Vc > hairline) | ((np.abs(Ur) > 0.84 * a) & (Vc > 5.0)))
     strands = _smooth_noise(rng, U.shape, 1.2)
     hair_soft = cv2.GaussianBlur(hair.astype(np.float32), (0, 0), 4.0)
     height = height + hair_soft * 7.0 + hair * strands * 0.8
@@ -321,14 +325,14 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
     eye_f = p["eyeball"]
     eyes = np.zeros(U.shape, dtype=bool)
     for sign in (1.0, -1.0):
-        e = ((U - sign * eye_f[0]) / 13.0) ** 2 + ((V - eye_f[1]) / 5.5) ** 2 < 1.0
+        e = ((Ur - sign * eye_f[0]) / 13.0) ** 2 + ((Vc - eye_f[1]) / 5.5) ** 2 < 1.0
         eyes |= e
-        iris = ((U - sign * eye_f[0]) / 5.0) ** 2 + ((V - eye_f[1]) / 5.0) ** 2 < 1.0
+        iris = ((Ur - sign * eye_f[0]) / 5.0) ** 2 + ((Vc - eye_f[1]) / 5.0) ** 2 < 1.0
         albedo = np.where(e, 0.75, albedo)
         albedo = np.where(e & iris, 0.12, albedo)
     nostrils = np.zeros(U.shape, dtype=bool)
     for sign in (1.0, -1.0):
-        nostrils |= ((U - sign * 6.5) / 3.5) ** 2 + ((V - (tip_v - 6.0)) / 2.2) ** 2 < 1.0
+        nostrils |= ((Ur - sign * 6.5) / 3.5) ** 2 + ((Vc - (tip_v - 6.0)) / 2.2) ** 2 < 1.0
     albedo = np.where(nostrils, albedo * 0.3, albedo)
     hair_albedo = np.float32(np.clip(0.08 + 0.17 * rng.random(), 0.05, 0.3))
     albedo = np.where(hair, hair_albedo * (1.0 + 0.3 * strands), albedo)
