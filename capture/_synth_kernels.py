@@ -1,17 +1,22 @@
-"""Compiled kernels of the synthetic booth's renderer (numba, compiled on first use).
+"""Compiled kernels of the synthetic booth's renderer (numba).
 
 The renderer's frames are reference data for many benchmarks, so these kernels compute
-what the earlier numpy/OpenCV code computed, operation for operation:
+what the earlier numpy/OpenCV code computed, operation for operation, in one pass over
+the pixels instead of many passes over full-frame temporaries:
 
-- bilinear samples are OpenCV's ``cv2.remap`` (``INTER_LINEAR``, float32 image and maps,
-  constant border) reproduced: coordinates rounded to 1/32 pixel, the four weights of
-  that grid, and the sum ``((p11 w3 + p10 w2) + p01 w1) + p00 w0`` with fused
-  multiply-adds, as OpenCV's build evaluates it;
-- the ray march over the face's height field walks the same 36 steps and 10 bisection
-  steps per ray as the vectorised version, but stops a ray at its first crossing (the
-  vectorised code computed, and discarded, the remaining steps), and skips the sample
-  where the ray is clearly above every cell it would read: the march only ever uses the
-  sign of the gap between ray and surface.
+- bilinear samples reproduce ``cv2.remap`` (``INTER_LINEAR``, float32 image and maps):
+  coordinates rounded to 1/32 pixel, the four weights of that grid and the sum
+  ``((p11 w3 + p10 w2) + p01 w1) + p00 w0`` in fused multiply-adds, as OpenCV's vector
+  path evaluates it (its scalar path, for a few pixels per row, differs in the last bit);
+- :func:`head_rays` and :func:`rotate` do (N, 3) @ (3, 3) products in OpenBLAS's order
+  (the same bits as numpy's matmul, without BLAS threads);
+- :func:`march` walks each ray over the face's height field in the same 36 steps and
+  10 bisections as the vectorised version did, but stops at the first crossing and
+  skips samples where the ray is clearly above every cell it would read (the march only
+  uses the sign of the gap between ray and surface);
+- :func:`warp_scene` (motion), :func:`shade` (BRDF and light falloff, in numpy's order
+  of operations), :func:`sensor_codes` (noise and quantisation), :func:`height_normals`
+  and :func:`shadow_step` replace numpy expressions element for element.
 
 Importing this module imports numba but compiles nothing: each kernel compiles on its
 first call and numba caches the machine code on disk. The renderer imports it on first

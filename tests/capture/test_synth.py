@@ -280,3 +280,73 @@ def test_ellipsoid_windows_lose_no_pixel(booth):
         full = ellipsoid_hit(booth._rays, np.array(centre), np.array(axes)).reshape(-1)
         ours = booth._ellipsoid_hit(np.array(centre), np.array(axes))
         np.testing.assert_array_equal(ours, full)
+
+
+def test_motion_warp_matches_cv2_remap_of_the_full_frame_maps(booth):
+    from capture._synth_face import build_face
+    from capture._synth_render import rotation_matrix
+
+    p = booth.session_parameters(2, 0)
+    face = build_face(booth.identity(2), p["expression"])
+    rot = rotation_matrix(p["yaw"], p["pitch"], p["roll"])
+    centre = np.array([p["offset_m"][0], p["offset_m"][1], -p["distance_m"]])
+    scene = booth._scene(face, rot, centre, p["clothes_albedo"])
+    shift = np.array([0.0021, -0.0013, 0.015])
+    moved = booth._moved(scene, shift, p["distance_m"])
+    # Reference: cv2.remap of the full-frame maps with the similarity's source maps.
+    f, (cx, cy) = booth.rig.focal_px, booth.rig.principal_point
+    d_new = p["distance_m"] - shift[2]
+    scale = p["distance_m"] / d_new
+    h, w = scene.shape
+    cols, rows = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    mx = ((cols - cx - f * shift[0] / d_new) / scale + cx).astype(np.float32)
+    my = ((rows - cy + f * shift[1] / d_new) / scale + cy).astype(np.float32)
+    obj = cv2.remap(scene["object"].astype(np.uint8), mx, my, cv2.INTER_NEAREST) > 0
+    np.testing.assert_array_equal(moved["object"], obj)
+
+    def warp(a):
+        return cv2.remap(np.float32(a), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[
+            obj
+        ]
+
+    np.testing.assert_allclose(moved.albedo, warp(scene["albedo"]), rtol=1e-6, atol=1e-7)
+    normal = np.stack([warp(scene["normal"][..., i]) for i in range(3)], axis=-1)
+    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)  # rims: 0
+    np.testing.assert_allclose(moved.normal, normal, atol=1e-6)
+    point = np.stack(
+        [
+            cv2.remap(np.float32(scene["point"][..., i]), mx, my, cv2.INTER_NEAREST)
+            for i in range(3)
+        ],
+        axis=-1,
+    )[obj]
+    np.testing.assert_array_equal(moved.point, point.astype(np.float64) + shift)
+
+
+def test_grid_normals_are_the_central_differences(booth):
+    from capture._synth_face import NO_SURFACE, build_face
+
+    grid = build_face(booth.identity(4))
+    safe = np.where(grid.height > NO_SURFACE / 2, grid.height.astype(np.float64), np.nan)
+    du = np.zeros_like(safe)
+    dv = np.zeros_like(safe)
+    du[:, 1:-1] = (safe[:, 2:] - safe[:, :-2]) / (2 * grid.step)
+    dv[1:-1, :] = -(safe[2:, :] - safe[:-2, :]) / (2 * grid.step)
+    n = np.stack([-du, -dv, np.ones_like(du)], axis=-1)
+    n = np.nan_to_num(n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
+    assert grid.local_normals().tobytes() == n.tobytes()
+
+
+def test_sensor_is_shot_and_read_noise_then_quantisation():
+    from capture._synth_render import sensor
+
+    rng = np.random.default_rng(8)
+    signal = rng.uniform(-0.1, 1.2, (37, 53))
+    out = sensor(
+        signal, np.random.default_rng(9), bit_depth=12, full_well=15000.0, read_noise=0.0015
+    )
+    s = np.clip(signal, 0.0, None)
+    z = np.random.default_rng(9).normal(size=signal.shape)
+    noisy = s + z * np.sqrt(s / 15000.0 + 0.0015**2)
+    expected = (np.rint(np.clip(noisy, 0.0, 1.0) * 4095.0) / 4095.0).astype(np.float32)
+    assert out.dtype == np.float32 and out.tobytes() == expected.tobytes()
