@@ -25,8 +25,9 @@ or float64), decides which pixels are lit and, for each one:
 
 How it is made fast (single-threaded, on purpose: it is compared with one-thread BLAS):
 
-- one kernel is compiled per light count ``m`` (:func:`get_kernel`), so every loop over
-  the lights has a constant trip count and unrolls;
+- one kernel is compiled per light count ``m`` (:func:`get_kernel`: the count is the
+  length of a tuple argument, part of the compiled type), so every loop over the
+  lights has a constant trip count and unrolls;
 - it works on runs of ``CHUNK`` pixels of a row in stages: (a) read, count lit frames,
   validity; (b) near-light falloff; (c) unit signature and chart cell, a branch-free
   loop over the pixels that LLVM vectorises (four pixels per AVX2 instruction); (d)
@@ -51,11 +52,18 @@ walkers, far and near, seeded and exact, when it replaced it).
 keeping only the largest values (a bounded min-heap), from which the percentile's two
 order statistics are read exactly.
 
-They compile on first call (never at import). The numpy references are the brute-force
-path of :meth:`reconstruct.SignatureTable.lookup` and ``reconstruct._nearlight``.
+They compile on first call (never at import; importing this module does not import
+numba) and numba keeps the machine code in its disk cache, which a new process loads
+(about 0.3 s with numba's start-up, instead of about 6 s of compilation): they are
+module-level functions, see :func:`_jit`. The numpy references are the brute-force path
+of :meth:`reconstruct.SignatureTable.lookup` and ``reconstruct._nearlight``.
 """
 
 from __future__ import annotations
+
+import functools
+
+import numpy as np
 
 CHUNK = 512  # pixels of a row per stage: the stage buffers stay in the L1/L2 cache
 
@@ -73,8 +81,9 @@ RECORD_FIELDS = (
     ("lnorm_gradient", 0, 2),
 )  # (name, multiple of m, constant): the field's size is multiple * m + constant
 
+_OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
+
 _PIXEL_KERNELS: dict = {}
-_THRESHOLD_KERNELS = None
 
 
 def record_offsets(m: int) -> dict:
@@ -89,464 +98,499 @@ def record_offsets(m: int) -> dict:
 
 
 def get_kernel(m: int):
-    """The compiled pixel kernel for ``m`` lights (built on first use; cached on disk)."""
+    """The compiled pixel kernel for ``m`` lights (compiled on first call; cached on disk).
+
+    Returns a callable taking the arguments of ``_pixel_kernel`` after ``lights``.
+    """
     m = int(m)
     if m not in _PIXEL_KERNELS:
-        _PIXEL_KERNELS[m] = _build_pixel_kernel(m)
+        _jit()
+        off = record_offsets(m)
+        fields = ("pinv", "normal", "tangents", "jacobian", "lnorm")
+        if _offsets.py_func(m) != tuple(off[f] for f in fields):
+            raise AssertionError("the kernel's record offsets disagree with RECORD_FIELDS")
+        _PIXEL_KERNELS[m] = functools.partial(_pixel_kernel, (0,) * m)
     return _PIXEL_KERNELS[m]
 
 
 def get_threshold_kernel():
-    """The per-pixel-maximum kernel of the dark threshold, compiled on first use."""
-    global _THRESHOLD_KERNELS
-    if _THRESHOLD_KERNELS is None:
-        _THRESHOLD_KERNELS = _build_threshold()
-    return _THRESHOLD_KERNELS
+    """The per-pixel-maximum kernel of the dark threshold (compiled on first call)."""
+    _jit()
+    return _top_peaks
 
 
-def _build_pixel_kernel(M):
+@functools.cache
+def _jit():
+    """Replace the kernels below by their numba dispatchers, in this module's namespace.
+
+    They stay plain functions until a kernel is asked for, so that importing reconstruct
+    does not import numba; nothing compiles here (a dispatcher compiles on its first
+    call). They are module-level functions, not closures, because numba's disk cache
+    keys a closure by its pickled cell contents, and a captured dispatcher pickles with
+    a new identifier in every process: the cache never hit, each process recompiled the
+    pixel kernel (about 6 s) and added a cache file. Calls between the kernels resolve
+    through this namespace, hence the replacement in place.
+    """
     import numba
-    import numpy as np
 
-    opts = dict(cache=True, nogil=True, error_model="numpy")
-    off = record_offsets(M)
-    R_P = off["pinv"]
-    R_N = off["normal"]
-    R_E = off["tangents"]
-    R_J = off["jacobian"]
-    R_L = off["lnorm"]
-    CH = CHUNK
+    g = globals()
+    for f in _INLINED:
+        g[f.__name__] = numba.njit(inline="always", **_OPTS)(f)
+    for f in (_pixel_kernel, _top_peaks):
+        g[f.__name__] = numba.njit(**_OPTS)(f)
 
-    @numba.njit(inline="always", **opts)
-    def dot_sig(s, sig, k):
-        d = 0.0
-        for j in range(M):
-            d += s[j] * sig[k, j]
-        return d
 
-    @numba.njit(inline="always", **opts)
-    def nearest_exact(s, seed, chart, origin, cell, gy, gx, starts, sig, nbr, max_ring):
-        """Exact nearest entry (sorted index) to the unit signature ``s``."""
-        k = seed
-        best = dot_sig(s, sig, k)
-        n_nbr = nbr.shape[1]
-        for _ in range(1024):
-            bk = -1
-            for q in range(n_nbr):
-                j = nbr[k, q]
-                d = dot_sig(s, sig, j)
-                if d > best:
-                    best = d
-                    bk = j
-            if bk < 0:
-                break
-            k = bk
-        u = 0.0
-        v = 0.0
-        for j in range(M):
-            u += chart[0, j] * s[j]
-            v += chart[1, j] * s[j]
-        fx = (u - origin[0]) / cell
-        fy = (v - origin[1]) / cell
-        half = np.sqrt(max(2.0 - 2.0 * best, 0.0)) / cell
-        cx = min(max(int(np.floor(fx)), 0), gx - 1)
-        cy = min(max(int(np.floor(fy)), 0), gy - 1)
-        c0 = min(max(int(np.floor(fx - half)), 0), gx - 1)
-        c1 = min(max(int(np.floor(fx + half)), 0), gx - 1)
-        r0 = min(max(int(np.floor(fy - half)), 0), gy - 1)
-        r1 = min(max(int(np.floor(fy + half)), 0), gy - 1)
-        if max_ring >= 0:
-            c0 = max(c0, cx - max_ring)
-            c1 = min(c1, cx + max_ring)
-            r0 = max(r0, cy - max_ring)
-            r1 = min(r1, cy + max_ring)
-        for row in range(r0, r1 + 1):
-            a = starts[row * gx + c0]
-            b = starts[row * gx + c1 + 1]
-            for q in range(a, b):
-                d = dot_sig(s, sig, q)
-                if d > best:
-                    best = d
-                    k = q
-        return k
+def _offsets(m):
+    """Offsets of the pinv, normal, tangents, Jacobian and ``||L||`` fields (m lights)."""
+    return m, 3 * m, 3 * m + 3, 3 * m + 9, 5 * m + 9
 
-    @numba.njit(inline="always", **opts)
-    def entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr):
-        """The entry nearest a unit normal: the normal grid's entry, then a descent."""
-        ix = min(max(int((nx + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
-        iy = min(max(int((ny + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
-        k = n_seed[iy * n_cells + ix]
-        bd = nx * tnormals[k, 0] + ny * tnormals[k, 1] + nz * tnormals[k, 2]
-        for _ in range(64):
-            bk = -1
-            for q in range(nbr.shape[1]):
-                j = nbr[k, q]
-                dq = nx * tnormals[j, 0] + ny * tnormals[j, 1] + nz * tnormals[j, 2]
-                if dq > bd:
-                    bd = dq
-                    bk = j
-            if bk < 0:
-                break
-            k = bk
-        return k
 
-    @numba.njit(inline="always", **opts)
-    def affine_step(sb, i, k, rec, max_step):
-        """The affine Gauss-Newton step of entry ``k`` for the signature ``sb[:, i]``.
+def _dot_sig(m, s, sig, k):
+    d = 0.0
+    for j in range(m):
+        d += s[j] * sig[k, j]
+    return d
 
-        Returns the step ``(d0, d1)`` in the entry's tangent coordinates (at most
-        ``max_step`` long) and the unit normal it reaches.
-        """
-        d0 = 0.0
-        d1 = 0.0
-        for j in range(M):
-            dj = sb[j, i] - rec[k, j]
-            d0 += rec[k, R_P + j] * dj
-            d1 += rec[k, R_P + M + j] * dj
-        step = np.sqrt(d0 * d0 + d1 * d1)
-        # a select, not a branch: whether a step is clipped is unpredictable (a
-        # mispredicted branch here cost a quarter of the far-light kernel's time)
-        sc = max_step / step if step > max_step else 1.0
-        d0 *= sc
-        d1 *= sc
-        nx = rec[k, R_N] + d0 * rec[k, R_E] + d1 * rec[k, R_E + 3]
-        ny = rec[k, R_N + 1] + d0 * rec[k, R_E + 1] + d1 * rec[k, R_E + 4]
-        nz = rec[k, R_N + 2] + d0 * rec[k, R_E + 2] + d1 * rec[k, R_E + 5]
-        ln = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
-        return d0, d1, nx * ln, ny * ln, nz * ln
 
-    @numba.njit(inline="always", **opts)
-    def residual_and_lnorm(sb, i, k, rec, d0, d1):
-        """``||s - t_k - J_k d||`` and ``||L||`` at the step ``d`` (the entry's if <= 0)."""
-        res = 0.0
-        for j in range(M):
-            dj = sb[j, i] - rec[k, j] - rec[k, R_J + j] * d0 - rec[k, R_J + M + j] * d1
-            res += dj * dj
-        lnorm = rec[k, R_L] + rec[k, R_L + 1] * d0 + rec[k, R_L + 2] * d1
-        lnorm = lnorm if lnorm > 0 else np.float64(rec[k, R_L])
-        return np.sqrt(res), lnorm
+def _nearest_exact(m, s, seed, chart, origin, cell, gy, gx, starts, sig, nbr, max_ring):
+    """Exact nearest entry (sorted index) to the unit signature ``s``."""
+    k = seed
+    best = _dot_sig(m, s, sig, k)
+    n_nbr = nbr.shape[1]
+    for _ in range(1024):
+        bk = -1
+        for q in range(n_nbr):
+            j = nbr[k, q]
+            d = _dot_sig(m, s, sig, j)
+            if d > best:
+                best = d
+                bk = j
+        if bk < 0:
+            break
+        k = bk
+    u = 0.0
+    v = 0.0
+    for j in range(m):
+        u += chart[0, j] * s[j]
+        v += chart[1, j] * s[j]
+    fx = (u - origin[0]) / cell
+    fy = (v - origin[1]) / cell
+    half = np.sqrt(max(2.0 - 2.0 * best, 0.0)) / cell
+    cx = min(max(int(np.floor(fx)), 0), gx - 1)
+    cy = min(max(int(np.floor(fy)), 0), gy - 1)
+    c0 = min(max(int(np.floor(fx - half)), 0), gx - 1)
+    c1 = min(max(int(np.floor(fx + half)), 0), gx - 1)
+    r0 = min(max(int(np.floor(fy - half)), 0), gy - 1)
+    r1 = min(max(int(np.floor(fy + half)), 0), gy - 1)
+    if max_ring >= 0:
+        c0 = max(c0, cx - max_ring)
+        c1 = min(c1, cx + max_ring)
+        r0 = max(r0, cy - max_ring)
+        r1 = min(r1, cy + max_ring)
+    for row in range(r0, r1 + 1):
+        a = starts[row * gx + c0]
+        b = starts[row * gx + c1 + 1]
+        for q in range(a, b):
+            d = _dot_sig(m, s, sig, q)
+            if d > best:
+                best = d
+                k = q
+    return k
 
-    @numba.njit(inline="always", **opts)
-    def near_correct(sb, i, k, rec, torque, rawb, rp2b, lhb, lpos, s_centre, s_radius, rot):
-        """Bring the pixel's observation back to the sphere's light geometry at entry k.
 
-        Writes the unit corrected signature into ``sb[:, i]`` and returns its norm.
-        """
-        qx = s_centre[0] + s_radius * rec[k, R_N]
-        qy = s_centre[1] + s_radius * rec[k, R_N + 1]
-        qz = s_centre[2] + s_radius * rec[k, R_N + 2]
-        an = 0.0
-        sn2 = 0.0
-        for j in range(M):
-            ox = lpos[j, 0] - qx
-            oy = lpos[j, 1] - qy
-            oz = lpos[j, 2] - qz
-            o2 = ox * ox + oy * oy + oz * oz
-            io = 1.0 / np.sqrt(o2)
-            ox *= io
-            oy *= io
-            oz *= io
-            ax = lhb[3 * j, i]
-            ay = lhb[3 * j + 1, i]
-            az = lhb[3 * j + 2, i]
-            # rotation vector from the pixel's light direction to the sphere point's
-            wx = ay * oz - az * oy
-            wy = az * ox - ax * oz
-            wz = ax * oy - ay * ox
-            # angle / sin(angle) = 1 + sin^2 / 6 + O(sin^4); the angles are a few degrees
-            sc = 1.0 + (wx * wx + wy * wy + wz * wz) / 6.0
-            t = sc * (wx * torque[k, 3 * j] + wy * torque[k, 3 * j + 1] + wz * torque[k, 3 * j + 2])
-            rot[j] = t
-            a = rec[k, R_L] * rec[k, j] + t
-            an += a * a
-            x = rawb[j, i] * rp2b[j, i] / o2
-            sb[j, i] = x
-            sn2 += x * x
-        rho = np.sqrt(sn2 / an) if an > 0 else 0.0
-        nrm = 0.0
-        for j in range(M):
-            x = sb[j, i] - rho * rot[j]
-            sb[j, i] = x
-            nrm += x * x
-        nrm = np.sqrt(nrm)
-        inv = 1.0 / nrm if nrm > 0 else 0.0
-        for j in range(M):
-            sb[j, i] *= inv
-        return nrm
+def _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr):
+    """The entry nearest a unit normal: the normal grid's entry, then a descent."""
+    ix = min(max(int((nx + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
+    iy = min(max(int((ny + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
+    k = n_seed[iy * n_cells + ix]
+    bd = nx * tnormals[k, 0] + ny * tnormals[k, 1] + nz * tnormals[k, 2]
+    for _ in range(64):
+        bk = -1
+        for q in range(nbr.shape[1]):
+            j = nbr[k, q]
+            dq = nx * tnormals[j, 0] + ny * tnormals[j, 1] + nz * tnormals[j, 2]
+            if dq > bd:
+                bd = dq
+                bk = j
+        if bk < 0:
+            break
+        k = bk
+    return k
 
-    @numba.njit(**opts)
-    def kernel(
-        frames,
-        region,
-        dark,
-        min_lit,
-        chart,
-        origin,
-        cell,
-        gy,
-        gx,
-        starts,
-        sig,
-        nbr,
-        f_cell,
-        f_gy,
-        f_gx,
-        f_seed,
-        f_ambiguous,
-        n_cells,
-        n_seed,
-        tnormals,
-        rec,
-        torque,
-        max_step,
-        n_steps,
-        exact,
-        max_ring,
-        near,
-        lpos,
-        s_centre,
-        s_radius,
-        focal,
-        ppx,
-        ppy,
-        depth,
-        near_iter,
-        out_n,
-        out_a,
-        out_r,
-        out_valid,
-        out_nlit,
-        out_idx,
-        want_idx,
-    ):
-        h = frames.shape[1]
-        w = frames.shape[2]
-        # stage buffers, one column per pixel of the run
-        sb = np.empty((M, CH))  # the observation, then its unit signature
-        ok = np.empty(CH, dtype=np.bool_)
-        cellb = np.empty(CH, dtype=np.int64)
-        kb = np.empty(CH, dtype=np.int64)
-        nrmb = np.empty(CH)
-        nb = CH if near else 1
-        rawb = np.empty((M, nb))  # near: the observation before the falloff
-        rp2b = np.empty((M, nb))  # near: squared distances pixel point -> lights
-        lhb = np.empty((3 * M, nb))  # near: unit directions pixel point -> lights
-        q = np.empty(M)  # the signature given to the exact search
-        rot = np.empty(M)  # scratch of the near-light correction
-        # falloff of the first near pass: relative to the sphere's front point
-        front2 = np.empty(M)
-        for j in range(M):
-            ox = lpos[j, 0] - s_centre[0]
-            oy = lpos[j, 1] - s_centre[1]
-            oz = lpos[j, 2] - s_centre[2] - s_radius
-            front2[j] = ox * ox + oy * oy + oz * oz
-        const_depth = depth.shape[0] == 1 and depth.shape[1] == 1
-        lean = not near and n_steps == 1  # the default: one step, from the start entry
-        ox0 = origin[0]
-        oy0 = origin[1]
-        nan = np.nan
-        for r in range(h):
-            for c0 in range(0, w, CH):
-                nc = min(CH, w - c0)
-                # (a) values, lit count, validity
-                n_ok = 0
+
+def _affine_step(m, sb, i, k, rec, max_step):
+    """The affine Gauss-Newton step of entry ``k`` for the signature ``sb[:, i]``.
+
+    Returns the step ``(d0, d1)`` in the entry's tangent coordinates (at most
+    ``max_step`` long) and the unit normal it reaches.
+    """
+    R_P, R_N, R_E, _, _ = _offsets(m)
+    d0 = 0.0
+    d1 = 0.0
+    for j in range(m):
+        dj = sb[j, i] - rec[k, j]
+        d0 += rec[k, R_P + j] * dj
+        d1 += rec[k, R_P + m + j] * dj
+    step = np.sqrt(d0 * d0 + d1 * d1)
+    # a select, not a branch: whether a step is clipped is unpredictable (a
+    # mispredicted branch here cost a quarter of the far-light kernel's time)
+    sc = max_step / step if step > max_step else 1.0
+    d0 *= sc
+    d1 *= sc
+    nx = rec[k, R_N] + d0 * rec[k, R_E] + d1 * rec[k, R_E + 3]
+    ny = rec[k, R_N + 1] + d0 * rec[k, R_E + 1] + d1 * rec[k, R_E + 4]
+    nz = rec[k, R_N + 2] + d0 * rec[k, R_E + 2] + d1 * rec[k, R_E + 5]
+    ln = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+    return d0, d1, nx * ln, ny * ln, nz * ln
+
+
+def _residual_and_lnorm(m, sb, i, k, rec, d0, d1):
+    """``||s - t_k - J_k d||`` and ``||L||`` at the step ``d`` (the entry's if <= 0)."""
+    _, _, _, R_J, R_L = _offsets(m)
+    res = 0.0
+    for j in range(m):
+        dj = sb[j, i] - rec[k, j] - rec[k, R_J + j] * d0 - rec[k, R_J + m + j] * d1
+        res += dj * dj
+    lnorm = rec[k, R_L] + rec[k, R_L + 1] * d0 + rec[k, R_L + 2] * d1
+    lnorm = lnorm if lnorm > 0 else np.float64(rec[k, R_L])
+    return np.sqrt(res), lnorm
+
+
+def _near_correct(m, sb, i, k, rec, torque, rawb, rp2b, lhb, lpos, s_centre, s_radius, rot):
+    """Bring the pixel's observation back to the sphere's light geometry at entry k.
+
+    Writes the unit corrected signature into ``sb[:, i]`` and returns its norm.
+    """
+    _, R_N, _, _, R_L = _offsets(m)
+    qx = s_centre[0] + s_radius * rec[k, R_N]
+    qy = s_centre[1] + s_radius * rec[k, R_N + 1]
+    qz = s_centre[2] + s_radius * rec[k, R_N + 2]
+    an = 0.0
+    sn2 = 0.0
+    for j in range(m):
+        ox = lpos[j, 0] - qx
+        oy = lpos[j, 1] - qy
+        oz = lpos[j, 2] - qz
+        o2 = ox * ox + oy * oy + oz * oz
+        io = 1.0 / np.sqrt(o2)
+        ox *= io
+        oy *= io
+        oz *= io
+        ax = lhb[3 * j, i]
+        ay = lhb[3 * j + 1, i]
+        az = lhb[3 * j + 2, i]
+        # rotation vector from the pixel's light direction to the sphere point's
+        wx = ay * oz - az * oy
+        wy = az * ox - ax * oz
+        wz = ax * oy - ay * ox
+        # angle / sin(angle) = 1 + sin^2 / 6 + O(sin^4); the angles are a few degrees
+        sc = 1.0 + (wx * wx + wy * wy + wz * wz) / 6.0
+        t = sc * (wx * torque[k, 3 * j] + wy * torque[k, 3 * j + 1] + wz * torque[k, 3 * j + 2])
+        rot[j] = t
+        a = rec[k, R_L] * rec[k, j] + t
+        an += a * a
+        x = rawb[j, i] * rp2b[j, i] / o2
+        sb[j, i] = x
+        sn2 += x * x
+    rho = np.sqrt(sn2 / an) if an > 0 else 0.0
+    nrm = 0.0
+    for j in range(m):
+        x = sb[j, i] - rho * rot[j]
+        sb[j, i] = x
+        nrm += x * x
+    nrm = np.sqrt(nrm)
+    inv = 1.0 / nrm if nrm > 0 else 0.0
+    for j in range(m):
+        sb[j, i] *= inv
+    return nrm
+
+
+def _pixel_kernel(
+    lights,
+    frames,
+    region,
+    dark,
+    min_lit,
+    chart,
+    origin,
+    cell,
+    gy,
+    gx,
+    starts,
+    sig,
+    nbr,
+    f_cell,
+    f_gy,
+    f_gx,
+    f_seed,
+    f_ambiguous,
+    n_cells,
+    n_seed,
+    tnormals,
+    rec,
+    torque,
+    max_step,
+    n_steps,
+    exact,
+    max_ring,
+    near,
+    lpos,
+    s_centre,
+    s_radius,
+    focal,
+    ppx,
+    ppy,
+    depth,
+    near_iter,
+    out_n,
+    out_a,
+    out_r,
+    out_valid,
+    out_nlit,
+    out_idx,
+    want_idx,
+):
+    """The pixel kernel; ``lights`` is a tuple of ``m`` zeros, the frames ``(m, H, W)``.
+
+    See the module's docstring and :meth:`reconstruct.SignatureTable.run_kernel` for
+    the other arguments. Writes ``out_n`` (H, W, 3), ``out_a``, ``out_r``, ``out_valid``,
+    ``out_nlit`` (H, W) and, if ``want_idx``, ``out_idx`` (H, W; sorted entries or -1).
+    """
+    # the length of a tuple is part of its numba type: m is a compile-time constant of
+    # each specialisation, so every loop over the lights has a constant trip count
+    m = len(lights)
+    R_N = _offsets(m)[1]
+    h = frames.shape[1]
+    w = frames.shape[2]
+    # stage buffers, one column per pixel of the run
+    sb = np.empty((m, CHUNK))  # the observation, then its unit signature
+    ok = np.empty(CHUNK, dtype=np.bool_)
+    cellb = np.empty(CHUNK, dtype=np.int64)
+    kb = np.empty(CHUNK, dtype=np.int64)
+    nrmb = np.empty(CHUNK)
+    nb = CHUNK if near else 1
+    rawb = np.empty((m, nb))  # near: the observation before the falloff
+    rp2b = np.empty((m, nb))  # near: squared distances pixel point -> lights
+    lhb = np.empty((3 * m, nb))  # near: unit directions pixel point -> lights
+    q = np.empty(m)  # the signature given to the exact search
+    rot = np.empty(m)  # scratch of the near-light correction
+    # falloff of the first near pass: relative to the sphere's front point
+    front2 = np.empty(m)
+    for j in range(m):
+        ox = lpos[j, 0] - s_centre[0]
+        oy = lpos[j, 1] - s_centre[1]
+        oz = lpos[j, 2] - s_centre[2] - s_radius
+        front2[j] = ox * ox + oy * oy + oz * oz
+    const_depth = depth.shape[0] == 1 and depth.shape[1] == 1
+    lean = not near and n_steps == 1  # the default: one step, from the start entry
+    ox0 = origin[0]
+    oy0 = origin[1]
+    nan = np.nan
+    for r in range(h):
+        for c0 in range(0, w, CHUNK):
+            nc = min(CHUNK, w - c0)
+            # (a) values, lit count, validity
+            n_ok = 0
+            for i in range(nc):
+                c = c0 + i
+                z = 0.0
+                n_lit = 0
+                for j in range(m):
+                    x = np.float64(frames[j, r, c])
+                    sb[j, i] = x
+                    z += x - x  # NaN when x is NaN or infinite
+                    n_lit += x > dark
+                out_nlit[r, c] = n_lit
+                v = region[r, c] and z == 0.0 and n_lit >= min_lit
+                out_valid[r, c] = v
+                ok[i] = v
+                n_ok += v
+            if n_ok == 0:
+                # nothing to look up in this run (outside a mask, dark background)
                 for i in range(nc):
                     c = c0 + i
-                    z = 0.0
-                    n_lit = 0
-                    for j in range(M):
-                        x = np.float64(frames[j, r, c])
-                        sb[j, i] = x
-                        z += x - x  # NaN when x is NaN or infinite
-                        n_lit += x > dark
-                    out_nlit[r, c] = n_lit
-                    v = region[r, c] and z == 0.0 and n_lit >= min_lit
-                    out_valid[r, c] = v
-                    ok[i] = v
-                    n_ok += v
-                if n_ok == 0:
-                    # nothing to look up in this run (outside a mask, dark background)
-                    for i in range(nc):
-                        c = c0 + i
-                        out_n[r, c, 0] = nan
-                        out_n[r, c, 1] = nan
-                        out_n[r, c, 2] = nan
-                        out_a[r, c] = nan
-                        out_r[r, c] = nan
-                        if want_idx:
-                            out_idx[r, c] = -1
-                    continue
-                # (b) near lights: falloff relative to the sphere's front point
-                if near:
-                    for i in range(nc):
-                        if not ok[i]:
-                            continue  # its signature is zeroed in (c)
-                        c = c0 + i
-                        zd = depth[0, 0] if const_depth else depth[r, c]
-                        px = (c - ppx) / focal * zd
-                        py = -(r - ppy) / focal * zd
-                        pz = -zd
-                        for j in range(M):
-                            lx = lpos[j, 0] - px
-                            ly = lpos[j, 1] - py
-                            lz = lpos[j, 2] - pz
-                            r2 = lx * lx + ly * ly + lz * lz
-                            rp2b[j, i] = r2
-                            il = 1.0 / np.sqrt(r2)
-                            lhb[3 * j, i] = lx * il
-                            lhb[3 * j + 1, i] = ly * il
-                            lhb[3 * j + 2, i] = lz * il
-                            x = sb[j, i]
-                            rawb[j, i] = x
-                            sb[j, i] = x * r2 / front2[j]
-                # (c) unit signature and fine chart cell (branch-free: vectorised);
-                # invalid pixels get a zero signature so that their cell is defined
-                for i in range(nc):
-                    a = 0.0
-                    for j in range(M):
-                        a += sb[j, i] * sb[j, i]
-                    nrm = np.sqrt(a)
-                    nrmb[i] = nrm
-                    inv = 1.0 / nrm if nrm > 0 else 0.0
-                    v = ok[i]
-                    u = 0.0
-                    vv = 0.0
-                    for j in range(M):
-                        x = sb[j, i] * inv if v else 0.0
-                        sb[j, i] = x
-                        u += chart[0, j] * x
-                        vv += chart[1, j] * x
-                    ix = min(max(int(np.floor((u - ox0) / f_cell)), 0), f_gx - 1)
-                    iy = min(max(int(np.floor((vv - oy0) / f_cell)), 0), f_gy - 1)
-                    cellb[i] = iy * f_gx + ix
-                # (d) start entry: the cell's seed (a gather, vectorised), or the exact
-                # search
-                for i in range(nc):
-                    kb[i] = f_seed[cellb[i]]
-                for i in range(nc):
-                    if ok[i] and (exact or f_ambiguous[cellb[i]]):
-                        for j in range(M):
-                            q[j] = sb[j, i]
-                        kb[i] = nearest_exact(
-                            q, kb[i], chart, origin, cell, gy, gx, starts, sig, nbr, max_ring
-                        )
-                # (e) refinement and outputs
-                if lean and 8 * n_ok >= 7 * nc:
-                    # (nearly) all valid: branch-free over the run, NaN selected at the
-                    # end (invalid pixels have a zero signature and a defined entry)
-                    for i in range(nc):
-                        c = c0 + i
-                        k = kb[i]
-                        d0, d1, nx, ny, nz = affine_step(sb, i, k, rec, max_step)
-                        res, lnorm = residual_and_lnorm(sb, i, k, rec, d0, d1)
-                        v = ok[i]
-                        out_n[r, c, 0] = nx if v else nan
-                        out_n[r, c, 1] = ny if v else nan
-                        out_n[r, c, 2] = nz if v else nan
-                        out_r[r, c] = res if v else nan
-                        out_a[r, c] = nrmb[i] / lnorm if v else nan
-                        if want_idx:
-                            out_idx[r, c] = k if v else -1
-                    continue
-                for i in range(nc):
-                    c = c0 + i
-                    if not ok[i]:
-                        out_n[r, c, 0] = nan
-                        out_n[r, c, 1] = nan
-                        out_n[r, c, 2] = nan
-                        out_a[r, c] = nan
-                        out_r[r, c] = nan
-                        if want_idx:
-                            out_idx[r, c] = -1
-                        continue
-                    k = kb[i]
-                    nrm = nrmb[i]
-                    d0 = 0.0
-                    d1 = 0.0
-                    nx = np.float64(rec[k, R_N])
-                    ny = np.float64(rec[k, R_N + 1])
-                    nz = np.float64(rec[k, R_N + 2])
-                    total = n_steps + (near_iter if near else 0)
-                    for step_i in range(total):
-                        if step_i > 0:
-                            k2 = entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
-                            if near and step_i >= n_steps:
-                                k = k2
-                                nrm = near_correct(
-                                    sb, i, k, rec, torque, rawb, rp2b, lhb, lpos, s_centre,
-                                    s_radius, rot,
-                                )  # fmt: skip
-                            elif k2 == k:
-                                continue
-                            else:
-                                k = k2
-                        d0, d1, nx, ny, nz = affine_step(sb, i, k, rec, max_step)
-                    res, lnorm = residual_and_lnorm(sb, i, k, rec, d0, d1)
+                    out_n[r, c, 0] = nan
+                    out_n[r, c, 1] = nan
+                    out_n[r, c, 2] = nan
+                    out_a[r, c] = nan
+                    out_r[r, c] = nan
                     if want_idx:
-                        out_idx[r, c] = k
-                    out_n[r, c, 0] = nx
-                    out_n[r, c, 1] = ny
-                    out_n[r, c, 2] = nz
-                    out_r[r, c] = res
-                    out_a[r, c] = nrm / lnorm
+                        out_idx[r, c] = -1
+                continue
+            # (b) near lights: falloff relative to the sphere's front point
+            if near:
+                for i in range(nc):
+                    if not ok[i]:
+                        continue  # its signature is zeroed in (c)
+                    c = c0 + i
+                    zd = depth[0, 0] if const_depth else depth[r, c]
+                    px = (c - ppx) / focal * zd
+                    py = -(r - ppy) / focal * zd
+                    pz = -zd
+                    for j in range(m):
+                        lx = lpos[j, 0] - px
+                        ly = lpos[j, 1] - py
+                        lz = lpos[j, 2] - pz
+                        r2 = lx * lx + ly * ly + lz * lz
+                        rp2b[j, i] = r2
+                        il = 1.0 / np.sqrt(r2)
+                        lhb[3 * j, i] = lx * il
+                        lhb[3 * j + 1, i] = ly * il
+                        lhb[3 * j + 2, i] = lz * il
+                        x = sb[j, i]
+                        rawb[j, i] = x
+                        sb[j, i] = x * r2 / front2[j]
+            # (c) unit signature and fine chart cell (branch-free: vectorised);
+            # invalid pixels get a zero signature so that their cell is defined
+            for i in range(nc):
+                a = 0.0
+                for j in range(m):
+                    a += sb[j, i] * sb[j, i]
+                nrm = np.sqrt(a)
+                nrmb[i] = nrm
+                inv = 1.0 / nrm if nrm > 0 else 0.0
+                v = ok[i]
+                u = 0.0
+                vv = 0.0
+                for j in range(m):
+                    x = sb[j, i] * inv if v else 0.0
+                    sb[j, i] = x
+                    u += chart[0, j] * x
+                    vv += chart[1, j] * x
+                ix = min(max(int(np.floor((u - ox0) / f_cell)), 0), f_gx - 1)
+                iy = min(max(int(np.floor((vv - oy0) / f_cell)), 0), f_gy - 1)
+                cellb[i] = iy * f_gx + ix
+            # (d) start entry: the cell's seed (a gather, vectorised), or the exact
+            # search
+            for i in range(nc):
+                kb[i] = f_seed[cellb[i]]
+            for i in range(nc):
+                if ok[i] and (exact or f_ambiguous[cellb[i]]):
+                    for j in range(m):
+                        q[j] = sb[j, i]
+                    kb[i] = _nearest_exact(
+                        m, q, kb[i], chart, origin, cell, gy, gx, starts, sig, nbr, max_ring
+                    )
+            # (e) refinement and outputs
+            if lean and 8 * n_ok >= 7 * nc:
+                # (nearly) all valid: branch-free over the run, NaN selected at the
+                # end (invalid pixels have a zero signature and a defined entry)
+                for i in range(nc):
+                    c = c0 + i
+                    k = kb[i]
+                    d0, d1, nx, ny, nz = _affine_step(m, sb, i, k, rec, max_step)
+                    res, lnorm = _residual_and_lnorm(m, sb, i, k, rec, d0, d1)
+                    v = ok[i]
+                    out_n[r, c, 0] = nx if v else nan
+                    out_n[r, c, 1] = ny if v else nan
+                    out_n[r, c, 2] = nz if v else nan
+                    out_r[r, c] = res if v else nan
+                    out_a[r, c] = nrmb[i] / lnorm if v else nan
+                    if want_idx:
+                        out_idx[r, c] = k if v else -1
+                continue
+            for i in range(nc):
+                c = c0 + i
+                if not ok[i]:
+                    out_n[r, c, 0] = nan
+                    out_n[r, c, 1] = nan
+                    out_n[r, c, 2] = nan
+                    out_a[r, c] = nan
+                    out_r[r, c] = nan
+                    if want_idx:
+                        out_idx[r, c] = -1
+                    continue
+                k = kb[i]
+                nrm = nrmb[i]
+                d0 = 0.0
+                d1 = 0.0
+                nx = np.float64(rec[k, R_N])
+                ny = np.float64(rec[k, R_N + 1])
+                nz = np.float64(rec[k, R_N + 2])
+                total = n_steps + (near_iter if near else 0)
+                for step_i in range(total):
+                    if step_i > 0:
+                        k2 = _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
+                        if near and step_i >= n_steps:
+                            k = k2
+                            nrm = _near_correct(
+                                m, sb, i, k, rec, torque, rawb, rp2b, lhb, lpos, s_centre,
+                                s_radius, rot,
+                            )  # fmt: skip
+                        elif k2 == k:
+                            continue
+                        else:
+                            k = k2
+                    d0, d1, nx, ny, nz = _affine_step(m, sb, i, k, rec, max_step)
+                res, lnorm = _residual_and_lnorm(m, sb, i, k, rec, d0, d1)
+                if want_idx:
+                    out_idx[r, c] = k
+                out_n[r, c, 0] = nx
+                out_n[r, c, 1] = ny
+                out_n[r, c, 2] = nz
+                out_r[r, c] = res
+                out_a[r, c] = nrm / lnorm
 
-    return kernel
 
+def _top_peaks(frames, heap):
+    """The largest per-pixel maxima over the frames (NaN ignored, finite ones only).
 
-def _build_threshold():
-    import numba
-    import numpy as np
-
-    @numba.njit(cache=True, nogil=True, error_model="numpy")
-    def top_peaks(frames, heap):
-        """The largest per-pixel maxima over the frames (NaN ignored, finite ones only).
-
-        Keeps the ``heap.shape[0]`` largest finite maxima in ``heap`` (of the frames'
-        dtype; a min-heap, in heap order) and returns how many pixels have a finite
-        maximum; ``heap`` then holds ``min(that, heap.shape[0])`` values.
-        """
-        m, h, w = frames.shape
-        cap = heap.shape[0]
-        n = 0
-        row = np.empty(w, dtype=heap.dtype)  # the frames' dtype
-        for r in range(h):
-            # the row's maxima first (a branch-free loop: vectorised), then the heap
+    Keeps the ``heap.shape[0]`` largest finite maxima in ``heap`` (of the frames'
+    dtype; a min-heap, in heap order) and returns how many pixels have a finite
+    maximum; ``heap`` then holds ``min(that, heap.shape[0])`` values.
+    """
+    m, h, w = frames.shape
+    cap = heap.shape[0]
+    n = 0
+    row = np.empty(w, dtype=heap.dtype)  # the frames' dtype
+    for r in range(h):
+        # the row's maxima first (a branch-free loop: vectorised), then the heap
+        for c in range(w):
+            row[c] = -np.inf
+        for j in range(m):
             for c in range(w):
-                row[c] = -np.inf
-            for j in range(m):
-                for c in range(w):
-                    x = frames[j, r, c]
-                    row[c] = x if x > row[c] else row[c]  # NaN never wins: ignored
-            for c in range(w):
-                p = row[c]
-                if not p - p == 0.0:
-                    continue  # no finite maximum
-                if n < cap:
-                    # push: sift up
-                    i = n
-                    while i > 0:
-                        up = (i - 1) // 2
-                        if heap[up] <= p:
-                            break
-                        heap[i] = heap[up]
-                        i = up
-                    heap[i] = p
-                elif p > heap[0]:
-                    # replace the smallest kept: sift down
-                    i = 0
-                    while True:
-                        a = 2 * i + 1
-                        if a >= cap:
-                            break
-                        b = a + 1
-                        if b < cap and heap[b] < heap[a]:
-                            a = b
-                        if heap[a] >= p:
-                            break
-                        heap[i] = heap[a]
-                        i = a
-                    heap[i] = p
-                n += 1
-        return n
+                x = frames[j, r, c]
+                row[c] = x if x > row[c] else row[c]  # NaN never wins: ignored
+        for c in range(w):
+            p = row[c]
+            if not p - p == 0.0:
+                continue  # no finite maximum
+            if n < cap:
+                # push: sift up
+                i = n
+                while i > 0:
+                    up = (i - 1) // 2
+                    if heap[up] <= p:
+                        break
+                    heap[i] = heap[up]
+                    i = up
+                heap[i] = p
+            elif p > heap[0]:
+                # replace the smallest kept: sift down
+                i = 0
+                while True:
+                    a = 2 * i + 1
+                    if a >= cap:
+                        break
+                    b = a + 1
+                    if b < cap and heap[b] < heap[a]:
+                        a = b
+                    if heap[a] >= p:
+                        break
+                    heap[i] = heap[a]
+                    i = a
+                heap[i] = p
+            n += 1
+    return n
 
-    return top_peaks
+
+# compiled inline into their callers (numba IR), so no cache entry of their own
+_INLINED = (
+    _offsets,
+    _dot_sig,
+    _nearest_exact,
+    _entry_of_normal,
+    _affine_step,
+    _residual_and_lnorm,
+    _near_correct,
+)
