@@ -145,6 +145,10 @@ def train_models(
     hold_idx = [i for i, y in enumerate(labels) if y in held]
     faces = list(aligned_faces)
     descriptor = NormalMapDescriptor().fit([faces[i] for i in fit_idx], labels[fit_idx])
+    # a face covering too little of the support the others defined cannot be described
+    covered = descriptor.support_coverage(faces) >= float(descriptor.min_valid)
+    fit_idx = [i for i in fit_idx if covered[i]]
+    hold_idx = [i for i in hold_idx if covered[i]]
     X_fit = descriptor.transform([faces[i] for i in fit_idx])
     m = _make_matcher(matcher, descriptor).fit(X_fit, labels[fit_idx])
     if hold_idx:

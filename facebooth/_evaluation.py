@@ -118,6 +118,32 @@ def split_ok(results):
     return ok, failed
 
 
+def describable(results, descriptor):
+    """The captures with the failures of the descriptor's coverage check added.
+
+    An accepted capture whose aligned face covers less than the descriptor's
+    ``min_valid`` share of its support cannot be described; it becomes a failed capture
+    (counted in the failure-to-acquire rate, as the booth refuses it), not an error.
+    """
+    ok = [r for r in results if r.aligned is not None]
+    if not ok:
+        return list(results)
+    cover = descriptor.support_coverage([r.aligned for r in ok])
+    cover = dict(zip(map(id, ok), cover, strict=True))
+    need = float(descriptor.min_valid)
+    out = []
+    for r in results:
+        c = cover.get(id(r))
+        if c is not None and c < need:
+            reason = (
+                f"descriptor: the face covers {c:.0%} of the descriptor's support "
+                f"(at least {need:.0%} needed)"
+            )
+            r = ProcessedCapture(r.subject, r.session, None, reason, r.reconstruct_s)
+        out.append(r)
+    return out
+
+
 def trainable(results):
     """The accepted captures of the people accepted at least twice (what training needs).
 

@@ -322,7 +322,7 @@ class NormalMapDescriptor(BaseEstimator):
         """
         check_is_fitted(self, "pca_")
         nrm, alb, valid, shape, nc = self._features(faces)
-        cover = valid[:, self.support_.ravel()].mean(axis=1)
+        cover = self._coverage(valid)
         bad = np.flatnonzero(cover < float(self.min_valid))
         if bad.size:
             raise ValueError(
@@ -338,6 +338,26 @@ class NormalMapDescriptor(BaseEstimator):
                 Z = Z @ self.lda_[name]
             outs.append(Z)
         return np.concatenate(outs, axis=1).astype(np.float32)
+
+    def support_coverage(self, faces):
+        """Fraction of the descriptor's support on which each face has values.
+
+        :meth:`transform` refuses faces below ``min_valid``; a caller that must not fail
+        on one face (a batch evaluation, an enrolment) checks them first.
+
+        Parameters
+        ----------
+        faces : sequence of AlignedFace
+
+        Returns
+        -------
+        ndarray of shape (n_faces,)
+        """
+        check_is_fitted(self, "pca_")
+        return self._coverage(self._features(faces)[2])
+
+    def _coverage(self, valid):
+        return valid[:, self.support_.ravel()].mean(axis=1)
 
     def fit_transform(self, faces, y):
         faces = list(faces)

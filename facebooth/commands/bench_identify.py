@@ -67,7 +67,13 @@ def run(args) -> int:
 def _run(args) -> int:
     from facebooth import _booth
     from facebooth._benchenv import describe_environment
-    from facebooth._evaluation import median, split_ok, synthetic_train_test, trainable
+    from facebooth._evaluation import (
+        describable,
+        median,
+        split_ok,
+        synthetic_train_test,
+        trainable,
+    )
     from gallery_db import CaptureData, Gallery, TemplateData
     from recognition import evaluate_scores
 
@@ -106,6 +112,7 @@ def _run(args) -> int:
                     f"bench identify needs an empty gallery; {gallery.describe()} has subjects"
                 )
             _booth.store_models(gallery, models)
+            test = describable(test, models.descriptor)
             ok, failed = split_ok(test)
             gallery_caps = [r for r in ok if r.session == "0" and r.subject.startswith("s")]
             probes = [r for r in ok if not (r.session == "0" and r.subject.startswith("s"))]

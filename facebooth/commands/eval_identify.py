@@ -100,7 +100,7 @@ def run(args) -> int:
 
 def _run(args) -> int:
     from facebooth import _booth
-    from facebooth._evaluation import synthetic_train_test, trainable
+    from facebooth._evaluation import describable, synthetic_train_test, trainable
     from facebooth._report import write_identification_evaluation
 
     synthetic = args.synthetic is not None
@@ -148,6 +148,12 @@ def _run(args) -> int:
         test = _manifest_captures(test_entries, calibration, rig, "test")
         data = f"manifest {args.manifest} ({len(test_entries)} captures); training manifest {args.train_manifest}"
     train_ok, train_dropped = trainable(train)
+    models = _booth.train_models(
+        [r.aligned for r in train_ok], [r.subject for r in train_ok], seed=args.seed
+    )
+    test = describable(test, models.descriptor)
+    # (the few training faces the descriptor cannot describe were left out of its fit)
+    train_ok = [r for r in describable(train_ok, models.descriptor) if r.aligned is not None]
     ok = [r for r in test if r.aligned is not None]
     fta = sum(r.aligned is None for r in test) / max(len(test), 1)
     gallery = [r for r in ok if r.session in gallery_sessions and not r.subject.startswith("x")]
@@ -161,9 +167,6 @@ def _run(args) -> int:
         raise ValueError(
             f"no gallery ({len(gallery)}) or no probe ({len(probes)}) captures for the sessions given"
         )
-    models = _booth.train_models(
-        [r.aligned for r in train_ok], [r.subject for r in train_ok], seed=args.seed
-    )
     descriptor = models.descriptor
     Xt = descriptor.transform([r.aligned for r in train_ok])
     yt = [r.subject for r in train_ok]

@@ -3,6 +3,8 @@
 import csv
 import json
 
+import numpy as np
+
 from facebooth._cli import main
 
 
@@ -100,3 +102,25 @@ def test_training_keeps_the_people_accepted_twice():
         ("d", "0"),
         ("d", "1"),
     ]
+
+
+def test_a_face_the_descriptor_cannot_describe_is_a_failed_capture():
+    from facebooth._evaluation import ProcessedCapture, describable
+
+    class Descriptor:
+        min_valid = 0.5
+
+        def support_coverage(self, faces):
+            return np.array([f["cover"] for f in faces])
+
+    results = [
+        ProcessedCapture("a", "0", {"cover": 0.9}, None, 0.1),
+        ProcessedCapture("a", "1", {"cover": 0.47}, None, 0.1),
+        ProcessedCapture("b", "0", None, "mask: too dark", 0.1),
+    ]
+    out = describable(results, Descriptor())
+    assert out[0] is results[0] and out[2] is results[2]
+    assert out[1].aligned is None and out[1].subject == "a" and out[1].session == "1"
+    assert out[1].reason == (
+        "descriptor: the face covers 47% of the descriptor's support (at least 50% needed)"
+    )

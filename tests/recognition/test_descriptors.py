@@ -86,6 +86,11 @@ def test_descriptor_albedo_gain_invariance_and_nan_handling():
         ValueError, match=r"faces\[0\] has values on 0% of the descriptor's support"
     ):
         d.transform([empty])
+    half = _Face(f.normals.copy(), f.albedo, f.mask.copy())
+    half.mask[:, : half.mask.shape[1] // 2] = False
+    half.normals[~half.mask] = np.nan
+    cover = d.support_coverage([f, empty, half])
+    assert cover[0] == 1.0 and cover[1] == 0.0 and 0.3 < cover[2] < 0.7
     with pytest.raises(ValueError, match=r"y must have shape \(60,\)"):
         NormalMapDescriptor().fit(train, ytr[:3])
     with pytest.raises(ValueError, match="n_components must be"):
