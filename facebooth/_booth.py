@@ -282,6 +282,18 @@ def search(gallery: Gallery, vector: np.ndarray, models: BoothModels, *, top_k: 
     return [(c.subject, float(c.score)) for c in result.candidates]
 
 
+def _event_context(frameset: FrameSet, models: BoothModels, booth_id) -> dict:
+    """What every identify and verify event records besides its result."""
+    return {
+        "threshold": models.threshold,
+        "capture_hash": frameset_hash(frameset),
+        "booth_id": booth_id,
+        "rig": frameset.rig,
+        "template_kind": TEMPLATE_KIND,
+        "template_version": models.template_version,
+    }
+
+
 def identify(
     gallery: Gallery,
     frameset: FrameSet,
@@ -297,12 +309,7 @@ def identify(
     event = gallery.record_identification(
         candidates,
         decision=decision,
-        threshold=models.threshold,
-        capture_hash=frameset_hash(frameset),
-        booth_id=booth_id,
-        rig=frameset.rig,
-        template_kind=TEMPLATE_KIND,
-        template_version=models.template_version,
+        **_event_context(frameset, models, booth_id),
     )
     return SearchResult(tuple(candidates), decision, models.threshold, event)
 
@@ -326,12 +333,7 @@ def verify(
         subject_id,
         score,
         decision=decision,
-        threshold=models.threshold,
-        capture_hash=frameset_hash(frameset),
-        booth_id=booth_id,
-        rig=frameset.rig,
-        template_kind=TEMPLATE_KIND,
-        template_version=models.template_version,
+        **_event_context(frameset, models, booth_id),
     )
     return {
         "subject": subject_id,
