@@ -9,8 +9,9 @@ the commands read and write the files around it.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from capture import FrameSet, Rig
@@ -260,15 +261,25 @@ def reconstruct_walker(
             distance = est.distance_m
             mm_per_pixel = distance * 1000.0 / rig.focal_px
             scale_source = "photometric"
+        # the second look-up only near the first mask; the first one's values stay
+        # elsewhere (the weight mask's statistics are over the whole crop)
+        near_face = cv2.dilate(wm.mask.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
+        first = ebps
         ebps = ebps_normals(
             looked_up,
             calibration,
+            mask=near_face,
             method=opts.lookup_method,
             refine="affine",
             implementation=opts.implementation,
             near_lights=lights,
             depth=distance,
         )
+        merged = {}
+        for key in ("normals", "albedo", "residual", "valid", "marked", "n_lit"):
+            where = near_face[..., None] if key == "normals" else near_face
+            merged[key] = np.where(where, getattr(ebps, key), getattr(first, key))
+        ebps = replace(ebps, **merged)
         wm = weight_mask(
             np.nan_to_num(frames),
             ebps.normals,
