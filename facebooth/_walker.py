@@ -108,6 +108,56 @@ def estimate_mm_per_pixel(mask: np.ndarray, rig: Rig, face_width_mm: float) -> t
     return mm_per_pixel, distance_m
 
 
+def near_light_lookup(
+    frames,
+    calibration: Calibration,
+    lights: NearLights,
+    first,
+    face,
+    depth,
+    *,
+    margin_px: int = 7,
+    method: str = "grid",
+    implementation: str = "numba",
+):
+    """The near-light EBPS look-up within ``margin_px`` of ``face``; ``first``'s values elsewhere.
+
+    Parameters
+    ----------
+    frames : ndarray of shape (n_lights, H, W)
+    calibration : Calibration
+    lights : NearLights
+    first : EBPSResult
+        The far-light look-up of the same frames (kept outside the face's neighbourhood,
+        so that a weight mask's statistics still cover the whole image).
+    face : ndarray of shape (H, W) of bool
+        The face's mask from ``first``.
+    depth : float or ndarray of shape (H, W)
+        Metres along the optical axis (see :func:`reconstruct.ebps_normals`).
+
+    Returns
+    -------
+    EBPSResult
+    """
+    size = 2 * int(margin_px) + 1
+    near_face = cv2.dilate(face.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+    res = ebps_normals(
+        frames,
+        calibration,
+        mask=near_face,
+        method=method,
+        refine="affine",
+        implementation=implementation,
+        near_lights=lights,
+        depth=depth,
+    )
+    merged = {}
+    for key in ("normals", "albedo", "residual", "valid", "marked", "n_lit"):
+        where = near_face[..., None] if key == "normals" else near_face
+        merged[key] = np.where(where, getattr(res, key), getattr(first, key))
+    return replace(res, **merged)
+
+
 def reconstruct_walker(
     frameset: FrameSet,
     calibration: Calibration,
@@ -193,9 +243,11 @@ def reconstruct_walker(
     details["crop"] = crop.to_dict()
 
     frames = cropped.frames
+    # saturated values are no observation: the look-ups skip them
+    looked_up = np.where(sat, np.nan, frames) if sat.any() else frames
     t0 = time.perf_counter()
     ebps = ebps_normals(
-        np.where(sat, np.nan, frames) if sat.any() else frames,
+        looked_up,
         calibration,
         method=opts.lookup_method,
         refine=opts.lookup_refine,
@@ -210,17 +262,20 @@ def reconstruct_walker(
 
     t0 = time.perf_counter()
     h, w = frames.shape[1:]
-    wm = weight_mask(
-        np.nan_to_num(frames),
-        ebps.normals,
-        ebps.residual,
-        sigma=opts.mask_sigma,
-        centre=(w / 2, h / 2),
-    )
+    observed = np.nan_to_num(frames)
+
+    def reliable(result):
+        """The weight mask of a look-up, refused when it holds too little of the box."""
+        wmask = weight_mask(
+            observed, result.normals, result.residual, sigma=opts.mask_sigma, centre=(w / 2, h / 2)
+        )
+        share = float(wmask.mask.mean())
+        if share < opts.min_mask_fraction:
+            raise CaptureRejected(f"only {100 * share:.1f} % of the face box is reliable", "mask")
+        return wmask, share
+
+    wm, fraction = reliable(ebps)
     timings["mask"] = time.perf_counter() - t0
-    fraction = float(wm.mask.mean())
-    if fraction < opts.min_mask_fraction:
-        raise CaptureRejected(f"only {100 * fraction:.1f} % of the face box is reliable", "mask")
 
     # Near lights: the sphere taught the shading at its own place; the face is elsewhere
     # (closer or farther, off the axis). A second look-up divides out each light's
@@ -252,7 +307,6 @@ def reconstruct_walker(
             principal_point=rig.principal_point,
             frames_origin=(x0, y0),
         )
-        looked_up = np.where(sat, np.nan, frames) if sat.any() else frames
         if scale_source == "face_width" and opts.photometric_distance:
             est = estimate_distance(looked_up, calibration, lights, wm.mask & ebps.valid, distance)
             details["distance"].update(
@@ -261,39 +315,19 @@ def reconstruct_walker(
             distance = est.distance_m
             mm_per_pixel = distance * 1000.0 / rig.focal_px
             scale_source = "photometric"
-        # the second look-up only near the first mask; the first one's values stay
-        # elsewhere (the weight mask's statistics are over the whole crop)
-        near_face = cv2.dilate(wm.mask.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
-        first = ebps
-        ebps = ebps_normals(
+        ebps = near_light_lookup(
             looked_up,
             calibration,
-            mask=near_face,
+            lights,
+            ebps,
+            wm.mask,
+            distance,
             method=opts.lookup_method,
-            refine="affine",
             implementation=opts.implementation,
-            near_lights=lights,
-            depth=distance,
         )
-        merged = {}
-        for key in ("normals", "albedo", "residual", "valid", "marked", "n_lit"):
-            where = near_face[..., None] if key == "normals" else near_face
-            merged[key] = np.where(where, getattr(ebps, key), getattr(first, key))
-        ebps = replace(ebps, **merged)
-        wm = weight_mask(
-            np.nan_to_num(frames),
-            ebps.normals,
-            ebps.residual,
-            sigma=opts.mask_sigma,
-            centre=(w / 2, h / 2),
-        )
+        wm, fraction = reliable(ebps)
         timings["near_light"] = time.perf_counter() - t0
         near = f"on (depth {distance:.3f} m, {scale_source})"
-        fraction = float(wm.mask.mean())
-        if fraction < opts.min_mask_fraction:
-            raise CaptureRejected(
-                f"only {100 * fraction:.1f} % of the face box is reliable", "mask"
-            )
 
     # The closing fills small holes of the mask (nostrils, eye corners) that have no
     # normal; the integrated region is the part with one.

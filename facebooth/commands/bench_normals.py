@@ -23,7 +23,6 @@ inverse of the fitted model.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from facebooth._benchenv import benchmark_environment, describe_environment, median_time
@@ -53,7 +52,11 @@ def _angles(a, b):
 def run(args):
     from capture import SyntheticBooth, default_rig
     from capture._ambient import subtract_ambient
-    from facebooth._walker import NOMINAL_FACE_WIDTH_MM, estimate_mm_per_pixel
+    from facebooth._walker import (
+        NOMINAL_FACE_WIDTH_MM,
+        estimate_mm_per_pixel,
+        near_light_lookup,
+    )
     from reconstruct import (
         NearLights,
         calibrate_sphere,
@@ -113,9 +116,7 @@ def run(args):
         found = estimate_distance(frames, cal, near, face, guess)
         distances.append(found.distance_m)
         # the second look-up only where the face is (as the pipeline does on its crop)
-        region = cv2.dilate(face.astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
-        second = ebps_normals(frames, cal, mask=region, near_lights=near, depth=found.distance_m)
-        return np.where(region[..., None], second.normals, first.normals)
+        return near_light_lookup(frames, cal, near, first, face, found.distance_m).normals
 
     distances = []
     methods = {
