@@ -76,6 +76,8 @@ def _subsampled(frames, near_lights, region, stride):
     """
     rows = np.flatnonzero(region.any(axis=1))
     cols = np.flatnonzero(region.any(axis=0))
+    if rows.size == 0:
+        return frames[:, :0, :0], near_lights, region[:0, :0]
     r0, c0 = int(rows[0]), int(cols[0])
     box = (slice(r0, int(rows[-1]) + 1, stride), slice(c0, int(cols[-1]) + 1, stride))
     ppx, ppy = near_lights.principal_point
@@ -145,7 +147,8 @@ def estimate_distance(
     ):
         if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
             raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
-    n_sample = int(region[::stride, ::stride].sum())
+    small, lights, sample = _subsampled(arr, near_lights, region, stride)
+    n_sample = int(sample.sum())
     if n_sample < min_pixels:
         raise ValueError(
             f"mask must hold at least {min_pixels} sampled pixels (stride {stride}); got {n_sample}"
@@ -154,8 +157,6 @@ def estimate_distance(
 
     # the whole frames' threshold, as the full look-up would use
     dark = default_dark_threshold(arr)
-    small, lights, sample = _subsampled(arr, near_lights, region, stride)
-    n_sample = int(sample.sum())
     coarse = np.linspace(lo, hi, n_coarse)
     r_coarse = _median_residual(
         small, calibration, lights, sample, dark, initial_m * np.exp(coarse)

@@ -53,3 +53,9 @@ def test_bad_arguments(scene, kwargs, message):
     args = {"initial_m": 2.0, **kwargs}
     with pytest.raises(ValueError, match=message):
         estimate_distance(frames, cal, near, hit, **args)
+
+
+def test_empty_mask_is_refused(scene):
+    cal, near, (frames, _, _, hit) = scene
+    with pytest.raises(ValueError, match="at least 100 sampled pixels .* got 0"):
+        estimate_distance(frames, cal, near, np.zeros_like(hit), 2.0)
