@@ -1,8 +1,9 @@
 """The capture pipeline of the booth: one walker's frame set to a :class:`Reconstruction`.
 
 Stages (each timed): registration of the raw frames (the walker moves between the
-flashes), ambient subtraction with the registered dark frame, face crop, EBPS normals,
-the weight mask, weighted Poisson integration. Pure computation on in-memory values;
+flashes), ambient subtraction with the registered dark frame, face crop, EBPS normals
+(near-light corrected at the face's photometric distance: :func:`booth_normals`), the
+weight mask, weighted Poisson integration. Pure computation on in-memory values;
 the commands read and write the files around it.
 """
 
@@ -22,6 +23,7 @@ from reconstruct import (
     Calibration,
     NearLights,
     Reconstruction,
+    default_dark_threshold,
     ebps_normals,
     estimate_distance,
     integrate,
@@ -108,54 +110,161 @@ def estimate_mm_per_pixel(mask: np.ndarray, rig: Rig, face_width_mm: float) -> t
     return mm_per_pixel, distance_m
 
 
-def near_light_lookup(
+@dataclass(frozen=True)
+class BoothNormals:
+    """Result of :func:`booth_normals`.
+
+    Attributes
+    ----------
+    result : EBPSResult
+        The look-up of the whole frames: near-light corrected within the margin of the
+        coarse face mask, far-light elsewhere.
+    distance_m : float
+        The face's distance the correction used (metres along the optical axis).
+    estimate : DistanceEstimate or None
+        The photometric search, when it ran (no ``distance_m`` given).
+    coarse_face : ndarray of shape (ceil(H / stride), ceil(W / stride)) of bool
+        The weight mask of the coarse look-up (the face; on whole frames also the neck
+        and clothes that the sampling joins to it).
+    near_region : ndarray of shape (H, W) of bool
+        The pixels that got the near-light correction.
+    """
+
+    result: object
+    distance_m: float
+    estimate: object
+    coarse_face: np.ndarray
+    near_region: np.ndarray
+
+
+def booth_normals(
     frames,
     calibration: Calibration,
     lights: NearLights,
-    first,
-    face,
-    depth,
     *,
+    distance_m: float | None = None,
+    initial_distance_m: float = 2.0,
+    search_span: tuple[float, float] = (-0.4, 0.4),
+    stride: int = 4,
+    distance_stride: int = 2,
     margin_px: int = 7,
+    mask_sigma: float = 0.02,
+    coarse_min_weight: float = 0.3,
+    n_coarse: int = 13,
+    n_fine: int = 5,
     method: str = "grid",
     implementation: str = "numba",
-):
-    """The near-light EBPS look-up within ``margin_px`` of ``face``; ``first``'s values elsewhere.
+) -> BoothNormals:
+    """The booth's normal stage: where the face is and how far, then one look-up.
+
+    1. A far-light look-up of every ``stride``-th pixel (a camera of focal
+       ``f / stride``) and its weight mask find the face.
+    2. :func:`reconstruct.estimate_distance` on every ``distance_stride``-th pixel of
+       that coarse face, over ``initial_distance_m * exp(search_span)`` (unless
+       ``distance_m`` is given).
+    3. One look-up of the whole frames, near-light corrected at that distance within
+       ``margin_px`` plus one coarse cell of the coarse face, far-light elsewhere.
+
+    The coarse pass costs about a sixteenth of a full look-up at ``stride=4`` and spares
+    the full far-light look-up and weight mask that a correction restricted to the face
+    needs otherwise; the dark threshold is that of the coarse pixels (the same
+    percentile, of a sixteenth of the pixels). The coarse sampling breaks the thin line
+    of zero weight under the jaw, so the coarse mask takes in the neck and clothes: they
+    are corrected too (at nearly the face's depth) and, on the synthetic booth, moved the
+    distance by under 2 % (as much as the face alone at full resolution).
 
     Parameters
     ----------
     frames : ndarray of shape (n_lights, H, W)
+        Ambient-free frames (NaN where saturated), lights in the calibration's order.
     calibration : Calibration
     lights : NearLights
-    first : EBPSResult
-        The far-light look-up of the same frames (kept outside the face's neighbourhood,
-        so that a weight mask's statistics still cover the whole image).
-    face : ndarray of shape (H, W) of bool
-        The face's mask from ``first``.
-    depth : float or ndarray of shape (H, W)
-        Metres along the optical axis (see :func:`reconstruct.ebps_normals`).
+        Principal point in the coordinates of ``frames``.
+    distance_m : float, optional
+        A known distance (a range sensor, the rig's nominal one): no search.
+    initial_distance_m : float
+        Centre of the searched range (the rig's nominal subject distance).
+    search_span : (float, float)
+        The searched range, as natural logarithms of the ratio to ``initial_distance_m``.
+    stride, distance_stride : int
+        Subsampling of the coarse pass, and of the coarse face for the distance.
+    margin_px : int
+        Margin of the corrected region around the coarse face, in full-frame pixels.
+    mask_sigma : float
+        Noise level of the coarse weight mask.
 
     Returns
     -------
-    EBPSResult
+    BoothNormals
+
+    Raises
+    ------
+    CaptureRejected
+        When the coarse pass finds no face or too little of it for the distance.
     """
-    size = 2 * int(margin_px) + 1
-    near_face = cv2.dilate(face.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
-    res = ebps_normals(
+    for name, value in (("stride", stride), ("distance_stride", distance_stride)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
+    _, h, w = frames.shape
+    coarse_frames = frames[:, ::stride, ::stride]
+    dark = default_dark_threshold(coarse_frames)
+    coarse = ebps_normals(
+        coarse_frames,
+        calibration,
+        dark_threshold=dark,
+        method=method,
+        implementation=implementation,
+    )
+    # the full frames' opening (5 px) is below a coarse pixel: only the closing stays
+    wm = weight_mask(
+        np.nan_to_num(coarse_frames),
+        coarse.normals,
+        coarse.residual,
+        sigma=mask_sigma,
+        centre=(w / 2 / stride, h / 2 / stride),
+        open_size=0,
+        close_size=2,
+        min_weight=coarse_min_weight,
+    )
+    face = wm.mask & coarse.valid
+    if not face.any():
+        raise CaptureRejected("no reliable face pixels in the coarse look-up", "mask")
+    estimate = None
+    if distance_m is None:
+        ppx, ppy = lights.principal_point
+        coarse_lights = replace(
+            lights, focal=lights.focal / stride, principal_point=(ppx / stride, ppy / stride)
+        )
+        try:
+            estimate = estimate_distance(
+                coarse_frames, calibration, coarse_lights, face, initial_distance_m,
+                log_span=search_span, stride=distance_stride, dark_threshold=dark,
+                n_coarse=n_coarse, n_fine=n_fine,
+            )  # fmt: skip
+        except ValueError as exc:
+            raise CaptureRejected(str(exc), "distance") from None
+        distance_m = estimate.distance_m
+    # each coarse pixel stands for the stride x stride block it starts
+    block = np.repeat(np.repeat(face, stride, axis=0), stride, axis=1)[:h, :w]
+    size = 2 * (int(margin_px) + stride) + 1
+    near_region = cv2.dilate(block.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+    result = ebps_normals(
         frames,
         calibration,
-        mask=near_face,
+        dark_threshold=dark,
         method=method,
-        refine="affine",
         implementation=implementation,
         near_lights=lights,
-        depth=depth,
+        depth=distance_m,
+        near_mask=near_region,
     )
-    merged = {}
-    for key in ("normals", "albedo", "residual", "valid", "marked", "n_lit"):
-        where = near_face[..., None] if key == "normals" else near_face
-        merged[key] = np.where(where, getattr(res, key), getattr(first, key))
-    return replace(res, **merged)
+    return BoothNormals(
+        result=result,
+        distance_m=float(distance_m),
+        estimate=estimate,
+        coarse_face=face,
+        near_region=near_region,
+    )
 
 
 def reconstruct_walker(
@@ -245,27 +354,16 @@ def reconstruct_walker(
     frames = cropped.frames
     # saturated values are no observation: the look-ups skip them
     looked_up = np.where(sat, np.nan, frames) if sat.any() else frames
-    t0 = time.perf_counter()
-    ebps = ebps_normals(
-        looked_up,
-        calibration,
-        method=opts.lookup_method,
-        refine=opts.lookup_refine,
-        implementation=opts.implementation,
-    )
-    timings["normals"] = time.perf_counter() - t0
-    if ebps.valid.mean() < opts.min_mask_fraction:
-        raise CaptureRejected(
-            f"too dark: only {100 * ebps.valid.mean():.1f} % of the face box has a normal",
-            "normals",
-        )
-
-    t0 = time.perf_counter()
     h, w = frames.shape[1:]
     observed = np.nan_to_num(frames)
 
     def reliable(result):
         """The weight mask of a look-up, refused when it holds too little of the box."""
+        if result.valid.mean() < opts.min_mask_fraction:
+            raise CaptureRejected(
+                f"too dark: only {100 * result.valid.mean():.1f} % of the face box has a normal",
+                "normals",
+            )
         wmask = weight_mask(
             observed, result.normals, result.residual, sigma=opts.mask_sigma, centre=(w / 2, h / 2)
         )
@@ -274,29 +372,16 @@ def reconstruct_walker(
             raise CaptureRejected(f"only {100 * share:.1f} % of the face box is reliable", "mask")
         return wmask, share
 
-    wm, fraction = reliable(ebps)
-    timings["mask"] = time.perf_counter() - t0
-
     # Near lights: the sphere taught the shading at its own place; the face is elsewhere
-    # (closer or farther, off the axis). A second look-up divides out each light's
-    # fall-off and turns its direction to the face's place, at the distance where the
-    # look-up's residual is least (the face's width gives the first guess; heads differ
-    # too much in size for it to be more than that).
-    near = "off (disabled)"
+    # (closer or farther, off the axis). The look-up divides out each light's fall-off
+    # and turns its direction to the face's place, at the distance where the look-up's
+    # residual is least (booth_normals: a coarse pass finds the face and that distance).
     sphere_radius = (
         calibration.meta.get("sphere_radius_m") if isinstance(calibration.meta, dict) else None
     )
-    width_mm_per_pixel, width_distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
-    if mm_per_pixel is not None:
-        scale_source = "given"
-        distance = mm_per_pixel * rig.focal_px / 1000.0
-    else:
-        scale_source = "face_width"
-        mm_per_pixel, distance = width_mm_per_pixel, width_distance
-    details["distance"] = {"face_width_m": width_distance}
-    if opts.near_light and sphere_radius is None:
-        near = "off (the calibration does not know the sphere's radius)"
-    elif opts.near_light:
+    known_distance = None if mm_per_pixel is None else mm_per_pixel * rig.focal_px / 1000.0
+    details["distance"] = {}
+    if opts.near_light and sphere_radius is not None:
         t0 = time.perf_counter()
         x0, y0 = crop.box[0], crop.box[1]
         lights = NearLights.from_calibration(
@@ -307,27 +392,58 @@ def reconstruct_walker(
             principal_point=rig.principal_point,
             frames_origin=(x0, y0),
         )
-        if scale_source == "face_width" and opts.photometric_distance:
-            est = estimate_distance(looked_up, calibration, lights, wm.mask & ebps.valid, distance)
-            details["distance"].update(
-                photometric_m=est.distance_m, at_bound=est.at_bound, pixels=est.pixels
-            )
-            distance = est.distance_m
-            mm_per_pixel = distance * 1000.0 / rig.focal_px
-            scale_source = "photometric"
-        ebps = near_light_lookup(
+        if known_distance is not None:
+            scale_source, fixed = "given", known_distance
+        elif opts.photometric_distance:
+            scale_source, fixed = "photometric", None
+        else:
+            scale_source, fixed = "nominal", rig.subject_distance_m
+        stage = booth_normals(
             looked_up,
             calibration,
             lights,
-            ebps,
-            wm.mask,
-            distance,
+            distance_m=fixed,
+            initial_distance_m=rig.subject_distance_m,
+            mask_sigma=opts.mask_sigma,
             method=opts.lookup_method,
             implementation=opts.implementation,
         )
-        wm, fraction = reliable(ebps)
-        timings["near_light"] = time.perf_counter() - t0
+        ebps, distance = stage.result, stage.distance_m
+        if stage.estimate is not None:
+            details["distance"].update(
+                photometric_m=stage.estimate.distance_m,
+                at_bound=stage.estimate.at_bound,
+                pixels=stage.estimate.pixels,
+            )
+        timings["normals"] = time.perf_counter() - t0
         near = f"on (depth {distance:.3f} m, {scale_source})"
+    else:
+        near = (
+            "off (disabled)"
+            if not opts.near_light
+            else "off (the calibration does not know the sphere's radius)"
+        )
+        t0 = time.perf_counter()
+        ebps = ebps_normals(
+            looked_up,
+            calibration,
+            method=opts.lookup_method,
+            refine=opts.lookup_refine,
+            implementation=opts.implementation,
+        )
+        timings["normals"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    wm, fraction = reliable(ebps)
+    timings["mask"] = time.perf_counter() - t0
+    width_mm_per_pixel, width_distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
+    details["distance"]["face_width_m"] = width_distance
+    if near.startswith("on"):
+        mm_per_pixel = distance * 1000.0 / rig.focal_px
+    elif known_distance is not None:
+        scale_source, distance = "given", known_distance
+    else:
+        scale_source = "face_width"
+        mm_per_pixel, distance = width_mm_per_pixel, width_distance
 
     # The closing fills small holes of the mask (nostrils, eye corners) that have no
     # normal; the integrated region is the part with one.

@@ -14,7 +14,13 @@ from reconstruct._accuracy import (
 )
 from reconstruct._baselines import photoface_normals, sphere_light_directions, woodham_normals
 from reconstruct._depth import DistanceEstimate, estimate_distance
-from reconstruct._ebps import Calibration, EBPSResult, calibrate_sphere, ebps_normals
+from reconstruct._ebps import (
+    Calibration,
+    EBPSResult,
+    calibrate_sphere,
+    default_dark_threshold,
+    ebps_normals,
+)
 from reconstruct._flatbed import (
     FlatbedNormals,
     estimate_light_azimuth,
@@ -53,6 +59,7 @@ __all__: list[str] = [
     "angular_error",
     "angular_error_stats",
     "calibrate_sphere",
+    "default_dark_threshold",
     "ebps_normals",
     "estimate_distance",
     "estimate_light_azimuth",

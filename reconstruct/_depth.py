@@ -101,6 +101,8 @@ def estimate_distance(
     n_fine: int = 5,
     stride: int = 3,
     min_pixels: int = 100,
+    rounds: int = 2,
+    dark_threshold: float | None = None,
 ) -> DistanceEstimate:
     """Distance of a face from the near lights' falloff: the minimum of the look-up residual.
 
@@ -128,6 +130,13 @@ def estimate_distance(
         needs a few thousand pixels, not all of them).
     min_pixels : int
         Fewer sampled pixels than this is an error.
+    rounds : int
+        Near-light correction rounds of the scan's look-ups. The normals need one, but
+        the residual of a wrong depth is only fully revealed after the second (with one,
+        a curved surface's estimate drifted by up to 4.5 % in the tests).
+    dark_threshold : float, optional
+        That of the look-ups (default: :func:`reconstruct.default_dark_threshold` of
+        ``frames``, as the whole frames' look-up would use).
 
     Returns
     -------
@@ -144,19 +153,23 @@ def estimate_distance(
         ("n_coarse", n_coarse, 3),
         ("n_fine", n_fine, 3),
         ("stride", stride, 1),
+        ("rounds", rounds, 1),
     ):
         if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
             raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
-    small, lights, sample = _subsampled(arr, near_lights, region, stride)
+    small, lights, sample = _subsampled(arr, replace(near_lights, n_iter=rounds), region, stride)
     n_sample = int(sample.sum())
     if n_sample < min_pixels:
         raise ValueError(
             f"mask must hold at least {min_pixels} sampled pixels (stride {stride}); got {n_sample}"
         )
-    from reconstruct._ebps import default_dark_threshold
+    if dark_threshold is None:
+        from reconstruct._ebps import default_dark_threshold
 
-    # the whole frames' threshold, as the full look-up would use
-    dark = default_dark_threshold(arr)
+        # the whole frames' threshold, as the full look-up would use
+        dark = default_dark_threshold(arr)
+    else:
+        dark = float(dark_threshold)
     coarse = np.linspace(lo, hi, n_coarse)
     r_coarse = _median_residual(
         small, calibration, lights, sample, dark, initial_m * np.exp(coarse)

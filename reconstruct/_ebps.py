@@ -369,6 +369,7 @@ def ebps_normals(
     light_ids=None,
     near_lights=None,
     depth=None,
+    near_mask=None,
 ) -> EBPSResult:
     """Normals, albedo and match residual of every pixel by example-based look-up.
 
@@ -396,7 +397,11 @@ def ebps_normals(
         ``refine="affine"``.
     depth : float or ndarray of shape (H, W), optional
         Distance of the surface along the optical axis in metres (a face's distance from
-        its size, or an integrated depth map); finite and positive inside ``mask``.
+        its size, or an integrated depth map); finite and positive where the
+        correction applies.
+    near_mask : ndarray of shape (H, W) of bool, optional
+        The pixels that get the near-light correction (e.g. the face and a margin);
+        the others of ``mask`` get the far-light look-up. Default: all of ``mask``.
 
     Returns
     -------
@@ -429,9 +434,16 @@ def ebps_normals(
             raise ValueError(f"near_lights needs refine='affine'; got {refine!r}")
         if depth is None:
             raise ValueError("near_lights needs depth (metres along the optical axis)")
-        near = near_lights.kernel_params(check_depth(depth, (h, w), region))
-    elif depth is not None:
-        raise ValueError("depth is only used with near_lights")
+        corrected = (
+            region if near_mask is None else region & check_mask("near_mask", near_mask, (h, w))
+        )
+        near = near_lights.kernel_params(check_depth(depth, (h, w), corrected))
+        if near_mask is not None:
+            near["region"] = corrected
+    else:
+        for name, value in (("depth", depth), ("near_mask", near_mask)):
+            if value is not None:
+                raise ValueError(f"{name} is only used with near_lights")
     if method != "brute" and implementation == "numba" and refine != "gauss-newton":
         frames_in = arr if arr.dtype in (np.float32, np.float64) else arr.astype(dtype)
         out = calibration.table.run_kernel(
@@ -456,19 +468,22 @@ def ebps_normals(
         normals = np.full((h, w, 3), np.nan, dtype=dtype)
         albedo = np.full((h, w), np.nan, dtype=dtype)
         residual = np.full((h, w), np.nan, dtype=dtype)
-        if s.shape[0] and near is not None:
-            rows, cols = np.nonzero(valid)
-            z = near["depth"]
-            z = np.full(rows.shape, z[0, 0]) if z.shape == (1, 1) else z[valid]
-            n, a, r = near_light_numpy(calibration.table, s, cols, rows, z, near_lights)
-        elif s.shape[0]:
+        if s.shape[0]:
             n, a, r, _ = calibration.table.lookup(
                 s, method=method, refine=refine, implementation=implementation
             )
-        if s.shape[0]:
             normals[valid] = n
             albedo[valid] = a
             residual[valid] = r
+        fix = valid & corrected if near is not None else None
+        if near is not None and fix.any():
+            rows, cols = np.nonzero(fix)
+            z = near["depth"]
+            z = np.full(rows.shape, z[0, 0]) if z.shape == (1, 1) else z[fix]
+            n, a, r = near_light_numpy(calibration.table, arr[:, fix].T, cols, rows, z, near_lights)
+            normals[fix] = n
+            albedo[fix] = a
+            residual[fix] = r
     ran = "numpy" if method == "brute" else implementation
     return EBPSResult(
         normals=normals,

@@ -18,10 +18,11 @@ or float64), decides which pixels are lit and, for each one:
 3. refines with the precomputed affine Gauss-Newton step of the entry
    (``delta = pinv(J_k) (s - t_k)``), and ``n_steps - 1`` more steps, each from the
    entry nearest the current normal (a precomputed grid over the normal's (x, y));
-4. with near lights, corrects ``S`` for the light falloff and the rotation of each
-   light's direction between the calibration sphere and the pixel's 3-D point
-   (``reconstruct._nearlight``), each time at the entry nearest the current normal,
-   and steps again.
+4. with near lights (everywhere, or only in a near region such as the face), corrects
+   ``S`` for the light falloff and the rotation of each light's direction between the
+   calibration sphere and the pixel's 3-D point (``reconstruct._nearlight``): the first
+   round at the start entry of step 2, each later one at the entry nearest the current
+   normal, each followed by the affine step from that entry.
 
 How it is made fast (single-threaded, on purpose: it is compared with one-thread BLAS):
 
@@ -41,7 +42,11 @@ How it is made fast (single-threaded, on purpose: it is compared with one-thread
   through the general per-pixel loop;
 - the per-entry record read by (e) holds only what the far-light step needs, packed in
   the order it is read (``RECORD_FIELDS``), 256 bytes (float64) per entry for 4 lights;
-  the near-light torques and the normals the descents read are separate arrays.
+  the normals the descents read are a separate array, and so is the near-light record
+  of each entry (per light: a torque vector, the inverse squared distance from the
+  entry's sphere point to the light and ``L(n)``; see :func:`_near_correct`), computed
+  once per light geometry so that a corrected pixel needs no square root for the
+  sphere's side.
 
 Every stage does the same floating-point operations in the same order as the
 one-function kernel it replaced (outputs checked bitwise equal on the bench's
@@ -218,6 +223,17 @@ def _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr):
     return k
 
 
+def _next_run(flags, start, stop):
+    """``(i0, i1)``: the first run of true ``flags`` in ``[start, stop)`` (empty at ``stop``)."""
+    i0 = start
+    while i0 < stop and not flags[i0]:
+        i0 += 1
+    i1 = i0
+    while i1 < stop and flags[i1]:
+        i1 += 1
+    return i0, i1
+
+
 def _affine_step(m, sb, i, k, rec, max_step):
     """The affine Gauss-Newton step of entry ``k`` for the signature ``sb[:, i]``.
 
@@ -256,53 +272,46 @@ def _residual_and_lnorm(m, sb, i, k, rec, d0, d1):
     return np.sqrt(res), lnorm
 
 
-def _near_correct(m, sb, i, k, rec, torque, rawb, rp2b, lhb, lpos, s_centre, s_radius, rot):
+def _near_correct(m, sb, i, k, near_rec, obs_r2, lhb, rot, nrmb):
     """Bring the pixel's observation back to the sphere's light geometry at entry k.
 
-    Writes the unit corrected signature into ``sb[:, i]`` and returns its norm.
+    ``near_rec[k]`` holds, per light, ``u = o x (n x grad L)`` with ``o`` the unit
+    direction from the entry's point on the sphere toward the light (3), the inverse
+    of their squared distance (1) and ``L(n)`` (1); ``obs_r2[:, i]`` is the observation
+    times the squared distances from the pixel's point to the lights and ``lhb[:, i]``
+    the unit directions from that point to them. The rotation term of light ``j`` is
+    ``omega . (n x grad L) = (l x o) . (n x grad L) = l . u`` (a triple product: three
+    products instead of a cross product and a dot; ``|omega| = sin`` of the angle
+    instead of the angle, which is a few degrees: a relative error under 0.5 %). Writes
+    the unit corrected signature into ``sb[:, i]`` and its norm into ``nrmb[i]``
+    (``rot`` is scratch, (m, CHUNK)).
     """
-    _, R_N, _, _, R_L = _offsets(m)
-    qx = s_centre[0] + s_radius * rec[k, R_N]
-    qy = s_centre[1] + s_radius * rec[k, R_N + 1]
-    qz = s_centre[2] + s_radius * rec[k, R_N + 2]
     an = 0.0
     sn2 = 0.0
     for j in range(m):
-        ox = lpos[j, 0] - qx
-        oy = lpos[j, 1] - qy
-        oz = lpos[j, 2] - qz
-        o2 = ox * ox + oy * oy + oz * oz
-        io = 1.0 / np.sqrt(o2)
-        ox *= io
-        oy *= io
-        oz *= io
-        ax = lhb[3 * j, i]
-        ay = lhb[3 * j + 1, i]
-        az = lhb[3 * j + 2, i]
-        # rotation vector from the pixel's light direction to the sphere point's
-        wx = ay * oz - az * oy
-        wy = az * ox - ax * oz
-        wz = ax * oy - ay * ox
-        # angle / sin(angle) = 1 + sin^2 / 6 + O(sin^4); the angles are a few degrees
-        sc = 1.0 + (wx * wx + wy * wy + wz * wz) / 6.0
-        t = sc * (wx * torque[k, 3 * j] + wy * torque[k, 3 * j + 1] + wz * torque[k, 3 * j + 2])
-        rot[j] = t
-        a = rec[k, R_L] * rec[k, j] + t
+        b = 5 * j
+        t = (
+            lhb[3 * j, i] * near_rec[k, b]
+            + lhb[3 * j + 1, i] * near_rec[k, b + 1]
+            + lhb[3 * j + 2, i] * near_rec[k, b + 2]
+        )
+        rot[j, i] = t
+        a = near_rec[k, b + 4] + t
         an += a * a
-        x = rawb[j, i] * rp2b[j, i] / o2
+        x = obs_r2[j, i] * near_rec[k, b + 3]
         sb[j, i] = x
         sn2 += x * x
     rho = np.sqrt(sn2 / an) if an > 0 else 0.0
     nrm = 0.0
     for j in range(m):
-        x = sb[j, i] - rho * rot[j]
+        x = sb[j, i] - rho * rot[j, i]
         sb[j, i] = x
         nrm += x * x
     nrm = np.sqrt(nrm)
     inv = 1.0 / nrm if nrm > 0 else 0.0
     for j in range(m):
         sb[j, i] *= inv
-    return nrm
+    nrmb[i] = nrm
 
 
 def _pixel_kernel(
@@ -328,7 +337,7 @@ def _pixel_kernel(
     n_seed,
     tnormals,
     rec,
-    torque,
+    near_rec,
     max_step,
     n_steps,
     exact,
@@ -341,6 +350,7 @@ def _pixel_kernel(
     ppx,
     ppy,
     depth,
+    near_region,
     near_iter,
     out_n,
     out_a,
@@ -369,20 +379,24 @@ def _pixel_kernel(
     kb = np.empty(CHUNK, dtype=np.int64)
     nrmb = np.empty(CHUNK)
     nb = CHUNK if near else 1
-    rawb = np.empty((m, nb))  # near: the observation before the falloff
-    rp2b = np.empty((m, nb))  # near: squared distances pixel point -> lights
+    obs_r2 = np.empty((m, nb))  # near: observation x squared distance to the light
     lhb = np.empty((3 * m, nb))  # near: unit directions pixel point -> lights
     q = np.empty(m)  # the signature given to the exact search
-    rot = np.empty(m)  # scratch of the near-light correction
+    rot = np.empty((m, nb))  # scratch of the near-light correction
     # falloff of the first near pass: relative to the sphere's front point
-    front2 = np.empty(m)
+    inv_front2 = np.empty(m)
     for j in range(m):
         ox = lpos[j, 0] - s_centre[0]
         oy = lpos[j, 1] - s_centre[1]
         oz = lpos[j, 2] - s_centre[2] - s_radius
-        front2[j] = ox * ox + oy * oy + oz * oz
+        inv_front2[j] = 1.0 / (ox * ox + oy * oy + oz * oz)
     const_depth = depth.shape[0] == 1 and depth.shape[1] == 1
-    lean = not near and n_steps == 1  # the default: one step, from the start entry
+    # a (1, 1) near region is everywhere: the near-light correction applies to every pixel
+    near_all = near_region.shape[0] == 1 and near_region.shape[1] == 1
+    nearb = np.empty(CHUNK, dtype=np.bool_)  # the run's pixels that get the correction
+    # the default: one step, from the start entry (with near lights: one correction
+    # round at the start entry, then that step)
+    lean = n_steps == 1 and (not near or near_iter == 1)
     ox0 = origin[0]
     oy0 = origin[1]
     nan = np.nan
@@ -417,11 +431,18 @@ def _pixel_kernel(
                     if want_idx:
                         out_idx[r, c] = -1
                 continue
-            # (b) near lights: falloff relative to the sphere's front point
+            # (b) near lights: falloff relative to the sphere's front point, over each
+            # sub-run of valid near pixels (branch-free: vectorised)
+            n_near = 0
             if near:
                 for i in range(nc):
-                    if not ok[i]:
-                        continue  # its signature is zeroed in (c)
+                    v = ok[i] and (near_all or near_region[r, c0 + i])
+                    nearb[i] = v
+                    n_near += v
+            i1 = 0
+            while n_near > 0 and i1 < nc:
+                i0, i1 = _next_run(nearb, i1, nc)
+                for i in range(i0, i1):
                     c = c0 + i
                     zd = depth[0, 0] if const_depth else depth[r, c]
                     px = (c - ppx) / focal * zd
@@ -432,14 +453,13 @@ def _pixel_kernel(
                         ly = lpos[j, 1] - py
                         lz = lpos[j, 2] - pz
                         r2 = lx * lx + ly * ly + lz * lz
-                        rp2b[j, i] = r2
                         il = 1.0 / np.sqrt(r2)
                         lhb[3 * j, i] = lx * il
                         lhb[3 * j + 1, i] = ly * il
                         lhb[3 * j + 2, i] = lz * il
-                        x = sb[j, i]
-                        rawb[j, i] = x
-                        sb[j, i] = x * r2 / front2[j]
+                        x = sb[j, i] * r2
+                        obs_r2[j, i] = x
+                        sb[j, i] = x * inv_front2[j]
             # (c) unit signature and fine chart cell (branch-free: vectorised);
             # invalid pixels get a zero signature so that their cell is defined
             for i in range(nc):
@@ -471,6 +491,16 @@ def _pixel_kernel(
                     kb[i] = _nearest_exact(
                         m, q, kb[i], chart, origin, cell, gy, gx, starts, sig, nbr, max_ring
                     )
+            # (e0) near lights: the first correction round, at the start entry, over
+            # each sub-run of valid near pixels (branch-free: vectorised). The start
+            # entry is as good a linearisation point as the entry nearest a first
+            # far-light step (same errors on the bench's walkers) and saves that step
+            # and the normal's entry search.
+            i1 = 0
+            while n_near > 0 and i1 < nc:
+                i0, i1 = _next_run(nearb, i1, nc)
+                for i in range(i0, i1):
+                    _near_correct(m, sb, i, kb[i], near_rec, obs_r2, lhb, rot, nrmb)
             # (e) refinement and outputs
             if lean and 8 * n_ok >= 7 * nc:
                 # (nearly) all valid: branch-free over the run, NaN selected at the
@@ -507,21 +537,23 @@ def _pixel_kernel(
                 nx = np.float64(rec[k, R_N])
                 ny = np.float64(rec[k, R_N + 1])
                 nz = np.float64(rec[k, R_N + 2])
-                total = n_steps + (near_iter if near else 0)
-                for step_i in range(total):
-                    if step_i > 0:
-                        k2 = _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
-                        if near and step_i >= n_steps:
+                if near and nearb[i]:
+                    # correction rounds: the first (at the start entry) was (e0), each
+                    # later one at the entry nearest the current normal
+                    for step_i in range(near_iter):
+                        if step_i > 0:
+                            k = _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
+                            _near_correct(m, sb, i, k, near_rec, obs_r2, lhb, rot, nrmb)
+                        d0, d1, nx, ny, nz = _affine_step(m, sb, i, k, rec, max_step)
+                    nrm = nrmb[i]
+                else:
+                    for step_i in range(n_steps):
+                        if step_i > 0:
+                            k2 = _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
+                            if k2 == k:
+                                continue
                             k = k2
-                            nrm = _near_correct(
-                                m, sb, i, k, rec, torque, rawb, rp2b, lhb, lpos, s_centre,
-                                s_radius, rot,
-                            )  # fmt: skip
-                        elif k2 == k:
-                            continue
-                        else:
-                            k = k2
-                    d0, d1, nx, ny, nz = _affine_step(m, sb, i, k, rec, max_step)
+                        d0, d1, nx, ny, nz = _affine_step(m, sb, i, k, rec, max_step)
                 res, lnorm = _residual_and_lnorm(m, sb, i, k, rec, d0, d1)
                 if want_idx:
                     out_idx[r, c] = k
@@ -590,6 +622,7 @@ _INLINED = (
     _dot_sig,
     _nearest_exact,
     _entry_of_normal,
+    _next_run,
     _affine_step,
     _residual_and_lnorm,
     _near_correct,

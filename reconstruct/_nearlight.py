@@ -12,9 +12,12 @@ sphere's normal ``R_i n`` is (same angle to the light), so, with ``k_i = |l_i - 
 
 for the small rotation vector ``omega_i``. Given ``P`` (the pixel's ray times a depth)
 and a current normal ``n`` (a table entry), the observation is brought back to the
-sphere's geometry: ``S'_i = S_i / k_i - rho * omega_i . (n x grad L_i(n))``, whose
-signature is looked up as usual. This is repeated ``n_iter`` times, each at the entry
-nearest the current normal. The view direction is left alone (the sphere's calibration
+sphere's geometry: ``S'_i = S_i / k_i - rho * omega_i . (n x grad L_i(n))``, and the
+affine step of that entry refines the normal. The first round is at the entry whose
+signature is nearest the falloff-corrected observation, each of the ``n_iter - 1``
+later ones at the entry nearest the current normal. One round is the default: on the
+synthetic booth's walkers (true depth) it gave 2.13 deg mean error, two rounds 2.11,
+the far-light look-up 3.34. The view direction is left alone (the sphere's calibration
 holds the view dependence of its own points; moving the view vector as well made a
 worse fit in trials on the synthetic booth).
 
@@ -57,7 +60,7 @@ class NearLights:
     sphere_radius: float
     focal: float
     principal_point: tuple
-    n_iter: int = 2
+    n_iter: int = 1
 
     def __post_init__(self):
         pos = check_array("positions", self.positions, ndim=2, shape=(None, 3), finite=True)
@@ -87,7 +90,7 @@ class NearLights:
         focal: float,
         principal_point,
         frames_origin=(0, 0),
-        n_iter: int = 2,
+        n_iter: int = 1,
     ) -> NearLights:
         """Place the calibration's sphere in 3-D from its outline and physical radius.
 
@@ -184,10 +187,11 @@ def near_light_numpy(table, intensities, cols, rows, depth, near: NearLights):
     front = near.sphere_centre + np.array([0.0, 0.0, near.sphere_radius])
     s0 = s * rp2 / np.sum((near.positions - front) ** 2, axis=1)[None, :]
     index = table._brute_index(s0 / np.linalg.norm(s0, axis=1, keepdims=True))
-    n, albedo, residual = table._affine_numpy(s0, index)
     torque = table._torque()
-    for _ in range(near.n_iter):
-        index = np.argmax(n @ table.normals.T, axis=1)
+    n = albedo = residual = None
+    for round_i in range(near.n_iter):
+        if round_i > 0:
+            index = np.argmax(n @ table.normals.T, axis=1)
         nk = table.normals[index]
         q = near.sphere_centre + near.sphere_radius * nk  # (P, 3)
         to_q = near.positions[None, :, :] - q[:, None, :]

@@ -442,7 +442,8 @@ class SignatureTable:
         near : dict, optional
             Near-light geometry: ``positions`` (m, 3), ``sphere_centre`` (3,),
             ``sphere_radius``, ``focal``, ``principal_point``, ``depth`` ((H, W) or (1, 1)),
-            ``n_iter``.
+            ``n_iter`` and optionally ``region`` ((H, W) bool: the pixels corrected; the
+            others get the far-light look-up; default all).
 
         Returns
         -------
@@ -465,6 +466,7 @@ class SignatureTable:
         if near is None:
             lpos, centre, radius = np.zeros((m, 3)), np.zeros(3), 0.0
             focal, ppx, ppy, depth, n_iter = 1.0, 0.0, 0.0, np.ones((1, 1)), 0
+            near_region = np.ones((1, 1), dtype=bool)
         else:
             lpos = np.ascontiguousarray(near["positions"], dtype=np.float64)
             centre = np.ascontiguousarray(near["sphere_centre"], dtype=np.float64)
@@ -473,6 +475,10 @@ class SignatureTable:
             ppx, ppy = (float(v) for v in near["principal_point"])
             depth = near["depth"]
             n_iter = int(near["n_iter"])
+            near_region = near.get("region")
+            if near_region is None:
+                near_region = np.ones((1, 1), dtype=bool)
+            near_region = np.ascontiguousarray(near_region, dtype=bool)
         kernel(
             frames,
             region,
@@ -495,7 +501,7 @@ class SignatureTable:
             g["n_seed"],
             g["normals"],
             g["rec"],
-            g["torque"].reshape(g["torque"].shape[0], -1),
+            self._near_record(lpos, centre, radius) if near is not None else np.zeros((1, 5 * m)),
             self._ensure_aux()["max_step"],
             int(n_steps) if refine == "affine" else 0,
             search == "exact",
@@ -508,6 +514,7 @@ class SignatureTable:
             ppx,
             ppy,
             depth,
+            near_region,
             n_iter,
             out["normals"],
             out["albedo"],
@@ -521,6 +528,31 @@ class SignatureTable:
             valid = out["index"] >= 0
             out["index"][valid] = g["order"][out["index"][valid]]
         return out
+
+    def _near_record(self, positions, centre, radius):
+        """The kernel's per-entry near-light record (sorted entries, (N, 5 m)), cached.
+
+        Per light ``j``, columns ``5 j ..``: ``o x (n x grad L_j)`` with ``o`` the unit
+        vector from the entry's point on the calibration sphere (``centre + radius *
+        n``) toward the light (3), the inverse of their squared distance (1) and
+        ``L_j(n)`` (1); see ``reconstruct._ebps_kernel._near_correct``.
+        """
+        key = ("near_record", positions.tobytes(), centre.tobytes(), float(radius))
+        if key not in self._aux:
+            g = self._ensure_grid()
+            q = centre + radius * g["normals"]  # (N, 3)
+            to_light = positions[None, :, :] - q[:, None, :]  # (N, m, 3)
+            d2 = np.sum(to_light**2, axis=2)
+            unit = to_light / np.sqrt(d2)[..., None]
+            shading = g["norms"][:, None] * g["sig"]  # L(n) = ||L|| t
+            rec = np.concatenate(
+                [np.cross(unit, g["torque"]), 1.0 / d2[..., None], shading[..., None]], axis=2
+            )
+            # one light geometry per booth: keep the last few only
+            for old in [k for k in self._aux if k[0:1] == ("near_record",)][:-3]:
+                del self._aux[old]
+            self._aux[key] = np.ascontiguousarray(rec.reshape(q.shape[0], -1))
+        return self._aux[key]
 
     def _torque(self):
         """``n x grad L_i(n)`` of every entry: (N, m, 3) (zero where L_i is clipped)."""

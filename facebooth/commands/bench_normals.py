@@ -8,12 +8,13 @@ normals). Every method runs on the whole frame. Times are medians over repeated 
 in this process with BLAS limited to one thread, summed over the walkers; angular
 errors are over the ground-truth skin mask where the method returned a normal.
 
-``ebps_near`` is the booth's whole normal stage: the EBPS look-up, the weight mask, the
-face's distance found photometrically (:func:`reconstruct.estimate_distance`, first
-guess from the face's width) and the near-light look-up at that distance over the
-face's mask (dilated by 7 pixels; the first look-up's normals elsewhere); its time
-counts all four. ``ebps_near_true_distance_error_deg`` is the near-light look-up at the
-geometric-mean true depth of the skin (an oracle, for scale).
+``ebps_near`` is the booth's whole normal stage (:func:`facebooth._walker.booth_normals`):
+a far-light look-up of every 4th pixel and its weight mask find the face, the face's
+distance is found photometrically on it (:func:`reconstruct.estimate_distance`, around
+the rig's nominal distance) and one look-up of the whole frame corrects for the near
+lights within a margin of that face (far-light elsewhere); its time counts all of it.
+``ebps_near_true_distance_error_deg`` is the near-light look-up at the geometric-mean
+true depth of the skin (an oracle, for scale).
 
 ``lookup_error_deg`` measures the look-up alone: the skin pixels' true normals are
 rendered through the fitted shading model itself and looked up again (grid search plus
@@ -52,20 +53,14 @@ def _angles(a, b):
 def run(args):
     from capture import SyntheticBooth, default_rig
     from capture._ambient import subtract_ambient
-    from facebooth._walker import (
-        NOMINAL_FACE_WIDTH_MM,
-        estimate_mm_per_pixel,
-        near_light_lookup,
-    )
+    from facebooth._walker import booth_normals
     from reconstruct import (
         NearLights,
         calibrate_sphere,
         ebps_normals,
-        estimate_distance,
         evaluate_shading,
         find_sphere,
         photoface_normals,
-        weight_mask,
         woodham_normals,
     )
 
@@ -105,18 +100,12 @@ def run(args):
         focal=rig.focal_px,
         principal_point=rig.principal_point,
     )
-    h, w = rig.image_size[1], rig.image_size[0]
 
     def ebps_near(frames):
-        # the pipeline's normal stage on the whole frame (see the module's docstring)
-        first = ebps_normals(frames, cal)
-        wm = weight_mask(frames, first.normals, first.residual, centre=(w / 2, h / 2))
-        face = wm.mask & first.valid
-        _, guess = estimate_mm_per_pixel(face, rig, NOMINAL_FACE_WIDTH_MM)
-        found = estimate_distance(frames, cal, near, face, guess)
-        distances.append(found.distance_m)
-        # the second look-up only where the face is (as the pipeline does on its crop)
-        return near_light_lookup(frames, cal, near, first, face, found.distance_m).normals
+        # the booth's normal stage on the whole frame (see the module's docstring)
+        stage = booth_normals(frames, cal, near, initial_distance_m=rig.subject_distance_m)
+        distances.append(stage.distance_m)
+        return stage.result.normals
 
     distances = []
     methods = {
@@ -174,9 +163,9 @@ def run(args):
             "true_skin_mean": true_distances,
         },
         "lookup_implementation": "numba kernel on the frames: seeded chart grid (exact search "
-        "in ambiguous cells) + one precomputed affine Gauss-Newton step; ebps_near adds "
-        "the weight mask, the photometric distance and a near-light look-up with two "
-        "correction rounds at it",
+        "in ambiguous cells) + one precomputed affine Gauss-Newton step; ebps_near adds a "
+        "coarse look-up and weight mask, the photometric distance on it and one near-light "
+        "correction round at the start entry within the face's margin",
         "seed": args.seed,
         "repeats": args.repeats,
         "table_size": int(cal.table_normals.shape[0]),

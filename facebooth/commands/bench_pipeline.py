@@ -5,8 +5,9 @@ to height map out:
 
 - ``facebooth``: :func:`facebooth._walker.reconstruct_walker` (motion registration,
   ambient subtraction, face crop, EBPS normals calibrated on the booth's synthetic
-  reference sphere, the weight mask, weighted multigrid Poisson integration, the scale
-  from the face's width);
+  reference sphere and corrected for the near lights at the face's photometric distance
+  (:func:`facebooth._walker.booth_normals`), the weight mask, weighted multigrid Poisson
+  integration, perspective, at that distance);
 - ``photoface2010``: the Lambertian pipeline of the 2010 booth, measured in the same
   run: ambient subtraction, the same face crop, PHOTOFACE analytic normals (4-light
   least squares with the 3-light shadow check; the rig's light directions and
@@ -36,7 +37,7 @@ from facebooth._output import add_json_flag, emit, progress
 
 TARGET_RATIO = 3.0
 TARGET_RMSE_FRACTION = 1.0 / 3.0
-STAGES = ("ambient", "register", "crop", "normals", "mask", "near_light", "integrate")
+STAGES = ("ambient", "register", "crop", "normals", "mask", "integrate")
 
 
 def register(subparsers) -> None:
@@ -326,9 +327,9 @@ def _summary(args, per_walker, rejected, options):
             "facebooth": (
                 f"register ({'on' if options.register else 'off'}), ambient, crop "
                 f"({options.crop_detector}), EBPS {options.lookup_method}/"
-                f"{options.lookup_refine} ({options.implementation}), weight mask, photometric "
-                f"distance and near-light EBPS ({'on' if options.near_light else 'off'}), "
-                f"{options.integration} integration ({options.projection})"
+                f"{options.lookup_refine} ({options.implementation}; near-light "
+                f"{'on: coarse pass, photometric distance, one look-up' if options.near_light else 'off'}), "
+                f"weight mask, {options.integration} integration ({options.projection})"
             ),
             "photoface2010": (
                 "ambient, the same crop, PHOTOFACE analytic normals, Frankot-Chellappa"

@@ -4,10 +4,11 @@ import numpy as np
 import pytest
 
 from capture import SyntheticBooth, default_rig
+from capture._ambient import subtract_ambient
 from facebooth._calibrate import calibrate_rig
 from facebooth._pipeline import uncrop
-from facebooth._walker import PipelineOptions, reconstruct_walker
-from reconstruct import height_error_stats
+from facebooth._walker import PipelineOptions, booth_normals, reconstruct_walker
+from reconstruct import NearLights, ebps_normals, height_error_stats
 
 
 @pytest.fixture(scope="module")
@@ -53,3 +54,52 @@ def test_given_scale_is_kept_and_orthographic_still_runs(walker):
 def test_unknown_projection_is_refused():
     with pytest.raises(ValueError, match="projection must be one of perspective, orthographic"):
         PipelineOptions(projection="fisheye")
+
+
+def _angles(a, b):
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1)))
+
+
+def test_booth_normals_find_the_face_and_its_distance(walker):
+    rig, cal, _, _ = walker
+    fs, truth = SyntheticBooth(seed=3, rig=rig).render_walker(2, 1, motion=False)
+    frames = subtract_ambient(fs)[0].frames
+    lights = NearLights.from_calibration(
+        cal,
+        rig.light_positions,
+        sphere_radius_m=cal.meta["sphere_radius_m"],
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+    )
+    stage = booth_normals(frames, cal, lights, initial_distance_m=rig.subject_distance_m)
+    face = truth.face_mask
+    true_depth = float(np.exp(np.mean(np.log(truth.depth_m[face]))))
+    assert abs(stage.distance_m / true_depth - 1) < 0.03
+    assert not stage.estimate.at_bound
+    # the corrected region holds the face and not much more
+    assert stage.near_region[face].mean() > 0.95
+    assert stage.near_region.sum() < 2.0 * face.sum()
+    far = ebps_normals(frames, cal)
+    ok = face & stage.result.valid & far.valid
+    e_stage = _angles(stage.result.normals[ok], truth.normals[ok]).mean()
+    e_far = _angles(far.normals[ok], truth.normals[ok]).mean()
+    assert e_stage < 0.8 * e_far
+    # outside the corrected region it is the far-light look-up at the same threshold
+    same = ebps_normals(frames, cal, dark_threshold=stage.result.dark_threshold)
+    out = ~stage.near_region & same.valid
+    np.testing.assert_array_equal(stage.result.normals[out], same.normals[out])
+    # a known distance is used as given
+    given = booth_normals(frames, cal, lights, distance_m=1.9)
+    assert given.distance_m == 1.9 and given.estimate is None
+
+
+def test_booth_normals_refuse_a_frame_without_a_face(walker):
+    rig, cal, fs, _ = walker
+    frames = np.zeros((4, 120, 160))
+    lights = NearLights.from_calibration(
+        cal, rig.light_positions, sphere_radius_m=0.06, focal=rig.focal_px,
+        principal_point=rig.principal_point,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="no reliable face pixels"):
+        booth_normals(frames, cal, lights)

@@ -60,3 +60,63 @@ def test_near_light_arguments_are_checked(scene):
     with pytest.raises(ValueError, match="near_lights must place 4 lights"):
         ebps_normals(frames, cal, near_lights=NearLights(LIGHTS[:3], np.zeros(3), 0.06, 1.0, PP),
                      depth=2.0)  # fmt: skip
+
+
+def test_near_mask_corrects_only_its_pixels(scene):
+    cal, near, (frames, truth, depth, hit) = scene
+    region = hit & (truth[..., 2] > 0.3)
+    rows = np.arange(frames.shape[1])[:, None]
+    left = region & (np.arange(frames.shape[2])[None, :] < 120) & (rows >= 0)
+    exact = {"mask": region, "method": "grid-exact"}
+    part = ebps_normals(frames, cal, near_lights=near, depth=depth, near_mask=left, **exact)
+    far = ebps_normals(frames, cal, **exact)
+    whole = ebps_normals(frames, cal, near_lights=near, depth=depth, **exact)
+    right = region & ~left
+    # outside the near mask: the far-light look-up, bit for bit
+    np.testing.assert_array_equal(part.normals[right], far.normals[right])
+    np.testing.assert_array_equal(part.residual[right], far.residual[right])
+    # inside: the correction, as if it applied everywhere
+    np.testing.assert_array_equal(part.normals[left], whole.normals[left])
+    ref = ebps_normals(
+        frames, cal, mask=region, near_lights=near, depth=depth, near_mask=left,
+        method="brute", implementation="numpy",
+    )  # fmt: skip
+    ok = part.valid & ref.valid
+    d = angles_deg(part.normals[ok], ref.normals[ok])
+    assert np.percentile(d, 99) < 0.05
+    e_part = angles_deg(part.normals[left & ok], truth[left & ok]).mean()
+    e_far = angles_deg(far.normals[left & ok], truth[left & ok]).mean()
+    assert e_part < 0.5 * e_far
+    # depth only has to be valid where the correction applies
+    with pytest.raises(ValueError, match="depth must be finite and positive inside the mask"):
+        ebps_normals(frames, cal, near_lights=near, depth=depth, near_mask=hit | ~hit)
+
+
+def test_fully_valid_runs_agree_with_the_reference(scene):
+    # a square inside the sphere: every pixel of a run is valid, so the kernel takes its
+    # branch-free path for the correction and the step
+    cal, near, (frames, truth, depth, hit) = scene
+    rows, cols = np.nonzero(hit)
+    half = int(0.6 * np.sqrt(hit.sum() / np.pi))  # inside the outline: 0.6 < 1 / sqrt(2)
+    rc, cc = int(rows.mean()), int(cols.mean())
+    r0, r1, c0, c1 = rc - half, rc + half, cc - half, cc + half
+    sub = (slice(None), slice(r0, r1), slice(c0, c1))
+    lights = NearLights(
+        near.positions, near.sphere_centre, near.sphere_radius, near.focal,
+        (near.principal_point[0] - c0, near.principal_point[1] - r0),
+    )  # fmt: skip
+    z = depth[r0:r1, c0:c1]
+    exact = ebps_normals(frames[sub], cal, near_lights=lights, depth=z, method="grid-exact")
+    assert exact.valid.all()
+    ref = ebps_normals(
+        frames[sub], cal, near_lights=lights, depth=z, method="brute", implementation="numpy"
+    )
+    d = angles_deg(exact.normals.reshape(-1, 3), ref.normals.reshape(-1, 3))
+    assert np.percentile(d, 99) < 0.05 and d.max() < 0.5
+    # the seeded start: one round from the chart cell's entry, a little worse than from the
+    # exact nearest entry (the correction moves the signature a few entries away)
+    seeded = ebps_normals(frames[sub], cal, near_lights=lights, depth=z)
+    gt = truth[r0:r1, c0:c1].reshape(-1, 3)
+    e_seeded = angles_deg(seeded.normals.reshape(-1, 3), gt).mean()
+    e_exact = angles_deg(exact.normals.reshape(-1, 3), gt).mean()
+    assert e_exact < 1.0 and e_seeded < e_exact + 0.15
