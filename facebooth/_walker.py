@@ -50,7 +50,15 @@ class CaptureRejected(ValueError):
 
 @dataclass(frozen=True)
 class PipelineOptions:
-    """Options of :func:`reconstruct_walker` (defaults are the booth's)."""
+    """Options of :func:`reconstruct_walker` (defaults are the booth's).
+
+    ``near_light`` corrects the look-up for the booth's near lights
+    (:func:`booth_normals`; needs a calibration that knows its sphere's radius) at the
+    face's distance: found photometrically (``photometric_distance``), or else the rig's
+    nominal subject distance; a known ``mm_per_pixel`` given to
+    :func:`reconstruct_walker` fixes it instead. Without the correction the pixel size
+    comes from the face's width, taken as ``face_width_mm``.
+    """
 
     register: bool = True
     crop_detector: str = "auto"
