@@ -30,6 +30,27 @@ from facebooth._benchenv import benchmark_environment, describe_environment, med
 from facebooth._errors import UsageError
 from facebooth._output import add_json_flag, emit, progress
 
+TARGET_ERROR_RATIO = 0.5  # mean angular error, to Woodham's and to PHOTOFACE's
+TARGET_TIME_RATIO = 5.0  # time, to Woodham's
+TARGET_LOOKUP_DEG = 0.3  # look-up error against the fitted model's exact inverse
+
+
+def _meets(payload, name, ratio_key) -> dict:
+    """Which of the issue's targets the variant ``name`` meets, with the ratios."""
+    a = payload["angular_error_deg"]
+    to_woodham = a[name]["mean"] / a["woodham"]["mean"]
+    to_photoface = a[name]["mean"] / a["photoface"]["mean"]
+    out = {
+        "error_to_woodham": to_woodham,
+        "error_to_photoface": to_photoface,
+        "time_to_woodham": payload[ratio_key],
+        "error": bool(max(to_woodham, to_photoface) <= TARGET_ERROR_RATIO),
+        "time": bool(payload[ratio_key] <= TARGET_TIME_RATIO),
+        "lookup": bool(payload["lookup_error_deg"]["mean"] <= TARGET_LOOKUP_DEG),
+    }
+    out["all"] = out["error"] and out["time"] and out["lookup"]
+    return out
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -170,6 +191,19 @@ def run(args):
         "repeats": args.repeats,
         "table_size": int(cal.table_normals.shape[0]),
         "environment": describe_environment(1),
+    }
+    # the issue's targets, for the plain look-up and for the booth's whole normal stage
+    payload["targets"] = {
+        "error_ratio_max": TARGET_ERROR_RATIO,
+        "time_ratio_max": TARGET_TIME_RATIO,
+        "lookup_error_mean_max_deg": TARGET_LOOKUP_DEG,
+    }
+    payload["meets_targets"] = {
+        name: _meets(payload, name, ratio_key)
+        for name, ratio_key in (
+            ("ebps", "ratio_ebps_to_woodham"),
+            ("ebps_near", "ratio_ebps_near_to_woodham"),
+        )
     }
     a = payload["angular_error_deg"]
     summary = (
