@@ -4,21 +4,32 @@ The canonical frame is defined by the face itself, so that every capture of a pe
 lands on the same grid whatever the pose:
 
 - origin: the nose tip, the most protruding point of the symmetry profile;
-- z axis: the direction of the *vector area* of the skin inside a sphere of radius
-  ``radius_mm`` around the nose tip (the integral of the surface normal over that
-  patch). The patch is chosen in 3-D, so it is the same piece of skin in every pose,
-  and its vector area is a pose-covariant "facing direction"; for a symmetric face it
-  lies in the symmetry plane;
+- z axis: the direction of the *vector area* of the skin within ``radius_mm`` of the
+  nose tip (the integral of the surface normal over that patch, a pose-covariant
+  "facing direction"). The patch is taken on the canonical (u, v) grid and completed
+  by its mirror image (a cell without surface takes the mirrored normal of its mirror
+  cell), so that its support is symmetric and its vector area lies in the symmetry
+  plane even when one side of the face has no values;
 - x axis: the normal of the face's symmetry plane (found by mirroring the surface
   about candidate planes that contain the z axis and minimising the robust difference
   between the normals and their mirror images), pointing to the image's right;
   y = z × x points up.
 
+The holes of the valid region (eyes, nostrils, and whatever the reconstruction masked
+inside the face's outline: on some faces a shadowed or glossy flank of the nose, or its
+tip) are first filled by thin-plate interpolation of the height, and the alignment
+measures the filled surface; only reconstructed values are carried to the grid. Without
+the filling, a one-sided hole next to the nose moves the most convex cap and the
+profile's highest point to the hole's rim and turns the vector area toward the side
+that is present: on the synthetic booth's PCA faces, whose reconstructions often lack a
+nose flank, frames were off by up to ~18 degrees of yaw and ~20 mm.
+
 Nose-tip candidates are the most convex caps at the nose's scale (minima of the
 height's larger principal curvature, computed from the normals); the most convex one is
 kept unless another's surroundings are far more mirror-symmetric and face the camera far
-more squarely; nose tip, z axis and
-symmetry plane are then refined together for a few iterations. The surface is then
+more squarely (the candidates' axes are the vector areas of the skin within a sphere of
+``radius_mm``, before any symmetry is known); nose tip, z axis and symmetry plane are
+then refined together for a few iterations. The surface is then
 resampled on a regular (u, v) grid of the canonical frame by casting rays along its z
 axis into the source height map (Newton's method on the height, with the slope taken
 from the normals), normals are rotated into the canonical frame, and the mask is
@@ -34,7 +45,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage, optimize
+from scipy import ndimage, optimize, sparse
+from scipy.sparse import linalg as sparse_linalg
 
 from reconstruct._checks import check_array, check_mask, check_normals, check_same_shape
 
@@ -146,16 +158,83 @@ def _bilinear(img, rows, cols):
     return np.where(mask, v, np.nan)
 
 
+def _fill_holes(height, valid, s):
+    """Heights and normals inside the holes of ``valid``, by thin-plate interpolation.
+
+    A hole is a region without values that the face's outline encloses (eyes, nostrils,
+    and the shadows and highlights the reconstruction masks out: on some faces the
+    whole flank of the nose, or its tip). The filled height minimises the squared
+    Laplacian over the holes and their one-pixel ring, given the heights around them,
+    so slopes continue smoothly across a hole; the filled normals are those of the
+    filled height.
+
+    Returns ``(height, normals, holes)``: the height (H, W) with the holes filled
+    (unchanged elsewhere), the normals (H, W, 3) of the filled height (to be used in the
+    holes only; None when there is no hole) and the hole mask.
+    """
+    holes = ndimage.binary_fill_holes(valid) & ~valid
+    if not holes.any():
+        return height, None, holes
+    H, W = valid.shape
+    n_unknown = int(holes.sum())
+    index = np.full((H, W), -1, dtype=np.intp)
+    index[holes] = np.arange(n_unknown)
+    domain = valid | holes
+    padded = np.pad(domain, 1)
+    four = padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:]
+    rows, cols = np.nonzero(ndimage.binary_dilation(holes) & domain & four)
+    known = np.where(valid, height, 0.0)
+    eq = np.arange(rows.size)
+    a_rows, a_cols, a_vals = [], [], []
+    b = np.zeros(rows.size)
+    for dr, dc, wgt in ((0, 0, -4.0), (-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0)):
+        rr, cc = rows + dr, cols + dc
+        unknown = holes[rr, cc]
+        a_rows.append(eq[unknown])
+        a_cols.append(index[rr[unknown], cc[unknown]])
+        a_vals.append(np.full(int(unknown.sum()), wgt))
+        b[~unknown] -= wgt * known[rr[~unknown], cc[~unknown]]
+    A = sparse.csr_matrix(
+        (np.concatenate(a_vals), (np.concatenate(a_rows), np.concatenate(a_cols))),
+        shape=(rows.size, n_unknown),
+    )
+    # Every unknown has its own equation, so A has full column rank; the tiny ridge
+    # only guards the factorisation against round-off.
+    AtA = (A.T @ A + 1e-9 * sparse.identity(n_unknown)).tocsc()
+    x = sparse_linalg.spsolve(AtA, A.T @ b)
+    filled = height.copy()
+    filled[holes] = x
+    d_row, d_col = np.gradient(np.where(domain, filled, 0.0))
+    g = np.stack([-d_col / s, d_row / s, np.ones_like(filled)], axis=-1)  # (-dh/dx, -dh/dy, 1)
+    normals = g / np.linalg.norm(g, axis=-1, keepdims=True)
+    return filled, normals, holes
+
+
 class _Surface:
-    """The (cropped, smoothed) source surface with its sampling helpers."""
+    """The (cropped, smoothed) source surface with its sampling helpers.
+
+    ``h`` and ``n`` (height and normals) have the holes of the valid region filled
+    (:func:`_fill_holes`), so that the geometry the alignment measures (nose tip,
+    facing axis, symmetry) does not depend on which patches of skin the reconstruction
+    happened to mask; ``n_out`` and ``a`` (normals and albedo carried to the grid) and
+    ``real`` (their mask) hold only the reconstructed values.
+    """
 
     def __init__(self, height, normals, albedo, valid, s, r0, c0, sigma_px):
         self.s = float(s)
         self.r0, self.c0 = r0, c0
-        self.valid = valid
-        self.h = _smooth(height, valid, sigma_px)
-        n = _smooth(normals, valid, sigma_px)
-        self.n = n / np.linalg.norm(n, axis=2, keepdims=True)
+        self.real = valid
+        filled, fill_normals, holes = _fill_holes(height, valid, self.s)
+        self.holes = holes
+        self.valid = valid | holes
+        self.h = _smooth(filled, self.valid, sigma_px)
+        n_real = _smooth(normals, valid, sigma_px)
+        self.n_out = n_real / np.linalg.norm(n_real, axis=2, keepdims=True)
+        if holes.any():
+            n = _smooth(np.where(holes[..., None], fill_normals, normals), self.valid, sigma_px)
+            self.n = n / np.linalg.norm(n, axis=2, keepdims=True)
+        else:
+            self.n = self.n_out
         self.a = None if albedo is None else _smooth(albedo, valid, sigma_px)
 
     def points(self):
@@ -271,6 +350,54 @@ def _frame_from_z(z, x_hint):
     return np.stack([x, y, z])
 
 
+def _patch(surf, R, tip, radius, spacing):
+    """The surface within ``radius`` (in u, v) of ``tip`` on a square grid of frame ``R``.
+
+    The grid's columns are symmetric about u = 0 (column ``j`` and ``-1 - j`` are mirror
+    images), its rows run from v = +radius down. Returns ``U, V, W`` (canonical
+    coordinates; W is NaN where there is no valid surface), the canonical normals ``Nc``
+    of shape (K, K, 3) and ``valid`` (K, K).
+    """
+    k = int(np.floor(radius / spacing))
+    t = spacing * np.arange(-k, k + 1)
+    V, U = np.meshgrid(t[::-1], t, indexing="ij")
+    W, rr, cc = surf.cast(R, tip, U, V)
+    W = np.where(U**2 + V**2 < radius**2, W, np.nan)
+    Nc = _bilinear(surf.n, rr, cc) @ R.T  # canonical normals on the grid
+    valid = np.isfinite(W) & np.all(np.isfinite(Nc), axis=-1)
+    if valid.sum() < 100:
+        raise ValueError("no face found: too little surface around the nose tip candidate")
+    W = np.where(valid, W, np.nan)
+    Nc = np.where(valid[..., None], Nc, np.nan)
+    return U, V, W, Nc, valid
+
+
+def _symmetric_axis(surf, R, tip, radius, spacing):
+    """The facing axis of the patch around ``tip`` completed by its mirror image.
+
+    ``R``'s x axis is taken as the normal of the symmetry plane (through ``tip``). A
+    surface cell whose mirror cell has no value (a masked shadow or highlight on one
+    side of the nose, a cheek hidden by the pose) gets the mirrored normal of its
+    mirror cell, so that the vector area is that of a symmetric support. The plain
+    vector area of the valid skin is biased toward the side that is present: one
+    missing side of the nose turns the axis by up to ~15 degrees in yaw, where the
+    completed patch keeps the axis in the symmetry plane.
+
+    Returns the unit axis in source coordinates and the share of the patch's cells
+    that were completed from their mirror.
+    """
+    U, V, W, Nc, valid = _patch(surf, R, tip, radius, spacing)
+    mirror = Nc[:, ::-1] * np.array([-1.0, 1.0, 1.0])
+    mvalid = valid[:, ::-1]
+    n = np.where(valid[..., None], Nc, mirror)
+    use = valid | mvalid
+    n = n[use]
+    a = (n / np.clip(n[:, 2:3], 0.2, None)).sum(axis=0)
+    a = R.T @ (a / np.linalg.norm(a))
+    filled = float(np.sum(use & ~valid) / max(int(use.sum()), 1))
+    return a, filled
+
+
 def _symmetry(surf, R, tip, radius, spacing, coarse=True):
     """Roll angle and offset of the symmetry line in the (u, v) plane, and residuals.
 
@@ -284,16 +411,7 @@ def _symmetry(surf, R, tip, radius, spacing, coarse=True):
     Returns theta (rad), d (mm), the RMS height asymmetry (mm) and the median normal
     asymmetry (degrees) at the optimum.
     """
-    t = np.arange(-radius, radius + spacing / 2, spacing)
-    V, U = np.meshgrid(t[::-1], t, indexing="ij")
-    W, rr, cc = surf.cast(R, tip, U, V)
-    W = np.where(U**2 + V**2 < radius**2, W, np.nan)
-    Nc = _bilinear(surf.n, rr, cc) @ R.T  # canonical normals on the grid
-    valid = np.isfinite(W) & np.all(np.isfinite(Nc), axis=-1)
-    if valid.sum() < 100:
-        raise ValueError("no face found: too little surface around the nose tip candidate")
-    W = np.where(valid, W, np.nan)
-    Nc = np.where(valid[..., None], Nc, np.nan)
+    U, V, W, Nc, valid = _patch(surf, R, tip, radius, spacing)
     uu, vv, ww, nn = U[valid], V[valid], W[valid], Nc[valid]
 
     def mirrored(theta, d):
@@ -497,17 +615,23 @@ def align_face(
     best = min(f[0] for f in found)
     _, tip, R = next(f for f in found if f[0] <= best + 15.0)  # most convex acceptable
     rms = sym_deg = np.nan
+    z = _facing_axis(P, N, tip, radius)
+    R = _frame_from_z(z, R[0])
     for it in range(max(1, int(n_iter))):
-        z = _facing_axis(P, N, tip, radius)
-        R = _frame_from_z(z, R[0])
         theta, d, rms, sym_deg = _symmetry(surf, R, tip, radius, sym_spacing, coarse=it == 0)
         x = np.cos(theta) * R[0] + np.sin(theta) * R[1]
         R = _frame_from_z(z, x)
         tip = tip + d * R[0]
+        # The axis of the patch completed by its mirror image (a side of the face
+        # without values does not turn it), then x made orthogonal to it again.
+        z_new, _ = _symmetric_axis(surf, R, tip, radius, sym_spacing)
+        turn = float(np.degrees(np.arccos(np.clip(np.dot(z, z_new), -1.0, 1.0))))
+        z = z_new
+        R = _frame_from_z(z, R[0])
         new_tip = _tip_on_profile(surf, R, tip, 12.0, sym_spacing)
         moved = np.linalg.norm(new_tip - tip)
         tip = new_tip
-        if moved < 0.05 and abs(theta) < 1e-4 and abs(d) < 0.05:
+        if moved < 0.05 and abs(theta) < 1e-4 and abs(d) < 0.05 and turn < 0.05:
             break
     # the output grid
     u0 = float(centre_mm[0]) - extent_mm / 2 + spacing / 2
@@ -517,9 +641,9 @@ def align_face(
     V = v0 - ii * spacing
     W, rr, cc = surf.cast(R, tip, U, V)
     ok = np.isfinite(W)
-    vmask = _bilinear(surf.valid.astype(np.float64), rr, cc)
+    vmask = _bilinear(surf.real.astype(np.float64), rr, cc)
     ok &= np.nan_to_num(vmask) > 0.999
-    nn = _bilinear(surf.n, rr, cc) @ R.T
+    nn = _bilinear(surf.n_out, rr, cc) @ R.T
     nn /= np.linalg.norm(nn, axis=-1, keepdims=True)
     ok &= np.all(np.isfinite(nn), axis=-1)
     if surf.a is not None:

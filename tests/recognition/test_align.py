@@ -159,3 +159,110 @@ def test_synthetic_booth_sessions_align_alike():
     # pose differences between the passes are recovered (the person's own axis cancels)
     assert b.yaw - a.yaw == pytest.approx(poses[1]["yaw"] - poses[0]["yaw"], abs=1.5)
     assert b.roll - a.roll == pytest.approx(poses[1]["roll"] - poses[0]["roll"], abs=1.5)
+
+
+def _nose_holes(render, flank_sign, flank_u, flank_v, tip_radius):
+    """The render with one flank of the nose and its tip masked out, as a reconstruction
+    masks a shadowed or glossy nose (a one-sided hole next to the nose tip).
+
+    The flank is ``flank_u[0] < flank_sign * u < flank_u[1]``, ``flank_v[0] < v <
+    flank_v[1]`` in the face's own (u, v), the tip a disc of ``tip_radius`` mm.
+    """
+    height, n, m, albedo, Rp, t = render
+    rows, cols = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]].astype(float)
+    # the face coordinates of each pixel's surface point, from its height and the pose
+    q = np.einsum("ij,...j->...i", Rp.T, np.stack([cols * S, -rows * S, height], -1) - t)
+    u, v = q[..., 0], q[..., 1]
+    flank = (flank_sign * u > flank_u[0]) & (flank_sign * u < flank_u[1])
+    flank &= (v > flank_v[0]) & (v < flank_v[1])
+    tip = u**2 + (v + 1.0) ** 2 < tip_radius**2
+    keep = m & ~flank & ~tip
+    return (
+        np.where(keep, height, np.nan),
+        np.where(keep[..., None], n, np.nan),
+        keep,
+        np.where(keep, albedo, np.nan),
+    )
+
+
+@pytest.mark.parametrize(
+    "pose, holes, tip_tol_px, normal_tol_deg",
+    [
+        ((8.0, 9.0, 3.0), (1.0, (2.0, 16.0), (-14.0, 22.0), 4.0), 1.5, 1.0),
+        ((-9.0, -7.0, -4.0), (-1.0, (1.0, 20.0), (-14.0, 35.0), 6.0), 3.0, 1.5),
+        ((6.0, 10.0, 0.0), (-1.0, (1.0, 20.0), (-14.0, 35.0), 6.0), 3.0, 1.5),
+    ],
+)
+def test_masked_nose_flank_and_tip(frontal, pose, holes, tip_tol_px, normal_tol_deg):
+    """A hole over one flank of the nose and its tip does not turn or shift the frame.
+
+    Without the holes filled, the vector area of the remaining skin leans toward the
+    present flank, the nose tip moves to the hole's rim and the symmetry fit follows
+    it: 6-22 degrees and 6-65 mm off on these renders, as on the synthetic booth's PCA
+    faces whose reconstruction masks a shadowed nose flank. The filled tip is a little
+    flatter than the real one, so the larger tip hole moves the tip by up to ~2 mm (and
+    the grid with it: a median normal difference of ~1.1 degrees).
+    """
+    ref, _, t0 = frontal
+    render = _render(*pose, shift_mm=(4.0, -3.0))
+    Rp, t = render[4], render[5]
+    h, n, m, a = _nose_holes(render, *holes)
+    got = align_face(h, n, m, S, a, grid_size=48, extent_mm=150.0)
+    rel = got.rotation.T @ ref.rotation
+    assert np.degrees(np.arccos(np.clip((np.trace(rel @ Rp.T) - 1) / 2, -1, 1))) < 1.5
+    p = Rp @ (ref.nose_tip_mm - t0) + t
+    row, col = -p[1] / S, p[0] / S
+    assert np.hypot(got.nose_tip_px[0] - row, got.nose_tip_px[1] - col) < tip_tol_px
+    # the holes stay holes on the grid (the filled values only guide the alignment)
+    assert got.mask.sum() < 0.97 * ref.mask.sum()
+    both = ref.mask & got.mask
+    assert np.median(_angle(ref.normals[both], got.normals[both])) < normal_tol_deg
+
+
+@pytest.mark.parametrize("pose, cut_mm", [((8.0, 9.0, 3.0), 35.0), ((-9.0, -7.0, -4.0), 28.0)])
+def test_one_cheek_missing(frontal, pose, cut_mm):
+    """Skin missing on one side of the outline (u > cut_mm) does not turn the frame.
+
+    The vector area of the skin that is present leans toward it (6-8.5 degrees off on
+    these renders); the mirror-completed patch keeps the axis in the symmetry plane.
+    """
+    ref, _, t0 = frontal
+    h, n, m, a, Rp, t = _render(*pose, shift_mm=(4.0, -3.0))
+    rows, cols = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]].astype(float)
+    q = np.einsum("ij,...j->...i", Rp.T, np.stack([cols * S, -rows * S, h], -1) - t)
+    keep = m & ~(q[..., 0] > cut_mm)
+    got = align_face(
+        np.where(keep, h, np.nan),
+        np.where(keep[..., None], n, np.nan),
+        keep,
+        S,
+        grid_size=48,
+        extent_mm=150.0,
+    )
+    rel = got.rotation.T @ ref.rotation
+    assert np.degrees(np.arccos(np.clip((np.trace(rel @ Rp.T) - 1) / 2, -1, 1))) < 1.0
+    p = Rp @ (ref.nose_tip_mm - t0) + t
+    assert np.hypot(got.nose_tip_px[0] + p[1] / S, got.nose_tip_px[1] - p[0] / S) < 1.0
+
+
+def test_fill_holes_reproduces_quadratics():
+    """The thin-plate fill is exact for a quadratic height (its Laplacian is constant)."""
+    from recognition._align import _fill_holes
+
+    rows, cols = np.mgrid[0:60, 0:70].astype(float)
+    x, y = cols * S, -rows * S
+    height = 30.0 - 0.01 * (x - 25.0) ** 2 - 0.02 * (y + 20.0) ** 2 + 0.004 * x * y
+    valid = np.ones(height.shape, bool)
+    valid[:2] = valid[-2:] = False
+    valid[:, :2] = valid[:, -2:] = False
+    valid[20:32, 15:40] = False  # a hole
+    valid[40:44, 50:53] = False  # and another
+    filled, normals, holes = _fill_holes(np.where(valid, height, np.nan), valid, S)
+    assert holes.sum() == 12 * 25 + 4 * 3
+    np.testing.assert_allclose(filled[holes], height[holes], atol=1e-6)
+    dx = -0.02 * (x - 25.0) + 0.004 * y
+    dy = -0.04 * (y + 20.0) + 0.004 * x
+    g = np.stack([-dx, -dy, np.ones_like(x)], -1)
+    g /= np.linalg.norm(g, axis=-1, keepdims=True)
+    assert np.max(_angle(normals[holes], g[holes])) < 0.05
+    assert np.all(np.isnan(filled[~valid & ~holes]))
