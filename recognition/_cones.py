@@ -8,7 +8,9 @@ by non-negative least squares) and a low-dimensional linear subspace fitted to t
 uncentred PCA (for the fast orthogonal-projection distance). A probe image is recognised by
 its nearest cone or subspace. Real faces are not Lambertian: a robust cone distance (a Huber
 loss minimised by reweighted NNLS, :func:`robust_cone_distance`) lets the few pixels the cone
-cannot explain (specular highlights, misplaced shadow edges, background) count linearly.
+cannot explain (specular highlights, misplaced shadow edges, background) count linearly;
+optionally the residuals are weighted by a shot-noise model and saturated pixels left out,
+so that the bright lit part of an extreme-light image does not drown the dim rest.
 
 Axes: x to the image's right, y up, z toward the camera; row index grows downward. Heights
 are in pixel units. Probe and template must be on the same grid (align the probe first).
@@ -411,16 +413,70 @@ def _huber_fit(rays, x, threshold, scale, n_iter):
     return coef, float(np.sqrt(2.0 * np.sum(rho)))
 
 
-def _check_robust(threshold, n_iter, scale="mad"):
+def _check_robust(threshold, n_iter, scale="mad", noise_floor=None, saturation=None):
     if not (np.isfinite(threshold) and threshold > 0):
         raise ValueError(f"threshold must be a positive number; got {threshold!r}")
     if int(n_iter) != n_iter or n_iter < 0:
         raise ValueError(f"n_iter must be a non-negative integer; got {n_iter!r}")
     check_option("scale", scale, ("mad", "rms"))
+    for name, value in (("noise_floor", noise_floor), ("saturation", saturation)):
+        if value is not None and not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number or None; got {value!r}")
     return float(threshold), int(n_iter)
 
 
-def robust_cone_distance(template: ConeTemplate, images, *, threshold=0.5, scale="mad", n_iter=3):
+def _noise_whitened(rays, x, noise_floor, saturation):
+    """The fit problem with saturated pixels dropped and rows weighted by shot noise.
+
+    A camera pixel's noise variance grows with its signal (photon noise) above a floor
+    (read noise, quantisation): ``var ~ noise_floor + value`` in grey levels. Weighting the
+    squared residuals by ``1 / (noise_floor + (x + fit) / 2)``, with ``fit`` the
+    least-squares cone fit, keeps the bright lit part of an extreme-light image (where a
+    misplaced shadow edge or a highlight costs most) from drowning the dimly lit rest of
+    the face, which carries the identity under such light. The mean of ``x`` and ``fit``
+    is used because either alone over-weights the pixels one of them calls dark (a
+    shadow the cone misplaces). Pixels at or above ``saturation`` say nothing about the
+    light's strength and are dropped.
+
+    ``rays`` has shape (n_generators, P) and ``x`` shape (P,), in grey levels. Returns the
+    scaled generators and probe of the whitened problem, or None for an all-dark probe.
+    """
+    if saturation is not None:
+        keep = x < saturation
+        rays, x = rays[:, keep], x[keep]
+    norm = float(np.linalg.norm(x))
+    if norm == 0:
+        return None
+    x = x / norm
+    if noise_floor is None:
+        return rays, x
+    fit = _gram_nnls(rays, np.ones_like(x), x) @ rays
+    w = 1.0 / (noise_floor / norm + 0.5 * (x + np.maximum(fit, 0.0)))
+    sw = np.sqrt(w / np.mean(w))
+    return rays * sw, x * sw
+
+
+def _robust_distance(rays, x, threshold, scale, n_iter, noise_floor, saturation):
+    """Relative Huber distance of one probe ``x`` (grey levels, shape (P,)) to a cone."""
+    if noise_floor is None and saturation is None:
+        return _huber_fit(rays, _unit(x), threshold, scale, n_iter)[1]
+    problem = _noise_whitened(rays, x, noise_floor, saturation)
+    if problem is None:  # an all-dark probe lies in every cone
+        return 0.0
+    r, xw = problem
+    return _huber_fit(r, xw, threshold, scale, n_iter)[1] / float(np.linalg.norm(xw))
+
+
+def robust_cone_distance(
+    template: ConeTemplate,
+    images,
+    *,
+    threshold=0.5,
+    scale="mad",
+    n_iter=3,
+    noise_floor=None,
+    saturation=None,
+):
     """Distance of images to the template's cone under a Huber loss (robust to highlights).
 
     Each probe is scaled to unit norm and fitted by ``min_{a >= 0} sum_p rho_c(x_p -
@@ -443,18 +499,28 @@ def robust_cone_distance(template: ConeTemplate, images, *, threshold=0.5, scale
     n_iter : int
         Reweighting iterations after the least-squares fit (0 gives the Huber loss of the
         least-squares fit).
+    noise_floor : float, optional
+        Sensor noise variance floor in the images' grey levels. When given, each pixel's
+        residual is weighted by ``1 / (noise_floor + (x + fit) / 2)`` (shot noise, with
+        ``fit`` the least-squares cone fit; weights scaled to mean 1) before the Huber fit,
+        and the distance is relative to the weighted norm of the probe.
+    saturation : float, optional
+        Grey level at or above which a probe pixel is saturated and left out.
 
     Returns
     -------
     ndarray of shape (n,)
-        ``sqrt(2 sum rho_c(r))`` in [0, 1]; never above :func:`cone_distance` (the Huber
-        loss of the least-squares fit is below half its squared residual and every
-        reweighted NNLS step lowers it).
+        ``sqrt(2 sum rho_c(r))`` in [0, 1]; without ``noise_floor`` and ``saturation``
+        never above :func:`cone_distance` (the Huber loss of the least-squares fit is below
+        half its squared residual and every reweighted NNLS step lowers it). An all-zero
+        probe has distance 0.
     """
-    threshold, n_iter = _check_robust(threshold, n_iter, scale)
-    v = _unit(_probe_vectors(images, template.mask))
+    threshold, n_iter = _check_robust(threshold, n_iter, scale, noise_floor, saturation)
+    v = _probe_vectors(images, template.mask)
     rays = template.rays.astype(np.float64)
-    return np.array([_huber_fit(rays, x, threshold, scale, n_iter)[1] for x in v])
+    return np.array(
+        [_robust_distance(rays, x, threshold, scale, n_iter, noise_floor, saturation) for x in v]
+    )
 
 
 def render_lamp_photos(
@@ -526,7 +592,15 @@ def render_lamp_photos(
 
 
 def cone_projection(
-    template: ConeTemplate, image, *, loss="l2", threshold=0.5, scale="mad", n_iter=3
+    template: ConeTemplate,
+    image,
+    *,
+    loss="l2",
+    threshold=0.5,
+    scale="mad",
+    n_iter=3,
+    noise_floor=None,
+    saturation=None,
 ):
     """The nearest image in the template's cone and its non-negative coefficients.
 
@@ -537,9 +611,9 @@ def cone_projection(
     loss : {"l2", "huber"}
         Least-squares fit (:func:`cone_distance`) or the robust fit of
         :func:`robust_cone_distance`.
-    threshold, scale, n_iter
-        Huber threshold, its unit and the reweighting iterations (see
-        :func:`robust_cone_distance`).
+    threshold, scale, n_iter, noise_floor, saturation
+        Huber threshold, its unit, the reweighting iterations, the shot-noise weighting
+        and the saturation level (see :func:`robust_cone_distance`).
 
     Returns
     -------
@@ -558,10 +632,22 @@ def cone_projection(
     rays = template.rays.astype(np.float64)
     norm = np.linalg.norm(v)
     if loss == "huber":
-        threshold, n_iter = _check_robust(threshold, n_iter, scale)
-        x = v / norm if norm > 0 else v
-        coef, dist = _huber_fit(rays, x, threshold, scale, n_iter)
-        coef = coef * norm
+        threshold, n_iter = _check_robust(threshold, n_iter, scale, noise_floor, saturation)
+        if noise_floor is None and saturation is None:
+            x = v / norm if norm > 0 else v
+            coef, dist = _huber_fit(rays, x, threshold, scale, n_iter)
+            coef = coef * norm
+        else:
+            problem = _noise_whitened(rays, v, noise_floor, saturation)
+            if problem is None:
+                coef, dist = np.zeros(len(rays)), 0.0
+            else:
+                r, xw = problem
+                coef, dist = _huber_fit(r, xw, threshold, scale, n_iter)
+                kept = v if saturation is None else v[v < saturation]
+                # back to grey levels: the whitened problem divides the probe by its norm
+                coef = coef * float(np.linalg.norm(kept))
+                dist = dist / float(np.linalg.norm(xw))
     else:
         coef, rnorm = nnls(rays.T, v, maxiter=50 * len(rays))
         dist = float(rnorm / norm) if norm > 0 else 0.0
@@ -587,6 +673,11 @@ class ConeMatcher:
         probe's RMS value (see :func:`robust_cone_distance`).
     n_iter : int
         Huber reweighting iterations.
+    noise_floor : float, optional
+        With ``loss="huber"``, weight the residuals by shot noise above this variance
+        floor (grey levels; see :func:`robust_cone_distance`).
+    saturation : float, optional
+        With ``loss="huber"``, leave out probe pixels at or above this grey level.
     shortlist : int, optional
         With ``loss="huber"``, compute the robust distance only to the ``shortlist``
         templates nearest by the least-squares distance; the others keep their
@@ -601,13 +692,24 @@ class ConeMatcher:
     """
 
     def __init__(
-        self, method="subspace", *, loss="l2", threshold=0.5, scale="mad", n_iter=3, shortlist=None
+        self,
+        method="subspace",
+        *,
+        loss="l2",
+        threshold=0.5,
+        scale="mad",
+        n_iter=3,
+        noise_floor=None,
+        saturation=None,
+        shortlist=None,
     ):
         self.method = method
         self.loss = loss
         self.threshold = threshold
         self.scale = scale
         self.n_iter = n_iter
+        self.noise_floor = noise_floor
+        self.saturation = saturation
         self.shortlist = shortlist
 
     def fit(self, templates, labels=None):
@@ -617,13 +719,19 @@ class ConeMatcher:
         if self.loss == "huber":
             if self.method != "cone":
                 raise ValueError('loss="huber" needs method="cone"; got method="subspace"')
-            _check_robust(self.threshold, self.n_iter, self.scale)
+            _check_robust(
+                self.threshold, self.n_iter, self.scale, self.noise_floor, self.saturation
+            )
             if self.shortlist is not None and (
                 int(self.shortlist) != self.shortlist or self.shortlist < 1
             ):
                 raise ValueError(
                     f"shortlist must be a positive integer or None; got {self.shortlist!r}"
                 )
+        elif self.noise_floor is not None or self.saturation is not None:
+            raise ValueError(
+                'noise_floor and saturation weight the robust distance: they need loss="huber"'
+            )
         templates = list(templates)
         if not templates or not all(isinstance(t, ConeTemplate) for t in templates):
             raise ValueError("templates must be a non-empty sequence of ConeTemplate")
@@ -667,7 +775,13 @@ class ConeMatcher:
 
     def _robust_to(self, template, images):
         return robust_cone_distance(
-            template, images, threshold=self.threshold, scale=self.scale, n_iter=self.n_iter
+            template,
+            images,
+            threshold=self.threshold,
+            scale=self.scale,
+            n_iter=self.n_iter,
+            noise_floor=self.noise_floor,
+            saturation=self.saturation,
         )
 
     def decision_function(self, images) -> np.ndarray:
