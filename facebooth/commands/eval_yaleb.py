@@ -5,11 +5,15 @@ test on subsets 2-5; error rates per subset for correlation, Eigenfaces (with an
 the first three components), the 3-D linear subspace, the exact cones with attached or cast
 shadows, and the k-D subspace approximation of the cast-shadow cone. The cones are built
 per subject from calibrated photometric stereo of the subset-1 images (light directions from
-the file names) and a Poisson-integrated height; by default the rays use the normals of
-that integrated height with the albedo refitted (``--normals``), and a probe's distance to a
-cone is the robust Huber NNLS distance (``--loss``; the least-squares NNLS figures are
-reported too, as ``cones_attached_l2`` and ``cones_cast_l2``). Frames flagged ``.pgm.bad``
-stay in the test sets, as in the literature.
+the file names; black frames whose strobe did not fire are left out of training) and a
+Poisson-integrated height; by default that height is blended half-and-half with the
+gallery's median height (``--shape-prior``: seven near-frontal lights leave the large-scale
+shape poorly determined), the rays use the normals of the blended height with the albedo
+refitted (``--normals``), and a probe's distance to a cone is the robust Huber NNLS
+distance with shot-noise weights and saturated pixels left out (``--loss``,
+``--noise-floor``, ``--saturation``; the least-squares NNLS figures are reported too, as
+``cones_attached_l2`` and ``cones_cast_l2``). Frames flagged ``.pgm.bad`` stay in the test
+sets, as in the literature.
 """
 
 from __future__ import annotations
@@ -72,6 +76,13 @@ def register(subparsers) -> None:
         "photometric-stereo normals",
     )
     p.add_argument(
+        "--shape-prior",
+        type=float,
+        default=0.5,
+        help="weight of the gallery's median face height blended into each subject's "
+        "integrated height (default 0.5; 0 for the subject's own height alone)",
+    )
+    p.add_argument(
         "--loss",
         choices=("huber", "l2"),
         default="huber",
@@ -86,6 +97,20 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--huber-iter", type=int, default=2, help="Huber reweighting iterations (default 2)"
+    )
+    p.add_argument(
+        "--noise-floor",
+        type=float,
+        default=5.0,
+        help="robust distance: weight residuals by shot noise, variance NOISE_FLOOR + signal "
+        "in grey levels (default 5; 0 for unweighted)",
+    )
+    p.add_argument(
+        "--saturation",
+        type=float,
+        default=240.0,
+        help="robust distance: leave out probe pixels at or above this grey level "
+        "(default 240; 0 keeps every pixel)",
     )
     p.add_argument(
         "--shortlist",
@@ -109,18 +134,32 @@ def _data_dir(arg):
     return root / "yaleb_cropped"
 
 
-def build_cones(train, k, *, rays, dims, height_scale, extra, shadows, surface="integrated"):
-    """Photometric stereo + integration + cone template for subject index ``k``.
+def _lit_frames(images):
+    """Which training frames saw their light: mean above 5% of the subject's median mean.
 
-    With ``surface="integrated"`` the cone uses the normals of the integrated height (which
-    are integrable, so the noise of seven near-frontal lights is smoothed away) and the
-    albedo refitted to them; with ``"ps"`` the raw photometric-stereo normals and albedo.
+    A few subset-1 frames of the data set are black (the strobe did not fire; they are
+    flagged ``.bad``); as photometric-stereo input they would claim a shadow everywhere.
+    """
+    means = images.reshape(len(images), -1).mean(axis=1)
+    return means > 0.05 * np.median(means)
+
+
+def subject_surface(train, k):
+    """Photometric stereo and Poisson integration of subject ``k``'s lit training frames.
+
+    Returns the integrated height (median over the grid subtracted, so heights of several
+    subjects can be combined), the raw photometric-stereo albedo and normals, and the lit
+    frames and their lights.
     """
     import reconstruct
-    from recognition import cone_template, fit_albedo, height_normals, photometric_stereo
+    from recognition import photometric_stereo
 
-    sel = train.labels == k
-    albedo, normals = photometric_stereo(train.images[sel], train.light_directions[sel])
+    sel = np.flatnonzero(train.labels == k)
+    sel = sel[_lit_frames(train.images[sel])]
+    if len(sel) < 3:
+        raise CommandError(f"{train.subjects[k]} has fewer than 3 lit subset-1 frames")
+    images, lights = train.images[sel], train.light_directions[sel]
+    albedo, normals = photometric_stereo(images, lights)
     ok = np.all(np.isfinite(normals), axis=-1) & (normals[..., 2] > 0.05)
     if ok.mean() < 0.5:
         raise CommandError(
@@ -130,11 +169,49 @@ def build_cones(train, k, *, rays, dims, height_scale, extra, shadows, surface="
     normals = np.where(ok[..., None], normals, np.array([0.0, 0.0, 1.0]))
     albedo = np.where(ok, albedo, 0.0)
     height = reconstruct.integrate(normals)
+    return {
+        "height": height - np.median(height),
+        "albedo": albedo,
+        "normals": normals,
+        "images": images,
+        "lights": lights,
+    }
+
+
+def build_cones(
+    surf,
+    *,
+    rays,
+    dims,
+    height_scale,
+    extra,
+    shadows,
+    surface="integrated",
+    prior_height=None,
+    prior_weight=0.0,
+):
+    """Cone template of one subject from its :func:`subject_surface`.
+
+    With ``surface="integrated"`` the cone uses the normals of the integrated height (which
+    are integrable, so the noise of seven near-frontal lights is smoothed away) and the
+    albedo refitted to them; with ``"ps"`` the raw photometric-stereo normals and albedo.
+    ``prior_weight`` > 0 (with ``"integrated"``) blends the height with ``prior_height``
+    (the gallery's median face) first: ``(1 - w) * height + w * prior``. Lights within 12
+    degrees of the camera axis fix the fine relief but hardly the large-scale shape (the
+    depth of the nose against the forehead and cheeks, a tilt), which decides where the
+    shadows of extreme lights fall; faces share that shape far more than their
+    photometric-stereo estimates do.
+    """
+    from recognition import cone_template, fit_albedo, height_normals
+
+    height, albedo, normals = surf["height"], surf["albedo"], surf["normals"]
     if surface == "integrated":
+        if prior_weight > 0:
+            height = (1.0 - prior_weight) * height + prior_weight * prior_height
         normals = height_normals(height)
-        albedo = fit_albedo(train.images[sel], train.light_directions[sel], normals)
+        albedo = fit_albedo(surf["images"], surf["lights"], normals)
         albedo = np.where(np.isfinite(albedo), albedo, 0.0)
-    gens = train.images[sel] if extra == "train" else None
+    gens = surf["images"] if extra == "train" else None
     return cone_template(
         albedo,
         normals,
@@ -180,25 +257,37 @@ def evaluate(data, args):
         preds[name] = clf.classes_[np.argmax(scores[name], axis=1)]
 
     n_subj = len(data.subjects)
+    t0 = time.perf_counter()
+    surfaces = [subject_surface(train, k) for k in range(n_subj)]
+    prior = np.median([sf["height"] for sf in surfaces], axis=0)
+    t_surfaces = time.perf_counter() - t0
     opts = dict(
-        rays=args.rays, height_scale=args.height_scale, extra=args.extra, surface=args.normals
+        rays=args.rays,
+        height_scale=args.height_scale,
+        extra=args.extra,
+        surface=args.normals,
+        prior_height=prior,
+        prior_weight=args.shape_prior if args.normals == "integrated" else 0.0,
     )
     t0 = time.perf_counter()
     cast = [
-        build_cones(train, k, dims=args.dims, shadows="cast", **opts)
-        for k in progress(range(n_subj), total=n_subj, desc="cones (cast)")
+        build_cones(sf, dims=args.dims, shadows="cast", **opts)
+        for sf in progress(surfaces, total=n_subj, desc="cones (cast)")
     ]
-    build_per_subject = (time.perf_counter() - t0) / n_subj
+    build_per_subject = (time.perf_counter() - t0 + t_surfaces) / n_subj
     attached = [
-        build_cones(train, k, dims=args.dims, shadows="attached", **opts)
-        for k in progress(range(n_subj), total=n_subj, desc="cones (attached)")
+        build_cones(sf, dims=args.dims, shadows="attached", **opts)
+        for sf in progress(surfaces, total=n_subj, desc="cones (attached)")
     ]
+    n_unlit = int(np.sum(train.subset == 1)) - sum(len(sf["images"]) for sf in surfaces)
     labels = np.arange(n_subj)
     robust = dict(
         loss="huber",
         threshold=args.huber_threshold,
         shortlist=args.shortlist,
         n_iter=args.huber_iter,
+        noise_floor=args.noise_floor if args.noise_floor > 0 else None,
+        saturation=args.saturation if args.saturation > 0 else None,
     )
     runs = [
         ("cones_attached", attached, "cone", robust if args.loss == "huber" else {}),
@@ -258,16 +347,21 @@ def evaluate(data, args):
             "dims": args.dims,
             "height_scale": args.height_scale,
             "extra_generators": args.extra,
+            "shape_prior_weight": opts["prior_weight"],
+            "unlit_training_frames_dropped": n_unlit,
             "eigenfaces_components": n_eig,
-            "surface": "calibrated photometric stereo of subset 1 + reconstruct.integrate (Poisson)"
+            "surface": "calibrated photometric stereo of the lit subset-1 frames + "
+            "reconstruct.integrate (Poisson)"
             + (
-                "; cone normals of the integrated height, albedo refitted"
+                f"; height blended with the gallery's median height (weight "
+                f"{opts['prior_weight']}); cone normals of that height, albedo refitted"
                 if args.normals == "integrated"
                 else "; cone normals from photometric stereo"
             ),
             "cone_distance": (
                 f"Huber NNLS (threshold {args.huber_threshold} x 1.4826 MAD of the "
                 f"least-squares residuals, {args.huber_iter} reweightings, "
+                + _weighting(robust)
                 + (
                     "every cone)"
                     if args.shortlist is None
@@ -282,6 +376,15 @@ def evaluate(data, args):
         "error_sources": _error_sources(failures["cones_cast"]),
     }
     return result, (cast, test, preds, scores)
+
+
+def _weighting(robust):
+    parts = []
+    if robust["noise_floor"] is not None:
+        parts.append(f"shot-noise weights 1 / ({robust['noise_floor']:g} + (x + fit) / 2)")
+    if robust["saturation"] is not None:
+        parts.append(f"pixels >= {robust['saturation']:g} left out")
+    return "".join(p + ", " for p in parts)
 
 
 def _error_sources(failures):
@@ -389,6 +492,12 @@ def run(args):
         raise UsageError(f"--huber-threshold must be positive; got {args.huber_threshold}")
     if args.huber_iter < 0:
         raise UsageError(f"--huber-iter must be at least 0; got {args.huber_iter}")
+    if not 0 <= args.shape_prior < 1:
+        raise UsageError(f"--shape-prior must be in [0, 1); got {args.shape_prior}")
+    if args.noise_floor < 0:
+        raise UsageError(f"--noise-floor must be at least 0; got {args.noise_floor}")
+    if args.saturation < 0:
+        raise UsageError(f"--saturation must be at least 0; got {args.saturation}")
     if args.shortlist is not None and args.shortlist < 1:
         raise UsageError(f"--shortlist must be at least 1; got {args.shortlist}")
     if min(args.size) < 8:
@@ -405,6 +514,12 @@ def run(args):
     if args.out is not None:
         fit_kw = {}
         if args.loss == "huber":
-            fit_kw = dict(loss="huber", threshold=args.huber_threshold, n_iter=args.huber_iter)
+            fit_kw = dict(
+                loss="huber",
+                threshold=args.huber_threshold,
+                n_iter=args.huber_iter,
+                noise_floor=args.noise_floor if args.noise_floor > 0 else None,
+                saturation=args.saturation if args.saturation > 0 else None,
+            )
         _write_report(args.out, result, extras, args.worst, fit_kw)
     emit(args, result, _summary(result))

@@ -2,9 +2,13 @@
 
 import json
 
+import numpy as np
 import pytest
 
+from capture import load_yaleb
 from facebooth._cli import main
+from facebooth.commands.eval_yaleb import _lit_frames, build_cones, subject_surface
+from recognition import cone_template, fit_albedo, height_normals
 from tests.conftest import require_dataset
 
 METHODS = {
@@ -46,6 +50,10 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
         src["errors"] == n_wrong == sum(src["by_subject"].values()) == sum(src["by_light"].values())
     )
     assert "Huber NNLS" in result["config"]["cone_distance"]
+    assert "shot-noise weights 1 / (5 + (x + fit) / 2)" in result["config"]["cone_distance"]
+    assert "pixels >= 240 left out" in result["config"]["cone_distance"]
+    assert result["config"]["shape_prior_weight"] == 0.5
+    assert result["config"]["unlit_training_frames_dropped"] == 0  # B01-B03 have none
     assert "Where the cones_cast errors come from" in (out / "report.md").read_text()
     assert (out / "report.md").exists() and (out / "results.json").exists()
     if n_wrong:
@@ -61,7 +69,16 @@ def test_eval_yaleb_usage_errors(tmp_path, capsys):
 
 @pytest.mark.parametrize(
     "bad",
-    [["--dims", "0"], ["--height-scale", "0"], ["--huber-threshold", "0"], ["--shortlist", "0"]],
+    [
+        ["--dims", "0"],
+        ["--height-scale", "0"],
+        ["--huber-threshold", "0"],
+        ["--shortlist", "0"],
+        ["--shape-prior", "1"],
+        ["--shape-prior", "-0.1"],
+        ["--noise-floor", "-1"],
+        ["--saturation", "-1"],
+    ],
 )
 def test_eval_yaleb_rejects_bad_options(tmp_path, capsys, bad):
     assert main(["eval", "yaleb", "--data", str(tmp_path), *bad]) == 2
@@ -78,3 +95,33 @@ def test_eval_yaleb_least_squares_variant(datasets, capsys):
     assert set(result["error_rate"]) == METHODS  # no robust variant keys without --loss huber
     assert result["config"]["cone_distance"] == "least-squares NNLS"
     assert result["config"]["surface"].endswith("cone normals from photometric stereo")
+
+
+def test_black_training_frames_are_left_out():
+    rng = np.random.default_rng(0)
+    frames = rng.uniform(40, 200, size=(7, 6, 5))
+    frames[4] = rng.uniform(0, 3, size=(6, 5))  # the strobe did not fire
+    assert list(_lit_frames(frames)) == [True] * 4 + [False] + [True] * 2
+    assert _lit_frames(frames[[0, 1, 2]]).all()
+
+
+def test_shape_prior_blends_the_height(datasets):
+    root = require_dataset(datasets, "yaleb_cropped")
+    data = load_yaleb(root, subjects=[1, 2], size=(24, 21))
+    train = data.select(data.subset == 1)
+    surf = subject_surface(train, 0)
+    assert surf["images"].shape == (7, 24, 21) and abs(np.median(surf["height"])) < 1e-9
+    kw = dict(rays=12, dims=None, height_scale=0.6, extra="none", shadows="attached")
+    own = build_cones(surf, **kw)
+    prior = np.zeros_like(surf["height"])  # a flat prior halves the relief
+    half = build_cones(surf, prior_height=prior, prior_weight=0.5, **kw)
+    flat = cone_template(*_flattened(surf, 0.5), n_rays=12, dims=None, shadows="attached")
+    np.testing.assert_allclose(half.rays, flat.rays, rtol=1e-5, atol=1e-5)
+    assert not np.allclose(own.rays, half.rays, atol=1e-3)
+
+
+def _flattened(surf, factor):
+    h = factor * surf["height"]
+    n = height_normals(h)
+    a = fit_albedo(surf["images"], surf["lights"], n)
+    return np.where(np.isfinite(a), a, 0.0), n, h
