@@ -464,19 +464,20 @@ def ebps_normals(
         n_lit = np.sum(np.where(np.isfinite(arr), arr, 0) > dark_threshold, axis=0)
         valid = region & finite & (n_lit >= min_lit)
         marked = region & ~valid
-        s = arr[:, valid].T  # (P, m)
         normals = np.full((h, w, 3), np.nan, dtype=dtype)
         albedo = np.full((h, w), np.nan, dtype=dtype)
         residual = np.full((h, w), np.nan, dtype=dtype)
-        if s.shape[0]:
+        # far-light look-up where no correction applies, the near-light one where it does
+        fix = valid & corrected if near is not None else np.zeros_like(valid)
+        far = valid & ~fix
+        if far.any():
             n, a, r, _ = calibration.table.lookup(
-                s, method=method, refine=refine, implementation=implementation
+                arr[:, far].T, method=method, refine=refine, implementation=implementation
             )
-            normals[valid] = n
-            albedo[valid] = a
-            residual[valid] = r
-        fix = valid & corrected if near is not None else None
-        if near is not None and fix.any():
+            normals[far] = n
+            albedo[far] = a
+            residual[far] = r
+        if fix.any():
             rows, cols = np.nonzero(fix)
             z = near["depth"]
             z = np.full(rows.shape, z[0, 0]) if z.shape == (1, 1) else z[fix]

@@ -223,6 +223,18 @@ def _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr):
     return k
 
 
+def _no_normal(out_n, out_a, out_r, out_idx, want_idx, r, c):
+    """Mark pixel ``(r, c)`` as having no normal: NaN outputs, entry -1."""
+    nan = np.nan
+    out_n[r, c, 0] = nan
+    out_n[r, c, 1] = nan
+    out_n[r, c, 2] = nan
+    out_a[r, c] = nan
+    out_r[r, c] = nan
+    if want_idx:
+        out_idx[r, c] = -1
+
+
 def _next_run(flags, start, stop):
     """``(i0, i1)``: the first run of true ``flags`` in ``[start, stop)`` (empty at ``stop``)."""
     i0 = start
@@ -422,14 +434,7 @@ def _pixel_kernel(
             if n_ok == 0:
                 # nothing to look up in this run (outside a mask, dark background)
                 for i in range(nc):
-                    c = c0 + i
-                    out_n[r, c, 0] = nan
-                    out_n[r, c, 1] = nan
-                    out_n[r, c, 2] = nan
-                    out_a[r, c] = nan
-                    out_r[r, c] = nan
-                    if want_idx:
-                        out_idx[r, c] = -1
+                    _no_normal(out_n, out_a, out_r, out_idx, want_idx, r, c0 + i)
                 continue
             # (b) near lights: falloff relative to the sphere's front point, over each
             # sub-run of valid near pixels (branch-free: vectorised)
@@ -522,13 +527,7 @@ def _pixel_kernel(
             for i in range(nc):
                 c = c0 + i
                 if not ok[i]:
-                    out_n[r, c, 0] = nan
-                    out_n[r, c, 1] = nan
-                    out_n[r, c, 2] = nan
-                    out_a[r, c] = nan
-                    out_r[r, c] = nan
-                    if want_idx:
-                        out_idx[r, c] = -1
+                    _no_normal(out_n, out_a, out_r, out_idx, want_idx, r, c)
                     continue
                 k = kb[i]
                 nrm = nrmb[i]
@@ -622,6 +621,7 @@ _INLINED = (
     _dot_sig,
     _nearest_exact,
     _entry_of_normal,
+    _no_normal,
     _next_run,
     _affine_step,
     _residual_and_lnorm,
