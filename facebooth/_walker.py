@@ -363,22 +363,6 @@ def reconstruct_walker(
     # saturated values are no observation: the look-ups skip them
     looked_up = np.where(sat, np.nan, frames) if sat.any() else frames
     h, w = frames.shape[1:]
-    observed = np.nan_to_num(frames)
-
-    def reliable(result):
-        """The weight mask of a look-up, refused when it holds too little of the box."""
-        if result.valid.mean() < opts.min_mask_fraction:
-            raise CaptureRejected(
-                f"too dark: only {100 * result.valid.mean():.1f} % of the face box has a normal",
-                "normals",
-            )
-        wmask = weight_mask(
-            observed, result.normals, result.residual, sigma=opts.mask_sigma, centre=(w / 2, h / 2)
-        )
-        share = float(wmask.mask.mean())
-        if share < opts.min_mask_fraction:
-            raise CaptureRejected(f"only {100 * share:.1f} % of the face box is reliable", "mask")
-        return wmask, share
 
     # Near lights: the sphere taught the shading at its own place; the face is elsewhere
     # (closer or farther, off the axis). The look-up divides out each light's fall-off
@@ -389,7 +373,8 @@ def reconstruct_walker(
     )
     known_distance = None if mm_per_pixel is None else mm_per_pixel * rig.focal_px / 1000.0
     details["distance"] = {}
-    if opts.near_light and sphere_radius is not None:
+    corrected = opts.near_light and sphere_radius is not None
+    if corrected:
         t0 = time.perf_counter()
         x0, y0 = crop.box[0], crop.box[1]
         lights = NearLights.from_calibration(
@@ -440,12 +425,26 @@ def reconstruct_walker(
             implementation=opts.implementation,
         )
         timings["normals"] = time.perf_counter() - t0
+    if ebps.valid.mean() < opts.min_mask_fraction:
+        raise CaptureRejected(
+            f"too dark: only {100 * ebps.valid.mean():.1f} % of the face box has a normal",
+            "normals",
+        )
     t0 = time.perf_counter()
-    wm, fraction = reliable(ebps)
+    wm = weight_mask(
+        np.nan_to_num(frames),
+        ebps.normals,
+        ebps.residual,
+        sigma=opts.mask_sigma,
+        centre=(w / 2, h / 2),
+    )
     timings["mask"] = time.perf_counter() - t0
+    fraction = float(wm.mask.mean())
+    if fraction < opts.min_mask_fraction:
+        raise CaptureRejected(f"only {100 * fraction:.1f} % of the face box is reliable", "mask")
     width_mm_per_pixel, width_distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
     details["distance"]["face_width_m"] = width_distance
-    if near.startswith("on"):
+    if corrected:
         mm_per_pixel = distance * 1000.0 / rig.focal_px
     elif known_distance is not None:
         scale_source, distance = "given", known_distance
