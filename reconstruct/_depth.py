@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_mask
+from reconstruct._checks import check_array, check_mask, check_option
 
 __all__ = ["DistanceEstimate", "estimate_distance"]
 
@@ -49,7 +49,22 @@ class DistanceEstimate:
     median_residual: np.ndarray = field(repr=False)
 
 
-def _median_residual(frames, calibration, near_lights, sample, dark, distances):
+def _median_residual(frames, calibration, near_lights, sample, dark, distances, implementation):
+    """Median look-up residual over ``sample`` at each distance: (len(distances),)."""
+    if implementation == "numba":
+        # one compiled call for all the distances (the look-ups of ebps_normals's kernel)
+        near = near_lights.kernel_params(None)
+        if frames.dtype not in (np.float32, np.float64):
+            frames = frames.astype(np.float64)
+        return calibration.table.median_residuals(
+            frames,
+            np.ascontiguousarray(sample),
+            distances,
+            dark=dark,
+            min_lit=3,
+            near=near,
+            rounds=near_lights.n_iter,
+        )
     from reconstruct._ebps import ebps_normals
 
     out = []
@@ -59,6 +74,8 @@ def _median_residual(frames, calibration, near_lights, sample, dark, distances):
             calibration,
             mask=sample,
             dark_threshold=dark,
+            method="brute",
+            implementation="numpy",
             near_lights=near_lights,
             depth=d,
         )
@@ -103,6 +120,7 @@ def estimate_distance(
     min_pixels: int = 100,
     rounds: int = 2,
     dark_threshold: float | None = None,
+    implementation: str = "numba",
 ) -> DistanceEstimate:
     """Distance of a face from the near lights' falloff: the minimum of the look-up residual.
 
@@ -137,12 +155,26 @@ def estimate_distance(
     dark_threshold : float, optional
         That of the look-ups (default: :func:`reconstruct.default_dark_threshold` of
         ``frames``, as the whole frames' look-up would use).
+    implementation : {"numba", "numpy"}
+        The compiled look-up (every distance in one call), or the reference (brute-force
+        nearest entries, numpy refinement; slow).
 
     Returns
     -------
     DistanceEstimate
     """
+    from reconstruct._ebps import Calibration
+    from reconstruct._signature import IMPLEMENTATIONS
+
+    if not isinstance(calibration, Calibration):
+        raise ValueError(f"calibration must be a Calibration; got {type(calibration).__name__}")
+    check_option("implementation", implementation, IMPLEMENTATIONS)
     arr = check_array("frames", frames, ndim=3)
+    calibration.check_compatible(n_lights=arr.shape[0])
+    if near_lights.positions.shape[0] != arr.shape[0]:
+        raise ValueError(
+            f"near_lights must place {arr.shape[0]} lights; got {near_lights.positions.shape[0]}"
+        )
     region = check_mask("mask", mask, arr.shape[1:])
     if not np.isfinite(initial_m) or initial_m <= 0:
         raise ValueError(f"initial_m must be a positive distance in metres; got {initial_m!r}")
@@ -172,12 +204,15 @@ def estimate_distance(
         dark = float(dark_threshold)
     coarse = np.linspace(lo, hi, n_coarse)
     r_coarse = _median_residual(
-        small, calibration, lights, sample, dark, initial_m * np.exp(coarse)
+        small, calibration, lights, sample, dark, initial_m * np.exp(coarse), implementation
     )
     i = int(np.argmin(r_coarse))
     fine = np.linspace(coarse[max(i - 1, 0)], coarse[min(i + 1, n_coarse - 1)], n_fine)
-    fine = fine[~np.isin(fine, coarse)]
-    r_fine = _median_residual(small, calibration, lights, sample, dark, initial_m * np.exp(fine))
+    # the scan's points again (the middle one only up to rounding) are not tried twice
+    fine = fine[np.min(np.abs(fine[:, None] - coarse[None, :]), axis=1) > 1e-9]
+    r_fine = _median_residual(
+        small, calibration, lights, sample, dark, initial_m * np.exp(fine), implementation
+    )
     logs = np.concatenate([coarse, fine])
     resid = np.concatenate([r_coarse, r_fine])
     order = np.argsort(logs)

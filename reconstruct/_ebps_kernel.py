@@ -50,7 +50,14 @@ How it is made fast (single-threaded, on purpose: it is compared with one-thread
 
 Every stage does the same floating-point operations in the same order as the
 one-function kernel it replaced (outputs checked bitwise equal on the bench's
-walkers, far and near, seeded and exact, when it replaced it).
+walkers, far and near, seeded and exact, when it replaced it). The kernels are compiled
+with floating-point contraction allowed (``fastmath={"contract"}``): a multiply and an
+add become one fused instruction, rounded once, which made the far-light look-up about
+15 % faster; nothing else of fast-math (no reassociation, NaN and infinity kept).
+
+:func:`get_scan_kernel` compiles the depth scan of :func:`reconstruct.estimate_distance`:
+the near-light look-up of a few hundred pixels at each of its candidate depths and the
+median residual of each, in one call.
 
 :func:`get_threshold_kernel` compiles the pass of
 :func:`reconstruct._ebps.default_dark_threshold`: the per-pixel maximum over the frames,
@@ -86,9 +93,10 @@ RECORD_FIELDS = (
     ("lnorm_gradient", 0, 2),
 )  # (name, multiple of m, constant): the field's size is multiple * m + constant
 
-_OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
+_OPTS = {"cache": True, "nogil": True, "error_model": "numpy", "fastmath": {"contract"}}
 
 _PIXEL_KERNELS: dict = {}
+_SCAN_KERNELS: dict = {}
 
 
 def record_offsets(m: int) -> dict:
@@ -118,6 +126,15 @@ def get_kernel(m: int):
     return _PIXEL_KERNELS[m]
 
 
+def get_scan_kernel(m: int):
+    """The compiled depth scan for ``m`` lights (see :func:`_scan_kernel`)."""
+    m = int(m)
+    if m not in _SCAN_KERNELS:
+        get_kernel(m)
+        _SCAN_KERNELS[m] = functools.partial(_scan_kernel, (0,) * m)
+    return _SCAN_KERNELS[m]
+
+
 def get_threshold_kernel():
     """The per-pixel-maximum kernel of the dark threshold (compiled on first call)."""
     _jit()
@@ -141,7 +158,7 @@ def _jit():
     g = globals()
     for f in _INLINED:
         g[f.__name__] = numba.njit(inline="always", **_OPTS)(f)
-    for f in (_pixel_kernel, _top_peaks):
+    for f in (_pixel_kernel, _scan_kernel, _top_peaks):
         g[f.__name__] = numba.njit(**_OPTS)(f)
 
 
@@ -563,6 +580,142 @@ def _pixel_kernel(
                 out_a[r, c] = nrm / lnorm
 
 
+def _scan_kernel(
+    lights,
+    frames,
+    region,
+    dark,
+    min_lit,
+    chart,
+    origin,
+    cell,
+    gy,
+    gx,
+    starts,
+    sig,
+    nbr,
+    f_cell,
+    f_gy,
+    f_gx,
+    f_seed,
+    f_ambiguous,
+    n_cells,
+    n_seed,
+    tnormals,
+    rec,
+    near_rec,
+    max_step,
+    lpos,
+    s_centre,
+    s_radius,
+    focal,
+    ppx,
+    ppy,
+    depths,
+    rounds,
+    out_median,
+):
+    """Median near-light look-up residual of ``region`` at each constant depth of ``depths``.
+
+    ``out_median[t]`` (inf where no pixel has a residual) for ``depths[t]``. At every
+    depth each pixel gets the pixel kernel's near-light look-up with ``rounds``
+    correction rounds (the first at the chart's start entry for the falloff-corrected
+    signature, each later one at the entry nearest the normal found) and the residual
+    of the last round's affine step; but the pixels are read once for all the depths,
+    and there is one call for the scan instead of one look-up (checks, allocations,
+    whole-frame outputs) per depth. (Continuing each depth from the previous one's
+    normal with a single round, which would halve the work, flattens the residual
+    curve away from its minimum: a wrong depth shows only after a second round.)
+    """
+    m = len(lights)
+    h = frames.shape[1]
+    w = frames.shape[2]
+    n_d = depths.shape[0]
+    sb = np.empty((m, 1))
+    obs = np.empty(m)
+    obs_r2 = np.empty((m, 1))
+    lhb = np.empty((3 * m, 1))
+    rot = np.empty((m, 1))
+    nrmb = np.empty(1)
+    q = np.empty(m)
+    inv_front2 = np.empty(m)
+    for j in range(m):
+        ox = lpos[j, 0] - s_centre[0]
+        oy = lpos[j, 1] - s_centre[1]
+        oz = lpos[j, 2] - s_centre[2] - s_radius
+        inv_front2[j] = 1.0 / (ox * ox + oy * oy + oz * oz)
+    resid = np.empty((n_d, h * w))
+    n_px = 0
+    for r in range(h):
+        for c in range(w):
+            if not region[r, c]:
+                continue
+            z = 0.0
+            n_lit = 0
+            for j in range(m):
+                x = np.float64(frames[j, r, c])
+                obs[j] = x
+                z += x - x  # NaN when x is NaN or infinite
+                n_lit += x > dark
+            if not (z == 0.0 and n_lit >= min_lit):
+                continue
+            for t in range(n_d):
+                zd = depths[t]
+                px = (c - ppx) / focal * zd
+                py = -(r - ppy) / focal * zd
+                pz = -zd
+                for j in range(m):
+                    lx = lpos[j, 0] - px
+                    ly = lpos[j, 1] - py
+                    lz = lpos[j, 2] - pz
+                    r2 = lx * lx + ly * ly + lz * lz
+                    il = 1.0 / np.sqrt(r2)
+                    lhb[3 * j, 0] = lx * il
+                    lhb[3 * j + 1, 0] = ly * il
+                    lhb[3 * j + 2, 0] = lz * il
+                    obs_r2[j, 0] = obs[j] * r2
+                # the start entry: falloff relative to the sphere's front point, chart
+                # cell, exact search if the cell is ambiguous
+                a = 0.0
+                for j in range(m):
+                    x = obs_r2[j, 0] * inv_front2[j]
+                    sb[j, 0] = x
+                    a += x * x
+                inv = 1.0 / np.sqrt(a) if a > 0 else 0.0
+                u = 0.0
+                vv = 0.0
+                for j in range(m):
+                    x = sb[j, 0] * inv
+                    q[j] = x
+                    u += chart[0, j] * x
+                    vv += chart[1, j] * x
+                ix = min(max(int(np.floor((u - origin[0]) / f_cell)), 0), f_gx - 1)
+                iy = min(max(int(np.floor((vv - origin[1]) / f_cell)), 0), f_gy - 1)
+                k = f_seed[iy * f_gx + ix]
+                if f_ambiguous[iy * f_gx + ix]:
+                    k = _nearest_exact(m, q, k, chart, origin, cell, gy, gx, starts, sig, nbr, -1)
+                res = np.inf
+                nx = ny = nz = 0.0
+                for round_i in range(rounds):
+                    if round_i > 0:
+                        k = _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
+                    _near_correct(m, sb, 0, k, near_rec, obs_r2, lhb, rot, nrmb)
+                    d0, d1, nx, ny, nz = _affine_step(m, sb, 0, k, rec, max_step)
+                    if round_i == rounds - 1:
+                        res, _ = _residual_and_lnorm(m, sb, 0, k, rec, d0, d1)
+                resid[t, n_px] = res
+            n_px += 1
+    for t in range(n_d):
+        vals = np.empty(n_px)
+        n = 0
+        for p in range(n_px):
+            x = resid[t, p]
+            if x - x == 0.0:
+                vals[n] = x
+                n += 1
+        out_median[t] = np.median(vals[:n]) if n > 0 else np.inf
+
+
 def _top_peaks(frames, heap):
     """The largest per-pixel maxima over the frames (NaN ignored, finite ones only).
 
@@ -615,7 +768,8 @@ def _top_peaks(frames, heap):
     return n
 
 
-# compiled inline into their callers (numba IR), so no cache entry of their own
+# compiled inline into their callers (numba IR), so no cache entry of their own.
+# Contraction: fused multiply-adds (see the module's docstring)
 _INLINED = (
     _offsets,
     _dot_sig,

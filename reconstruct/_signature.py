@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from reconstruct._checks import check_array, check_option
-from reconstruct._ebps_kernel import get_kernel, record_offsets
+from reconstruct._ebps_kernel import get_kernel, get_scan_kernel, record_offsets
 from reconstruct._shading import _check_coefficients, _check_degree, monomial_basis
 
 LOOKUP_METHODS = ("grid", "grid-exact", "brute")
@@ -451,11 +451,63 @@ class SignatureTable:
         (H, W) bool, ``n_lit`` (H, W) int64 and ``index`` (H, W) int64 (table entry, or
         -1; only with ``want_index``).
         """
-        g = self._ensure_grid()
         m, h, w = frames.shape
         kernel = get_kernel(m)
+        out = self._kernel_outputs(frames, out_dtype, want_index)
+        head, near_args = self._kernel_arguments(
+            frames, region, dark, min_lit, refine, search, n_steps, max_ring, near
+        )
+        depth = np.ones((1, 1)) if near is None else near["depth"]
+        kernel(*head, *near_args[:-2], depth, *near_args[-2:], *self._output_list(out, want_index))
+        if want_index:
+            valid = out["index"] >= 0
+            out["index"][valid] = self._ensure_grid()["order"][out["index"][valid]]
+        return out
+
+    def median_residuals(self, frames, region, depths, *, dark, min_lit, near, rounds=2):
+        """Median near-light look-up residual over ``region`` at each constant depth.
+
+        One compiled call (``reconstruct._ebps_kernel._scan_kernel``) for the whole scan
+        of :func:`reconstruct.estimate_distance`; at each depth the look-up of
+        :meth:`run_kernel` with ``n_iter=rounds``, each pixel read once.
+
+        Parameters
+        ----------
+        frames : ndarray of shape (m, H, W), float32 or float64
+        region : ndarray of shape (H, W) of bool
+        depths : ndarray of shape (D,)
+            Metres along the optical axis.
+        dark, min_lit :
+            As :meth:`run_kernel`.
+        near : dict
+            As :meth:`run_kernel`'s, without ``depth``, ``region`` and ``n_iter``.
+        rounds : int
+            Correction rounds of each look-up.
+
+        Returns
+        -------
+        ndarray of shape (D,)
+            The median of the finite residuals of ``region`` (inf where none).
+        """
+        m = frames.shape[0]
+        head, near_args = self._kernel_arguments(
+            frames, region, dark, min_lit, "affine", "seeded", 1, None, near
+        )
+        medians = np.empty(len(depths))
+        get_scan_kernel(m)(
+            *head[:23],
+            *near_args[1:7],
+            np.ascontiguousarray(depths, dtype=np.float64),
+            int(rounds),
+            medians,
+        )
+        return medians
+
+    @staticmethod
+    def _kernel_outputs(frames, out_dtype, want_index):
+        m, h, w = frames.shape
         dtype = frames.dtype if out_dtype is None else np.dtype(out_dtype)
-        out = {
+        return {
             "normals": np.empty((h, w, 3), dtype=dtype),
             "albedo": np.empty((h, w), dtype=dtype),
             "residual": np.empty((h, w), dtype=dtype),
@@ -463,9 +515,21 @@ class SignatureTable:
             "n_lit": np.empty((h, w), dtype=np.int64),
             "index": np.empty((h, w) if want_index else (1, 1), dtype=np.int64),
         }
+
+    @staticmethod
+    def _output_list(out, want_index):
+        names = ("normals", "albedo", "residual", "valid", "n_lit", "index")
+        return (*(out[k] for k in names), bool(want_index))
+
+    def _kernel_arguments(
+        self, frames, region, dark, min_lit, refine, search, n_steps, max_ring, near
+    ):
+        """The pixel kernel's arguments before its depth, and those after it (two)."""
+        g = self._ensure_grid()
+        m = frames.shape[0]
         if near is None:
             lpos, centre, radius = np.zeros((m, 3)), np.zeros(3), 0.0
-            focal, ppx, ppy, depth, n_iter = 1.0, 0.0, 0.0, np.ones((1, 1)), 0
+            focal, ppx, ppy, n_iter = 1.0, 0.0, 0.0, 0
             near_region = np.ones((1, 1), dtype=bool)
         else:
             lpos = np.ascontiguousarray(near["positions"], dtype=np.float64)
@@ -473,13 +537,12 @@ class SignatureTable:
             radius = float(near["sphere_radius"])
             focal = float(near["focal"])
             ppx, ppy = (float(v) for v in near["principal_point"])
-            depth = near["depth"]
             n_iter = int(near["n_iter"])
             near_region = near.get("region")
             if near_region is None:
                 near_region = np.ones((1, 1), dtype=bool)
             near_region = np.ascontiguousarray(near_region, dtype=bool)
-        kernel(
+        head = (
             frames,
             region,
             float(dark),
@@ -506,28 +569,9 @@ class SignatureTable:
             int(n_steps) if refine == "affine" else 0,
             search == "exact",
             np.int64(-1 if max_ring is None else max_ring),
-            near is not None,
-            lpos,
-            centre,
-            radius,
-            focal,
-            ppx,
-            ppy,
-            depth,
-            near_region,
-            n_iter,
-            out["normals"],
-            out["albedo"],
-            out["residual"],
-            out["valid"],
-            out["n_lit"],
-            out["index"],
-            bool(want_index),
         )
-        if want_index:
-            valid = out["index"] >= 0
-            out["index"][valid] = g["order"][out["index"][valid]]
-        return out
+        near_args = (near is not None, lpos, centre, radius, focal, ppx, ppy, near_region, n_iter)
+        return head, near_args
 
     def _near_record(self, positions, centre, radius):
         """The kernel's per-entry near-light record (sorted entries, (N, 5 m)), cached.

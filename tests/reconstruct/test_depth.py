@@ -1,5 +1,7 @@
 """The face's distance from the near lights' falloff (``reconstruct.estimate_distance``)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -59,3 +61,45 @@ def test_empty_mask_is_refused(scene):
     cal, near, (frames, _, _, hit) = scene
     with pytest.raises(ValueError, match="at least 100 sampled pixels .* got 0"):
         estimate_distance(frames, cal, near, np.zeros_like(hit), 2.0)
+
+
+def test_compiled_scan_agrees_with_the_reference(scene):
+    # the compiled scan against one brute-force numpy look-up per depth
+    cal, near, (frames, truth, depth, hit) = scene
+    region = hit & (truth[..., 2] > 0.3)
+    args = (frames, cal, near, region, 2.0)
+    fast = estimate_distance(*args, stride=3)
+    ref = estimate_distance(*args, stride=3, implementation="numpy")
+    np.testing.assert_allclose(fast.candidates_m, ref.candidates_m)
+    # the start entries differ (seeded chart vs brute force) far from the minimum
+    np.testing.assert_allclose(fast.median_residual, ref.median_residual, rtol=0.05, atol=2e-5)
+    assert fast.distance_m == pytest.approx(ref.distance_m, rel=0.005)
+    assert np.all(np.diff(fast.candidates_m) > 1e-6)  # no distance tried twice
+
+
+def test_scan_does_the_pixel_kernels_look_up_at_each_depth(scene):
+    cal, near, (frames, truth, _, hit) = scene
+    region = hit & (truth[..., 2] > 0.3)
+    near2 = replace(near, n_iter=2)
+    depths = [1.8, 1.6, 2.1]
+    expected = []
+    for d in depths:
+        res = ebps_normals(frames, cal, mask=region, near_lights=near2, depth=d)
+        expected.append(float(np.median(res.residual[region & res.valid])))
+    got = cal.table.median_residuals(
+        frames.astype(np.float64),
+        region,
+        depths,
+        dark=res.dark_threshold,
+        min_lit=3,
+        near=near2.kernel_params(None),
+        rounds=2,
+    )
+    np.testing.assert_allclose(got, expected, rtol=1e-6)
+    assert len(set(np.round(got, 9))) == 3  # the depth matters
+
+
+def test_bad_implementation_is_refused(scene):
+    cal, near, (frames, _, _, hit) = scene
+    with pytest.raises(ValueError, match="implementation must be one of"):
+        estimate_distance(frames, cal, near, hit, 2.0, implementation="fortran")
