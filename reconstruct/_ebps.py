@@ -280,8 +280,8 @@ class EBPSResult:
     marked : ndarray of shape (H, W) of bool
         Pixels inside the mask refused a normal: dark in all frames or fewer than three
         lit frames.
-    n_lit : ndarray of shape (H, W) of int
-        Number of frames above the dark threshold.
+    n_lit : ndarray of shape (H, W) of uint8
+        Number of frames above the dark threshold (int64 with 256 lights or more).
     dark_threshold : float
         The threshold used.
     method, refine, implementation : str
@@ -462,6 +462,7 @@ def ebps_normals(
     else:
         finite = np.all(np.isfinite(arr), axis=0)
         n_lit = np.sum(np.where(np.isfinite(arr), arr, 0) > dark_threshold, axis=0)
+        n_lit = n_lit.astype(np.uint8) if m < 256 else n_lit
         valid = region & finite & (n_lit >= min_lit)
         marked = region & ~valid
         normals = np.full((h, w, 3), np.nan, dtype=dtype)

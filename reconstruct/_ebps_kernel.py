@@ -428,6 +428,7 @@ def _pixel_kernel(
     lean = n_steps == 1 and (not near or near_iter == 1)
     ox0 = origin[0]
     oy0 = origin[1]
+    inv_f_cell = 1.0 / f_cell
     nan = np.nan
     for r in range(h):
         for c0 in range(0, w, CHUNK):
@@ -444,7 +445,7 @@ def _pixel_kernel(
                     z += x - x  # NaN when x is NaN or infinite
                     n_lit += x > dark
                 out_nlit[r, c] = n_lit
-                v = region[r, c] and z == 0.0 and n_lit >= min_lit
+                v = region[r, c] & (z == 0.0) & (n_lit >= min_lit)
                 out_valid[r, c] = v
                 ok[i] = v
                 n_ok += v
@@ -453,8 +454,8 @@ def _pixel_kernel(
                 for i in range(nc):
                     _no_normal(out_n, out_a, out_r, out_idx, want_idx, r, c0 + i)
                 continue
-            # (b) near lights: falloff relative to the sphere's front point, over each
-            # sub-run of valid near pixels (branch-free: vectorised)
+            # (b) near lights: falloff relative to the sphere's front point and the
+            # directions to the lights, over each sub-run of valid near pixels
             n_near = 0
             if near:
                 for i in range(nc):
@@ -464,9 +465,37 @@ def _pixel_kernel(
             i1 = 0
             while n_near > 0 and i1 < nc:
                 i0, i1 = _next_run(nearb, i1, nc)
+                if const_depth:
+                    # light by light over the sub-run, on contiguous rows of the stage
+                    # buffers (five times faster than pixel by pixel over 2-D indices)
+                    zd = depth[0, 0]
+                    py = -(r - ppy) / focal * zd
+                    pz = -zd
+                    for j in range(m):
+                        lx0 = lpos[j, 0]
+                        ly = lpos[j, 1] - py
+                        lz = lpos[j, 2] - pz
+                        lyz = ly * ly + lz * lz
+                        f2 = inv_front2[j]
+                        hx = lhb[3 * j]
+                        hy = lhb[3 * j + 1]
+                        hz = lhb[3 * j + 2]
+                        orow = obs_r2[j]
+                        srow = sb[j]
+                        for i in range(i0, i1):
+                            lx = lx0 - (c0 + i - ppx) / focal * zd
+                            r2 = lx * lx + lyz
+                            il = 1.0 / np.sqrt(r2)
+                            hx[i] = lx * il
+                            hy[i] = ly * il
+                            hz[i] = lz * il
+                            x = srow[i] * r2
+                            orow[i] = x
+                            srow[i] = x * f2
+                    continue
                 for i in range(i0, i1):
                     c = c0 + i
-                    zd = depth[0, 0] if const_depth else depth[r, c]
+                    zd = depth[r, c]
                     px = (c - ppx) / focal * zd
                     py = -(r - ppy) / focal * zd
                     pz = -zd
@@ -499,8 +528,10 @@ def _pixel_kernel(
                     sb[j, i] = x
                     u += chart[0, j] * x
                     vv += chart[1, j] * x
-                ix = min(max(int(np.floor((u - ox0) / f_cell)), 0), f_gx - 1)
-                iy = min(max(int(np.floor((vv - oy0) / f_cell)), 0), f_gy - 1)
+                # truncation is the floor once clamped to >= 0; a reciprocal instead of
+                # two divisions (a tenth of the far-light kernel's time)
+                ix = min(max(int((u - ox0) * inv_f_cell), 0), f_gx - 1)
+                iy = min(max(int((vv - oy0) * inv_f_cell), 0), f_gy - 1)
                 cellb[i] = iy * f_gx + ix
             # (d) start entry: the cell's seed (a gather, vectorised), or the exact
             # search
@@ -644,6 +675,7 @@ def _scan_kernel(
         oy = lpos[j, 1] - s_centre[1]
         oz = lpos[j, 2] - s_centre[2] - s_radius
         inv_front2[j] = 1.0 / (ox * ox + oy * oy + oz * oz)
+    inv_f_cell = 1.0 / f_cell
     resid = np.empty((n_d, h * w))
     n_px = 0
     for r in range(h):
@@ -689,8 +721,9 @@ def _scan_kernel(
                     q[j] = x
                     u += chart[0, j] * x
                     vv += chart[1, j] * x
-                ix = min(max(int(np.floor((u - origin[0]) / f_cell)), 0), f_gx - 1)
-                iy = min(max(int(np.floor((vv - origin[1]) / f_cell)), 0), f_gy - 1)
+                # the pixel kernel's cell (see there)
+                ix = min(max(int((u - origin[0]) * inv_f_cell), 0), f_gx - 1)
+                iy = min(max(int((vv - origin[1]) * inv_f_cell), 0), f_gy - 1)
                 k = f_seed[iy * f_gx + ix]
                 if f_ambiguous[iy * f_gx + ix]:
                     k = _nearest_exact(m, q, k, chart, origin, cell, gy, gx, starts, sig, nbr, -1)

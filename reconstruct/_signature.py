@@ -448,7 +448,7 @@ class SignatureTable:
         Returns
         -------
         dict with ``normals`` (H, W, 3), ``albedo``, ``residual`` (H, W), ``valid``
-        (H, W) bool, ``n_lit`` (H, W) int64 and ``index`` (H, W) int64 (table entry, or
+        (H, W) bool, ``n_lit`` (H, W) uint8 (int64 for 256 lights or more) and ``index`` (H, W) int64 (table entry, or
         -1; only with ``want_index``).
         """
         m, h, w = frames.shape
@@ -512,7 +512,8 @@ class SignatureTable:
             "albedo": np.empty((h, w), dtype=dtype),
             "residual": np.empty((h, w), dtype=dtype),
             "valid": np.empty((h, w), dtype=bool),
-            "n_lit": np.empty((h, w), dtype=np.int64),
+            # a byte per pixel: these outputs are written for every pixel of the frames
+            "n_lit": np.empty((h, w), dtype=np.uint8 if m < 256 else np.int64),
             "index": np.empty((h, w) if want_index else (1, 1), dtype=np.int64),
         }
 
