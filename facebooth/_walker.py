@@ -225,7 +225,7 @@ def booth_normals(
     )
     # the full frames' opening (5 px) is below a coarse pixel: only the closing stays
     wm = weight_mask(
-        np.nan_to_num(coarse_frames),
+        coarse_frames,
         coarse.normals,
         coarse.residual,
         sigma=mask_sigma,

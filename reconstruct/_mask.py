@@ -77,7 +77,8 @@ def weight_mask(
     Parameters
     ----------
     frames : ndarray of shape (n_lights, H, W)
-        The ambient-free observations S (linear intensities).
+        The ambient-free observations S (linear intensities); a pixel with a non-finite
+        value (NaN where saturated) gets no weight.
     normals : ndarray of shape (H, W, 3)
         Reconstructed normals (x right, y up, z toward the camera); NaN where undefined.
     residual : ndarray of shape (H, W)
@@ -120,16 +121,22 @@ def weight_mask(
         if int(value) != value or value < 0:
             raise ValueError(f"{name} must be a non-negative integer; got {value!r}")
     h, w = residual.shape
-    s_norm = np.sqrt(np.sum(frames.astype(np.float64) ** 2, axis=0))
-    valid = np.all(np.isfinite(normals), axis=2) & np.isfinite(residual)
-    delta = np.where(valid, residual, 0.0) * s_norm / sigma
-    raw = np.where(valid, s_norm**2 * np.exp(-0.5 * delta**2), 0.0)
-    raw = np.where(valid & (np.nan_to_num(normals[..., 2], nan=-1.0) >= min_nz), raw, 0.0)
+    f = frames if frames.dtype == np.float64 else frames.astype(np.float64)
+    s2 = np.einsum("jhw,jhw->hw", f, f)  # ||S||^2
+    # the normal's components one by one: a reduction over the last axis of 3 is slow
+    nz = normals[..., 2]
+    valid = np.isfinite(residual) & np.isfinite(s2) & np.isfinite(nz)
+    valid &= np.isfinite(normals[..., 0]) & np.isfinite(normals[..., 1])
+    keep = valid & (nz >= min_nz)
+    s2 = np.where(keep, s2, 0.0)
+    r = np.where(keep, residual, 0.0)
+    # ||S||^2 exp(-delta^2 / 2) with delta = r ||S|| / sigma
+    raw = s2 * np.exp((-0.5 / sigma**2) * (r * r) * s2)
     positive = raw[raw > 0]
     if positive.size == 0:
         empty = np.zeros((h, w), dtype=np.float32)
         return WeightMask(empty, empty > 0, raw.astype(np.float32), _centre(centre, w, h))
-    scale = float(np.percentile(positive, scale_percentile))
+    scale = _percentile(positive, scale_percentile)
     weight = np.clip(raw / scale, 0.0, 1.0)
     weight[weight < min_weight] = 0.0
     weight = weight.astype(np.float32)
@@ -142,6 +149,16 @@ def weight_mask(
     return WeightMask(
         weight=weight, mask=weight > 0, raw_weight=raw.astype(np.float32), component_centre=c
     )
+
+
+def _percentile(values: np.ndarray, q: float) -> float:
+    """``np.percentile(values, q)`` (linear interpolation) from a partition of two elements."""
+    pos = q / 100.0 * (values.size - 1)
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, values.size - 1)
+    part = np.partition(values, (lo, hi))
+    a, b = float(part[lo]), float(part[hi])
+    return a + (b - a) * (pos - lo)
 
 
 def _centre(centre, w, h):
@@ -164,15 +181,24 @@ def _central_component(binary: np.ndarray, centre, *, radius_fraction: float = 0
     n, labels, stats, _ = cv2.connectedComponentsWithStats(binary.astype(np.uint8), connectivity=8)
     if n <= 1:
         return np.zeros_like(binary)
-    areas = stats[1:, cv2.CC_STAT_AREA]
-    big = np.flatnonzero(areas >= 0.005 * areas.max()) + 1
+    areas = stats[:, cv2.CC_STAT_AREA]
+    big = areas >= 0.005 * areas[1:].max()
+    big[0] = False  # the background
     cx, cy = centre
-    rows, cols = np.nonzero(np.isin(labels, big))
-    d2 = (rows - cy) ** 2 + (cols - cx) ** 2
     radius = radius_fraction * min(binary.shape)
-    near = np.unique(labels[rows[d2 <= radius**2], cols[d2 <= radius**2]])
+    # the labels within the disk around the centre (its bounding box only)
+    r0, r1 = max(int(np.floor(cy - radius)), 0), min(int(np.ceil(cy + radius)) + 1, binary.shape[0])
+    c0, c1 = max(int(np.floor(cx - radius)), 0), min(int(np.ceil(cx + radius)) + 1, binary.shape[1])
+    if r0 < r1 and c0 < c1:
+        yy, xx = np.ogrid[r0:r1, c0:c1]
+        disk = (yy - cy) ** 2 + (xx - cx) ** 2 <= radius**2
+        near = np.unique(labels[r0:r1, c0:c1][disk])
+        near = near[big[near]]
+    else:
+        near = np.zeros(0, dtype=np.int64)
     if near.size:
-        best = near[np.argmax(stats[near, cv2.CC_STAT_AREA])]
+        best = near[np.argmax(areas[near])]
         return labels == best
-    nearest = np.argmin(d2)
+    rows, cols = np.nonzero(big[labels])
+    nearest = np.argmin((rows - cy) ** 2 + (cols - cx) ** 2)
     return labels == labels[rows[nearest], cols[nearest]]

@@ -40,6 +40,25 @@ def test_grazing_dark_and_badly_matched_pixels_are_dropped():
     assert wm.mask[20:30, 10:40].all()
 
 
+def test_saturated_pixels_get_no_weight():
+    frames, normals, residual = _flat()
+    frames[2, 10:12, 20:23] = np.nan  # saturated in one frame, the normal still given
+    wm = weight_mask(frames, normals, residual, open_size=0, close_size=0)
+    assert not wm.mask[10:12, 20:23].any()
+    assert np.all(wm.raw_weight[10:12, 20:23] == 0)
+    assert wm.mask.sum() == frames[0].size - 6
+
+
+def test_percentile_scale_is_numpys():
+    from reconstruct._mask import _percentile
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 1000):
+        v = rng.random(n)
+        for q in (0.0, 50.0, 95.0, 100.0):
+            assert _percentile(v.copy(), q) == pytest.approx(np.percentile(v, q), rel=1e-12)
+
+
 def test_keeps_the_most_central_component_and_fills_small_holes():
     frames, normals, residual = _flat(60, 60)
     normals[:, 28:32] = np.nan  # split the image into a left and a right part
@@ -126,3 +145,13 @@ def test_the_face_is_the_largest_component_near_the_centre():
     frames = np.stack([w, w, w])
     wm = weight_mask(frames, normals, res, open_size=0, close_size=0)
     assert wm.mask[100, 150] and not wm.mask[100, 100] and not wm.mask[10, 10]
+
+
+def test_without_a_central_component_the_nearest_is_kept():
+    frames, normals, residual = _flat(80, 80)
+    residual[:] = 1.0  # nothing matches ...
+    residual[2:12, 2:12] = 0.0  # ... but two corner patches, the nearer one is kept
+    residual[70:78, 60:78] = 0.0
+    wm = weight_mask(frames, normals, residual, centre=(40, 40), open_size=0, close_size=0)
+    assert wm.mask[72, 70] and not wm.mask[5, 5]
+    assert wm.mask.sum() == 8 * 18
