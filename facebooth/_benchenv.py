@@ -62,3 +62,37 @@ def median_time(func, *, repeats: int = 5, warmup: int = 1):
         result = func()
         times.append(time.perf_counter() - t0)
     return float(np.median(times)), result
+
+
+def interleaved_times(funcs: dict, *, repeats: int = 5, warmup: int = 1):
+    """Time several functions in turns: the median seconds of each and its last result.
+
+    Each round calls every function once, the order rotated from round to round, so
+    that a change of the machine's load during the run (shared machines) falls on all
+    of them alike instead of on whichever was timed in that stretch; ratios between
+    them are then steadier than from timing each in a block of its own.
+
+    Parameters
+    ----------
+    funcs : dict of str to callable
+    repeats, warmup : int
+        Timed rounds, and untimed rounds before them.
+
+    Returns
+    -------
+    times : dict of str to float
+    results : dict of str to object
+    """
+    names = list(funcs)
+    results = {}
+    for _ in range(warmup):
+        for name in names:
+            results[name] = funcs[name]()
+    times = {name: [] for name in names}
+    for r in range(repeats):
+        k = r % len(names)
+        for name in names[k:] + names[:k]:
+            t0 = time.perf_counter()
+            results[name] = funcs[name]()
+            times[name].append(time.perf_counter() - t0)
+    return {name: float(np.median(t)) for name, t in times.items()}, results

@@ -258,9 +258,13 @@ def booth_normals(
             raise CaptureRejected(str(exc), "distance") from None
         distance_m = estimate.distance_m
     # each coarse pixel stands for the stride x stride block it starts
-    block = np.repeat(np.repeat(face, stride, axis=0), stride, axis=1)[:h, :w]
+    gh, gw = face.shape
+    block = cv2.resize(
+        face.view(np.uint8), (gw * stride, gh * stride), interpolation=cv2.INTER_NEAREST
+    )[:h, :w]
     size = 2 * (int(margin_px) + stride) + 1
-    near_region = cv2.dilate(block.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+    square = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))
+    near_region = cv2.dilate(block, square).view(bool)
     result = ebps_normals(
         frames,
         calibration,

@@ -5,7 +5,12 @@ frame subtracted, by Woodham least squares and the PHOTOFACE 2010 4/3-light meth
 (with the rig's light directions and falloff-scaled intensities at the nominal subject
 point) and by EBPS calibrated on the booth's reference sphere (perspective sphere
 normals). Every method runs on the whole frame. Times are medians over repeated runs
-in this process with BLAS limited to one thread, summed over the walkers; angular
+in this process with BLAS limited to one thread, summed over the walkers: ``time_s``
+times each method in a block of its own runs (warm caches; the targets are judged on
+it), ``time_s_interleaved`` times them in turns, one call of each per round, so that a
+change of load falls on all alike and each starts with the caches the others left (as
+a stage of a pipeline does: Woodham, which streams the frames once, then loses most,
+about 30 %). Angular
 errors are over the ground-truth skin mask where the method returned a normal.
 
 ``ebps_near`` is the booth's whole normal stage (:func:`facebooth._walker.booth_normals`):
@@ -26,7 +31,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from facebooth._benchenv import benchmark_environment, describe_environment, median_time
+from facebooth._benchenv import (
+    benchmark_environment,
+    describe_environment,
+    interleaved_times,
+    median_time,
+)
 from facebooth._errors import UsageError
 from facebooth._output import add_json_flag, emit, progress
 
@@ -122,11 +132,12 @@ def run(args):
         principal_point=rig.principal_point,
     )
 
-    def ebps_near(frames):
+    def booth_stage(frames):
         # the booth's normal stage on the whole frame (see the module's docstring)
-        stage = booth_normals(frames, cal, near, initial_distance_m=rig.subject_distance_m)
-        distances.append(stage.distance_m)
-        return stage.result.normals
+        return booth_normals(frames, cal, near, initial_distance_m=rig.subject_distance_m)
+
+    def ebps_near(frames):
+        return booth_stage(frames).result.normals
 
     distances = []
     methods = {
@@ -136,6 +147,7 @@ def run(args):
         "ebps_near": ebps_near,
     }
     times = {k: 0.0 for k in methods}
+    times_interleaved = {k: 0.0 for k in methods}
     errors = {k: [] for k in methods}
     lookup = []
     oracle = []
@@ -150,6 +162,14 @@ def run(args):
                 times[name] += t
                 ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
                 errors[name].append(_angles(normals[ok], truth.normals[ok]))
+            # the same methods timed in turns (see interleaved_times): cold caches
+            walker_times, _ = interleaved_times(
+                {name: (lambda fn=fn, frames=frames: fn(frames)) for name, fn in methods.items()},
+                repeats=args.repeats,
+            )
+            for name, t in walker_times.items():
+                times_interleaved[name] += t
+            distances.append(booth_stage(frames).distance_m)
             # the same correction at the skin's true (geometric-mean) depth: an oracle
             true_depth = float(np.exp(np.mean(np.log(truth.depth_m[truth.face_mask]))))
             true_distances.append(true_depth)
@@ -170,6 +190,14 @@ def run(args):
         "ratio_ebps_to_woodham": times["ebps"] / times["woodham"],
         "ratio_ebps_near_to_woodham": times["ebps_near"] / times["woodham"],
         "pixels": "whole 640x480 frame for every method; errors over the skin mask",
+        # a second measurement: the methods in turns, each round one call of every
+        # method, so that each starts with the caches the others left (as a stage of a
+        # pipeline does); the targets are judged on time_s (each method in a block)
+        "time_s_interleaved": times_interleaved,
+        "ratio_ebps_to_woodham_interleaved": times_interleaved["ebps"]
+        / times_interleaved["woodham"],
+        "ratio_ebps_near_to_woodham_interleaved": times_interleaved["ebps_near"]
+        / times_interleaved["woodham"],
         "angular_error_deg": {
             k: {"mean": float(v.mean()), "median": float(np.median(v))} for k, v in err.items()
         },
@@ -179,8 +207,7 @@ def run(args):
             "median": float(np.median(np.concatenate(oracle))),
         },
         "distance_m": {
-            # the same estimate in every run of a walker: the first of each
-            "photometric": distances[:: args.repeats + 1],
+            "photometric": distances,
             "true_skin_mean": true_distances,
         },
         "lookup_implementation": "numba kernel on the frames: seeded chart grid (exact search "

@@ -31,6 +31,12 @@ def test_schema_and_figures(report):
     assert all(t > 0 for t in report["time_s"].values())
     t = report["time_s"]
     assert report["ratio_ebps_to_woodham"] == pytest.approx(t["ebps"] / t["woodham"])
+    ti = report["time_s_interleaved"]
+    assert set(ti) == methods and all(v > 0 for v in ti.values())
+    assert report["ratio_ebps_near_to_woodham_interleaved"] == pytest.approx(
+        ti["ebps_near"] / ti["woodham"]
+    )
+    assert len(report["distance_m"]["photometric"]) == report["walkers"]
     a = {k: v["mean"] for k, v in report["angular_error_deg"].items()}
     # glossy skin: the example-based look-up beats the Lambertian baselines, and the near-
     # light correction beats the plain look-up
