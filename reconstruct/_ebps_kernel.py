@@ -252,6 +252,75 @@ def _no_normal(out_n, out_a, out_r, out_idx, want_idx, r, c):
         out_idx[r, c] = -1
 
 
+def _inv_front2(m, lpos, s_centre, s_radius):
+    """Inverse squared distances from the calibration sphere's front point to the lights."""
+    out = np.empty(m)
+    for j in range(m):
+        ox = lpos[j, 0] - s_centre[0]
+        oy = lpos[j, 1] - s_centre[1]
+        oz = lpos[j, 2] - s_centre[2] - s_radius
+        out[j] = 1.0 / (ox * ox + oy * oy + oz * oz)
+    return out
+
+
+def _read_pixel(m, frames, r, c, dark, dst, i):
+    """Copy pixel ``(r, c)`` of the frames into ``dst[:, i]``: (all finite, lit count)."""
+    z = 0.0
+    n_lit = 0
+    for j in range(m):
+        x = np.float64(frames[j, r, c])
+        dst[j, i] = x
+        z += x - x  # NaN when x is NaN or infinite
+        n_lit += x > dark
+    return z == 0.0, n_lit
+
+
+def _light_geometry(m, lpos, c, r, zd, focal, ppx, ppy, src, si, lhb, obs_r2):
+    """Near lights at pixel ``(r, c)`` seen at depth ``zd``.
+
+    Writes the unit directions from the pixel's 3-D point to the lights into
+    ``lhb[:, si]`` and the observation ``src[:, si]`` times the squared distances to them
+    into ``obs_r2[:, si]``.
+    """
+    px = (c - ppx) / focal * zd
+    py = -(r - ppy) / focal * zd
+    pz = -zd
+    for j in range(m):
+        lx = lpos[j, 0] - px
+        ly = lpos[j, 1] - py
+        lz = lpos[j, 2] - pz
+        r2 = lx * lx + ly * ly + lz * lz
+        il = 1.0 / np.sqrt(r2)
+        lhb[3 * j, si] = lx * il
+        lhb[3 * j + 1, si] = ly * il
+        lhb[3 * j + 2, si] = lz * il
+        obs_r2[j, si] = src[j, si] * r2
+
+
+def _unit_signature_cell(m, sb, i, v, chart, ox0, oy0, inv_f_cell, f_gx, f_gy):
+    """Normalise ``sb[:, i]`` in place (zero where not ``v``): (its norm, its fine chart cell).
+
+    Branch-free, so that the loop of stage (c) around it vectorises. Truncation is the
+    floor once clamped to >= 0; a reciprocal instead of two divisions (they were a tenth
+    of the far-light kernel's time).
+    """
+    a = 0.0
+    for j in range(m):
+        a += sb[j, i] * sb[j, i]
+    nrm = np.sqrt(a)
+    inv = 1.0 / nrm if nrm > 0 else 0.0
+    u = 0.0
+    vv = 0.0
+    for j in range(m):
+        x = sb[j, i] * inv if v else 0.0
+        sb[j, i] = x
+        u += chart[0, j] * x
+        vv += chart[1, j] * x
+    ix = min(max(int((u - ox0) * inv_f_cell), 0), f_gx - 1)
+    iy = min(max(int((vv - oy0) * inv_f_cell), 0), f_gy - 1)
+    return nrm, iy * f_gx + ix
+
+
 def _next_run(flags, start, stop):
     """``(i0, i1)``: the first run of true ``flags`` in ``[start, stop)`` (empty at ``stop``)."""
     i0 = start
@@ -349,35 +418,14 @@ def _pixel_kernel(
     region,
     dark,
     min_lit,
-    chart,
-    origin,
-    cell,
-    gy,
-    gx,
-    starts,
-    sig,
-    nbr,
-    f_cell,
-    f_gy,
-    f_gx,
-    f_seed,
-    f_ambiguous,
-    n_cells,
-    n_seed,
-    tnormals,
-    rec,
+    table,
     near_rec,
     max_step,
     n_steps,
     exact,
     max_ring,
     near,
-    lpos,
-    s_centre,
-    s_radius,
-    focal,
-    ppx,
-    ppy,
+    geometry,
     depth,
     near_region,
     near_iter,
@@ -391,10 +439,16 @@ def _pixel_kernel(
 ):
     """The pixel kernel; ``lights`` is a tuple of ``m`` zeros, the frames ``(m, H, W)``.
 
-    See the module's docstring and :meth:`reconstruct.SignatureTable.run_kernel` for
-    the other arguments. Writes ``out_n`` (H, W, 3), ``out_a``, ``out_r``, ``out_valid``,
+    ``table`` holds the table's look-up arrays and ``geometry`` the near lights'
+    positions, the calibration sphere's centre and radius, the focal length and the
+    principal point (both built by ``SignatureTable._kernel_arguments``, in the order
+    unpacked below). See the module's docstring and
+    :meth:`reconstruct.SignatureTable.run_kernel` for the other arguments. Writes ``out_n`` (H, W, 3), ``out_a``, ``out_r``, ``out_valid``,
     ``out_nlit`` (H, W) and, if ``want_idx``, ``out_idx`` (H, W; sorted entries or -1).
     """
+    chart, origin, cell, gy, gx, starts, sig, nbr = table[:8]
+    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, tnormals, rec = table[8:]
+    lpos, s_centre, s_radius, focal, ppx, ppy = geometry
     # the length of a tuple is part of its numba type: m is a compile-time constant of
     # each specialisation, so every loop over the lights has a constant trip count
     m = len(lights)
@@ -413,12 +467,7 @@ def _pixel_kernel(
     q = np.empty(m)  # the signature given to the exact search
     rot = np.empty((m, nb))  # scratch of the near-light correction
     # falloff of the first near pass: relative to the sphere's front point
-    inv_front2 = np.empty(m)
-    for j in range(m):
-        ox = lpos[j, 0] - s_centre[0]
-        oy = lpos[j, 1] - s_centre[1]
-        oz = lpos[j, 2] - s_centre[2] - s_radius
-        inv_front2[j] = 1.0 / (ox * ox + oy * oy + oz * oz)
+    inv_front2 = _inv_front2(m, lpos, s_centre, s_radius)
     const_depth = depth.shape[0] == 1 and depth.shape[1] == 1
     # a (1, 1) near region is everywhere: the near-light correction applies to every pixel
     near_all = near_region.shape[0] == 1 and near_region.shape[1] == 1
@@ -437,15 +486,9 @@ def _pixel_kernel(
             n_ok = 0
             for i in range(nc):
                 c = c0 + i
-                z = 0.0
-                n_lit = 0
-                for j in range(m):
-                    x = np.float64(frames[j, r, c])
-                    sb[j, i] = x
-                    z += x - x  # NaN when x is NaN or infinite
-                    n_lit += x > dark
+                finite, n_lit = _read_pixel(m, frames, r, c, dark, sb, i)
                 out_nlit[r, c] = n_lit
-                v = region[r, c] & (z == 0.0) & (n_lit >= min_lit)
+                v = region[r, c] & finite & (n_lit >= min_lit)
                 out_valid[r, c] = v
                 ok[i] = v
                 n_ok += v
@@ -496,43 +539,15 @@ def _pixel_kernel(
                 for i in range(i0, i1):
                     c = c0 + i
                     zd = depth[r, c]
-                    px = (c - ppx) / focal * zd
-                    py = -(r - ppy) / focal * zd
-                    pz = -zd
+                    _light_geometry(m, lpos, c, r, zd, focal, ppx, ppy, sb, i, lhb, obs_r2)
                     for j in range(m):
-                        lx = lpos[j, 0] - px
-                        ly = lpos[j, 1] - py
-                        lz = lpos[j, 2] - pz
-                        r2 = lx * lx + ly * ly + lz * lz
-                        il = 1.0 / np.sqrt(r2)
-                        lhb[3 * j, i] = lx * il
-                        lhb[3 * j + 1, i] = ly * il
-                        lhb[3 * j + 2, i] = lz * il
-                        x = sb[j, i] * r2
-                        obs_r2[j, i] = x
-                        sb[j, i] = x * inv_front2[j]
+                        sb[j, i] = obs_r2[j, i] * inv_front2[j]
             # (c) unit signature and fine chart cell (branch-free: vectorised);
             # invalid pixels get a zero signature so that their cell is defined
             for i in range(nc):
-                a = 0.0
-                for j in range(m):
-                    a += sb[j, i] * sb[j, i]
-                nrm = np.sqrt(a)
-                nrmb[i] = nrm
-                inv = 1.0 / nrm if nrm > 0 else 0.0
-                v = ok[i]
-                u = 0.0
-                vv = 0.0
-                for j in range(m):
-                    x = sb[j, i] * inv if v else 0.0
-                    sb[j, i] = x
-                    u += chart[0, j] * x
-                    vv += chart[1, j] * x
-                # truncation is the floor once clamped to >= 0; a reciprocal instead of
-                # two divisions (a tenth of the far-light kernel's time)
-                ix = min(max(int((u - ox0) * inv_f_cell), 0), f_gx - 1)
-                iy = min(max(int((vv - oy0) * inv_f_cell), 0), f_gy - 1)
-                cellb[i] = iy * f_gx + ix
+                nrmb[i], cellb[i] = _unit_signature_cell(
+                    m, sb, i, ok[i], chart, ox0, oy0, inv_f_cell, f_gx, f_gy
+                )
             # (d) start entry: the cell's seed (a gather, vectorised), or the exact
             # search
             for i in range(nc):
@@ -617,38 +632,18 @@ def _scan_kernel(
     region,
     dark,
     min_lit,
-    chart,
-    origin,
-    cell,
-    gy,
-    gx,
-    starts,
-    sig,
-    nbr,
-    f_cell,
-    f_gy,
-    f_gx,
-    f_seed,
-    f_ambiguous,
-    n_cells,
-    n_seed,
-    tnormals,
-    rec,
+    table,
     near_rec,
     max_step,
-    lpos,
-    s_centre,
-    s_radius,
-    focal,
-    ppx,
-    ppy,
+    geometry,
     depths,
     rounds,
     out_median,
 ):
     """Median near-light look-up residual of ``region`` at each constant depth of ``depths``.
 
-    ``out_median[t]`` (inf where no pixel has a residual) for ``depths[t]``. At every
+    ``out_median[t]`` (inf where no pixel has a residual) for ``depths[t]``; the other
+    arguments are the pixel kernel's. At every
     depth each pixel gets the pixel kernel's near-light look-up with ``rounds``
     correction rounds (the first at the chart's start entry for the falloff-corrected
     signature, each later one at the entry nearest the normal found) and the residual
@@ -658,23 +653,21 @@ def _scan_kernel(
     normal with a single round, which would halve the work, flattens the residual
     curve away from its minimum: a wrong depth shows only after a second round.)
     """
+    chart, origin, cell, gy, gx, starts, sig, nbr = table[:8]
+    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, tnormals, rec = table[8:]
+    lpos, s_centre, s_radius, focal, ppx, ppy = geometry
     m = len(lights)
     h = frames.shape[1]
     w = frames.shape[2]
     n_d = depths.shape[0]
     sb = np.empty((m, 1))
-    obs = np.empty(m)
+    obs = np.empty((m, 1))
     obs_r2 = np.empty((m, 1))
     lhb = np.empty((3 * m, 1))
     rot = np.empty((m, 1))
     nrmb = np.empty(1)
     q = np.empty(m)
-    inv_front2 = np.empty(m)
-    for j in range(m):
-        ox = lpos[j, 0] - s_centre[0]
-        oy = lpos[j, 1] - s_centre[1]
-        oz = lpos[j, 2] - s_centre[2] - s_radius
-        inv_front2[j] = 1.0 / (ox * ox + oy * oy + oz * oz)
+    inv_front2 = _inv_front2(m, lpos, s_centre, s_radius)
     inv_f_cell = 1.0 / f_cell
     resid = np.empty((n_d, h * w))
     n_px = 0
@@ -682,50 +675,22 @@ def _scan_kernel(
         for c in range(w):
             if not region[r, c]:
                 continue
-            z = 0.0
-            n_lit = 0
-            for j in range(m):
-                x = np.float64(frames[j, r, c])
-                obs[j] = x
-                z += x - x  # NaN when x is NaN or infinite
-                n_lit += x > dark
-            if not (z == 0.0 and n_lit >= min_lit):
+            finite, n_lit = _read_pixel(m, frames, r, c, dark, obs, 0)
+            if not (finite and n_lit >= min_lit):
                 continue
             for t in range(n_d):
-                zd = depths[t]
-                px = (c - ppx) / focal * zd
-                py = -(r - ppy) / focal * zd
-                pz = -zd
+                _light_geometry(m, lpos, c, r, depths[t], focal, ppx, ppy, obs, 0, lhb, obs_r2)
+                # the start entry as the pixel kernel's: falloff relative to the sphere's
+                # front point, chart cell, exact search if the cell is ambiguous
                 for j in range(m):
-                    lx = lpos[j, 0] - px
-                    ly = lpos[j, 1] - py
-                    lz = lpos[j, 2] - pz
-                    r2 = lx * lx + ly * ly + lz * lz
-                    il = 1.0 / np.sqrt(r2)
-                    lhb[3 * j, 0] = lx * il
-                    lhb[3 * j + 1, 0] = ly * il
-                    lhb[3 * j + 2, 0] = lz * il
-                    obs_r2[j, 0] = obs[j] * r2
-                # the start entry: falloff relative to the sphere's front point, chart
-                # cell, exact search if the cell is ambiguous
-                a = 0.0
-                for j in range(m):
-                    x = obs_r2[j, 0] * inv_front2[j]
-                    sb[j, 0] = x
-                    a += x * x
-                inv = 1.0 / np.sqrt(a) if a > 0 else 0.0
-                u = 0.0
-                vv = 0.0
-                for j in range(m):
-                    x = sb[j, 0] * inv
-                    q[j] = x
-                    u += chart[0, j] * x
-                    vv += chart[1, j] * x
-                # the pixel kernel's cell (see there)
-                ix = min(max(int((u - origin[0]) * inv_f_cell), 0), f_gx - 1)
-                iy = min(max(int((vv - origin[1]) * inv_f_cell), 0), f_gy - 1)
-                k = f_seed[iy * f_gx + ix]
-                if f_ambiguous[iy * f_gx + ix]:
+                    sb[j, 0] = obs_r2[j, 0] * inv_front2[j]
+                _, cl = _unit_signature_cell(
+                    m, sb, 0, True, chart, origin[0], origin[1], inv_f_cell, f_gx, f_gy
+                )
+                k = f_seed[cl]
+                if f_ambiguous[cl]:
+                    for j in range(m):
+                        q[j] = sb[j, 0]
                     k = _nearest_exact(m, q, k, chart, origin, cell, gy, gx, starts, sig, nbr, -1)
                 res = np.inf
                 nx = ny = nz = 0.0
@@ -809,6 +774,10 @@ _INLINED = (
     _nearest_exact,
     _entry_of_normal,
     _no_normal,
+    _inv_front2,
+    _read_pixel,
+    _light_geometry,
+    _unit_signature_cell,
     _next_run,
     _affine_step,
     _residual_and_lnorm,

@@ -454,11 +454,20 @@ class SignatureTable:
         m, h, w = frames.shape
         kernel = get_kernel(m)
         out = self._kernel_outputs(frames, out_dtype, want_index)
-        head, near_args = self._kernel_arguments(
-            frames, region, dark, min_lit, refine, search, n_steps, max_ring, near
-        )
+        a = self._kernel_arguments(m, near)
         depth = np.ones((1, 1)) if near is None else near["depth"]
-        kernel(*head, *near_args[:-2], depth, *near_args[-2:], *self._output_list(out, want_index))
+        kernel(
+            *self._leading_arguments(frames, region, dark, min_lit, a),
+            int(n_steps) if refine == "affine" else 0,
+            search == "exact",
+            np.int64(-1 if max_ring is None else max_ring),
+            near is not None,
+            a["geometry"],
+            depth,
+            a["near_region"],
+            a["n_iter"],
+            *self._output_list(out, want_index),
+        )
         if want_index:
             valid = out["index"] >= 0
             out["index"][valid] = self._ensure_grid()["order"][out["index"][valid]]
@@ -490,13 +499,11 @@ class SignatureTable:
             The median of the finite residuals of ``region`` (inf where none).
         """
         m = frames.shape[0]
-        head, near_args = self._kernel_arguments(
-            frames, region, dark, min_lit, "affine", "seeded", 1, None, near
-        )
+        a = self._kernel_arguments(m, near)
         medians = np.empty(len(depths))
         get_scan_kernel(m)(
-            *head[:23],
-            *near_args[1:7],
+            *self._leading_arguments(frames, region, dark, min_lit, a),
+            a["geometry"],
             np.ascontiguousarray(depths, dtype=np.float64),
             int(rounds),
             medians,
@@ -522,12 +529,14 @@ class SignatureTable:
         names = ("normals", "albedo", "residual", "valid", "n_lit", "index")
         return (*(out[k] for k in names), bool(want_index))
 
-    def _kernel_arguments(
-        self, frames, region, dark, min_lit, refine, search, n_steps, max_ring, near
-    ):
-        """The pixel kernel's arguments before its depth, and those after it (two)."""
+    @staticmethod
+    def _leading_arguments(frames, region, dark, min_lit, a):
+        """The arguments both kernels start with (after the lights)."""
+        return (frames, region, float(dark), int(min_lit), a["table"], a["near_rec"], a["max_step"])
+
+    def _kernel_arguments(self, m, near):
+        """The kernels' table tuple, near-light record and geometry for ``m`` lights."""
         g = self._ensure_grid()
-        m = frames.shape[0]
         if near is None:
             lpos, centre, radius = np.zeros((m, 3)), np.zeros(3), 0.0
             focal, ppx, ppy, n_iter = 1.0, 0.0, 0.0, 0
@@ -538,16 +547,13 @@ class SignatureTable:
             radius = float(near["sphere_radius"])
             focal = float(near["focal"])
             ppx, ppy = (float(v) for v in near["principal_point"])
-            n_iter = int(near["n_iter"])
+            n_iter = int(near.get("n_iter", 0))
             near_region = near.get("region")
             if near_region is None:
                 near_region = np.ones((1, 1), dtype=bool)
             near_region = np.ascontiguousarray(near_region, dtype=bool)
-        head = (
-            frames,
-            region,
-            float(dark),
-            int(min_lit),
+        # in the order the kernels unpack them (reconstruct._ebps_kernel)
+        table = (
             g["chart"],
             g["origin"],
             g["cell"],
@@ -565,14 +571,19 @@ class SignatureTable:
             g["n_seed"],
             g["normals"],
             g["rec"],
-            self._near_record(lpos, centre, radius) if near is not None else np.zeros((1, 5 * m)),
-            self._ensure_aux()["max_step"],
-            int(n_steps) if refine == "affine" else 0,
-            search == "exact",
-            np.int64(-1 if max_ring is None else max_ring),
         )
-        near_args = (near is not None, lpos, centre, radius, focal, ppx, ppy, near_region, n_iter)
-        return head, near_args
+        return {
+            "table": table,
+            "near_rec": (
+                self._near_record(lpos, centre, radius)
+                if near is not None
+                else np.zeros((1, 5 * m))
+            ),
+            "max_step": self._ensure_aux()["max_step"],
+            "geometry": (lpos, centre, radius, focal, ppx, ppy),
+            "near_region": near_region,
+            "n_iter": n_iter,
+        }
 
     def _near_record(self, positions, centre, radius):
         """The kernel's per-entry near-light record (sorted entries, (N, 5 m)), cached.
