@@ -59,8 +59,10 @@ def register(subparsers) -> None:
     p.add_argument(
         "--height-scale",
         type=float,
-        default=0.6,
-        help="height factor for the cast-shadow test (default 0.6)",
+        default=1.0,
+        help="height factor for the cast-shadow test (default 1.0: the blended height as it "
+        "is; 0.6, which flattened the photometric-stereo height before the shape prior, "
+        "lost to 1.0 in both folds of a subject-disjoint cross-validation)",
     )
     p.add_argument(
         "--extra",
