@@ -703,8 +703,8 @@ def _scan_kernel(
                         res, _ = _residual_and_lnorm(m, sb, 0, k, rec, d0, d1)
                 resid[t, n_px] = res
             n_px += 1
+    vals = np.empty(n_px)  # the finite residuals of one depth
     for t in range(n_d):
-        vals = np.empty(n_px)
         n = 0
         for p in range(n_px):
             x = resid[t, p]
