@@ -40,6 +40,16 @@ How it is made fast (single-threaded, on purpose: it is compared with one-thread
   branch was mispredicted often enough to cost a quarter of the kernel's time); runs
   with many invalid pixels (a mask) and the near-light corrections and extra steps go
   through the general per-pixel loop;
+- the working precision is the frames': float32 frames (the booth's) are computed in
+  float32, with float32 copies of the table's records and chart, so that the vector
+  stages (b) and (c) take eight pixels per instruction instead of four and a record is
+  half the memory (the booth's normal stage became about 15 % faster); float64 frames
+  in float64, as before. Only the certifying exact search of step 2 stays in float64
+  (it compares near-equal dot products). The float32 outputs differ from the float64
+  ones by rounding: at most 5e-5 deg on the tests' spheres, four orders of magnitude
+  under the look-up's error budget. Literals are written ``np.float32(c)`` with ``c``
+  exact in float32 so that they do not promote float32 arithmetic to float64 (and
+  leave float64 arithmetic unchanged);
 - the per-entry record read by (e) holds only what the far-light step needs, packed in
   the order it is read (``RECORD_FIELDS``), 256 bytes (float64) per entry for 4 lights;
   the normals the descents read are a separate array, and so is the near-light record
@@ -252,9 +262,12 @@ def _no_normal(out_n, out_a, out_r, out_idx, want_idx, r, c):
         out_idx[r, c] = -1
 
 
-def _inv_front2(m, lpos, s_centre, s_radius):
-    """Inverse squared distances from the calibration sphere's front point to the lights."""
-    out = np.empty(m)
+def _inv_front2(m, lpos, s_centre, s_radius, like):
+    """Inverse squared distances from the calibration sphere's front point to the lights.
+
+    In the dtype of the array ``like`` (the working precision).
+    """
+    out = np.empty(m, dtype=like.dtype)
     for j in range(m):
         ox = lpos[j, 0] - s_centre[0]
         oy = lpos[j, 1] - s_centre[1]
@@ -265,11 +278,11 @@ def _inv_front2(m, lpos, s_centre, s_radius):
 
 def _read_pixel(m, frames, r, c, dark, dst, i):
     """Copy pixel ``(r, c)`` of the frames into ``dst[:, i]``: (all finite, lit count)."""
-    z = 0.0
+    z = np.float32(0.0)
     n_lit = 0
     for j in range(m):
-        x = np.float64(frames[j, r, c])
-        dst[j, i] = x
+        dst[j, i] = frames[j, r, c]  # in the working precision
+        x = dst[j, i]
         z += x - x  # NaN when x is NaN or infinite
         n_lit += x > dark
     return z == 0.0, n_lit
@@ -290,7 +303,7 @@ def _light_geometry(m, lpos, c, r, zd, focal, ppx, ppy, src, si, lhb, obs_r2):
         ly = lpos[j, 1] - py
         lz = lpos[j, 2] - pz
         r2 = lx * lx + ly * ly + lz * lz
-        il = 1.0 / np.sqrt(r2)
+        il = np.float32(1.0) / np.sqrt(r2)
         lhb[3 * j, si] = lx * il
         lhb[3 * j + 1, si] = ly * il
         lhb[3 * j + 2, si] = lz * il
@@ -304,21 +317,29 @@ def _unit_signature_cell(m, sb, i, v, chart, ox0, oy0, inv_f_cell, f_gx, f_gy):
     floor once clamped to >= 0; a reciprocal instead of two divisions (they were a tenth
     of the far-light kernel's time).
     """
-    a = 0.0
+    zero = np.float32(0.0)
+    a = zero
     for j in range(m):
         a += sb[j, i] * sb[j, i]
     nrm = np.sqrt(a)
-    inv = 1.0 / nrm if nrm > 0 else 0.0
-    u = 0.0
-    vv = 0.0
+    inv = np.float32(1.0) / nrm if nrm > zero else zero
+    u = zero
+    vv = zero
     for j in range(m):
-        x = sb[j, i] * inv if v else 0.0
+        x = sb[j, i] * inv if v else zero
         sb[j, i] = x
         u += chart[0, j] * x
         vv += chart[1, j] * x
     ix = min(max(int((u - ox0) * inv_f_cell), 0), f_gx - 1)
     iy = min(max(int((vv - oy0) * inv_f_cell), 0), f_gy - 1)
     return nrm, iy * f_gx + ix
+
+
+def _like(x, arr):
+    """``x`` in the dtype of the array ``arr``."""
+    out = np.empty(1, dtype=arr.dtype)
+    out[0] = x
+    return out[0]
 
 
 def _next_run(flags, start, stop):
@@ -339,8 +360,8 @@ def _affine_step(m, sb, i, k, rec, max_step):
     ``max_step`` long) and the unit normal it reaches.
     """
     R_P, R_N, R_E, _, _ = _offsets(m)
-    d0 = 0.0
-    d1 = 0.0
+    d0 = np.float32(0.0)
+    d1 = np.float32(0.0)
     for j in range(m):
         dj = sb[j, i] - rec[k, j]
         d0 += rec[k, R_P + j] * dj
@@ -348,25 +369,25 @@ def _affine_step(m, sb, i, k, rec, max_step):
     step = np.sqrt(d0 * d0 + d1 * d1)
     # a select, not a branch: whether a step is clipped is unpredictable (a
     # mispredicted branch here cost a quarter of the far-light kernel's time)
-    sc = max_step / step if step > max_step else 1.0
+    sc = max_step / step if step > max_step else np.float32(1.0)
     d0 *= sc
     d1 *= sc
     nx = rec[k, R_N] + d0 * rec[k, R_E] + d1 * rec[k, R_E + 3]
     ny = rec[k, R_N + 1] + d0 * rec[k, R_E + 1] + d1 * rec[k, R_E + 4]
     nz = rec[k, R_N + 2] + d0 * rec[k, R_E + 2] + d1 * rec[k, R_E + 5]
-    ln = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+    ln = np.float32(1.0) / np.sqrt(nx * nx + ny * ny + nz * nz)
     return d0, d1, nx * ln, ny * ln, nz * ln
 
 
 def _residual_and_lnorm(m, sb, i, k, rec, d0, d1):
     """``||s - t_k - J_k d||`` and ``||L||`` at the step ``d`` (the entry's if <= 0)."""
     _, _, _, R_J, R_L = _offsets(m)
-    res = 0.0
+    res = np.float32(0.0)
     for j in range(m):
         dj = sb[j, i] - rec[k, j] - rec[k, R_J + j] * d0 - rec[k, R_J + m + j] * d1
         res += dj * dj
     lnorm = rec[k, R_L] + rec[k, R_L + 1] * d0 + rec[k, R_L + 2] * d1
-    lnorm = lnorm if lnorm > 0 else np.float64(rec[k, R_L])
+    lnorm = lnorm if lnorm > 0 else rec[k, R_L]
     return np.sqrt(res), lnorm
 
 
@@ -384,8 +405,9 @@ def _near_correct(m, sb, i, k, near_rec, obs_r2, lhb, rot, nrmb):
     the unit corrected signature into ``sb[:, i]`` and its norm into ``nrmb[i]``
     (``rot`` is scratch, (m, CHUNK)).
     """
-    an = 0.0
-    sn2 = 0.0
+    zero = np.float32(0.0)
+    an = zero
+    sn2 = zero
     for j in range(m):
         b = 5 * j
         t = (
@@ -399,14 +421,14 @@ def _near_correct(m, sb, i, k, near_rec, obs_r2, lhb, rot, nrmb):
         x = obs_r2[j, i] * near_rec[k, b + 3]
         sb[j, i] = x
         sn2 += x * x
-    rho = np.sqrt(sn2 / an) if an > 0 else 0.0
-    nrm = 0.0
+    rho = np.sqrt(sn2 / an) if an > zero else zero
+    nrm = zero
     for j in range(m):
         x = sb[j, i] - rho * rot[j, i]
         sb[j, i] = x
         nrm += x * x
     nrm = np.sqrt(nrm)
-    inv = 1.0 / nrm if nrm > 0 else 0.0
+    inv = np.float32(1.0) / nrm if nrm > zero else zero
     for j in range(m):
         sb[j, i] *= inv
     nrmb[i] = nrm
@@ -447,27 +469,35 @@ def _pixel_kernel(
     ``out_nlit`` (H, W) and, if ``want_idx``, ``out_idx`` (H, W; sorted entries or -1).
     """
     chart, origin, cell, gy, gx, starts, sig, nbr = table[:8]
-    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, tnormals, rec = table[8:]
+    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, tnormals, rec, wchart = table[8:]
     lpos, s_centre, s_radius, focal, ppx, ppy = geometry
     # the length of a tuple is part of its numba type: m is a compile-time constant of
     # each specialisation, so every loop over the lights has a constant trip count
     m = len(lights)
+    wt = rec.dtype  # the working precision (see the module's docstring)
     R_N = _offsets(m)[1]
     h = frames.shape[1]
     w = frames.shape[2]
     # stage buffers, one column per pixel of the run
-    sb = np.empty((m, CHUNK))  # the observation, then its unit signature
+    sb = np.empty((m, CHUNK), dtype=wt)  # the observation, then its unit signature
     ok = np.empty(CHUNK, dtype=np.bool_)
-    cellb = np.empty(CHUNK, dtype=np.int64)
+    cellb = np.empty(CHUNK, dtype=np.int32)  # 32 bits: stage (c) in 8-pixel vectors
     kb = np.empty(CHUNK, dtype=np.int64)
-    nrmb = np.empty(CHUNK)
+    nrmb = np.empty(CHUNK, dtype=wt)
     nb = CHUNK if near else 1
-    obs_r2 = np.empty((m, nb))  # near: observation x squared distance to the light
-    lhb = np.empty((3 * m, nb))  # near: unit directions pixel point -> lights
-    q = np.empty(m)  # the signature given to the exact search
-    rot = np.empty((m, nb))  # scratch of the near-light correction
+    obs_r2 = np.empty((m, nb), dtype=wt)  # near: observation x squared distance to the light
+    lhb = np.empty((3 * m, nb), dtype=wt)  # near: unit directions pixel point -> lights
+    q = np.empty(m)  # the signature given to the exact search (float64, as the table's)
+    rot = np.empty((m, nb), dtype=wt)  # scratch of the near-light correction
     # falloff of the first near pass: relative to the sphere's front point
-    inv_front2 = _inv_front2(m, lpos, s_centre, s_radius)
+    inv_front2 = _inv_front2(m, lpos, s_centre, s_radius, rec)
+    # with a constant depth, each column's x coordinate at that depth (stage (b))
+    colx = np.empty(w if near else 1, dtype=wt)
+    if near:
+        for c in range(w):
+            colx[c] = (c - ppx) / focal * depth[0, 0]
+    wscalars = np.empty(4, dtype=wt)  # scalars of stage (b) in the working precision
+    tmpb = np.empty(CHUNK, dtype=wt)  # scratch row of stage (b)
     const_depth = depth.shape[0] == 1 and depth.shape[1] == 1
     # a (1, 1) near region is everywhere: the near-light correction applies to every pixel
     near_all = near_region.shape[0] == 1 and near_region.shape[1] == 1
@@ -475,9 +505,10 @@ def _pixel_kernel(
     # the default: one step, from the start entry (with near lights: one correction
     # round at the start entry, then that step)
     lean = n_steps == 1 and (not near or near_iter == 1)
-    ox0 = origin[0]
-    oy0 = origin[1]
-    inv_f_cell = 1.0 / f_cell
+    ox0 = _like(origin[0], rec)
+    oy0 = _like(origin[1], rec)
+    inv_f_cell = _like(1.0 / f_cell, rec)
+    max_step = _like(max_step, rec)
     nan = np.nan
     for r in range(h):
         for c0 in range(0, w, CHUNK):
@@ -515,26 +546,39 @@ def _pixel_kernel(
                     py = -(r - ppy) / focal * zd
                     pz = -zd
                     for j in range(m):
-                        lx0 = lpos[j, 0]
-                        ly = lpos[j, 1] - py
-                        lz = lpos[j, 2] - pz
+                        wscalars[0] = lpos[j, 0]
+                        wscalars[1] = lpos[j, 1] - py
+                        wscalars[2] = lpos[j, 2] - pz
+                        lx0 = wscalars[0]
+                        ly = wscalars[1]
+                        lz = wscalars[2]
                         lyz = ly * ly + lz * lz
                         f2 = inv_front2[j]
-                        hx = lhb[3 * j]
-                        hy = lhb[3 * j + 1]
-                        hz = lhb[3 * j + 2]
-                        orow = obs_r2[j]
-                        srow = sb[j]
-                        for i in range(i0, i1):
-                            lx = lx0 - (c0 + i - ppx) / focal * zd
+                        # views of the sub-run, indexed from 0 (an index not known to
+                        # be >= 0 gets numba's wraparound, which stops the vectoriser),
+                        # in three loops of at most four arrays (with more, it gives up
+                        # on proving that they do not overlap)
+                        n_run = i1 - i0
+                        hx = lhb[3 * j, i0:i1]
+                        hy = lhb[3 * j + 1, i0:i1]
+                        hz = lhb[3 * j + 2, i0:i1]
+                        orow = obs_r2[j, i0:i1]
+                        srow = sb[j, i0:i1]
+                        cx = colx[c0 + i0 : c0 + i1]
+                        for t in range(n_run):
+                            lx = lx0 - cx[t]
                             r2 = lx * lx + lyz
-                            il = 1.0 / np.sqrt(r2)
-                            hx[i] = lx * il
-                            hy[i] = ly * il
-                            hz[i] = lz * il
-                            x = srow[i] * r2
-                            orow[i] = x
-                            srow[i] = x * f2
+                            tmpb[t] = r2
+                            x = srow[t] * r2
+                            orow[t] = x
+                            srow[t] = x * f2
+                        for t in range(n_run):
+                            il = np.float32(1.0) / np.sqrt(tmpb[t])
+                            hx[t] = (lx0 - cx[t]) * il
+                            tmpb[t] = il
+                        for t in range(n_run):
+                            hy[t] = ly * tmpb[t]
+                            hz[t] = lz * tmpb[t]
                     continue
                 for i in range(i0, i1):
                     c = c0 + i
@@ -546,7 +590,7 @@ def _pixel_kernel(
             # invalid pixels get a zero signature so that their cell is defined
             for i in range(nc):
                 nrmb[i], cellb[i] = _unit_signature_cell(
-                    m, sb, i, ok[i], chart, ox0, oy0, inv_f_cell, f_gx, f_gy
+                    m, sb, i, ok[i], wchart, ox0, oy0, inv_f_cell, f_gx, f_gy
                 )
             # (d) start entry: the cell's seed (a gather, vectorised), or the exact
             # search
@@ -594,11 +638,11 @@ def _pixel_kernel(
                     continue
                 k = kb[i]
                 nrm = nrmb[i]
-                d0 = 0.0
-                d1 = 0.0
-                nx = np.float64(rec[k, R_N])
-                ny = np.float64(rec[k, R_N + 1])
-                nz = np.float64(rec[k, R_N + 2])
+                d0 = np.float32(0.0)
+                d1 = np.float32(0.0)
+                nx = rec[k, R_N]
+                ny = rec[k, R_N + 1]
+                nz = rec[k, R_N + 2]
                 if near and nearb[i]:
                     # correction rounds: the first (at the start entry) was (e0), each
                     # later one at the entry nearest the current normal
@@ -654,21 +698,25 @@ def _scan_kernel(
     curve away from its minimum: a wrong depth shows only after a second round.)
     """
     chart, origin, cell, gy, gx, starts, sig, nbr = table[:8]
-    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, tnormals, rec = table[8:]
+    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, tnormals, rec, wchart = table[8:]
     lpos, s_centre, s_radius, focal, ppx, ppy = geometry
     m = len(lights)
     h = frames.shape[1]
     w = frames.shape[2]
     n_d = depths.shape[0]
-    sb = np.empty((m, 1))
-    obs = np.empty((m, 1))
-    obs_r2 = np.empty((m, 1))
-    lhb = np.empty((3 * m, 1))
-    rot = np.empty((m, 1))
-    nrmb = np.empty(1)
+    wt = rec.dtype
+    sb = np.empty((m, 1), dtype=wt)
+    obs = np.empty((m, 1), dtype=wt)
+    obs_r2 = np.empty((m, 1), dtype=wt)
+    lhb = np.empty((3 * m, 1), dtype=wt)
+    rot = np.empty((m, 1), dtype=wt)
+    nrmb = np.empty(1, dtype=wt)
     q = np.empty(m)
-    inv_front2 = _inv_front2(m, lpos, s_centre, s_radius)
-    inv_f_cell = 1.0 / f_cell
+    inv_front2 = _inv_front2(m, lpos, s_centre, s_radius, rec)
+    ox0 = _like(origin[0], rec)
+    oy0 = _like(origin[1], rec)
+    inv_f_cell = _like(1.0 / f_cell, rec)
+    max_step = _like(max_step, rec)
     resid = np.empty((n_d, h * w))
     n_px = 0
     for r in range(h):
@@ -685,7 +733,7 @@ def _scan_kernel(
                 for j in range(m):
                     sb[j, 0] = obs_r2[j, 0] * inv_front2[j]
                 _, cl = _unit_signature_cell(
-                    m, sb, 0, True, chart, origin[0], origin[1], inv_f_cell, f_gx, f_gy
+                    m, sb, 0, True, wchart, ox0, oy0, inv_f_cell, f_gx, f_gy
                 )
                 k = f_seed[cl]
                 if f_ambiguous[cl]:
@@ -778,6 +826,7 @@ _INLINED = (
     _read_pixel,
     _light_geometry,
     _unit_signature_cell,
+    _like,
     _next_run,
     _affine_step,
     _residual_and_lnorm,

@@ -62,6 +62,18 @@ AMBIGUITY_SPACINGS = 6.0  # ... whose normals differ from the seed's by more (ta
 NORMAL_GRID_FRACTION = 0.5  # cell of the normal grid, in table spacings
 
 
+def _working_dtype(frames_dtype):
+    """The compiled kernels' working precision for frames of ``frames_dtype``.
+
+    float32 frames are computed in float32: their outputs are float32, and the
+    unit-signature and near-light stages then run eight pixels per vector instruction
+    instead of four, with half the memory per table record. The look-up's error budget
+    (0.3 deg) is four orders of magnitude above float32's rounding; the certifying exact
+    search stays in float64. Everything else is computed in float64.
+    """
+    return np.dtype(np.float32) if np.dtype(frames_dtype) == np.float32 else np.dtype(np.float64)
+
+
 def fibonacci_hemisphere(n: int) -> np.ndarray:
     """``n`` unit normals spread uniformly (equal area) over the hemisphere z > 0.
 
@@ -293,8 +305,8 @@ class SignatureTable:
             "n_cells": n_cells,
             "n_seed": np.ascontiguousarray(rank[n_seed], dtype=np.int64),
             "torque": np.ascontiguousarray(torque[order]),
-            # float64 although float32 would halve its size: the kernel computes in
-            # float64 and converting every field it loads cost 9% of its time
+            # in the kernels' working precision: float64 here, a float32 copy for
+            # float32 frames (see ``_working``)
             "rec": np.ascontiguousarray(rec, dtype=np.float64),
         }
         aux["grid"] = grid
@@ -454,7 +466,7 @@ class SignatureTable:
         m, h, w = frames.shape
         kernel = get_kernel(m)
         out = self._kernel_outputs(frames, out_dtype, want_index)
-        a = self._kernel_arguments(m, near)
+        a = self._kernel_arguments(m, near, frames.dtype)
         depth = np.ones((1, 1)) if near is None else near["depth"]
         kernel(
             *self._leading_arguments(frames, region, dark, min_lit, a),
@@ -499,7 +511,7 @@ class SignatureTable:
             The median of the finite residuals of ``region`` (inf where none).
         """
         m = frames.shape[0]
-        a = self._kernel_arguments(m, near)
+        a = self._kernel_arguments(m, near, frames.dtype)
         medians = np.empty(len(depths))
         get_scan_kernel(m)(
             *self._leading_arguments(frames, region, dark, min_lit, a),
@@ -534,9 +546,14 @@ class SignatureTable:
         """The arguments both kernels start with (after the lights)."""
         return (frames, region, float(dark), int(min_lit), a["table"], a["near_rec"], a["max_step"])
 
-    def _kernel_arguments(self, m, near):
-        """The kernels' table tuple, near-light record and geometry for ``m`` lights."""
+    def _kernel_arguments(self, m, near, frames_dtype):
+        """The kernels' table tuple, near-light record and geometry for ``m`` lights.
+
+        The per-entry records and the chart of the unit-signature stage are in the
+        working precision of ``frames_dtype`` (see ``_working``).
+        """
         g = self._ensure_grid()
+        wt = _working_dtype(frames_dtype)
         if near is None:
             lpos, centre, radius = np.zeros((m, 3)), np.zeros(3), 0.0
             focal, ppx, ppy, n_iter = 1.0, 0.0, 0.0, 0
@@ -570,14 +587,15 @@ class SignatureTable:
             g["n_cells"],
             g["n_seed"],
             g["normals"],
-            g["rec"],
+            self._working("rec", wt),
+            self._working("chart", wt),
         )
         return {
             "table": table,
             "near_rec": (
-                self._near_record(lpos, centre, radius)
+                self._near_record(lpos, centre, radius, wt)
                 if near is not None
-                else np.zeros((1, 5 * m))
+                else np.zeros((1, 5 * m), dtype=wt)
             ),
             "max_step": self._ensure_aux()["max_step"],
             "geometry": (lpos, centre, radius, focal, ppx, ppy),
@@ -585,15 +603,28 @@ class SignatureTable:
             "n_iter": n_iter,
         }
 
-    def _near_record(self, positions, centre, radius):
+    def _working(self, name, dtype):
+        """The grid's array ``name`` in the working precision ``dtype`` (copies cached)."""
+        g = self._ensure_grid()
+        key = (name, np.dtype(dtype).str)
+        if key not in g:
+            g[key] = np.ascontiguousarray(g[name], dtype=dtype)
+        return g[key]
+
+    def _near_record(self, positions, centre, radius, dtype=np.float64):
         """The kernel's per-entry near-light record (sorted entries, (N, 5 m)), cached.
+
+        Computed in float64, returned in ``dtype`` (the kernel's working precision).
 
         Per light ``j``, columns ``5 j ..``: ``o x (n x grad L_j)`` with ``o`` the unit
         vector from the entry's point on the calibration sphere (``centre + radius *
         n``) toward the light (3), the inverse of their squared distance (1) and
         ``L_j(n)`` (1); see ``reconstruct._ebps_kernel._near_correct``.
         """
-        key = ("near_record", positions.tobytes(), centre.tobytes(), float(radius))
+        key = (
+            "near_record", positions.tobytes(), centre.tobytes(), float(radius),
+            np.dtype(dtype).str,
+        )  # fmt: skip
         if key not in self._aux:
             g = self._ensure_grid()
             q = centre + radius * g["normals"]  # (N, 3)
@@ -607,7 +638,7 @@ class SignatureTable:
             # one light geometry per booth: keep the last few only
             for old in [k for k in self._aux if k[0:1] == ("near_record",)][:-3]:
                 del self._aux[old]
-            self._aux[key] = np.ascontiguousarray(rec.reshape(q.shape[0], -1))
+            self._aux[key] = np.ascontiguousarray(rec.reshape(q.shape[0], -1), dtype=dtype)
         return self._aux[key]
 
     def _torque(self):

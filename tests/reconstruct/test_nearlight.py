@@ -120,3 +120,30 @@ def test_fully_valid_runs_agree_with_the_reference(scene):
     e_seeded = angles_deg(seeded.normals.reshape(-1, 3), gt).mean()
     e_exact = angles_deg(exact.normals.reshape(-1, 3), gt).mean()
     assert e_exact < 1.0 and e_seeded < e_exact + 0.15
+
+
+def test_float32_frames_are_computed_in_float32_to_its_rounding(scene):
+    # float32 frames take the kernels' float32 path (8-pixel vectors, float32 records):
+    # the same look-up as float64 frames but for rounding, far and near, and the
+    # distance scan likewise
+    cal, near, (frames, truth, depth, hit) = scene
+    region = hit & (truth[..., 2] > 0.3)
+    left = region & (np.arange(frames.shape[2])[None, :] < 120)
+    f64 = frames.astype(np.float64)
+    f32 = frames.astype(np.float32)
+    z = float(np.median(depth[region]))
+    for kwargs in ({}, {"near_lights": near, "depth": z, "near_mask": left}):
+        a = ebps_normals(f64, cal, mask=region, **kwargs)
+        b = ebps_normals(f32, cal, mask=region, dark_threshold=a.dark_threshold, **kwargs)
+        assert b.normals.dtype == np.float32 and a.normals.dtype == np.float64
+        np.testing.assert_array_equal(a.valid, b.valid)
+        d = angles_deg(a.normals[a.valid], b.normals[a.valid].astype(np.float64))
+        # measured: at most 5e-5 deg, albedo 1.2e-6 relative, residual 1.3e-7 (median 6e-3)
+        assert np.percentile(d, 99) < 1e-4 and d.max() < 1e-3
+        np.testing.assert_allclose(b.albedo[a.valid], a.albedo[a.valid], rtol=1e-5)
+        np.testing.assert_allclose(b.residual[a.valid], a.residual[a.valid], rtol=0, atol=1e-6)
+    args = {"dark": a.dark_threshold, "min_lit": 3, "near": near.kernel_params(None), "rounds": 2}
+    depths = [1.6, 1.75, 1.9]
+    r64 = cal.table.median_residuals(f64, region, depths, **args)
+    r32 = cal.table.median_residuals(f32, region, depths, **args)
+    np.testing.assert_allclose(r32, r64, rtol=1e-3)
