@@ -461,7 +461,8 @@ def ebps_normals(
         marked = region & ~valid
     else:
         finite = np.all(np.isfinite(arr), axis=0)
-        n_lit = np.sum(np.where(np.isfinite(arr), arr, 0) > dark_threshold, axis=0)
+        # a float64 threshold: numpy compares float32 frames with a Python float in float32
+        n_lit = np.sum(np.where(np.isfinite(arr), arr, 0) > np.float64(dark_threshold), axis=0)
         n_lit = n_lit.astype(np.uint8) if m < 256 else n_lit
         valid = region & finite & (n_lit >= min_lit)
         marked = region & ~valid

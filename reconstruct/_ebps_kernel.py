@@ -531,9 +531,13 @@ def _pixel_kernel(
             # (b) near lights: falloff relative to the sphere's front point and the
             # directions to the lights, over each sub-run of valid near pixels
             n_near = 0
-            if near:
+            if near and near_all:
                 for i in range(nc):
-                    v = ok[i] and (near_all or near_region[r, c0 + i])
+                    nearb[i] = ok[i]
+                    n_near += ok[i]
+            elif near:
+                for i in range(nc):
+                    v = ok[i] & near_region[r, c0 + i]  # bitwise: no branch per pixel
                     nearb[i] = v
                     n_near += v
             i1 = 0

@@ -74,6 +74,19 @@ def _working_dtype(frames_dtype):
     return np.dtype(np.float32) if np.dtype(frames_dtype) == np.float32 else np.dtype(np.float64)
 
 
+def _threshold_below(value, dtype):
+    """``value`` in ``dtype``, rounded down: for any ``x`` of ``dtype``, ``x > it`` iff ``x > value``.
+
+    The kernels compare the frames with the dark threshold in their working precision
+    (a float32 comparison instead of a conversion per value); rounding down keeps the
+    comparison exactly that with the float64 threshold.
+    """
+    t = np.asarray(value, dtype=dtype)[()]
+    if float(t) > value:  # in float64: numpy compares a float32 with a Python float in float32
+        t = np.nextafter(t, dtype.type(-np.inf))
+    return t
+
+
 def fibonacci_hemisphere(n: int) -> np.ndarray:
     """``n`` unit normals spread uniformly (equal area) over the hemisphere z > 0.
 
@@ -544,7 +557,8 @@ class SignatureTable:
     @staticmethod
     def _leading_arguments(frames, region, dark, min_lit, a):
         """The arguments both kernels start with (after the lights)."""
-        return (frames, region, float(dark), int(min_lit), a["table"], a["near_rec"], a["max_step"])
+        dark = _threshold_below(float(dark), _working_dtype(frames.dtype))
+        return (frames, region, dark, int(min_lit), a["table"], a["near_rec"], a["max_step"])
 
     def _kernel_arguments(self, m, near, frames_dtype):
         """The kernels' table tuple, near-light record and geometry for ``m`` lights.

@@ -78,6 +78,25 @@ def test_dark_and_under_lit_pixels_get_nan_and_are_marked(spheres):
     assert np.isfinite(res.normals[inside]).all()
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_lit_frames_are_those_above_the_dark_threshold_exactly(spheres, dtype):
+    # float32 frames are compared in float32 with the threshold rounded down: values at
+    # the float32 neighbours of a threshold that float32 cannot hold fall on the right side
+    cal, (frames, _, disc) = spheres["lambert"]
+    dark = 0.1 + 1e-9  # between two float32 values
+    below = np.float32(dark)  # compared in float64 (numpy would compare in float32)
+    below = below if float(below) < dark else np.nextafter(below, np.float32(0))
+    above = np.nextafter(below, np.float32(1))
+    f = frames.astype(dtype)
+    f[0, 60:62, 60:64] = below
+    f[1, 60:62, 60:64] = above
+    expected = (f.astype(np.float64) > dark).sum(axis=0)
+    for kwargs in ({}, {"method": "brute", "implementation": "numpy"}):
+        res = ebps_normals(f, cal, dark_threshold=dark, **kwargs)
+        np.testing.assert_array_equal(res.n_lit, expected)
+        assert (res.n_lit[60:62, 60:64] == 3).all()  # 'above' lit, 'below' not
+
+
 def test_brute_force_and_gauss_newton_agree_with_fast_path(spheres):
     cal, (frames, truth, disc) = spheres["glossy"]
     fast = ebps_normals(frames, cal)
