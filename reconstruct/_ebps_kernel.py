@@ -450,6 +450,7 @@ def _pixel_kernel(
     geometry,
     depth,
     near_region,
+    near_cols,
     near_iter,
     out_n,
     out_a,
@@ -530,19 +531,26 @@ def _pixel_kernel(
                 continue
             # (b) near lights: falloff relative to the sphere's front point and the
             # directions to the lights, over each sub-run of valid near pixels
+            # only within the row's span of the near region (``near_cols``): a pass over
+            # every pixel's flag cost 0.3 ms per frame
             n_near = 0
+            n_lo = 0
+            n_hi = 0
+            if near:
+                n_lo = min(max(near_cols[0 if near_all else r, 0] - c0, 0), nc)
+                n_hi = min(max(near_cols[0 if near_all else r, 1] - c0, n_lo), nc)
             if near and near_all:
-                for i in range(nc):
+                for i in range(n_lo, n_hi):
                     nearb[i] = ok[i]
                     n_near += ok[i]
             elif near:
-                for i in range(nc):
+                for i in range(n_lo, n_hi):
                     v = ok[i] & near_region[r, c0 + i]  # bitwise: no branch per pixel
                     nearb[i] = v
                     n_near += v
-            i1 = 0
-            while n_near > 0 and i1 < nc:
-                i0, i1 = _next_run(nearb, i1, nc)
+            i1 = n_lo
+            while n_near > 0 and i1 < n_hi:
+                i0, i1 = _next_run(nearb, i1, n_hi)
                 if const_depth:
                     # light by light over the sub-run, on contiguous rows of the stage
                     # buffers (five times faster than pixel by pixel over 2-D indices)
@@ -612,9 +620,9 @@ def _pixel_kernel(
             # entry is as good a linearisation point as the entry nearest a first
             # far-light step (same errors on the bench's walkers) and saves that step
             # and the normal's entry search.
-            i1 = 0
-            while n_near > 0 and i1 < nc:
-                i0, i1 = _next_run(nearb, i1, nc)
+            i1 = n_lo
+            while n_near > 0 and i1 < n_hi:
+                i0, i1 = _next_run(nearb, i1, n_hi)
                 for i in range(i0, i1):
                     _near_correct(m, sb, i, kb[i], near_rec, obs_r2, lhb, rot, nrmb)
             # (e) refinement and outputs
@@ -647,7 +655,7 @@ def _pixel_kernel(
                 nx = rec[k, R_N]
                 ny = rec[k, R_N + 1]
                 nz = rec[k, R_N + 2]
-                if near and nearb[i]:
+                if near and n_lo <= i < n_hi and nearb[i]:
                     # correction rounds: the first (at the start entry) was (e0), each
                     # later one at the entry nearest the current normal
                     for step_i in range(near_iter):

@@ -74,6 +74,22 @@ def _working_dtype(frames_dtype):
     return np.dtype(np.float32) if np.dtype(frames_dtype) == np.float32 else np.dtype(np.float64)
 
 
+def _row_spans(region):
+    """Per row of ``region`` (H, W), the columns ``[first, last + 1)`` of its pixels.
+
+    ``(0, 0)`` for a row without any; a (1, 1) region stands for every pixel (one row
+    of an unbounded span). The kernel visits only these spans for the near-light flags.
+    """
+    if region.shape == (1, 1):
+        return np.array([[0, np.iinfo(np.int64).max // 2 if region[0, 0] else 0]])
+    w = region.shape[1]
+    first = np.argmax(region, axis=1)
+    stop = w - np.argmax(region[:, ::-1], axis=1)
+    spans = np.stack([first, stop], axis=1).astype(np.int64)
+    spans[~region.any(axis=1)] = 0
+    return np.ascontiguousarray(spans)
+
+
 def _threshold_below(value, dtype):
     """``value`` in ``dtype``, rounded down: for any ``x`` of ``dtype``, ``x > it`` iff ``x > value``.
 
@@ -490,6 +506,7 @@ class SignatureTable:
             a["geometry"],
             depth,
             a["near_region"],
+            a["near_cols"],
             a["n_iter"],
             *self._output_list(out, want_index),
         )
@@ -614,6 +631,7 @@ class SignatureTable:
             "max_step": self._ensure_aux()["max_step"],
             "geometry": (lpos, centre, radius, focal, ppx, ppy),
             "near_region": near_region,
+            "near_cols": _row_spans(near_region),
             "n_iter": n_iter,
         }
 
