@@ -152,12 +152,17 @@ def weight_mask(
 
 
 def _percentile(values: np.ndarray, q: float) -> float:
-    """``np.percentile(values, q)`` (linear interpolation) from a partition of two elements."""
+    """``np.percentile(values, q)`` (linear interpolation) from one partition.
+
+    The partition at the upper order statistic leaves the lower one as the largest
+    value before it (a partition at both took five times as long).
+    """
     pos = q / 100.0 * (values.size - 1)
     lo = int(np.floor(pos))
     hi = min(lo + 1, values.size - 1)
-    part = np.partition(values, (lo, hi))
-    a, b = float(part[lo]), float(part[hi])
+    part = np.partition(values, hi)
+    b = float(part[hi])
+    a = b if lo == hi else float(part[:hi].max())
     return a + (b - a) * (pos - lo)
 
 
@@ -192,7 +197,7 @@ def _central_component(binary: np.ndarray, centre, *, radius_fraction: float = 0
     if r0 < r1 and c0 < c1:
         yy, xx = np.ogrid[r0:r1, c0:c1]
         disk = (yy - cy) ** 2 + (xx - cx) ** 2 <= radius**2
-        near = np.unique(labels[r0:r1, c0:c1][disk])
+        near = np.flatnonzero(np.bincount(labels[r0:r1, c0:c1][disk], minlength=n))
         near = near[big[near]]
     else:
         near = np.zeros(0, dtype=np.int64)
