@@ -29,6 +29,12 @@ How it is made fast (single-threaded, on purpose: it is compared with one-thread
 - one kernel is compiled per light count ``m`` (:func:`get_kernel`: the count is the
   length of a tuple argument, part of the compiled type), so every loop over the
   lights has a constant trip count and unrolls;
+- the loops over a run index views of it from 0, light by light where the lights
+  are an axis: an index numba cannot prove non-negative gets a wraparound test
+  (``i < 0 ? i + n : i``), which turns a run of loads into gathers and costs a select
+  per access, and a view of several lights has a runtime stride; the table entries
+  are unsigned for the same reason. With at most four arrays per loop, so that the
+  vectoriser can check their overlap (together about 15 % of the far-light look-up);
 - it works on runs of ``CHUNK`` pixels of a row in stages: (a) read, count lit frames,
   validity; (b) near-light falloff; (c) unit signature and chart cell, a branch-free
   loop over the pixels that LLVM vectorises (four pixels per AVX2 instruction); (d)
@@ -276,12 +282,12 @@ def _inv_front2(m, lpos, s_centre, s_radius, like):
     return out
 
 
-def _read_pixel(m, frames, r, c, dark, dst, i):
-    """Copy pixel ``(r, c)`` of the frames into ``dst[:, i]``: (all finite, lit count)."""
+def _read_pixel(m, row, c, dark, dst, i):
+    """Copy column ``c`` of ``row`` (m, n) into ``dst[:, i]``: (all finite, lit count)."""
     z = np.float32(0.0)
     n_lit = 0
     for j in range(m):
-        dst[j, i] = frames[j, r, c]  # in the working precision
+        dst[j, i] = row[j, c]  # in the working precision
         x = dst[j, i]
         z += x - x  # NaN when x is NaN or infinite
         n_lit += x > dark
@@ -483,7 +489,9 @@ def _pixel_kernel(
     sb = np.empty((m, CHUNK), dtype=wt)  # the observation, then its unit signature
     ok = np.empty(CHUNK, dtype=np.bool_)
     cellb = np.empty(CHUNK, dtype=np.int32)  # 32 bits: stage (c) in 8-pixel vectors
-    kb = np.empty(CHUNK, dtype=np.int64)
+    # unsigned: an unsigned index needs no wraparound, so reading an entry's record
+    # costs no sign test and select
+    kb = np.empty(CHUNK, dtype=np.uint32)
     nrmb = np.empty(CHUNK, dtype=wt)
     nb = CHUNK if near else 1
     obs_r2 = np.empty((m, nb), dtype=wt)  # near: observation x squared distance to the light
@@ -499,6 +507,8 @@ def _pixel_kernel(
             colx[c] = (c - ppx) / focal * depth[0, 0]
     wscalars = np.empty(4, dtype=wt)  # scalars of stage (b) in the working precision
     tmpb = np.empty(CHUNK, dtype=wt)  # scratch row of stage (b)
+    finb = np.empty(CHUNK, dtype=wt)  # stage (a): 0 where every frame is finite
+    litb = np.empty(CHUNK, dtype=out_nlit.dtype)  # stage (a): lit frames
     const_depth = depth.shape[0] == 1 and depth.shape[1] == 1
     # a (1, 1) near region is everywhere: the near-light correction applies to every pixel
     near_all = near_region.shape[0] == 1 and near_region.shape[1] == 1
@@ -515,15 +525,31 @@ def _pixel_kernel(
         for c0 in range(0, w, CHUNK):
             nc = min(CHUNK, w - c0)
             # (a) values, lit count, validity
+            # light by light over row views indexed from 0 (contiguous vector loads
+            # for C-ordered frames; an index not known to be >= 0 gets numba's
+            # wraparound, and a 2-D view of the lights strides: gathers), at most four
+            # arrays per loop (see stage (b))
+            for i in range(nc):
+                finb[i] = 0.0
+                litb[i] = 0
+            for j in range(m):
+                f_row = frames[j, r, c0 : c0 + nc]
+                s_row = sb[j]
+                for i in range(nc):
+                    s_row[i] = f_row[i]  # in the working precision
+                    x = s_row[i]
+                    finb[i] += x - x  # NaN when x is NaN or infinite
+                    litb[i] += x > dark
+            region_run = region[r, c0 : c0 + nc]
+            nlit_run = out_nlit[r, c0 : c0 + nc]
+            for i in range(nc):
+                nlit_run[i] = litb[i]
+                ok[i] = region_run[i] & (finb[i] == 0.0) & (litb[i] >= min_lit)
+            valid_run = out_valid[r, c0 : c0 + nc]
             n_ok = 0
             for i in range(nc):
-                c = c0 + i
-                finite, n_lit = _read_pixel(m, frames, r, c, dark, sb, i)
-                out_nlit[r, c] = n_lit
-                v = region[r, c] & finite & (n_lit >= min_lit)
-                out_valid[r, c] = v
-                ok[i] = v
-                n_ok += v
+                valid_run[i] = ok[i]
+                n_ok += ok[i]
             if n_ok == 0:
                 # nothing to look up in this run (outside a mask, dark background)
                 for i in range(nc):
@@ -623,25 +649,38 @@ def _pixel_kernel(
             i1 = n_lo
             while n_near > 0 and i1 < n_hi:
                 i0, i1 = _next_run(nearb, i1, n_hi)
-                for i in range(i0, i1):
-                    _near_correct(m, sb, i, kb[i], near_rec, obs_r2, lhb, rot, nrmb)
+                # views of the sub-run indexed from 0 (no wraparound, see stage (b))
+                sb_run = sb[:, i0:i1]
+                kb_run = kb[i0:i1]
+                obs_run = obs_r2[:, i0:i1]
+                lhb_run = lhb[:, i0:i1]
+                rot_run = rot[:, i0:i1]
+                nrm_run = nrmb[i0:i1]
+                for t in range(i1 - i0):
+                    _near_correct(
+                        m, sb_run, t, kb_run[t], near_rec, obs_run, lhb_run, rot_run, nrm_run
+                    )
             # (e) refinement and outputs
             if lean and 8 * n_ok >= 7 * nc:
                 # (nearly) all valid: branch-free over the run, NaN selected at the
                 # end (invalid pixels have a zero signature and a defined entry)
+                # outputs through views of the run indexed from 0 (no wraparound)
+                n_run = out_n[r, c0 : c0 + nc]
+                r_run = out_r[r, c0 : c0 + nc]
+                a_run = out_a[r, c0 : c0 + nc]
                 for i in range(nc):
-                    c = c0 + i
                     k = kb[i]
                     d0, d1, nx, ny, nz = _affine_step(m, sb, i, k, rec, max_step)
                     res, lnorm = _residual_and_lnorm(m, sb, i, k, rec, d0, d1)
                     v = ok[i]
-                    out_n[r, c, 0] = nx if v else nan
-                    out_n[r, c, 1] = ny if v else nan
-                    out_n[r, c, 2] = nz if v else nan
-                    out_r[r, c] = res if v else nan
-                    out_a[r, c] = nrmb[i] / lnorm if v else nan
-                    if want_idx:
-                        out_idx[r, c] = k if v else -1
+                    n_run[i, 0] = nx if v else nan
+                    n_run[i, 1] = ny if v else nan
+                    n_run[i, 2] = nz if v else nan
+                    r_run[i] = res if v else nan
+                    a_run[i] = nrmb[i] / lnorm if v else nan
+                if want_idx:
+                    for i in range(nc):
+                        out_idx[r, c0 + i] = kb[i] if ok[i] else -1
                 continue
             for i in range(nc):
                 c = c0 + i
@@ -735,7 +774,7 @@ def _scan_kernel(
         for c in range(w):
             if not region[r, c]:
                 continue
-            finite, n_lit = _read_pixel(m, frames, r, c, dark, obs, 0)
+            finite, n_lit = _read_pixel(m, frames[:, r, :], c, dark, obs, 0)
             if not (finite and n_lit >= min_lit):
                 continue
             for t in range(n_d):
