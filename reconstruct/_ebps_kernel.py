@@ -488,7 +488,7 @@ def _pixel_kernel(
     # stage buffers, one column per pixel of the run
     sb = np.empty((m, CHUNK), dtype=wt)  # the observation, then its unit signature
     ok = np.empty(CHUNK, dtype=np.bool_)
-    cellb = np.empty(CHUNK, dtype=np.int32)  # 32 bits: stage (c) in 8-pixel vectors
+    cellb = np.empty(CHUNK, dtype=np.uint32)  # 32 bits: (c) in 8-pixel vectors; unsigned: (d)
     # unsigned: an unsigned index needs no wraparound, so reading an entry's record
     # costs no sign test and select
     kb = np.empty(CHUNK, dtype=np.uint32)
