@@ -17,12 +17,13 @@ or float64), decides which pixels are lit and, for each one:
    ``max_ring`` caps that square's half-width in cells (approximate beyond);
 3. refines with the precomputed affine Gauss-Newton step of the entry
    (``delta = pinv(J_k) (s - t_k)``), and ``n_steps - 1`` more steps, each from the
-   entry nearest the current normal (a precomputed grid over the normal's (x, y));
+   entry of the current normal (the nearest entry of its cell in a precomputed grid
+   over the normal's (x, y): the nearest entry or a neighbour of it);
 4. with near lights (everywhere, or only in a near region such as the face), corrects
    ``S`` for the light falloff and the rotation of each light's direction between the
    calibration sphere and the pixel's 3-D point (``reconstruct._nearlight``): the first
-   round at the start entry of step 2, each later one at the entry nearest the current
-   normal, each followed by the affine step from that entry.
+   round at the start entry of step 2, each later one at the entry of the current
+   normal (as in step 3), each followed by the affine step from that entry.
 
 How it is made fast (single-threaded, on purpose: it is compared with one-thread BLAS):
 
@@ -236,24 +237,19 @@ def _nearest_exact(m, s, seed, chart, origin, cell, gy, gx, starts, sig, nbr, ma
     return k
 
 
-def _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr):
-    """The entry nearest a unit normal: the normal grid's entry, then a descent."""
+def _entry_of_normal(nx, ny, n_cells, n_seed):
+    """The entry of a unit normal: that of its cell of the normal grid.
+
+    The grid's cells are half a table spacing wide and hold the entry nearest their
+    centre: the normal's nearest entry or a neighbour of it, as good a linearisation
+    point for the affine step (the first round starts from a chart seed, which is not
+    the exact nearest either). A descent to the exact nearest entry cost a fifth of
+    the distance scan and did not change its normals (2.21 / 2.18 deg on 12 walkers of
+    two booth seeds, against 2.21 / 2.18 with it).
+    """
     ix = min(max(int((nx + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
     iy = min(max(int((ny + 1.0) * 0.5 * n_cells), 0), n_cells - 1)
-    k = n_seed[iy * n_cells + ix]
-    bd = nx * tnormals[k, 0] + ny * tnormals[k, 1] + nz * tnormals[k, 2]
-    for _ in range(64):
-        bk = -1
-        for q in range(nbr.shape[1]):
-            j = nbr[k, q]
-            dq = nx * tnormals[j, 0] + ny * tnormals[j, 1] + nz * tnormals[j, 2]
-            if dq > bd:
-                bd = dq
-                bk = j
-        if bk < 0:
-            break
-        k = bk
-    return k
+    return n_seed[iy * n_cells + ix]
 
 
 def _no_normal(out_n, out_a, out_r, out_idx, want_idx, r, c):
@@ -696,17 +692,17 @@ def _pixel_kernel(
                 nz = rec[k, R_N + 2]
                 if near and n_lo <= i < n_hi and nearb[i]:
                     # correction rounds: the first (at the start entry) was (e0), each
-                    # later one at the entry nearest the current normal
+                    # later one at the entry of the current normal
                     for step_i in range(near_iter):
                         if step_i > 0:
-                            k = _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
+                            k = _entry_of_normal(nx, ny, n_cells, n_seed)
                             _near_correct(m, sb, i, k, near_rec, obs_r2, lhb, rot, nrmb)
                         d0, d1, nx, ny, nz = _affine_step(m, sb, i, k, rec, max_step)
                     nrm = nrmb[i]
                 else:
                     for step_i in range(n_steps):
                         if step_i > 0:
-                            k2 = _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
+                            k2 = _entry_of_normal(nx, ny, n_cells, n_seed)
                             if k2 == k:
                                 continue
                             k = k2
@@ -741,7 +737,7 @@ def _scan_kernel(
     arguments are the pixel kernel's. At every
     depth each pixel gets the pixel kernel's near-light look-up with ``rounds``
     correction rounds (the first at the chart's start entry for the falloff-corrected
-    signature, each later one at the entry nearest the normal found) and the residual
+    signature, each later one at the entry of the normal found) and the residual
     of the last round's affine step; but the pixels are read once for all the depths,
     and there is one call for the scan instead of one look-up (checks, allocations,
     whole-frame outputs) per depth. (Continuing each depth from the previous one's
@@ -795,7 +791,7 @@ def _scan_kernel(
                 nx = ny = nz = 0.0
                 for round_i in range(rounds):
                     if round_i > 0:
-                        k = _entry_of_normal(nx, ny, nz, n_cells, n_seed, tnormals, nbr)
+                        k = _entry_of_normal(nx, ny, n_cells, n_seed)
                     _near_correct(m, sb, 0, k, near_rec, obs_r2, lhb, rot, nrmb)
                     d0, d1, nx, ny, nz = _affine_step(m, sb, 0, k, rec, max_step)
                     if round_i == rounds - 1:
