@@ -63,6 +63,7 @@ from recognition._photometric import (
     valid_pixels,
 )
 from recognition._shadows import cast_shadows, render_point_light
+from recognition._shape_prior import fill_harmonic, fit_model_height, model_height_basis
 
 __all__: list[str] = [
     "AlignedFace",
@@ -94,9 +95,11 @@ __all__: list[str] = [
     "eer",
     "evaluate_scores",
     "extreme_rays",
+    "fill_harmonic",
     "fit_albedo",
     "fit_gbr",
     "fit_matchers",
+    "fit_model_height",
     "fnir_at_fpir",
     "fnmr_at_fmr",
     "fta",
@@ -105,6 +108,7 @@ __all__: list[str] = [
     "integrability_transform",
     "make_matcher",
     "mated_ranks",
+    "model_height_basis",
     "pair_scores",
     "photometric_stereo",
     "random_light_directions",

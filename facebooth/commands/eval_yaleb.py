@@ -6,10 +6,11 @@ the first three components), the 3-D linear subspace, the exact cones with attac
 shadows, and the k-D subspace approximation of the cast-shadow cone. The cones are built
 per subject from calibrated photometric stereo of the subset-1 images (light directions from
 the file names; black frames whose strobe did not fire are left out of training) and a
-Poisson-integrated height; by default that height is blended half-and-half with the
-gallery's median height (``--shape-prior``: seven near-frontal lights leave the large-scale
-shape poorly determined), the rays use the normals of the blended height with the albedo
-refitted (``--normals``), and a probe's distance to a cone is the robust Huber NNLS
+Poisson-integrated height; by default that height is blended half-and-half with a shape
+prior (``--shape-prior``: seven near-frontal lights leave the large-scale shape poorly
+determined), itself half the gallery's median height and half the subject's height fitted by
+a PCA face shape model, the Surrey Face Model (``--model-prior``, ``--face-model``); the
+rays use the normals of the blended height with the albedo refitted (``--normals``), and a probe's distance to a cone is the robust Huber NNLS
 distance with shot-noise weights and saturated pixels left out (``--loss``,
 ``--noise-floor``, ``--saturation``; the least-squares NNLS figures are reported too, as
 ``cones_attached_l2`` and ``cones_cast_l2``). Frames flagged ``.pgm.bad`` stay in the test
@@ -85,6 +86,28 @@ def register(subparsers) -> None:
         "integrated height (default 0.5; 0 for the subject's own height alone)",
     )
     p.add_argument(
+        "--model-prior",
+        type=float,
+        default=0.5,
+        help="weight of the subject's height fitted by the PCA face model in the shape prior, "
+        "the rest being the gallery's median height (default 0.5, chosen by a subject-disjoint "
+        "2-fold cross-validation; 0 for the median alone, without a face model)",
+    )
+    p.add_argument(
+        "--model-reg",
+        type=float,
+        default=30.0,
+        help="ridge weight of the face model fit: the height's noise variance in squared "
+        "pixels, coefficients in standard deviations (default 30)",
+    )
+    p.add_argument(
+        "--face-model",
+        type=Path,
+        default=None,
+        help="the Surrey Face Model folder or sfm_shape_3448.npz (default: sfm_face_model in "
+        "the research data folder)",
+    )
+    p.add_argument(
         "--loss",
         choices=("huber", "l2"),
         default="huber",
@@ -134,6 +157,99 @@ def _data_dir(arg):
     if root is None:
         raise UsageError("no --data given and no research data folder found (set FACEBOOTH_DATA)")
     return root / "yaleb_cropped"
+
+
+# The Surrey Face Model on the cropped Yale B (168 x 192 pixels): the model's origin (near the
+# nose tip) at this (column, row) and this many pixels per millimetre, measured on the median
+# photometric-stereo albedo of the 27 subjects (eye centres at rows 11, columns 8 and 33,
+# mouth line at row 37 of the 42 x 48 grid) and confirmed by the fit residual of the median
+# height, which is smallest there over a grid of +-10 % in scale and +-1.5 pixels in position.
+_YALEB_MODEL_CENTER = (83.5, 95.5)
+_YALEB_MODEL_SCALE = 1.536
+_YALEB_SHAPE = (192, 168)
+
+
+def _face_model_dir(arg):
+    if arg is not None:
+        return Path(arg)
+    root = datasets_root()
+    if root is None:
+        raise UsageError(
+            "no --face-model given and no research data folder found (set FACEBOOTH_DATA, "
+            "or --model-prior 0 for the median shape prior alone)"
+        )
+    return root / "sfm_face_model"
+
+
+def yaleb_model_basis(model, shape):
+    """A PCA face model rendered onto a (resized) cropped Yale B grid.
+
+    Parameters
+    ----------
+    model : capture.PcaFaceModel
+        The shape model (mean, orthonormal basis, eigenvalues, triangles; millimetres).
+    shape : (H, W)
+        The grid the 192 x 168 crops were resized to.
+
+    Returns
+    -------
+    mean_height, basis_height
+        As :func:`recognition.model_height_basis` (pixel units of the grid).
+    """
+    from recognition import model_height_basis
+
+    H, W = shape
+    sy, sx = H / _YALEB_SHAPE[0], W / _YALEB_SHAPE[1]
+    center = ((_YALEB_MODEL_CENTER[0] + 0.5) * sx - 0.5, (_YALEB_MODEL_CENTER[1] + 0.5) * sy - 0.5)
+    return model_height_basis(
+        model.mean,
+        model.basis,
+        model.eigenvalues,
+        model.triangles,
+        (H, W),
+        scale=_YALEB_MODEL_SCALE * np.sqrt(sx * sy),
+        center=center,
+    )
+
+
+def shape_priors(surfaces, *, model_basis=None, model_weight=0.0, reg=30.0):
+    """Each subject's shape prior: the gallery's median height, blended with a model fit.
+
+    With ``model_weight`` > 0 the prior of subject ``k`` is ``(1 - model_weight) * median +
+    model_weight * fit_k``, where ``fit_k`` is the PCA face model (``model_basis``, as
+    :func:`yaleb_model_basis` gives it) fitted to the subject's height with the plane left
+    out (:func:`recognition.fit_model_height`), keeping the model's own tilt, and filled
+    harmonically where the model does not reach. The median alone holds the population's
+    shape including the bias photometric stereo shares across subjects; the fit holds the
+    subject's own large-scale shape as a plausible face.
+
+    Parameters
+    ----------
+    surfaces : list of dict
+        :func:`subject_surface` results (only ``"height"`` is read).
+    model_basis : (ndarray of shape (H, W), ndarray of shape (H, W, K)), optional
+        The mean height and height basis of the face model; needed when ``model_weight`` > 0.
+    model_weight : float
+        Weight of the model fit in [0, 1].
+    reg : float
+        Ridge weight of the fit (see :func:`recognition.fit_model_height`).
+
+    Returns
+    -------
+    list of ndarray of shape (H, W)
+        One prior height per surface.
+    """
+    from recognition import fill_harmonic, fit_model_height
+
+    median = np.median([sf["height"] for sf in surfaces], axis=0)
+    if model_weight <= 0:
+        return [median] * len(surfaces)
+    mean_height, basis_height = model_basis
+    out = []
+    for sf in surfaces:
+        fit, _ = fit_model_height(sf["height"], mean_height, basis_height, reg=reg)
+        out.append((1.0 - model_weight) * median + model_weight * fill_harmonic(fit))
+    return out
 
 
 def _lit_frames(images):
@@ -233,8 +349,11 @@ def _error_rates(pred, test):
     }
 
 
-def evaluate(data, args):
-    """Run the protocol on a loaded :class:`capture.YaleBSet`; return the result dict."""
+def evaluate(data, args, face_model=None):
+    """Run the protocol on a loaded :class:`capture.YaleBSet`; return the result dict.
+
+    ``face_model`` (a :class:`capture.PcaFaceModel`) is needed when ``args.model_prior`` > 0.
+    """
     from recognition import (
         ConeMatcher,
         CorrelationClassifier,
@@ -261,25 +380,35 @@ def evaluate(data, args):
     n_subj = len(data.subjects)
     t0 = time.perf_counter()
     surfaces = [subject_surface(train, k) for k in range(n_subj)]
-    prior = np.median([sf["height"] for sf in surfaces], axis=0)
+    prior_weight = args.shape_prior if args.normals == "integrated" else 0.0
+    model_weight = args.model_prior if prior_weight > 0 else 0.0
+    if model_weight > 0 and face_model is None:
+        raise ValueError("args.model_prior > 0 needs a face_model (capture.PcaFaceModel)")
+    basis = yaleb_model_basis(face_model, data.images.shape[1:]) if model_weight > 0 else None
+    priors = shape_priors(
+        surfaces, model_basis=basis, model_weight=model_weight, reg=args.model_reg
+    )
     t_surfaces = time.perf_counter() - t0
     opts = dict(
         rays=args.rays,
         height_scale=args.height_scale,
         extra=args.extra,
         surface=args.normals,
-        prior_height=prior,
-        prior_weight=args.shape_prior if args.normals == "integrated" else 0.0,
+        prior_weight=prior_weight,
     )
     t0 = time.perf_counter()
     cast = [
-        build_cones(sf, dims=args.dims, shadows="cast", **opts)
-        for sf in progress(surfaces, total=n_subj, desc="cones (cast)")
+        build_cones(sf, dims=args.dims, shadows="cast", prior_height=pr, **opts)
+        for sf, pr in progress(
+            zip(surfaces, priors, strict=True), total=n_subj, desc="cones (cast)"
+        )
     ]
     build_per_subject = (time.perf_counter() - t0 + t_surfaces) / n_subj
     attached = [
-        build_cones(sf, dims=args.dims, shadows="attached", **opts)
-        for sf in progress(surfaces, total=n_subj, desc="cones (attached)")
+        build_cones(sf, dims=args.dims, shadows="attached", prior_height=pr, **opts)
+        for sf, pr in progress(
+            zip(surfaces, priors, strict=True), total=n_subj, desc="cones (attached)"
+        )
     ]
     n_unlit = int(np.sum(train.subset == 1)) - sum(len(sf["images"]) for sf in surfaces)
     labels = np.arange(n_subj)
@@ -349,14 +478,23 @@ def evaluate(data, args):
             "dims": args.dims,
             "height_scale": args.height_scale,
             "extra_generators": args.extra,
-            "shape_prior_weight": opts["prior_weight"],
+            "shape_prior_weight": prior_weight,
+            "model_prior_weight": model_weight,
+            "model_reg": args.model_reg if model_weight > 0 else None,
             "unlit_training_frames_dropped": n_unlit,
             "eigenfaces_components": n_eig,
             "surface": "calibrated photometric stereo of the lit subset-1 frames + "
             "reconstruct.integrate (Poisson)"
             + (
-                f"; height blended with the gallery's median height (weight "
-                f"{opts['prior_weight']}); cone normals of that height, albedo refitted"
+                f"; height blended (weight {prior_weight}) with a shape prior: the gallery's "
+                f"median height"
+                + (
+                    f" and (weight {model_weight}) the subject's height fitted by the Surrey "
+                    f"Face Model (ridge {args.model_reg:g}, plane left out)"
+                    if model_weight > 0
+                    else ""
+                )
+                + "; cone normals of that height, albedo refitted"
                 if args.normals == "integrated"
                 else "; cone normals from photometric stereo"
             ),
@@ -496,6 +634,10 @@ def run(args):
         raise UsageError(f"--huber-iter must be at least 0; got {args.huber_iter}")
     if not 0 <= args.shape_prior < 1:
         raise UsageError(f"--shape-prior must be in [0, 1); got {args.shape_prior}")
+    if not 0 <= args.model_prior <= 1:
+        raise UsageError(f"--model-prior must be in [0, 1]; got {args.model_prior}")
+    if not args.model_reg >= 0:
+        raise UsageError(f"--model-reg must be at least 0; got {args.model_reg}")
     if args.noise_floor < 0:
         raise UsageError(f"--noise-floor must be at least 0; got {args.noise_floor}")
     if args.saturation < 0:
@@ -510,8 +652,16 @@ def run(args):
     data = load_yaleb(_data_dir(args.data), subjects=subjects, size=tuple(args.size))
     if np.any(np.bincount(data.labels[data.subset == 1], minlength=len(data.subjects)) < 3):
         raise CommandError("every subject needs at least 3 subset-1 images for photometric stereo")
+    face_model = None
+    if args.model_prior > 0 and args.shape_prior > 0 and args.normals == "integrated":
+        from capture import PcaFaceModel
+
+        try:
+            face_model = PcaFaceModel(_face_model_dir(args.face_model))
+        except FileNotFoundError as exc:
+            raise UsageError(f"{exc}; give --face-model, or --model-prior 0") from None
     with benchmark_environment():
-        result, extras = evaluate(data, args)
+        result, extras = evaluate(data, args, face_model)
     result["environment"] = describe_environment()
     if args.out is not None:
         fit_kw = {}

@@ -5,9 +5,15 @@ import json
 import numpy as np
 import pytest
 
-from capture import load_yaleb
+from capture import PcaFaceModel, load_yaleb
 from facebooth._cli import main
-from facebooth.commands.eval_yaleb import _lit_frames, build_cones, subject_surface
+from facebooth.commands.eval_yaleb import (
+    _lit_frames,
+    build_cones,
+    shape_priors,
+    subject_surface,
+    yaleb_model_basis,
+)
 from recognition import cone_template, fit_albedo, height_normals
 from tests.conftest import require_dataset
 
@@ -24,6 +30,7 @@ METHODS = {
 
 def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
     root = require_dataset(datasets, "yaleb_cropped")
+    require_dataset(datasets, "sfm_face_model")  # the default shape prior's face model
     out = tmp_path / "yaleb"
     code = main(
         ["eval", "yaleb", "--data", str(root), "--subjects", "1", "2", "3", "--size", "24", "21",
@@ -53,6 +60,8 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
     assert "shot-noise weights 1 / (5 + (x + fit) / 2)" in result["config"]["cone_distance"]
     assert "pixels >= 240 left out" in result["config"]["cone_distance"]
     assert result["config"]["shape_prior_weight"] == 0.5
+    assert result["config"]["model_prior_weight"] == 0.5 and result["config"]["model_reg"] == 30
+    assert "Surrey Face Model (ridge 30, plane left out)" in result["config"]["surface"]
     assert result["config"]["unlit_training_frames_dropped"] == 0  # B01-B03 have none
     assert "Where the cones_cast errors come from" in (out / "report.md").read_text()
     assert (out / "report.md").exists() and (out / "results.json").exists()
@@ -76,6 +85,8 @@ def test_eval_yaleb_usage_errors(tmp_path, capsys):
         ["--shortlist", "0"],
         ["--shape-prior", "1"],
         ["--shape-prior", "-0.1"],
+        ["--model-prior", "1.5"],
+        ["--model-reg", "-1"],
         ["--noise-floor", "-1"],
         ["--saturation", "-1"],
     ],
@@ -125,3 +136,42 @@ def _flattened(surf, factor):
     n = height_normals(h)
     a = fit_albedo(surf["images"], surf["lights"], n)
     return np.where(np.isfinite(a), a, 0.0), n, h
+
+
+def test_missing_face_model_is_a_usage_error(datasets, tmp_path, capsys):
+    root = require_dataset(datasets, "yaleb_cropped")
+    args = ["eval", "yaleb", "--data", str(root), "--subjects", "1", "2", "--size", "16", "14"]
+    assert main([*args, "--face-model", str(tmp_path / "none")]) == 2
+    assert "--model-prior 0" in capsys.readouterr().err
+
+
+def test_shape_priors_blend_the_median_with_each_model_fit():
+    rng = np.random.default_rng(3)
+    rows, cols = np.mgrid[:10, :9]
+    mean_height = -0.1 * ((rows - 5) ** 2 + (cols - 4) ** 2)
+    basis_height = rng.normal(size=(10, 9, 3))
+    coefs = rng.normal(size=(4, 3))
+    surfaces = [{"height": mean_height + basis_height @ c} for c in coefs]
+    median = np.median([sf["height"] for sf in surfaces], axis=0)
+    alone = shape_priors(surfaces)
+    assert len(alone) == 4 and all(np.array_equal(p, median) for p in alone)
+    mixed = shape_priors(
+        surfaces, model_basis=(mean_height, basis_height), model_weight=0.5, reg=0.0
+    )
+    for sf, p in zip(surfaces, mixed, strict=True):  # an exact fit gives the height itself
+        np.testing.assert_allclose(p, 0.5 * median + 0.5 * sf["height"], atol=1e-9)
+
+
+def test_face_model_on_the_yaleb_grid(datasets):
+    model = PcaFaceModel(require_dataset(datasets, "sfm_face_model"))
+    mean_height, basis_height = yaleb_model_basis(model, (48, 42))
+    assert basis_height.shape == (48, 42, 63)
+    assert np.isfinite(mean_height).mean() > 0.95  # the crops show the face, the model covers it
+    row, col = np.unravel_index(np.nanargmax(mean_height), mean_height.shape)
+    assert 21 <= row <= 27 and 19 <= col <= 22  # the nose tip, between the eyes and the mouth
+    half, _ = yaleb_model_basis(model, (24, 21))  # heights in pixels of the coarser grid
+
+    def relief(h):
+        return np.nanmax(h) - np.nanmedian(h)
+
+    assert relief(half) == pytest.approx(relief(mean_height) / 2, rel=0.1)
