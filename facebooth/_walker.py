@@ -158,7 +158,7 @@ def booth_normals(
     margin_px: int = 7,
     mask_sigma: float = 0.02,
     coarse_min_weight: float = 0.3,
-    n_coarse: int = 5,
+    n_coarse: int = 7,
     n_fine: int = 5,
     method: str = "grid",
     implementation: str = "numba",
@@ -198,12 +198,11 @@ def booth_normals(
         Subsampling of the coarse pass, and of the coarse face for the distance.
     n_coarse, n_fine : int
         Distances of :func:`reconstruct.estimate_distance`'s two scans. Its coarse scan
-        over the +-40 % range is 5 distances (steps of 22 %), not its default 13, and
-        the fine scan adds the two midpoints around the coarse minimum: 7 look-ups.
-        On 12 walkers of each of two booth seeds (0 and 7) the normals were as good as
-        with 13 or 7 coarse distances (2.21 and 2.18 deg, against 2.21 and 2.22 with 7,
-        2.25 and 2.24 with 13) and the distances slightly closer to the skin's (mean
-        relative errors -0.8 % and -0.5 %, against -0.9 % and -0.7 % with 7).
+        over the +-40 % range is 7 distances (steps of 14 %), not its default 13: on 12
+        walkers of each of two booth seeds (0 and 7) the normals were as good (2.21 and
+        2.22 deg against 2.25 and 2.24) and the scan costs 9 look-ups instead of 15.
+        Five (steps of 22 %) were as good on those walkers but not on the demo's: two
+        of its eight walkers were then misidentified, none with seven.
     margin_px : int
         Margin of the corrected region around the coarse face, in full-frame pixels.
     mask_sigma : float
