@@ -213,7 +213,8 @@ def run(args):
         "lookup_implementation": "numba kernel on the frames: seeded chart grid (exact search "
         "in ambiguous cells) + one precomputed affine Gauss-Newton step; ebps_near adds a "
         "coarse look-up and weight mask, the photometric distance on it and one near-light "
-        "correction round at the start entry within the face's margin",
+        "correction round at the start entry within the face's margin; the booth's float32 "
+        "frames are computed in float32 (lookup_error_deg: float64 signatures, in float64)",
         "seed": args.seed,
         "repeats": args.repeats,
         "table_size": int(cal.table_normals.shape[0]),
