@@ -24,7 +24,8 @@ true depth of the skin (an oracle, for scale).
 ``lookup_error_deg`` measures the look-up alone: the skin pixels' true normals are
 rendered through the fitted shading model itself and looked up again (grid search plus
 the affine refinement); the angle to the true normal is then the distance to the exact
-inverse of the fitted model.
+inverse of the fitted model. ``lookup_error_deg_float32`` is the same with the
+signatures in float32, the precision the booth's frames are computed in.
 """
 
 from __future__ import annotations
@@ -56,7 +57,11 @@ def _meets(payload, name, ratio_key) -> dict:
         "time_to_woodham": payload[ratio_key],
         "error": bool(max(to_woodham, to_photoface) <= TARGET_ERROR_RATIO),
         "time": bool(payload[ratio_key] <= TARGET_TIME_RATIO),
-        "lookup": bool(payload["lookup_error_deg"]["mean"] <= TARGET_LOOKUP_DEG),
+        # in both precisions: the booth's frames are looked up in float32
+        "lookup": bool(
+            max(payload["lookup_error_deg"]["mean"], payload["lookup_error_deg_float32"]["mean"])
+            <= TARGET_LOOKUP_DEG
+        ),
     }
     out["all"] = out["error"] and out["time"] and out["lookup"]
     return out
@@ -150,6 +155,7 @@ def run(args):
     times_interleaved = {k: 0.0 for k in methods}
     errors = {k: [] for k in methods}
     lookup = []
+    lookup32 = []
     oracle = []
     true_distances = []
     with benchmark_environment(1):
@@ -181,8 +187,13 @@ def run(args):
             lit = (s > 1e-3 * s.max()).sum(axis=1) >= 3
             n, _, _, _ = cal.table.lookup(s[lit], method="grid", refine="affine")
             lookup.append(_angles(n, gt[lit]))
+            n32, _, _, _ = cal.table.lookup(
+                s[lit].astype(np.float32), method="grid", refine="affine"
+            )
+            lookup32.append(_angles(n32, gt[lit]))
     err = {k: np.concatenate(v) for k, v in errors.items()}
     lk = np.concatenate(lookup)
+    lk32 = np.concatenate(lookup32)
     payload = {
         "size": [rig.image_size[1], rig.image_size[0]],
         "walkers": args.walkers,
@@ -202,6 +213,10 @@ def run(args):
             k: {"mean": float(v.mean()), "median": float(np.median(v))} for k, v in err.items()
         },
         "lookup_error_deg": {"mean": float(lk.mean()), "p99": float(np.percentile(lk, 99))},
+        "lookup_error_deg_float32": {
+            "mean": float(lk32.mean()),
+            "p99": float(np.percentile(lk32, 99)),
+        },
         "ebps_near_true_distance_error_deg": {
             "mean": float(np.concatenate(oracle).mean()),
             "median": float(np.median(np.concatenate(oracle))),
@@ -214,7 +229,8 @@ def run(args):
         "in ambiguous cells) + one precomputed affine Gauss-Newton step; ebps_near adds a "
         "coarse look-up and weight mask, the photometric distance on it and one near-light "
         "correction round at the start entry within the face's margin; the booth's float32 "
-        "frames are computed in float32 (lookup_error_deg: float64 signatures, in float64)",
+        "frames are computed in float32 (lookup_error_deg: float64 signatures, in float64; "
+        "lookup_error_deg_float32: the same in float32)",
         "seed": args.seed,
         "repeats": args.repeats,
         "table_size": int(cal.table_normals.shape[0]),

@@ -43,6 +43,7 @@ def test_schema_and_figures(report):
     assert a["ebps"] < a["woodham"] and a["ebps"] < a["photoface"]
     assert a["ebps_near"] < a["ebps"]
     assert report["lookup_error_deg"]["mean"] < 0.3
+    assert report["lookup_error_deg_float32"]["mean"] < 0.3
     d = report["distance_m"]
     assert abs(d["photometric"][0] / d["true_skin_mean"][0] - 1) < 0.05
     assert report["environment"]["blas_threads"] == 1
