@@ -63,7 +63,12 @@ from recognition._photometric import (
     valid_pixels,
 )
 from recognition._shadows import cast_shadows, render_point_light
-from recognition._shape_prior import fill_harmonic, fit_model_height, model_height_basis
+from recognition._shape_prior import (
+    fill_harmonic,
+    fit_model_height,
+    model_height_basis,
+    scale_tilt,
+)
 
 __all__: list[str] = [
     "AlignedFace",
@@ -117,6 +122,7 @@ __all__: list[str] = [
     "render_point_light",
     "robust_cone_distance",
     "roc",
+    "scale_tilt",
     "sphere_directions",
     "subspace_distance",
     "threshold_at_fmr",

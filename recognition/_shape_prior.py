@@ -6,7 +6,8 @@ Surrey Face Model) restricts that shape to plausible faces: rendered once onto t
 grid as a height map that is linear in the model's coefficients
 (:func:`model_height_basis`), it is fitted to a subject's integrated height by ridge
 regression with the height's plane (offset and tilt, which say more about the pose and
-the lights than about the face) left out (:func:`fit_model_height`).
+the lights than about the face) left out (:func:`fit_model_height`). The slopes of a
+height's plane can be scaled or removed on their own (:func:`scale_tilt`).
 
 Axes: x to the image's right, y up, z toward the camera; row index grows downward
 (y = -row). Model coordinates use the same axes (in millimetres); heights on the grid are
@@ -180,6 +181,50 @@ def fit_model_height(height, mean_height, basis_height, *, reg=30.0, mask=None):
     y = y - q @ (q.T @ y)
     coefficients = np.linalg.solve(a.T @ a + reg * np.eye(k), a.T @ y)
     return mh + bh @ coefficients, coefficients
+
+
+def scale_tilt(height, *, column=1.0, row=1.0, mask=None):
+    """Scale the slopes of a height map's least-squares plane.
+
+    Fits ``a + b_row (row - row_0) + b_col (col - col_0)`` over the pixels of ``mask``
+    (centred on their mean position) and returns ``height + (row - 1) b_row (row - row_0)
+    + (column - 1) b_col (col - col_0)``: the plane's slopes times ``row`` and ``column``,
+    the rest of the relief and the height at the centre kept. ``column=0`` levels the
+    height from left to right, the left-right symmetry of a face seen from the front; a
+    column slope of photometric stereo under near-frontal lights is mostly the error of the
+    light calibration (a generalised bas-relief tilt), which the images cannot fix.
+
+    Parameters
+    ----------
+    height : ndarray of shape (H, W)
+        Height toward the camera in pixel units; NaN where there is no surface.
+    column, row : float
+        Factors on the column (x) and row slopes (1 keeps a slope, 0 removes it).
+    mask : ndarray of shape (H, W), bool, optional
+        Pixels to fit the plane to (default: all finite heights).
+
+    Returns
+    -------
+    ndarray of shape (H, W)
+        NaN where ``height`` is NaN.
+    """
+    h = check_array("height", height, ndim=2, dtype=float)
+    for name, v in (("column", column), ("row", row)):
+        if not np.isfinite(v):
+            raise ValueError(f"{name} must be a finite number; got {v!r}")
+    m = check_mask("mask", mask, h.shape) & np.isfinite(h)
+    if m.sum() < 3:
+        raise ValueError(f"a plane needs at least 3 finite pixels in mask; got {m.sum()}")
+    design = _plane_design(h.shape, m)
+    centre = design[:, 1:].mean(axis=0)
+    design[:, 1:] -= centre
+    (_, b_row, b_col), *_ = np.linalg.lstsq(design, h[m], rcond=None)
+    rows, cols = np.mgrid[: h.shape[0], : h.shape[1]]
+    return (
+        h
+        + (float(row) - 1.0) * b_row * (rows - centre[0])
+        + (float(column) - 1.0) * b_col * (cols - centre[1])
+    )
 
 
 def fill_harmonic(height):

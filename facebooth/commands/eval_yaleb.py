@@ -9,9 +9,12 @@ the file names; black frames whose strobe did not fire are left out of training)
 Poisson-integrated height; by default that height is blended half-and-half with a shape
 prior (``--shape-prior``: seven near-frontal lights leave the large-scale shape poorly
 determined), itself half the gallery's median height and half the subject's height fitted by
-a PCA face shape model, the Surrey Face Model (``--model-prior``, ``--face-model``); the
-rays use the normals of the blended height with the albedo refitted (``--normals``), and a probe's distance to a cone is the robust Huber NNLS
-distance with shot-noise weights and saturated pixels left out (``--loss``,
+a PCA face shape model, the Surrey Face Model (``--model-prior``, ``--face-model``). The
+blended height is levelled from left to right (``--column-tilt``: its plane's column slope
+removed, the left-right symmetry of a frontal face; the slope photometric stereo gives is
+mostly the error of the light calibration). The rays use the normals of that height with
+the albedo refitted (``--normals``), and a probe's distance to a cone is the robust Huber
+NNLS distance with shot-noise weights and saturated pixels left out (``--loss``,
 ``--noise-floor``, ``--saturation``; the least-squares NNLS figures are reported too, as
 ``cones_attached_l2`` and ``cones_cast_l2``). Frames flagged ``.pgm.bad`` stay in the test
 sets, as in the literature.
@@ -99,6 +102,14 @@ def register(subparsers) -> None:
         default=30.0,
         help="ridge weight of the face model fit: the height's noise variance in squared "
         "pixels, coefficients in standard deviations (default 30)",
+    )
+    p.add_argument(
+        "--column-tilt",
+        type=float,
+        default=0.0,
+        help="factor on the left-right (column) slope of the blended height's plane (default "
+        "0: levelled, chosen over 0.5 and 1, which keeps the slope, by a subject-disjoint "
+        "2-fold cross-validation)",
     )
     p.add_argument(
         "--face-model",
@@ -307,6 +318,7 @@ def build_cones(
     surface="integrated",
     prior_height=None,
     prior_weight=0.0,
+    column_tilt=1.0,
 ):
     """Cone template of one subject from its :func:`subject_surface`.
 
@@ -318,14 +330,20 @@ def build_cones(
     degrees of the camera axis fix the fine relief but hardly the large-scale shape (the
     depth of the nose against the forehead and cheeks, a tilt), which decides where the
     shadows of extreme lights fall; faces share that shape far more than their
-    photometric-stereo estimates do.
+    photometric-stereo estimates do. ``column_tilt`` (with ``"integrated"``) scales the
+    left-right slope of that height's plane (:func:`recognition.scale_tilt`; 0 levels it,
+    1 keeps it): under lights within 12 degrees of the camera axis the slope is mostly the
+    error of the light calibration (missing one of the two 10-degree side lights shifts it
+    by about 0.2 pixel per pixel), while a frontal face is left-right symmetric.
     """
-    from recognition import cone_template, fit_albedo, height_normals
+    from recognition import cone_template, fit_albedo, height_normals, scale_tilt
 
     height, albedo, normals = surf["height"], surf["albedo"], surf["normals"]
     if surface == "integrated":
         if prior_weight > 0:
             height = (1.0 - prior_weight) * height + prior_weight * prior_height
+        if column_tilt != 1.0:
+            height = scale_tilt(height, column=column_tilt)
         normals = height_normals(height)
         albedo = fit_albedo(surf["images"], surf["lights"], normals)
         albedo = np.where(np.isfinite(albedo), albedo, 0.0)
@@ -389,12 +407,14 @@ def evaluate(data, args, face_model=None):
         surfaces, model_basis=basis, model_weight=model_weight, reg=args.model_reg
     )
     t_surfaces = time.perf_counter() - t0
+    column_tilt = args.column_tilt if args.normals == "integrated" else 1.0
     opts = dict(
         rays=args.rays,
         height_scale=args.height_scale,
         extra=args.extra,
         surface=args.normals,
         prior_weight=prior_weight,
+        column_tilt=column_tilt,
     )
     t0 = time.perf_counter()
     cast = [
@@ -481,6 +501,7 @@ def evaluate(data, args, face_model=None):
             "shape_prior_weight": prior_weight,
             "model_prior_weight": model_weight,
             "model_reg": args.model_reg if model_weight > 0 else None,
+            "column_tilt": column_tilt,
             "unlit_training_frames_dropped": n_unlit,
             "eigenfaces_components": n_eig,
             "surface": "calibrated photometric stereo of the lit subset-1 frames + "
@@ -492,6 +513,11 @@ def evaluate(data, args, face_model=None):
                     f" and (weight {model_weight}) the subject's height fitted by the Surrey "
                     f"Face Model (ridge {args.model_reg:g}, plane left out)"
                     if model_weight > 0
+                    else ""
+                )
+                + (
+                    f"; that height's left-right plane slope times {column_tilt:g}"
+                    if column_tilt != 1.0
                     else ""
                 )
                 + "; cone normals of that height, albedo refitted"
@@ -638,6 +664,8 @@ def run(args):
         raise UsageError(f"--model-prior must be in [0, 1]; got {args.model_prior}")
     if not args.model_reg >= 0:
         raise UsageError(f"--model-reg must be at least 0; got {args.model_reg}")
+    if not 0 <= args.column_tilt <= 1:
+        raise UsageError(f"--column-tilt must be in [0, 1]; got {args.column_tilt}")
     if args.noise_floor < 0:
         raise UsageError(f"--noise-floor must be at least 0; got {args.noise_floor}")
     if args.saturation < 0:

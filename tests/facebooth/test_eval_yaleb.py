@@ -14,7 +14,7 @@ from facebooth.commands.eval_yaleb import (
     subject_surface,
     yaleb_model_basis,
 )
-from recognition import cone_template, fit_albedo, height_normals
+from recognition import cone_template, fit_albedo, height_normals, scale_tilt
 from tests.conftest import require_dataset
 
 METHODS = {
@@ -62,6 +62,8 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
     assert result["config"]["shape_prior_weight"] == 0.5
     assert result["config"]["model_prior_weight"] == 0.5 and result["config"]["model_reg"] == 30
     assert "Surrey Face Model (ridge 30, plane left out)" in result["config"]["surface"]
+    assert result["config"]["column_tilt"] == 0.0
+    assert "left-right plane slope times 0" in result["config"]["surface"]
     assert result["config"]["unlit_training_frames_dropped"] == 0  # B01-B03 have none
     assert "Where the cones_cast errors come from" in (out / "report.md").read_text()
     assert (out / "report.md").exists() and (out / "results.json").exists()
@@ -87,6 +89,8 @@ def test_eval_yaleb_usage_errors(tmp_path, capsys):
         ["--shape-prior", "-0.1"],
         ["--model-prior", "1.5"],
         ["--model-reg", "-1"],
+        ["--column-tilt", "-0.5"],
+        ["--column-tilt", "2"],
         ["--noise-floor", "-1"],
         ["--saturation", "-1"],
     ],
@@ -129,10 +133,15 @@ def test_shape_prior_blends_the_height(datasets):
     flat = cone_template(*_flattened(surf, 0.5), n_rays=12, dims=None, shadows="attached")
     np.testing.assert_allclose(half.rays, flat.rays, rtol=1e-5, atol=1e-5)
     assert not np.allclose(own.rays, half.rays, atol=1e-3)
+    level = build_cones(surf, prior_height=prior, prior_weight=0.5, column_tilt=0.0, **kw)
+    flat_level = cone_template(
+        *_flattened(surf, 0.5, column_tilt=0.0), n_rays=12, dims=None, shadows="attached"
+    )
+    np.testing.assert_allclose(level.rays, flat_level.rays, rtol=1e-5, atol=1e-5)
 
 
-def _flattened(surf, factor):
-    h = factor * surf["height"]
+def _flattened(surf, factor, column_tilt=1.0):
+    h = scale_tilt(factor * surf["height"], column=column_tilt)
     n = height_normals(h)
     a = fit_albedo(surf["images"], surf["lights"], n)
     return np.where(np.isfinite(a), a, 0.0), n, h

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from recognition import fill_harmonic, fit_model_height, model_height_basis
+from recognition import fill_harmonic, fit_model_height, model_height_basis, scale_tilt
 
 # a square of two triangles covering a 4 x 5 grid, height z = 1 + 0.5 x - 0.25 y (model units)
 SQUARE = np.array([[-1.0, -1.0, 0.0], [4.0, -1.0, 0.0], [4.0, 4.0, 0.0], [-1.0, 4.0, 0.0]])
@@ -113,3 +113,30 @@ def test_harmonic_fill_keeps_known_values_and_is_exact_on_a_linear_ramp():
     assert out[0, 0] == pytest.approx((ramp[0, 1] + ramp[1, 0]) / 2)
     with pytest.raises(ValueError, match="no finite value"):
         fill_harmonic(np.full((3, 3), np.nan))
+
+
+def test_scale_tilt_scales_only_the_plane_slopes():
+    rows, cols = np.mgrid[:9, :8]
+    bump = np.exp(-((rows - 4) ** 2 + (cols - 3.5) ** 2) / 4.0)  # symmetric: no slope of its own
+    height = bump + 3.0 - 0.4 * rows + 0.3 * cols
+    level = scale_tilt(height, column=0.0)
+    np.testing.assert_allclose(level, bump + 3.0 - 0.4 * rows + 0.3 * 3.5, atol=1e-9)
+    np.testing.assert_allclose(scale_tilt(height), height, atol=1e-12)
+    half = scale_tilt(height, column=0.5, row=0.0)
+    np.testing.assert_allclose(half, bump + 3.0 - 0.4 * 4 + 0.15 * cols + 0.15 * 3.5, atol=1e-9)
+
+
+def test_scale_tilt_fits_the_mask_and_keeps_nans():
+    rows, cols = np.mgrid[:6, :7]
+    height = 2.0 * cols + 0.5 * rows
+    height[0, 0] = np.nan
+    mask = cols < 5  # the fit sees the plane on part of the grid, the slope applies everywhere
+    out = scale_tilt(height, column=0.0, mask=mask)
+    assert np.isnan(out[0, 0])
+    col_0 = cols[mask & np.isfinite(height)].mean()
+    expected = 2.0 * col_0 + 0.5 * rows
+    np.testing.assert_allclose(out[1:], expected[1:], atol=1e-9)
+    with pytest.raises(ValueError, match="at least 3 finite pixels"):
+        scale_tilt(np.full((3, 3), np.nan), column=0.0)
+    with pytest.raises(ValueError, match="column must be a finite number"):
+        scale_tilt(height, column=np.nan)
