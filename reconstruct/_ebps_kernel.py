@@ -472,7 +472,7 @@ def _pixel_kernel(
     ``out_nlit`` (H, W) and, if ``want_idx``, ``out_idx`` (H, W; sorted entries or -1).
     """
     chart, origin, cell, gy, gx, starts, sig, nbr = table[:8]
-    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, tnormals, rec, wchart = table[8:]
+    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, rec, wchart = table[8:]
     lpos, s_centre, s_radius, focal, ppx, ppy = geometry
     # the length of a tuple is part of its numba type: m is a compile-time constant of
     # each specialisation, so every loop over the lights has a constant trip count
@@ -496,16 +496,16 @@ def _pixel_kernel(
     rot = np.empty((m, nb), dtype=wt)  # scratch of the near-light correction
     # falloff of the first near pass: relative to the sphere's front point
     inv_front2 = _inv_front2(m, lpos, s_centre, s_radius, rec)
+    const_depth = depth.shape[0] == 1 and depth.shape[1] == 1
     # with a constant depth, each column's x coordinate at that depth (stage (b))
-    colx = np.empty(w if near else 1, dtype=wt)
-    if near:
+    colx = np.empty(w if near and const_depth else 1, dtype=wt)
+    if near and const_depth:
         for c in range(w):
             colx[c] = (c - ppx) / focal * depth[0, 0]
     wscalars = np.empty(4, dtype=wt)  # scalars of stage (b) in the working precision
     tmpb = np.empty(CHUNK, dtype=wt)  # scratch row of stage (b)
     finb = np.empty(CHUNK, dtype=wt)  # stage (a): 0 where every frame is finite
     litb = np.empty(CHUNK, dtype=out_nlit.dtype)  # stage (a): lit frames
-    const_depth = depth.shape[0] == 1 and depth.shape[1] == 1
     # a (1, 1) near region is everywhere: the near-light correction applies to every pixel
     near_all = near_region.shape[0] == 1 and near_region.shape[1] == 1
     nearb = np.empty(CHUNK, dtype=np.bool_)  # the run's pixels that get the correction
@@ -745,7 +745,7 @@ def _scan_kernel(
     curve away from its minimum: a wrong depth shows only after a second round.)
     """
     chart, origin, cell, gy, gx, starts, sig, nbr = table[:8]
-    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, tnormals, rec, wchart = table[8:]
+    f_cell, f_gy, f_gx, f_seed, f_ambiguous, n_cells, n_seed, rec, wchart = table[8:]
     lpos, s_centre, s_radius, focal, ppx, ppy = geometry
     m = len(lights)
     h = frames.shape[1]

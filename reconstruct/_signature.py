@@ -617,7 +617,6 @@ class SignatureTable:
             g["f_ambiguous"],
             g["n_cells"],
             g["n_seed"],
-            g["normals"],
             self._working("rec", wt),
             self._working("chart", wt),
         )
