@@ -344,6 +344,16 @@ def _like(x, arr):
     return out[0]
 
 
+def _working_scalars(origin, f_cell, max_step, rec):
+    """The chart's origin, the inverse fine cell and the step bound in ``rec``'s dtype."""
+    return (
+        _like(origin[0], rec),
+        _like(origin[1], rec),
+        _like(1.0 / f_cell, rec),
+        _like(max_step, rec),
+    )
+
+
 def _next_run(flags, start, stop):
     """``(i0, i1)``: the first run of true ``flags`` in ``[start, stop)`` (empty at ``stop``)."""
     i0 = start
@@ -512,10 +522,7 @@ def _pixel_kernel(
     # the default: one step, from the start entry (with near lights: one correction
     # round at the start entry, then that step)
     lean = n_steps == 1 and (not near or near_iter == 1)
-    ox0 = _like(origin[0], rec)
-    oy0 = _like(origin[1], rec)
-    inv_f_cell = _like(1.0 / f_cell, rec)
-    max_step = _like(max_step, rec)
+    ox0, oy0, inv_f_cell, max_step = _working_scalars(origin, f_cell, max_step, rec)
     nan = np.nan
     for r in range(h):
         for c0 in range(0, w, CHUNK):
@@ -760,17 +767,15 @@ def _scan_kernel(
     nrmb = np.empty(1, dtype=wt)
     q = np.empty(m)
     inv_front2 = _inv_front2(m, lpos, s_centre, s_radius, rec)
-    ox0 = _like(origin[0], rec)
-    oy0 = _like(origin[1], rec)
-    inv_f_cell = _like(1.0 / f_cell, rec)
-    max_step = _like(max_step, rec)
+    ox0, oy0, inv_f_cell, max_step = _working_scalars(origin, f_cell, max_step, rec)
     resid = np.empty((n_d, h * w))
     n_px = 0
     for r in range(h):
+        row = frames[:, r, :]
         for c in range(w):
             if not region[r, c]:
                 continue
-            finite, n_lit = _read_pixel(m, frames[:, r, :], c, dark, obs, 0)
+            finite, n_lit = _read_pixel(m, row, c, dark, obs, 0)
             if not (finite and n_lit >= min_lit):
                 continue
             for t in range(n_d):
@@ -874,6 +879,7 @@ _INLINED = (
     _light_geometry,
     _unit_signature_cell,
     _like,
+    _working_scalars,
     _next_run,
     _affine_step,
     _residual_and_lnorm,

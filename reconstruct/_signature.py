@@ -69,7 +69,7 @@ def _working_dtype(frames_dtype):
     unit-signature and near-light stages then run eight pixels per vector instruction
     instead of four, with half the memory per table record. The look-up's error budget
     (0.3 deg) is four orders of magnitude above float32's rounding; the certifying exact
-    search stays in float64. Everything else is computed in float64.
+    search stays in float64. Frames of any other dtype are computed in float64.
     """
     return np.dtype(np.float32) if np.dtype(frames_dtype) == np.float32 else np.dtype(np.float64)
 
