@@ -19,7 +19,7 @@ degrees: 1 for theta <= 12, 2 for 13-25, 3 for 26-51, 4 for 52-77, 5 for >= 78; 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -127,6 +127,43 @@ class YaleBSet:
             bad=self.bad[idx],
             names=tuple(self.names[i] for i in idx),
             ambient=self.ambient,
+        )
+
+    def resized(self, size, *, shift=(0, 0)) -> YaleBSet:
+        """The images translated by whole pixels, then resized by area averaging.
+
+        Parameters
+        ----------
+        size : (H, W)
+            The new grid.
+        shift : (int, int)
+            Translation ``(down, right)`` in pixels of the current images, applied before
+            resizing, with the border extended by its edge values. A whole-pixel shift at
+            the source resolution is a sub-pixel shift on a coarser grid without the blur of
+            interpolation (used to search small misregistrations of pre-aligned probes).
+
+        Returns
+        -------
+        YaleBSet
+            The same rows; the ambient images resized (not translated).
+        """
+        size = tuple(int(s) for s in size)
+        if len(size) != 2 or min(size) < 1:
+            raise ValueError(f"size must be (H, W) with positive entries; got {size}")
+        dy, dx = shift
+        if int(dy) != dy or int(dx) != dx:
+            raise ValueError(f"shift must be whole pixels (down, right); got {shift}")
+        dy, dx = int(dy), int(dx)
+        m = max(abs(dy), abs(dx))
+        imgs = self.images
+        if m:
+            H, W = imgs.shape[1:]
+            padded = np.pad(imgs, ((0, 0), (m, m), (m, m)), mode="edge")
+            imgs = padded[:, m - dy : m - dy + H, m - dx : m - dx + W]
+        return replace(
+            self,
+            images=np.stack([_resize(im, size) for im in imgs]).astype(np.float32),
+            ambient={k: _resize(a, size) for k, a in self.ambient.items()},
         )
 
 

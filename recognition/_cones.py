@@ -683,6 +683,21 @@ class ConeMatcher:
         templates nearest by the least-squares distance; the others keep their
         least-squares distance, which bounds their robust distance from above. None (the
         default) computes it for every template.
+    max_shift : int
+        Translate each probe by up to this many whole pixels along rows and columns and keep
+        its smallest distance to a template (default 0: no search, unless ``distances`` is
+        given the translations). Data sets that come pre-aligned are aligned only to a pixel
+        or so: the cropped Yale B images of one subject lie up to 9 pixels apart at 168 x
+        192 (2.4 at 42 x 48), measured by phase correlation of their high-passed
+        near-frontal images. Under side light a shadow edge moved by a pixel costs a cone
+        more than the difference between two faces. Whole pixels, because interpolating a
+        fractional shift blurs the probe; finer steps come from translating the images at
+        their source resolution before resizing (the ``translations`` of ``distances``).
+        The probe's border is extended by its edge values.
+    shift_shortlist : int
+        Search the translations only for the ``shift_shortlist`` templates nearest to the
+        untranslated probe (default 3); the others keep their untranslated distance. Each
+        translation costs one distance per template searched.
 
     Attributes
     ----------
@@ -702,6 +717,8 @@ class ConeMatcher:
         noise_floor=None,
         saturation=None,
         shortlist=None,
+        max_shift=0,
+        shift_shortlist=3,
     ):
         self.method = method
         self.loss = loss
@@ -711,6 +728,8 @@ class ConeMatcher:
         self.noise_floor = noise_floor
         self.saturation = saturation
         self.shortlist = shortlist
+        self.max_shift = max_shift
+        self.shift_shortlist = shift_shortlist
 
     def fit(self, templates, labels=None):
         """Store the templates (all on one grid) and their labels (default 0..n-1)."""
@@ -732,6 +751,10 @@ class ConeMatcher:
             raise ValueError(
                 'noise_floor and saturation weight the robust distance: they need loss="huber"'
             )
+        for name in ("max_shift", "shift_shortlist"):
+            value, low = getattr(self, name), 0 if name == "max_shift" else 1
+            if isinstance(value, bool) or int(value) != value or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
         templates = list(templates)
         if not templates or not all(isinstance(t, ConeTemplate) for t in templates):
             raise ValueError("templates must be a non-empty sequence of ConeTemplate")
@@ -750,12 +773,46 @@ class ConeMatcher:
         self._solvers = [_ConeSolver(t.rays) for t in templates] if exact else None
         return self
 
-    def distances(self, images) -> np.ndarray:
-        """Relative distances of shape (n_images, n_templates)."""
+    def distances(self, images, translations=None) -> np.ndarray:
+        """Relative distances of shape (n_images, n_templates).
+
+        Parameters
+        ----------
+        images : ndarray of shape (n_images, H, W) or (H, W)
+        translations : ndarray of shape (n_translations, n_images, H, W), optional
+            The same probes translated by the caller (e.g. by whole pixels at the source
+            resolution, then resized to the grid: sub-pixel steps without interpolation
+            blur). Each probe's distance to its ``shift_shortlist`` nearest templates is the
+            smallest over the probe and its translations; given, they replace the whole-pixel
+            search of ``max_shift``.
+        """
         if not hasattr(self, "templates_"):
             raise ValueError("this ConeMatcher is not fitted yet; call fit first")
         imgs = np.asarray(images)
         imgs = imgs[None] if imgs.ndim == 2 else imgs
+        d = self._untranslated(imgs)
+        if translations is not None:
+            moved = np.asarray(translations)
+            if moved.ndim != 4 or moved.shape[1:] != imgs.shape:
+                raise ValueError(
+                    f"translations must have shape (n_translations,) + {imgs.shape}; "
+                    f"got {moved.shape}"
+                )
+            return self._shift_search(d, list(moved))
+        if self.max_shift > 0:
+            m = int(self.max_shift)
+            padded = np.pad(imgs, ((0, 0), (m, m), (m, m)), mode="edge")
+            H, W = imgs.shape[1:]
+            moved = [
+                padded[:, m - dy : m - dy + H, m - dx : m - dx + W]
+                for dy in range(-m, m + 1)
+                for dx in range(-m, m + 1)
+                if dy or dx
+            ]
+            return self._shift_search(d, moved)
+        return d
+
+    def _untranslated(self, imgs):
         if self.loss == "huber" and self.shortlist is None:
             return np.stack([self._robust_to(t, imgs) for t in self.templates_], axis=1)
         cols = []
@@ -773,6 +830,26 @@ class ConeMatcher:
                     d[rows, j] = self._robust_to(t, imgs[rows])
         return d
 
+    def _shift_search(self, d, moved):
+        """``d`` lowered to the smallest distance over the probes' translations ``moved``."""
+        near = np.argsort(d, axis=1, kind="stable")[:, : int(self.shift_shortlist)]
+        d = d.copy()
+        for j, t in enumerate(self.templates_):
+            rows = np.flatnonzero(np.any(near == j, axis=1))
+            if not rows.size:
+                continue
+            for images in moved:
+                d[rows, j] = np.minimum(d[rows, j], self._distance_to(j, t, images[rows]))
+        return d
+
+    def _distance_to(self, j, template, images):
+        """The distances of ``images`` to template ``j`` as ranked finally (robust if huber)."""
+        if self.loss == "huber":
+            return self._robust_to(template, images)
+        if self.method == "cone":
+            return self._solvers[j].distance(_unit(_probe_vectors(images, template.mask)))
+        return subspace_distance(template, images)
+
     def _robust_to(self, template, images):
         return robust_cone_distance(
             template,
@@ -784,11 +861,11 @@ class ConeMatcher:
             saturation=self.saturation,
         )
 
-    def decision_function(self, images) -> np.ndarray:
+    def decision_function(self, images, translations=None) -> np.ndarray:
         """Scores of shape (n_images, n_templates): minus the distances (higher is closer)."""
-        return -self.distances(images)
+        return -self.distances(images, translations)
 
-    def predict(self, images) -> np.ndarray:
+    def predict(self, images, translations=None) -> np.ndarray:
         """Label of the nearest template for each image, shape (n_images,)."""
-        d = self.distances(images)
+        d = self.distances(images, translations)
         return self.classes_[np.argmin(d, axis=1)]

@@ -16,7 +16,10 @@ mostly the error of the light calibration). The rays use the normals of that hei
 the albedo refitted (``--normals``), and a probe's distance to a cone is the robust Huber
 NNLS distance with shot-noise weights and saturated pixels left out (``--loss``,
 ``--noise-floor``, ``--saturation``; the least-squares NNLS figures are reported too, as
-``cones_attached_l2`` and ``cones_cast_l2``). Frames flagged ``.pgm.bad`` stay in the test
+``cones_attached_l2`` and ``cones_cast_l2``). The crops come aligned only to a few pixels
+(one subject's images lie up to 9 pixels apart), so each probe is aligned to its nearest
+cones by searching small translations made at the source resolution before resizing
+(``--shift-search``, ``--shift-shortlist``). Frames flagged ``.pgm.bad`` stay in the test
 sets, as in the literature.
 """
 
@@ -42,6 +45,7 @@ METHODS = (
     "cones_cast_subspace",
 )
 TEST_SUBSETS = (2, 3, 4, 5)
+SHIFT_DEFAULT = 2
 
 
 def register(subparsers) -> None:
@@ -154,6 +158,21 @@ def register(subparsers) -> None:
         default=None,
         help="robust distances only to the SHORTLIST cones nearest by least squares "
         "(default: to every cone; a shortlist of 5 loses a third of the gain)",
+    )
+    p.add_argument(
+        "--shift-search",
+        type=int,
+        default=SHIFT_DEFAULT,
+        help="align each probe to its nearest cones: search translations by this many pixels "
+        "of the source images (168 x 192 crops) along rows and columns, a 3 x 3 grid made at "
+        "that resolution before resizing, keeping the smallest distance (default "
+        f"{SHIFT_DEFAULT}, chosen by subject-disjoint cross-validation; 0 for none)",
+    )
+    p.add_argument(
+        "--shift-shortlist",
+        type=int,
+        default=3,
+        help="cones searched over the translations: the probe's nearest untranslated (default 3)",
     )
     p.add_argument("--eigenfaces", type=int, default=20, help="Eigenface components (20)")
     p.add_argument("--worst", type=int, default=12, help="worst probes to show (12)")
@@ -367,10 +386,36 @@ def _error_rates(pred, test):
     }
 
 
-def evaluate(data, args, face_model=None):
+def probe_translations(full, size, step):
+    """The test probes (subsets 2-5) translated by ``step`` source pixels, then resized.
+
+    Parameters
+    ----------
+    full : capture.YaleBSet
+        The set at its source resolution.
+    size : (H, W)
+        The grid of the evaluation.
+    step : int
+        Translation in source pixels; the eight translations of the 3 x 3 grid
+        ``{-step, 0, step}^2`` without the identity are made.
+
+    Returns
+    -------
+    ndarray of shape (8, n_probes, H, W)
+        For :meth:`recognition.ConeMatcher.distances`.
+    """
+    test = full.select(full.subset > 1)
+    steps = (-step, 0, step)
+    return np.stack(
+        [test.resized(size, shift=(dy, dx)).images for dy in steps for dx in steps if dy or dx]
+    )
+
+
+def evaluate(data, args, face_model=None, translations=None):
     """Run the protocol on a loaded :class:`capture.YaleBSet`; return the result dict.
 
     ``face_model`` (a :class:`capture.PcaFaceModel`) is needed when ``args.model_prior`` > 0.
+    ``translations`` (:func:`probe_translations`) are searched by the cone distances.
     """
     from recognition import (
         ConeMatcher,
@@ -448,9 +493,9 @@ def evaluate(data, args, face_model=None):
     if args.loss == "huber":
         runs += [("cones_attached_l2", attached, "cone", {}), ("cones_cast_l2", cast, "cone", {})]
     for name, temps, method, kw in runs:
-        m = ConeMatcher(method, **kw).fit(temps, labels)
+        m = ConeMatcher(method, shift_shortlist=args.shift_shortlist, **kw).fit(temps, labels)
         t0 = time.perf_counter()
-        scores[name] = m.decision_function(test.images)
+        scores[name] = m.decision_function(test.images, translations)
         if name == "cones_cast":
             classify_per_probe = (time.perf_counter() - t0) / len(test.labels)
         preds[name] = labels[np.argmax(scores[name], axis=1)]
@@ -535,6 +580,13 @@ def evaluate(data, args, face_model=None):
                 )
                 if args.loss == "huber"
                 else "least-squares NNLS"
+            ),
+            "probe_alignment": (
+                f"translations by {args.shift_search} pixels of the source images (3 x 3 "
+                f"grid, made before resizing) searched for the {args.shift_shortlist} nearest "
+                "cones of each probe, smallest distance kept"
+                if translations is not None
+                else "none: the crops as aligned by the data set"
             ),
             "bad_frames": "kept in the test sets, as in the literature",
         },
@@ -672,12 +724,23 @@ def run(args):
         raise UsageError(f"--saturation must be at least 0; got {args.saturation}")
     if args.shortlist is not None and args.shortlist < 1:
         raise UsageError(f"--shortlist must be at least 1; got {args.shortlist}")
+    if args.shift_search < 0:
+        raise UsageError(f"--shift-search must be at least 0; got {args.shift_search}")
+    if args.shift_shortlist < 1:
+        raise UsageError(f"--shift-shortlist must be at least 1; got {args.shift_shortlist}")
     if min(args.size) < 8:
         raise UsageError(f"--size must be at least 8 x 8; got {args.size}")
     subjects = None
     if args.subjects:
         subjects = [int(s) if s.isdigit() else s for s in args.subjects]
-    data = load_yaleb(_data_dir(args.data), subjects=subjects, size=tuple(args.size))
+    translations = None
+    if args.shift_search > 0:
+        full = load_yaleb(_data_dir(args.data), subjects=subjects)
+        data = full.resized(tuple(args.size))
+        translations = probe_translations(full, tuple(args.size), args.shift_search)
+        del full
+    else:
+        data = load_yaleb(_data_dir(args.data), subjects=subjects, size=tuple(args.size))
     if np.any(np.bincount(data.labels[data.subset == 1], minlength=len(data.subjects)) < 3):
         raise CommandError("every subject needs at least 3 subset-1 images for photometric stereo")
     face_model = None
@@ -689,7 +752,7 @@ def run(args):
         except FileNotFoundError as exc:
             raise UsageError(f"{exc}; give --face-model, or --model-prior 0") from None
     with benchmark_environment():
-        result, extras = evaluate(data, args, face_model)
+        result, extras = evaluate(data, args, face_model, translations)
     result["environment"] = describe_environment()
     if args.out is not None:
         fit_kw = {}

@@ -92,3 +92,44 @@ def test_sign_convention_against_the_images(datasets):
         down, s_down = image(k, 0, -35)
         assert s_up[1] > 0 > s_down[1]
         assert up[:24].mean() / up[24:].mean() > down[:24].mean() / down[24:].mean()
+
+
+def _tiny_set(images):
+    from capture import YaleBSet
+
+    n = len(images)
+    a, e = np.zeros(n), np.zeros(n)
+    return YaleBSet(
+        images=np.asarray(images, dtype=np.float32),
+        subjects=("yaleB01",),
+        labels=np.zeros(n, dtype=int),
+        azimuth=a,
+        elevation=e,
+        light_directions=yaleb_light_direction(a, e),
+        subset=yaleb_subset(a, e),
+        bad=np.zeros(n, dtype=bool),
+        names=tuple(f"yaleB01_P00A+000E+00_{i}.pgm" for i in range(n)),
+    )
+
+
+def test_resized_translates_by_whole_pixels_then_averages_blocks():
+    rng = np.random.default_rng(0)
+    img = rng.uniform(0, 255, size=(8, 12))
+    data = _tiny_set([img, 2 * img])
+    small = data.resized((4, 6))
+    blocks = data.images.reshape(2, 4, 2, 6, 2).mean(axis=(2, 4))
+    np.testing.assert_allclose(small.images, blocks, rtol=1e-5)
+    assert small.names == data.names and np.array_equal(small.labels, data.labels)
+    # one pixel down and two to the left: rows and columns move, the border repeats its edge
+    moved = data.resized((8, 12), shift=(1, -2)).images[0]
+    np.testing.assert_allclose(moved[1:, :-2], img[:-1, 2:], rtol=1e-6)
+    np.testing.assert_allclose(moved[0, :-2], img[0, 2:], rtol=1e-6)
+    np.testing.assert_allclose(moved[1:, -1], img[:-1, -1], rtol=1e-6)
+    # a two-pixel shift at the source is a one-pixel shift of the half-size grid
+    np.testing.assert_allclose(
+        data.resized((4, 6), shift=(2, 0)).images[:, 1:], small.images[:, :-1], rtol=1e-5
+    )
+    with pytest.raises(ValueError, match="shift must be whole pixels"):
+        data.resized((4, 6), shift=(0.5, 0))
+    with pytest.raises(ValueError, match="size must be"):
+        data.resized((0, 6))

@@ -65,6 +65,7 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
     assert result["config"]["column_tilt"] == 0.0
     assert "left-right plane slope times 0" in result["config"]["surface"]
     assert result["config"]["unlit_training_frames_dropped"] == 0  # B01-B03 have none
+    assert result["config"]["probe_alignment"].startswith("translations by 2 pixels")
     assert "Where the cones_cast errors come from" in (out / "report.md").read_text()
     assert (out / "report.md").exists() and (out / "results.json").exists()
     if n_wrong:
@@ -93,6 +94,8 @@ def test_eval_yaleb_usage_errors(tmp_path, capsys):
         ["--column-tilt", "2"],
         ["--noise-floor", "-1"],
         ["--saturation", "-1"],
+        ["--shift-search", "-1"],
+        ["--shift-shortlist", "0"],
     ],
 )
 def test_eval_yaleb_rejects_bad_options(tmp_path, capsys, bad):

@@ -100,6 +100,45 @@ def test_nnls_distance_bounds():
     np.testing.assert_allclose(cone_distance(t1, x)[0], np.linalg.norm(xv - c * rv), rtol=1e-6)
 
 
+def test_translation_search_undoes_a_misregistered_probe():
+    alb_a, n_a, h_a, m_a = _ellipsoid(tex=0.3)
+    alb_b, n_b, h_b, m_b = _ellipsoid(a=9.0, b=15.0, c=6.0, tex=-0.3)
+    mask = m_a & m_b
+    ta = cone_template(alb_a, n_a, h_a, mask, n_rays=80, dims=None, shadows="attached")
+    tb = cone_template(alb_b, n_b, h_b, mask, n_rays=80, dims=None, shadows="attached")
+    rays, _ = extreme_rays(alb_a, n_a, mask=mask, n_rays=80, shadows="attached")
+    exact = np.nan_to_num(2.0 * rays[7] + 0.5 * rays[23])  # inside cone a, zero outside
+    # one pixel down and one to the left, two pixels right: the face stays off the border
+    probes = np.stack([np.roll(exact, (1, -1), axis=(0, 1)), np.roll(exact, 2, axis=1)])
+    for kw in ({}, {"loss": "huber", "noise_floor": 0.01}):
+        plain = ConeMatcher("cone", **kw).fit([ta, tb]).distances(probes)
+        one = ConeMatcher("cone", max_shift=1, **kw).fit([ta, tb]).distances(probes)
+        two = ConeMatcher("cone", max_shift=2, **kw).fit([ta, tb]).distances(probes)
+        assert np.all(plain[:, 0] > 0.05)  # misregistered, the probe leaves its cone
+        assert one[0, 0] < 1e-6 and one[1, 0] > 1e-3  # one pixel undoes only the first
+        assert np.all(two[:, 0] < 1e-6)
+        assert np.all(one <= plain) and np.all(two <= one)  # the search only lowers
+        assert np.all(two[:, 1] > 0.05)  # and the other object stays out
+    # with a shortlist of one, only the nearest template is searched
+    near = ConeMatcher("cone", max_shift=2, shift_shortlist=1).fit([ta, tb])
+    d, d0 = near.distances(probes), ConeMatcher("cone").fit([ta, tb]).distances(probes)
+    first = np.argmin(d0, axis=1)
+    for i, j in enumerate(first):
+        assert d[i, 1 - j] == d0[i, 1 - j]
+    # translations made by the caller replace the whole-pixel search
+    given = np.stack([np.roll(probes, (-1, 1), axis=(1, 2)), np.roll(probes, -2, axis=2)])
+    m = ConeMatcher("cone").fit([ta, tb])
+    d = m.distances(probes, translations=given)
+    assert np.all(d[:, 0] < 1e-6) and np.all(d <= d0)
+    assert list(m.predict(probes, translations=given)) == [0, 0]
+    with pytest.raises(ValueError, match="translations must have shape"):
+        m.distances(probes, translations=given[:, :1])
+    for bad in ({"max_shift": -1}, {"max_shift": 0.5}, {"shift_shortlist": 0}):
+        name = next(iter(bad))
+        with pytest.raises(ValueError, match=f"{name} must be an integer"):
+            ConeMatcher("cone", **bad).fit([ta, tb])
+
+
 def test_cast_shadows_change_rays_only_where_shadowed():
     alb, n, h, m = _ellipsoid()
     bump = np.where(m, h, np.nan)
