@@ -44,12 +44,18 @@ def test_sphere_directions_are_unit_and_uniform():
         sphere_directions(0)
 
 
-def test_single_light_images_lie_in_their_own_cone_only():
+def _two_objects(n_rays):
+    """Two textured ellipsoids on a shared mask and their attached-shadow cones (all rays)."""
     alb_a, n_a, h_a, m_a = _ellipsoid(tex=0.3)
     alb_b, n_b, h_b, m_b = _ellipsoid(a=9.0, b=15.0, c=6.0, tex=-0.3)
     mask = m_a & m_b
-    ta = cone_template(alb_a, n_a, h_a, mask, n_rays=300, dims=None, shadows="attached")
-    tb = cone_template(alb_b, n_b, h_b, mask, n_rays=300, dims=None, shadows="attached")
+    ta = cone_template(alb_a, n_a, h_a, mask, n_rays=n_rays, dims=None, shadows="attached")
+    tb = cone_template(alb_b, n_b, h_b, mask, n_rays=n_rays, dims=None, shadows="attached")
+    return alb_a, n_a, mask, ta, tb
+
+
+def test_single_light_images_lie_in_their_own_cone_only():
+    alb_a, n_a, mask, ta, tb = _two_objects(300)
     lights = random_light_directions(12, seed=3, max_angle=80)
     imgs_a = np.stack(
         [render_point_light(alb_a, n_a, s, mask=mask, shadows="attached") for s in lights]
@@ -101,11 +107,7 @@ def test_nnls_distance_bounds():
 
 
 def test_translation_search_undoes_a_misregistered_probe():
-    alb_a, n_a, h_a, m_a = _ellipsoid(tex=0.3)
-    alb_b, n_b, h_b, m_b = _ellipsoid(a=9.0, b=15.0, c=6.0, tex=-0.3)
-    mask = m_a & m_b
-    ta = cone_template(alb_a, n_a, h_a, mask, n_rays=80, dims=None, shadows="attached")
-    tb = cone_template(alb_b, n_b, h_b, mask, n_rays=80, dims=None, shadows="attached")
+    alb_a, n_a, mask, ta, tb = _two_objects(80)
     rays, _ = extreme_rays(alb_a, n_a, mask=mask, n_rays=80, shadows="attached")
     exact = np.nan_to_num(2.0 * rays[7] + 0.5 * rays[23])  # inside cone a, zero outside
     # one pixel down and one to the left, two pixels right: the face stays off the border
