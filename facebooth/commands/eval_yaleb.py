@@ -663,6 +663,8 @@ def _write_report(out: Path, result, extras, n_worst, fit_kw):
         "",
         "Each row of `worst_cones_cast.png`: the probe, its nearest image in its own cone, its "
         "nearest image in the cone it was assigned to.",
+        f"Probe alignment: {result['config']['probe_alignment']}; the images show the "
+        "untranslated probe and its fits, the distances are those ranked.",
         "",
         "| probe | subset | subject | predicted | .bad | d(own) | d(predicted) |",
         "|---|---|---|---|---|---|---|",

@@ -66,7 +66,9 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
     assert "left-right plane slope times 0" in result["config"]["surface"]
     assert result["config"]["unlit_training_frames_dropped"] == 0  # B01-B03 have none
     assert result["config"]["probe_alignment"].startswith("translations by 2 pixels")
-    assert "Where the cones_cast errors come from" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "Where the cones_cast errors come from" in report
+    assert "Probe alignment: translations by 2 pixels" in report
     assert (out / "report.md").exists() and (out / "results.json").exists()
     if n_wrong:
         assert (out / "worst_cones_cast.png").exists()
