@@ -24,6 +24,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 _NAME = re.compile(r"^(yaleB\d+)_P00A([+-]\d{3})E([+-]\d{2})\.pgm(\.bad)?$")
 _SUBSET_UPPER = (12, 25, 51, 77)  # inclusive upper bounds of subsets 1..4, in whole degrees
@@ -153,13 +154,9 @@ class YaleBSet:
         dy, dx = shift
         if int(dy) != dy or int(dx) != dx:
             raise ValueError(f"shift must be whole pixels (down, right); got {shift}")
-        dy, dx = int(dy), int(dx)
-        m = max(abs(dy), abs(dx))
         imgs = self.images
-        if m:
-            H, W = imgs.shape[1:]
-            padded = np.pad(imgs, ((0, 0), (m, m), (m, m)), mode="edge")
-            imgs = padded[:, m - dy : m - dy + H, m - dx : m - dx + W]
+        if dy or dx:  # order 0: whole pixels are copied exactly, the border repeated
+            imgs = ndimage.shift(imgs, (0, int(dy), int(dx)), order=0, mode="nearest")
         return replace(
             self,
             images=np.stack([_resize(im, size) for im in imgs]).astype(np.float32),

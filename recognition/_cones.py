@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 from scipy.optimize import nnls
 
 from recognition._shadows import _albedo_normals, cast_shadows
@@ -751,8 +752,8 @@ class ConeMatcher:
             raise ValueError(
                 'noise_floor and saturation weight the robust distance: they need loss="huber"'
             )
-        for name in ("max_shift", "shift_shortlist"):
-            value, low = getattr(self, name), 0 if name == "max_shift" else 1
+        for name, low in (("max_shift", 0), ("shift_shortlist", 1)):
+            value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}; got {value!r}")
         templates = list(templates)
@@ -801,10 +802,9 @@ class ConeMatcher:
             return self._shift_search(d, list(moved))
         if self.max_shift > 0:
             m = int(self.max_shift)
-            padded = np.pad(imgs, ((0, 0), (m, m), (m, m)), mode="edge")
-            H, W = imgs.shape[1:]
+            # order 0: whole pixels are copied exactly, the border repeated
             moved = [
-                padded[:, m - dy : m - dy + H, m - dx : m - dx + W]
+                ndimage.shift(imgs, (0, dy, dx), order=0, mode="nearest")
                 for dy in range(-m, m + 1)
                 for dx in range(-m, m + 1)
                 if dy or dx
@@ -815,13 +815,9 @@ class ConeMatcher:
     def _untranslated(self, imgs):
         if self.loss == "huber" and self.shortlist is None:
             return np.stack([self._robust_to(t, imgs) for t in self.templates_], axis=1)
-        cols = []
-        for k, t in enumerate(self.templates_):
-            if self.method == "cone":
-                cols.append(self._solvers[k].distance(_unit(_probe_vectors(imgs, t.mask))))
-            else:
-                cols.append(subspace_distance(t, imgs))
-        d = np.stack(cols, axis=1)
+        d = np.stack(
+            [self._least_squares_to(k, t, imgs) for k, t in enumerate(self.templates_)], axis=1
+        )
         if self.loss == "huber":
             near = np.argsort(d, axis=1, kind="stable")[:, : int(self.shortlist)]
             for j, t in enumerate(self.templates_):
@@ -846,6 +842,9 @@ class ConeMatcher:
         """The distances of ``images`` to template ``j`` as ranked finally (robust if huber)."""
         if self.loss == "huber":
             return self._robust_to(template, images)
+        return self._least_squares_to(j, template, images)
+
+    def _least_squares_to(self, j, template, images):
         if self.method == "cone":
             return self._solvers[j].distance(_unit(_probe_vectors(images, template.mask)))
         return subspace_distance(template, images)
