@@ -148,9 +148,7 @@ class YaleBSet:
         YaleBSet
             The same rows; the ambient images resized (not translated).
         """
-        size = tuple(int(s) for s in size)
-        if len(size) != 2 or min(size) < 1:
-            raise ValueError(f"size must be (H, W) with positive entries; got {size}")
+        size = _check_size(size)
         dy, dx = shift
         if int(dy) != dy or int(dx) != dx:
             raise ValueError(f"shift must be whole pixels (down, right); got {shift}")
@@ -162,6 +160,13 @@ class YaleBSet:
             images=np.stack([_resize(im, size) for im in imgs]).astype(np.float32),
             ambient={k: _resize(a, size) for k, a in self.ambient.items()},
         )
+
+
+def _check_size(size) -> tuple:
+    size = tuple(int(s) for s in size)
+    if len(size) != 2 or min(size) < 1:
+        raise ValueError(f"size must be (H, W) with positive entries; got {size}")
+    return size
 
 
 def _read_pgm(path: Path) -> np.ndarray:
@@ -213,9 +218,7 @@ def load_yaleb(root, *, subjects=None, size=None, include_bad=True) -> YaleBSet:
     if not folders:
         raise OSError(f"no yaleBxx subject folders under {root}")
     if size is not None:
-        size = tuple(int(s) for s in size)
-        if len(size) != 2 or min(size) < 1:
-            raise ValueError(f"size must be (H, W) with positive entries; got {size}")
+        size = _check_size(size)
 
     images, labels, az, el, bad, names = [], [], [], [], [], []
     ambient = {}

@@ -819,24 +819,26 @@ class ConeMatcher:
             [self._least_squares_to(k, t, imgs) for k, t in enumerate(self.templates_)], axis=1
         )
         if self.loss == "huber":
-            near = np.argsort(d, axis=1, kind="stable")[:, : int(self.shortlist)]
-            for j, t in enumerate(self.templates_):
-                rows = np.flatnonzero(np.any(near == j, axis=1))
-                if rows.size:
-                    d[rows, j] = self._robust_to(t, imgs[rows])
+            for j, t, rows in self._shortlisted(d, self.shortlist):
+                d[rows, j] = self._robust_to(t, imgs[rows])
         return d
+
+    def _shortlisted(self, d, k):
+        """``(j, template, rows)``: the probes (rows of ``d``) with template j among their k
+        nearest, for each template that has any."""
+        near = np.argsort(d, axis=1, kind="stable")[:, : int(k)]
+        for j, t in enumerate(self.templates_):
+            rows = np.flatnonzero(np.any(near == j, axis=1))
+            if rows.size:
+                yield j, t, rows
 
     def _shift_search(self, d, moved):
         """``d`` lowered to the smallest distance over the probes' translations ``moved``."""
-        near = np.argsort(d, axis=1, kind="stable")[:, : int(self.shift_shortlist)]
-        d = d.copy()
-        for j, t in enumerate(self.templates_):
-            rows = np.flatnonzero(np.any(near == j, axis=1))
-            if not rows.size:
-                continue
+        out = d.copy()
+        for j, t, rows in self._shortlisted(d, self.shift_shortlist):
             for images in moved:
-                d[rows, j] = np.minimum(d[rows, j], self._distance_to(j, t, images[rows]))
-        return d
+                out[rows, j] = np.minimum(out[rows, j], self._distance_to(j, t, images[rows]))
+        return out
 
     def _distance_to(self, j, template, images):
         """The distances of ``images`` to template ``j`` as ranked finally (robust if huber)."""
