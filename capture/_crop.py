@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from _checks import check_array, check_option
 from capture._frameset import FrameSet
-from reconstruct._checks import check_array, check_option
 
 DETECTORS = ("auto", "haar", "bright")
 HAAR_CASCADE = "haarcascade_frontalface_alt.xml"

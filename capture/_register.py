@@ -54,8 +54,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from _checks import check_array, check_mask, check_option
 from capture._frameset import FrameSet
-from reconstruct._checks import check_array, check_mask, check_option
 
 REGISTRATION_METHODS = ("highpass", "log-highpass", "gradient-orientation", "intensity")
 MOTION_MODELS = ("constant-velocity", "independent")

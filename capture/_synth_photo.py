@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from _checks import check_array
 from capture._synth import SyntheticBooth
 from capture._synth_face import build_face
 from capture._synth_render import brdf_radiance, rotation_matrix, sensor, shadow_map
-from reconstruct._checks import check_array
 
 DEFAULT_LAMP_IRRADIANCE = 0.22
 

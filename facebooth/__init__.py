@@ -1,7 +1,8 @@
 """facebooth: the application that wires capture, reconstruction, recognition and the gallery.
 
-The command line lives in :mod:`facebooth._cli`; each subcommand in
-:mod:`facebooth.commands`.
+Layers: :mod:`facebooth.booth` (the booth as a Python API), :mod:`facebooth.outputs`
+(writers of images, meshes, plots and reports), :mod:`facebooth.cli` (the ``facebooth``
+command), :mod:`facebooth.bench` and :mod:`facebooth.evaluate` (the research commands).
 """
 
 from importlib.metadata import PackageNotFoundError, version

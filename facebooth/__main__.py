@@ -1,5 +1,5 @@
 import sys
 
-from facebooth._cli import main
+from facebooth.cli._main import main
 
 sys.exit(main())

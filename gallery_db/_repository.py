@@ -22,6 +22,7 @@ from sqlalchemy import delete, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
+from _checks import check_option
 from gallery_db._engine import (
     check_schema,
     describe_url,
@@ -80,7 +81,6 @@ from gallery_db._records import (
     template_array,
     template_bytes,
 )
-from reconstruct._checks import check_option
 
 EVENT_KINDS = ("identify", "verify", "failed_capture")
 IDENTIFY_DECISIONS = ("known", "unknown")

@@ -48,7 +48,7 @@ import numpy as np
 from scipy import ndimage, optimize, sparse
 from scipy.sparse import linalg as sparse_linalg
 
-from reconstruct._checks import check_array, check_mask, check_normals, check_same_shape
+from _checks import check_array, check_mask, check_normals, check_same_shape
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct._checks import check_array
+from _checks import check_array
 
 
 def _vectors(name, images):

@@ -24,8 +24,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.optimize import nnls
 
+from _checks import check_array, check_mask, check_option, float_dtype
 from recognition._shadows import _albedo_normals, cast_shadows
-from reconstruct._checks import check_array, check_mask, check_option, float_dtype
 
 
 def sphere_directions(n, *, hemisphere=False) -> np.ndarray:

@@ -23,7 +23,7 @@ import scipy.linalg
 from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
-from reconstruct._checks import check_option
+from _checks import check_option
 
 DESCRIPTOR_VERSION = "facebooth.normal-map-pca-lda/1"
 

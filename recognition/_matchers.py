@@ -15,7 +15,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_is_fitted
 
-from reconstruct._checks import check_array, check_option
+from _checks import check_array, check_option
 
 DEFAULT_GROUP_WEIGHTS = {"normals": 0.7, "albedo": 0.3}
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruct._checks import check_array
+from _checks import check_array
 
 # --------------------------------------------------------------------------- checks
 

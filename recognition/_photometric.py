@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_mask, check_normals, float_dtype
+from _checks import check_array, check_mask, check_normals, float_dtype
 
 
 def _check_images(images, mask):

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct._checks import (
+from _checks import (
     check_array,
     check_mask,
     check_normals,

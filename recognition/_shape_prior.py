@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
-from reconstruct._checks import check_array, check_mask
+from _checks import check_array, check_mask
 
 
 def _rasterise(points, z, triangles, shape):

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.ndimage
 
-from reconstruct._checks import check_array, check_mask, check_option, check_same_shape
+from _checks import check_array, check_mask, check_option, check_same_shape
 
 ANGLE_THRESHOLDS_DEG = (5.0, 10.0, 20.0)
 HEIGHT_AMBIGUITIES = ("offset", "scale", "none")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_mask, float_dtype
+from _checks import check_array, check_mask, float_dtype
 
 
 def _check_lights(frames, light_directions, light_intensities):

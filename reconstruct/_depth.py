@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_mask, check_option
+from _checks import check_array, check_mask, check_option
 
 __all__ = ["DistanceEstimate", "estimate_distance"]
 

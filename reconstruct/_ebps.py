@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_mask, check_option, float_dtype
+from _checks import check_array, check_mask, check_option, float_dtype
 from reconstruct._ebps_kernel import get_threshold_kernel
 from reconstruct._nearlight import NearLights, check_depth, near_light_numpy
 from reconstruct._shading import _check_degree, fit_shading

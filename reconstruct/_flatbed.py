@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_mask, check_normals, check_option, float_dtype
+from _checks import check_array, check_mask, check_normals, check_option, float_dtype
 
 __all__ = [
     "FlatbedNormals",

@@ -15,7 +15,7 @@ import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.sparse.linalg
 
-from reconstruct._checks import (
+from _checks import (
     check_array,
     check_mask,
     check_normals,

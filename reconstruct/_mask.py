@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from reconstruct._checks import check_array, check_normals, check_same_shape
+from _checks import check_array, check_normals, check_same_shape
 
 
 @dataclass(frozen=True, eq=False)

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_mask, check_normals
+from _checks import check_array, check_mask, check_normals
 
 __all__ = ["Mesh", "height_to_mesh"]
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct._checks import check_array
+from _checks import check_array
 
 
 def monomial_exponents(degree: int) -> np.ndarray:

@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from reconstruct._checks import check_array, check_option
+from _checks import check_array, check_option
 from reconstruct._ebps_kernel import get_kernel, get_scan_kernel, record_offsets
 from reconstruct._shading import _check_coefficients, _check_degree, monomial_basis
 

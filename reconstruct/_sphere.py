@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from reconstruct._checks import check_array, check_mask, float_dtype
+from _checks import check_array, check_mask, float_dtype
 
 
 @dataclass(frozen=True)

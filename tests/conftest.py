@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from facebooth._data import datasets_root
+from facebooth.evaluate._data import datasets_root
 
 
 @pytest.fixture(scope="session")

@@ -50,7 +50,7 @@ def test_missing_folder_is_a_clear_error(tmp_path):
 
 def test_ebps_half_sphere_error_below_bound(ball):
     """Calibrate on one colour of an 8x8 checkerboard of the ball, measure on the other."""
-    from facebooth.commands.eval_normals import angles_deg, half_sphere_test
+    from facebooth.evaluate._normals import angles_deg, half_sphere_test
     from reconstruct import woodham_normals
 
     err, ok, _ = half_sphere_test(ball.frames, ball.mask, ball.normals, block=8)

@@ -6,9 +6,9 @@ import json
 from types import SimpleNamespace
 
 import numpy as np
+from facebooth.bench import _integrate as bench_integrate
 
-from facebooth._cli import main
-from facebooth.commands import bench_integrate
+from facebooth.cli._main import main
 
 
 def _scenes(seed, walkers):

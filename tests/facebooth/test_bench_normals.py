@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from facebooth._cli import main
+from facebooth.cli._main import main
 
 
 @pytest.fixture(scope="module")

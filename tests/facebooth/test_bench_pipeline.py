@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 
-from facebooth._cli import main
-from facebooth.commands.bench_pipeline import STAGES
+from facebooth.bench._pipeline import STAGES
+from facebooth.cli._main import main
 
 
 def test_bench_pipeline_report(capsys, tmp_path):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from facebooth._cli import main
+from facebooth.cli._main import main
 
 
 def test_bench_register_one_walker(tmp_path, capsys):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from facebooth._cli import main
-from facebooth.commands.bench import BENCH_TARGETS
+from facebooth.bench._dispatch import BENCH_TARGETS
+from facebooth.cli._main import main
 
 
 def test_bench_render_one_walker(capsys):

@@ -1,8 +1,8 @@
-"""Benchmark helpers (``facebooth._benchenv``)."""
+"""Benchmark helpers (``facebooth.bench._environment``)."""
 
 import pytest
 
-from facebooth._benchenv import interleaved_times
+from facebooth.bench._environment import interleaved_times
 
 
 def test_interleaved_times_rotates_the_order_and_returns_last_results():

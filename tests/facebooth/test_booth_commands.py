@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from facebooth._cli import main
+from facebooth.cli._main import main
 
 
 @pytest.fixture(scope="module")

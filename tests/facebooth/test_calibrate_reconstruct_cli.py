@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from capture import SyntheticBooth, default_rig, save_frameset
-from facebooth._calibration_io import load_calibration
-from facebooth._cli import main
+from facebooth.booth._calibration_io import load_calibration
+from facebooth.cli._main import main
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ OUTPUTS = (
 
 
 def test_reconstruct_walker_runs_the_whole_pipeline(sphere_sets, walker_truth, capsys):
-    from facebooth._pipeline import uncrop
+    from facebooth.booth._pipeline import uncrop
     from reconstruct import angular_error_stats, height_error_stats
 
     root, _, _ = sphere_sets

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from facebooth import __version__
-from facebooth._cli import build_parser, main
+from facebooth.cli._main import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[2]
 

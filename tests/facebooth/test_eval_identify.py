@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 
-from facebooth._cli import main
+from facebooth.cli._main import main
 
 
 def test_eval_identify_synthetic_writes_plots_and_report(tmp_path, capsys):
@@ -81,7 +81,7 @@ def test_bench_identify_small(capsys):
 
 
 def test_training_keeps_the_people_accepted_twice():
-    from facebooth._evaluation import ProcessedCapture, trainable
+    from facebooth.bench._population import ProcessedCapture, trainable
 
     def cap(subject, session, ok):
         return ProcessedCapture(
@@ -105,7 +105,7 @@ def test_training_keeps_the_people_accepted_twice():
 
 
 def test_a_face_the_descriptor_cannot_describe_is_a_failed_capture():
-    from facebooth._evaluation import ProcessedCapture, describable
+    from facebooth.bench._population import ProcessedCapture, describable
 
     class Descriptor:
         min_valid = 0.5

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from capture import PcaFaceModel, load_yaleb
-from facebooth._cli import main
-from facebooth.commands.eval_yaleb import (
+from facebooth.cli._main import main
+from facebooth.evaluate._yaleb import (
     _lit_frames,
     build_cones,
     shape_priors,

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from facebooth._export import (
+from facebooth.outputs._export import (
     export_height,
     height_to_uint16,
     shaded_relief,
@@ -110,7 +110,7 @@ def test_export_height_writes_all_four(tmp_path):
 
 
 def test_export_surface_writes_height_and_mesh(tmp_path):
-    from facebooth._export import export_surface
+    from facebooth.outputs._export import export_surface
 
     h = np.full((6, 7), np.nan)
     h[1:5, 1:6] = 3.0

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from capture import simulate_flatbed, write_scan
-from facebooth._cli import main
-from facebooth._flatbed_report import signed_to_rgb
+from facebooth.cli._main import main
+from facebooth.outputs._flatbed import signed_to_rgb
 
 
 @pytest.fixture(scope="module")

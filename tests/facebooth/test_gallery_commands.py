@@ -1,4 +1,4 @@
-"""``facebooth db`` and ``facebooth gallery`` through ``facebooth._cli.main``, on both backends."""
+"""``facebooth db`` and ``facebooth gallery`` through ``facebooth.cli._main.main``, on both backends."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from facebooth._cli import main
+from facebooth.cli._main import main
 from gallery_db import Gallery, head_revision, make_engine, revision_history, upgrade
 from tests.gallery_db import _backends
 from tests.gallery_db._helpers import KIND, VERSION, capture

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from facebooth._cli import main
+from facebooth.cli._main import main
 from gallery_db import Gallery
 from tests.gallery_db import _backends
 

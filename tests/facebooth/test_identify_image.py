@@ -8,8 +8,7 @@ import pytest
 
 from capture import SyntheticBooth
 from capture._synth_photo import render_photo
-from facebooth._cli import main
-from facebooth._cones_booth import (
+from facebooth.booth._cones import (
     CONE_KIND,
     cone_template_data,
     cone_version,
@@ -21,7 +20,8 @@ from facebooth._cones_booth import (
     project_points,
     unpack_template,
 )
-from facebooth._images import write_png
+from facebooth.cli._main import main
+from facebooth.outputs._images import write_png
 from recognition import align_face, random_light_directions
 
 SEED = 7
@@ -174,7 +174,7 @@ def test_identify_image_errors(enrolled, tmp_path):
 
 
 def test_srgb_decoding():
-    from facebooth.commands.identify_image import srgb_to_linear
+    from facebooth.cli.identify_image import srgb_to_linear
 
     np.testing.assert_allclose(
         srgb_to_linear([0.0, 0.04045, 1.0]), [0, 0.04045 / 12.92, 1], rtol=1e-6

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from facebooth._plots import plot_cmc, plot_det, plot_score_histograms
-from facebooth._report import write_identification_evaluation, write_scores_csv
+from facebooth.outputs._plots import plot_cmc, plot_det, plot_score_histograms
+from facebooth.outputs._report import write_identification_evaluation, write_scores_csv
 from recognition import cmc, det, pair_scores
 
 

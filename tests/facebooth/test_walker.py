@@ -5,9 +5,9 @@ import pytest
 
 from capture import SyntheticBooth, default_rig
 from capture._ambient import subtract_ambient
-from facebooth._calibrate import calibrate_rig
-from facebooth._pipeline import uncrop
-from facebooth._walker import PipelineOptions, booth_normals, reconstruct_walker
+from facebooth.booth._calibrate import calibrate_rig
+from facebooth.booth._pipeline import uncrop
+from facebooth.booth._walker import PipelineOptions, booth_normals, reconstruct_walker
 from reconstruct import NearLights, ebps_normals, height_error_stats
 
 

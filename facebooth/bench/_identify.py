@@ -1,0 +1,183 @@
+"""``facebooth bench identify``: the booth's acceptance test on a synthetic population.
+
+Synthesises ``--subjects`` people with 3 sessions each (pose, expression, motion and
+ambient light vary between sessions) plus ``--strangers`` never-enrolled walkers, trains
+the descriptor and matcher on a disjoint synthetic training population, enrols session 0
+in a gallery (``--db``: a fresh SQLite file by default, or an empty PostgreSQL gallery),
+and identifies sessions 1-2 and the strangers through the gallery.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from facebooth._command import add_json_flag, emit
+from facebooth._errors import UsageError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "identify", help="1:N identification through the gallery", description=__doc__
+    )
+    p.add_argument("--subjects", type=int, default=100, help="enrolled people (default 100)")
+    p.add_argument("--strangers", type=int, default=50, help="never-enrolled walkers (default 50)")
+    p.add_argument(
+        "--train-people",
+        type=int,
+        default=80,
+        help="people of the training population (default 80)",
+    )
+    p.add_argument(
+        "--sessions",
+        type=int,
+        default=3,
+        help="sessions per person (default 3: enrol 0, probe 1..)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
+    p.add_argument(
+        "--face-model",
+        default=None,
+        metavar="PATH",
+        help="Surrey Face Model folder (PCA identities)",
+    )
+    p.add_argument(
+        "--matcher", default="within_scatter", choices=["within_scatter", "cosine", "euclidean"]
+    )
+    p.add_argument(
+        "--db", default=None, metavar="URL", help="gallery for the run (default: a new SQLite file)"
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="processes for rendering and reconstruction"
+    )
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from facebooth.bench._environment import benchmark_environment
+
+    with benchmark_environment():
+        return _run(args)
+
+
+def _run(args) -> int:
+    from facebooth.bench._environment import describe_environment
+    from facebooth.bench._population import (
+        describable,
+        median,
+        split_ok,
+        synthetic_train_test,
+        trainable,
+    )
+    from facebooth.booth import _services as _booth
+    from gallery_db import CaptureData, Gallery, TemplateData
+    from recognition import evaluate_scores
+
+    if args.subjects < 2 or args.sessions < 2 or args.train_people < 4 or args.strangers < 0:
+        raise UsageError(
+            "need --subjects >= 2, --sessions >= 2, --train-people >= 4, --strangers >= 0"
+        )
+    t_start = time.perf_counter()
+    booth, train, test = synthetic_train_test(
+        seed=args.seed,
+        face_model=args.face_model,
+        subjects=args.subjects,
+        sessions=args.sessions,
+        strangers=args.strangers,
+        train_people=args.train_people,
+        workers=args.workers,
+    )
+    _, train_failed = split_ok(train)
+    train_ok, train_dropped = trainable(train)
+    models = _booth.train_models(
+        [r.aligned for r in train_ok],
+        [r.subject for r in train_ok],
+        matcher=args.matcher,
+        seed=args.seed,
+    )
+
+    tmp = None
+    url = args.db
+    if url is None:
+        tmp = tempfile.TemporaryDirectory(prefix="facebooth-bench-")
+        url = f"sqlite:///{Path(tmp.name) / 'gallery.sqlite'}"
+    try:
+        with Gallery(url, create=True) as gallery:
+            if gallery.count_subjects():
+                raise ValueError(
+                    f"bench identify needs an empty gallery; {gallery.describe()} has subjects"
+                )
+            _booth.store_models(gallery, models)
+            test = describable(test, models.descriptor)
+            ok, failed = split_ok(test)
+            gallery_caps = [r for r in ok if r.session == "0" and r.subject.startswith("s")]
+            probes = [r for r in ok if not (r.session == "0" and r.subject.startswith("s"))]
+            vectors_g = models.descriptor.transform([r.aligned for r in gallery_caps]).astype(
+                np.float32
+            )
+            for r, v in zip(gallery_caps, vectors_g, strict=True):
+                cap = CaptureData(
+                    content_hash=f"synthetic-{args.seed}-{r.subject}-{r.session}",
+                    rig=booth.rig.name,
+                    templates=(TemplateData(_booth.TEMPLATE_KIND, models.template_version, v),),
+                    session=r.session,
+                )
+                gallery.enroll(r.subject, [cap])
+            vectors_p = models.descriptor.transform([r.aligned for r in probes]).astype(np.float32)
+            times = []
+            for v in vectors_p:
+                t0 = time.perf_counter()
+                _booth.search(gallery, v, models, top_k=5)
+                times.append(time.perf_counter() - t0)
+            tm = gallery.template_matrix(_booth.TEMPLATE_KIND, models.template_version)
+            backend = gallery.backend
+        scores = models.matcher.score(vectors_p, tm.matrix)
+        figures = evaluate_scores(
+            scores, [r.subject for r in probes], list(tm.subject_ids), fpir=(0.1, 0.01, 0.003)
+        )
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    n_mated = sum(r.subject.startswith("s") for r in probes)
+    payload = {
+        "subjects": args.subjects,
+        "probes": len(probes),
+        "mated_probes": n_mated,
+        "nonmated_probes": len(probes) - n_mated,
+        "rank1": figures["rank1"],
+        "rank5": figures["rank5"],
+        "fnir_at_fpir": figures["fnir_at_fpir"],
+        "eer": figures["eer"],
+        "fta": (len(failed) + len(train_failed)) / max(len(test) + len(train), 1),
+        "failed_captures": [
+            {"subject": r.subject, "session": r.session, "reason": r.reason} for r in failed
+        ],
+        "time_s": {
+            "reconstruct_per_walker": median(r.reconstruct_s for r in ok),
+            "identify_per_probe": median(times),
+            "total": time.perf_counter() - t_start,
+        },
+        "backend": backend,
+        "matcher": args.matcher,
+        "threshold": models.threshold,
+        "train_people": args.train_people,
+        "train_people_used": len({r.subject for r in train_ok}),
+        "train_failed_captures": [
+            {"subject": r.subject, "session": r.session, "reason": r.reason} for r in train_failed
+        ],
+        "face_model": args.face_model or "procedural",
+        "seed": args.seed,
+        "environment": describe_environment(),
+    }
+    text = (
+        f"rank-1 {payload['rank1']:.4f}, rank-5 {payload['rank5']:.4f}, FNIR at FPIR 0.01 "
+        f"{payload['fnir_at_fpir']['0.01']:.4f} over {len(probes)} probes ({backend}); "
+        f"reconstruct {payload['time_s']['reconstruct_per_walker']:.3f} s/walker, identify "
+        f"{payload['time_s']['identify_per_probe'] * 1000:.1f} ms/probe"
+    )
+    emit(args, payload, text)
+    return 0

@@ -1,0 +1,245 @@
+"""``facebooth bench identify-image``: recognition of single photos by illumination cones.
+
+The synthetic booth captures ``--subjects`` people once (session 0, through the whole
+pipeline: rendering, EBPS, integration, alignment) and their cone templates are enrolled
+in a fresh gallery. Each person is then photographed ``--photos`` times in later sessions
+(new pose, expression, distance and room light) under a random distant lamp within
+``--max-angle`` of the camera axis, which the booth never used (one grey 640 x 480 frame,
+same sensor), and ``--strangers`` never-enrolled people once each. Every photo is
+identified through the gallery as ``facebooth identify-image`` does. Reported: the rank-1
+and rank-5 rates of the enrolled people's photos, the distances of mated and best
+non-mated candidates, the threshold at the equal error rate of known/unknown decisions,
+which face crop started the fit, and the time per photo as a ratio to the booth's own
+reconstruction time per walker in the same run (BLAS on one thread).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from facebooth._command import add_json_flag, emit, progress
+from facebooth._errors import UsageError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "identify-image",
+        help="single photos under random lamps vs cone templates",
+        description=__doc__,
+    )
+    p.add_argument("--subjects", type=int, default=20, help="enrolled people (default 20)")
+    p.add_argument("--photos", type=int, default=5, help="photos per person (default 5)")
+    p.add_argument("--strangers", type=int, default=10, help="never-enrolled people (default 10)")
+    p.add_argument(
+        "--max-angle", type=float, default=60.0, help="largest lamp angle to the axis, degrees"
+    )
+    p.add_argument("--method", choices=("subspace", "cone"), default="subspace")
+    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
+    p.add_argument("--workers", type=int, default=None, help="processes for the enrolment")
+    p.add_argument("--out", default=None, metavar="DIR", help="write example PNGs here")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from facebooth.bench._environment import benchmark_environment
+
+    if args.subjects < 2 or args.photos < 1 or args.strangers < 0:
+        raise UsageError("need --subjects >= 2, --photos >= 1, --strangers >= 0")
+    if not 0 < args.max_angle <= 90:
+        raise UsageError(f"--max-angle must be in (0, 90] degrees; got {args.max_angle}")
+    with benchmark_environment():
+        return _run(args)
+
+
+def _run(args) -> int:
+    from capture._synth_photo import render_photo
+    from facebooth.bench._environment import describe_environment
+    from facebooth.bench._population import booth_calibration, median, process_synthetic, split_ok
+    from facebooth.booth._cones import cone_template_data, identify_image
+    from gallery_db import CaptureData, Gallery
+    from recognition import random_light_directions
+
+    t_start = time.perf_counter()
+    booth, calibration = booth_calibration(args.seed)
+    jobs = [(s, 0, f"s{s:04d}", "0") for s in range(args.subjects)]
+    enrolled = process_synthetic(
+        jobs,
+        seed=args.seed,
+        face_model=None,
+        calibration=calibration,
+        workers=args.workers,
+        desc="enrolling",
+    )
+    ok, failed = split_ok(enrolled)
+    px_per_mm = 1.0 / booth.rig.mm_per_pixel()
+    photos = [
+        (s, k + 1, f"s{s:04d}", True) for s in range(args.subjects) for k in range(args.photos)
+    ]
+    photos += [
+        (args.subjects + j, 1, f"x{args.subjects + j:04d}", False) for j in range(args.strangers)
+    ]
+    lights = random_light_directions(len(photos), seed=args.seed + 1, max_angle=args.max_angle)
+    rows, examples = [], []
+    with tempfile.TemporaryDirectory(prefix="facebooth-bench-") as tmp:
+        url = f"sqlite:///{Path(tmp) / 'gallery.sqlite'}"
+        with Gallery(url, create=True) as gallery:
+            t0 = time.perf_counter()
+            for r in ok:
+                data = cone_template_data(r.aligned)
+                cap = CaptureData(
+                    content_hash=f"synthetic-{args.seed}-{r.subject}-{r.session}",
+                    rig=booth.rig.name,
+                    templates=(data,),
+                    session=r.session,
+                )
+                gallery.enroll(r.subject, [cap])
+            template_s = (time.perf_counter() - t0) / max(len(ok), 1)
+            for i, (subject, session, label, mated) in enumerate(
+                progress(photos, desc="identifying photos")
+            ):
+                image, _truth = render_photo(booth, subject, session, lights[i], seed=i)
+                t0 = time.perf_counter()
+                result = identify_image(
+                    gallery,
+                    image,
+                    top_k=len(ok),
+                    px_per_mm=px_per_mm,
+                    method=args.method,
+                    rig=booth.rig.name,
+                )
+                elapsed = time.perf_counter() - t0
+                ranked = [m.subject for m in result.candidates]
+                dist = {m.subject: m.distance for m in result.candidates}
+                rank = ranked.index(label) + 1 if label in ranked else None
+                best_other = min((d for s, d in dist.items() if s != label), default=np.nan)
+                rows.append(
+                    {
+                        "subject": label,
+                        "session": session,
+                        "enrolled": mated,
+                        "light": [float(v) for v in lights[i]],
+                        "light_angle_deg": float(
+                            np.degrees(np.arccos(np.clip(lights[i][2], -1, 1)))
+                        ),
+                        "rank": rank,
+                        "best": ranked[0],
+                        "best_distance": result.candidates[0].distance,
+                        "mated_distance": dist.get(label),
+                        "best_nonmated_distance": best_other,
+                        "crop_method": result.crops[0]["method"],
+                        "time_s": elapsed,
+                    }
+                )
+                if args.out and len(examples) < 6:
+                    examples.append((image, label, result))
+    mated = [r for r in rows if r["enrolled"] and r["rank"] is not None]
+    n_mated_photos = sum(r["enrolled"] for r in rows)
+    rank1 = sum(r["rank"] == 1 for r in mated) / max(n_mated_photos, 1)
+    rank5 = sum(r["rank"] <= 5 for r in mated) / max(n_mated_photos, 1)
+    known = np.array([r["best_distance"] for r in mated if r["rank"] == 1])
+    unknown = np.array(
+        [r["best_distance"] for r in rows if not r["enrolled"]]
+        + [r["best_nonmated_distance"] for r in mated]
+    )
+    eer_value, eer_thr = _eer(known, unknown)
+    t_photo = median(r["time_s"] for r in rows)
+    t_recon = median(r.reconstruct_s for r in ok)
+    by_angle = {}
+    for lo, hi in ((0, 30), (30, 45), (45, 60), (60, 90)):
+        sel = [r for r in rows if r["enrolled"] and lo <= r["light_angle_deg"] < hi]
+        if sel:
+            by_angle[f"{lo}-{hi}"] = {
+                "photos": len(sel),
+                "rank1": sum(r["rank"] == 1 for r in sel) / len(sel),
+            }
+    crops = {}
+    for r in rows:
+        crops[r["crop_method"]] = crops.get(r["crop_method"], 0) + 1
+    payload = {
+        "subjects": args.subjects,
+        "enrolled": len(ok),
+        "failed_enrolments": [{"subject": r.subject, "reason": r.reason} for r in failed],
+        "photos": n_mated_photos,
+        "stranger_photos": args.strangers,
+        "max_lamp_angle_deg": args.max_angle,
+        "method": args.method,
+        "rank1": rank1,
+        "rank5": rank5,
+        "rank1_by_lamp_angle": by_angle,
+        "distance": {
+            "mated_median": median(r["mated_distance"] for r in mated),
+            "best_nonmated_median": median(r["best_nonmated_distance"] for r in mated),
+            "stranger_best_median": median(r["best_distance"] for r in rows if not r["enrolled"]),
+        },
+        "eer_known_unknown": eer_value,
+        "distance_threshold_at_eer": eer_thr,
+        "crop_methods": crops,
+        "time_s": {
+            "identify_per_photo": t_photo,
+            "reconstruct_per_walker": t_recon,
+            "cone_template_per_capture": template_s,
+            "total": time.perf_counter() - t_start,
+        },
+        "speed_ratio_identify_photo_to_reconstruct_walker": t_photo / t_recon,
+        "worst_photos": sorted(
+            (r for r in rows if r["enrolled"]), key=lambda r: -(r["rank"] or 1e9)
+        )[:5],
+        "seed": args.seed,
+        "environment": describe_environment(),
+    }
+    if args.out:
+        payload["files"] = {"examples_png": str(_examples_png(examples, Path(args.out)))}
+    text = (
+        f"rank-1 {rank1:.3f}, rank-5 {rank5:.3f} over {n_mated_photos} photos of {len(ok)} "
+        f"enrolled people under random lamps within {args.max_angle:g} deg ({args.method}); "
+        f"EER known/unknown {eer_value:.3f} at distance {eer_thr:.3f}; "
+        f"{t_photo:.2f} s per photo = {t_photo / t_recon:.2f}x a booth reconstruction"
+    )
+    emit(args, payload, text)
+    return 0
+
+
+def _eer(known, unknown):
+    """Equal error rate of "known if distance <= t" and its threshold t (NaN if empty).
+
+    ``known``: best distances of correctly ranked enrolled people; ``unknown``: best
+    distances of strangers and best non-mated distances of enrolled people.
+    """
+    if not (len(known) and len(unknown)):
+        return float("nan"), float("nan")
+    ts = np.unique(np.concatenate([known, unknown]))
+    fnr = np.array([np.mean(known > t) for t in ts])
+    fpr = np.array([np.mean(unknown <= t) for t in ts])
+    i = int(np.argmin(np.abs(fnr - fpr)))
+    return float((fnr[i] + fpr[i]) / 2), float(ts[i])
+
+
+def _examples_png(examples, out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(
+        1, max(1, len(examples)), figsize=(3 * max(1, len(examples)), 3.4), squeeze=False
+    )
+    for ax, (image, label, result) in zip(axes[0], examples, strict=False):
+        ax.imshow(np.sqrt(np.clip(image, 0, 1)), cmap="gray")
+        ax.axis("off")
+        best = result.candidates[0]
+        ax.set_title(
+            f"{label}: {best.subject}\nd={best.distance:.3f}",
+            color="green" if best.subject == label else "red",
+            fontsize=9,
+        )
+    fig.tight_layout()
+    path = out / "identify_image_examples.png"
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path

@@ -1,0 +1,259 @@
+"""``facebooth bench normals``: EBPS against Woodham and PHOTOFACE on synthetic glossy skin.
+
+Seeded synthetic walkers at the booth's 640x480 (no motion) are reconstructed, dark
+frame subtracted, by Woodham least squares and the PHOTOFACE 2010 4/3-light method
+(with the rig's light directions and falloff-scaled intensities at the nominal subject
+point) and by EBPS calibrated on the booth's reference sphere (perspective sphere
+normals). Every method runs on the whole frame. Times are medians over repeated runs
+in this process with BLAS limited to one thread, summed over the walkers: ``time_s``
+times each method in a block of its own runs (warm caches; the targets are judged on
+it), ``time_s_interleaved`` times them in turns, one call of each per round, so that a
+change of load falls on all alike and each starts with the caches the others left (as
+a stage of a pipeline does: Woodham, which streams the frames once, then loses most,
+about 30 %). Angular
+errors are over the ground-truth skin mask where the method returned a normal.
+
+``ebps_near`` is the booth's whole normal stage (:func:`facebooth.booth._walker.booth_normals`):
+a far-light look-up of every 4th pixel and its weight mask find the face, the face's
+distance is found photometrically on it (:func:`reconstruct.estimate_distance`, around
+the rig's nominal distance) and one look-up of the whole frame corrects for the near
+lights within a margin of that face (far-light elsewhere); its time counts all of it.
+``ebps_near_true_distance_error_deg`` is the near-light look-up at the geometric-mean
+true depth of the skin (an oracle, for scale).
+
+``lookup_error_deg`` measures the look-up alone: the skin pixels' true normals are
+rendered through the fitted shading model itself and looked up again (grid search plus
+the affine refinement); the angle to the true normal is then the distance to the exact
+inverse of the fitted model. ``lookup_error_deg_float32`` is the same with the
+signatures in float32, the precision the booth's frames are computed in.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from facebooth._command import add_json_flag, emit, progress
+from facebooth._errors import UsageError
+from facebooth.bench._environment import (
+    benchmark_environment,
+    describe_environment,
+    interleaved_times,
+    median_time,
+)
+
+TARGET_ERROR_RATIO = 0.5  # mean angular error, to Woodham's and to PHOTOFACE's
+TARGET_TIME_RATIO = 5.0  # time, to Woodham's
+TARGET_LOOKUP_DEG = 0.3  # look-up error against the fitted model's exact inverse
+
+
+def _meets(payload, name, ratio_key) -> dict:
+    """Which of the issue's targets the variant ``name`` meets, with the ratios."""
+    a = payload["angular_error_deg"]
+    to_woodham = a[name]["mean"] / a["woodham"]["mean"]
+    to_photoface = a[name]["mean"] / a["photoface"]["mean"]
+    out = {
+        "error_to_woodham": to_woodham,
+        "error_to_photoface": to_photoface,
+        "time_to_woodham": payload[ratio_key],
+        "error": bool(max(to_woodham, to_photoface) <= TARGET_ERROR_RATIO),
+        "time": bool(payload[ratio_key] <= TARGET_TIME_RATIO),
+        # in both precisions: the booth's frames are looked up in float32
+        "lookup": bool(
+            max(payload["lookup_error_deg"]["mean"], payload["lookup_error_deg_float32"]["mean"])
+            <= TARGET_LOOKUP_DEG
+        ),
+    }
+    out["all"] = out["error"] and out["time"] and out["lookup"]
+    return out
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "normals",
+        help="EBPS vs Woodham and PHOTOFACE on synthetic glossy skin (time, error)",
+        description=__doc__,
+    )
+    p.add_argument("--walkers", type=int, default=3, help="synthetic walkers (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
+    p.add_argument("--repeats", type=int, default=7, help="timed runs per method (median)")
+    p.add_argument("--table-size", type=int, default=10000, help="signature table size")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def _angles(a, b):
+    cross = np.linalg.norm(np.cross(a.astype(np.float64), b.astype(np.float64)), axis=-1)
+    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1, dtype=np.float64)))
+
+
+def run(args):
+    from capture import SyntheticBooth, default_rig
+    from capture._ambient import subtract_ambient
+    from facebooth.booth._walker import booth_normals
+    from reconstruct import (
+        NearLights,
+        calibrate_sphere,
+        ebps_normals,
+        evaluate_shading,
+        find_sphere,
+        photoface_normals,
+        woodham_normals,
+    )
+
+    if args.walkers < 1:
+        raise UsageError(f"--walkers must be >= 1; got {args.walkers}")
+    if args.repeats < 1:
+        raise UsageError(f"--repeats must be >= 1; got {args.repeats}")
+    rig = default_rig()
+    booth = SyntheticBooth(seed=args.seed, rig=rig)
+    sphere, _ = booth.render_sphere()
+    sframes = subtract_ambient(sphere)[0].frames
+    outline = find_sphere(sframes)
+    cal = calibrate_sphere(
+        sframes,
+        center=outline.center,
+        radius=outline.radius,
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+        table_size=args.table_size,
+        rig=rig.name,
+        light_ids=rig.light_ids,
+    )
+    point = np.array([0.0, 0.0, -rig.subject_distance_m])
+    lights = rig.light_directions_at(point)
+    dist2 = np.sum((rig.light_positions - point) ** 2, axis=1)
+    inten = rig.light_intensities / dist2
+    inten = inten / inten.mean()
+    walkers = []
+    for subject in progress(range(args.walkers), total=args.walkers, desc="rendering"):
+        fs, truth = booth.render_walker(subject=subject, session=0, motion=False)
+        walkers.append((subtract_ambient(fs)[0].frames, truth))
+    cal.table.prepare("grid")
+    near = NearLights.from_calibration(
+        cal,
+        rig.light_positions,
+        sphere_radius_m=float(sphere.meta["radius_m"]),
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+    )
+
+    def booth_stage(frames):
+        # the booth's normal stage on the whole frame (see the module's docstring)
+        return booth_normals(frames, cal, near, initial_distance_m=rig.subject_distance_m)
+
+    def ebps_near(frames):
+        return booth_stage(frames).result.normals
+
+    distances = []
+    methods = {
+        "woodham": lambda f: woodham_normals(f, lights, inten)[0],
+        "photoface": lambda f: photoface_normals(f, lights, inten)[0],
+        "ebps": lambda f: ebps_normals(f, cal).normals,
+        "ebps_near": ebps_near,
+    }
+    times = {k: 0.0 for k in methods}
+    times_interleaved = {k: 0.0 for k in methods}
+    errors = {k: [] for k in methods}
+    lookup = []
+    lookup32 = []
+    oracle = []
+    true_distances = []
+    with benchmark_environment(1):
+        ebps_normals(walkers[0][0][:, :8, :8], cal)  # compile the kernel outside the timing
+        for frames, truth in walkers:
+            for name, fn in methods.items():
+                t, normals = median_time(
+                    lambda fn=fn, frames=frames: fn(frames), repeats=args.repeats
+                )
+                times[name] += t
+                ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
+                errors[name].append(_angles(normals[ok], truth.normals[ok]))
+            # the same methods timed in turns (see interleaved_times): cold caches
+            walker_times, _ = interleaved_times(
+                {name: (lambda fn=fn, frames=frames: fn(frames)) for name, fn in methods.items()},
+                repeats=args.repeats,
+            )
+            for name, t in walker_times.items():
+                times_interleaved[name] += t
+            distances.append(booth_stage(frames).distance_m)
+            # the same correction at the skin's true (geometric-mean) depth: an oracle
+            true_depth = float(np.exp(np.mean(np.log(truth.depth_m[truth.face_mask]))))
+            true_distances.append(true_depth)
+            res = ebps_normals(frames, cal, near_lights=near, depth=true_depth)
+            ok = truth.face_mask & res.valid
+            oracle.append(_angles(res.normals[ok], truth.normals[ok]))
+            gt = truth.normals[truth.face_mask].astype(np.float64)
+            s = evaluate_shading(cal.coefficients, gt, cal.degree)
+            lit = (s > 1e-3 * s.max()).sum(axis=1) >= 3
+            n, _, _, _ = cal.table.lookup(s[lit], method="grid", refine="affine")
+            lookup.append(_angles(n, gt[lit]))
+            n32, _, _, _ = cal.table.lookup(
+                s[lit].astype(np.float32), method="grid", refine="affine"
+            )
+            lookup32.append(_angles(n32, gt[lit]))
+    err = {k: np.concatenate(v) for k, v in errors.items()}
+    lk = np.concatenate(lookup)
+    lk32 = np.concatenate(lookup32)
+    payload = {
+        "size": [rig.image_size[1], rig.image_size[0]],
+        "walkers": args.walkers,
+        "time_s": times,
+        "ratio_ebps_to_woodham": times["ebps"] / times["woodham"],
+        "ratio_ebps_near_to_woodham": times["ebps_near"] / times["woodham"],
+        "pixels": "whole 640x480 frame for every method; errors over the skin mask",
+        # a second measurement: the methods in turns, each round one call of every
+        # method, so that each starts with the caches the others left (as a stage of a
+        # pipeline does); the targets are judged on time_s (each method in a block)
+        "time_s_interleaved": times_interleaved,
+        "ratio_ebps_to_woodham_interleaved": times_interleaved["ebps"]
+        / times_interleaved["woodham"],
+        "ratio_ebps_near_to_woodham_interleaved": times_interleaved["ebps_near"]
+        / times_interleaved["woodham"],
+        "angular_error_deg": {
+            k: {"mean": float(v.mean()), "median": float(np.median(v))} for k, v in err.items()
+        },
+        "lookup_error_deg": {"mean": float(lk.mean()), "p99": float(np.percentile(lk, 99))},
+        "lookup_error_deg_float32": {
+            "mean": float(lk32.mean()),
+            "p99": float(np.percentile(lk32, 99)),
+        },
+        "ebps_near_true_distance_error_deg": {
+            "mean": float(np.concatenate(oracle).mean()),
+            "median": float(np.median(np.concatenate(oracle))),
+        },
+        "distance_m": {
+            "photometric": distances,
+            "true_skin_mean": true_distances,
+        },
+        "lookup_implementation": "numba kernel on the frames: seeded chart grid (exact search "
+        "in ambiguous cells) + one precomputed affine Gauss-Newton step; ebps_near adds a "
+        "coarse look-up and weight mask, the photometric distance on it and one near-light "
+        "correction round at the start entry within the face's margin; the booth's float32 "
+        "frames are computed in float32 (lookup_error_deg: float64 signatures, in float64; "
+        "lookup_error_deg_float32: the same in float32)",
+        "seed": args.seed,
+        "repeats": args.repeats,
+        "table_size": int(cal.table_normals.shape[0]),
+        "environment": describe_environment(1),
+    }
+    # the issue's targets, for the plain look-up and for the booth's whole normal stage
+    payload["targets"] = {
+        "error_ratio_max": TARGET_ERROR_RATIO,
+        "time_ratio_max": TARGET_TIME_RATIO,
+        "lookup_error_mean_max_deg": TARGET_LOOKUP_DEG,
+    }
+    payload["meets_targets"] = {
+        name: _meets(payload, name, ratio_key)
+        for name, ratio_key in (
+            ("ebps", "ratio_ebps_to_woodham"),
+            ("ebps_near", "ratio_ebps_near_to_woodham"),
+        )
+    }
+    a = payload["angular_error_deg"]
+    summary = (
+        f"{args.walkers} walkers 640x480: EBPS {a['ebps']['mean']:.2f} deg, Woodham "
+        f"{a['woodham']['mean']:.2f}, PHOTOFACE {a['photoface']['mean']:.2f}; EBPS/Woodham time "
+        f"{payload['ratio_ebps_to_woodham']:.1f}x; near-light EBPS {a['ebps_near']['mean']:.2f} deg "
+        f"({payload['ratio_ebps_near_to_woodham']:.1f}x); look-up error {lk.mean():.3f} deg"
+    )
+    emit(args, payload, summary)

@@ -1,0 +1,309 @@
+"""``facebooth bench register``: does motion registration give back the motion-free normals?
+
+For each seeded synthetic walker, the same pass is rendered twice: standing still, and
+moving at a constant velocity drawn uniformly up to ``--max-shift`` pixels and
+``--max-scale`` scale change per frame (10 ms). EBPS normals (calibrated on the reference
+sphere of the same rig) are computed from
+
+- ``static``: the motion-free frames, ambient subtracted;
+- ``unregistered``: the moving frames, ambient subtracted as they are;
+- ``registered``: the moving frames registered with :func:`capture.register_frames`
+  (high-pass features, constant-velocity model, the dark frame warped too) and
+  :func:`capture.apply_registration` (with the inverse-square irradiance correction for
+  the approach to the lights), then ambient subtracted;
+- ``registered_no_irradiance``: the same without the irradiance correction;
+- ``true_warps``: the moving frames warped with the true motion, irradiance corrected
+  the same way (the best this registration could do; what remains is the physics of
+  moving under near lights: light directions change, cast shadows move);
+- ``intensity``: registered with plain intensity alignment (the baseline that the
+  change of light misleads).
+
+The acceptance figure is ``ratio_registered_to_static``: mean angular error on the true
+face mask after registration over that of the motion-free walker (target <= 1.15),
+given as the mean over walkers and the worst walker; ``ratio_true_warps_to_static``
+is the floor that the physics of moving under near lights leaves to any registration.
+Speed: registration time per frame, as a ratio to the PHOTOFACE 2010 analytic normals of
+one frame set measured in the same run, BLAS on one thread.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from facebooth._command import add_json_flag, emit, progress
+from facebooth._errors import UsageError
+
+TARGET_RATIO = 1.15
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "register",
+        help="motion registration of synthetic walkers: EBPS error against motion-free renders",
+        description="Render synthetic walkers with and without motion, register the moving "
+        "frames and compare the EBPS angular error with the motion-free walker's.",
+    )
+    p.add_argument("--walkers", type=int, default=4, help="number of walkers (default 4)")
+    p.add_argument("--seed", type=int, default=0, help="booth and motion seed (default 0)")
+    p.add_argument(
+        "--max-shift",
+        type=float,
+        default=3.0,
+        metavar="PX",
+        help="largest translation per frame in pixels (default 3)",
+    )
+    p.add_argument(
+        "--max-scale",
+        type=float,
+        default=0.01,
+        metavar="FRACTION",
+        help="largest scale change per frame (default 0.01: 1 %%)",
+    )
+    p.add_argument("--repeats", type=int, default=3, help="timed repeats (default 3)")
+    p.add_argument(
+        "--out", metavar="DIR", default=None, help="also write angular-error PNGs to DIR"
+    )
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def _true_warps(rig, params, n):
+    """Warps (n + 1, 2, 3) of the synthetic booth's motion, lit frames then the dark."""
+    d = params["distance_m"]
+    f = rig.focal_px
+    cx, cy = rig.principal_point
+    vel = np.asarray(params["velocity_m_per_frame"], dtype=float)
+    out = []
+    for k in range(n + 1):
+        sh = k * vel
+        dn = d - sh[2]
+        s = d / dn
+        out.append([[s, 0.0, cx - s * cx + f * sh[0] / dn], [0.0, s, cy - s * cy - f * sh[1] / dn]])
+    return np.asarray(out)
+
+
+def _warp_error_px(est, true, mask):
+    """RMS over the mask's pixels of the distance between estimated and true warps."""
+    rows, cols = np.nonzero(mask)
+    pts = np.stack([cols, rows], axis=1).astype(float)
+    errs = []
+    for e, t in zip(est, true, strict=True):
+        d = pts @ (e[:, :2] - t[:, :2]).T + (e[:, 2] - t[:, 2])
+        errs.append(float(np.sqrt(np.mean(np.sum(d * d, axis=1)))))
+    return errs
+
+
+def _angular_error(normals, truth, valid):
+    ok = truth.face_mask & valid & np.all(np.isfinite(normals), axis=2)
+    c = np.clip(np.sum(normals[ok] * truth.normals[ok], axis=1), -1.0, 1.0)
+    err = np.full(truth.face_mask.shape, np.nan)
+    err[ok] = np.degrees(np.arccos(c))
+    return float(np.nanmean(err)), err, float(ok.sum() / max(int(truth.face_mask.sum()), 1))
+
+
+def run(args):
+    from capture import (
+        SyntheticBooth,
+        apply_registration,
+        register_frames,
+        subtract_ambient,
+    )
+    from capture._register import Registration
+    from facebooth.bench._environment import (
+        benchmark_environment,
+        describe_environment,
+        median_time,
+    )
+    from reconstruct import calibrate_sphere, ebps_normals, photoface_normals
+
+    if args.walkers < 1:
+        raise UsageError(f"--walkers must be at least 1; got {args.walkers}")
+    if not 0 <= args.max_shift <= 20:
+        raise UsageError(f"--max-shift must be in [0, 20] pixels; got {args.max_shift}")
+    if not 0 <= args.max_scale <= 0.05:
+        raise UsageError(f"--max-scale must be in [0, 0.05]; got {args.max_scale}")
+    if args.repeats < 1:
+        raise UsageError(f"--repeats must be at least 1; got {args.repeats}")
+
+    booth = SyntheticBooth(seed=args.seed)
+    rig = booth.rig
+    rng = np.random.default_rng(np.random.SeedSequence([args.seed, 4, 2]))
+    with benchmark_environment():
+        sphere, sphere_truth = booth.render_sphere()
+        sphere_free, _ = subtract_ambient(sphere)
+        cal = calibrate_sphere(
+            sphere_free.frames,
+            center=sphere_truth.extra["centre_px"],
+            radius=sphere_truth.extra["radius_px"],
+            focal=rig.focal_px,
+            principal_point=rig.principal_point,
+            rig=rig.name,
+            light_ids=rig.light_ids,
+        )
+
+        def normals_of(frames, truth):
+            res = ebps_normals(frames, cal, mask=truth.face_mask)
+            return _angular_error(res.normals, truth, res.valid)
+
+        walkers = []
+        timing = None
+        for i in progress(range(args.walkers), total=args.walkers, desc="walkers"):
+            subject, session = i, 1
+            p0 = booth.session_parameters(subject, session, motion=False)
+            d = p0["distance_m"]
+            shift = args.max_shift * np.sqrt(rng.uniform())
+            angle = rng.uniform(0, 2 * np.pi)
+            scale = rng.uniform(0.0, args.max_scale)
+            px = shift * np.array([np.cos(angle), np.sin(angle)])
+            pm = dict(p0)
+            # 1 px = d / f metres; coming closer by d * s per frame scales by ~(1 + s).
+            pm["velocity_m_per_frame"] = [
+                float(px[0] * d / rig.focal_px),
+                float(-px[1] * d / rig.focal_px),
+                float(d * scale),
+            ]
+            still, truth = booth.render_walker(subject, session, params=p0)
+            moving, _ = booth.render_walker(subject, session, params=pm)
+            n = moving.n_lights
+
+            t0 = time.perf_counter()
+            reg = register_frames(moving)
+            t_reg = time.perf_counter() - t0
+            method, model = reg.method, reg.meta["model"]
+            aligned = apply_registration(moving, reg)
+            plain = register_frames(moving, method="intensity")
+            true = _true_warps(rig, pm, n)
+            oracle = Registration(
+                warps=true[:n],
+                reference=0,
+                shape=moving.shape,
+                method="truth",
+                residual_before=np.zeros(n),
+                residual_after=np.zeros(n),
+                iterations=np.zeros(n, dtype=int),
+                converged=np.ones(n, dtype=bool),
+                overlap=np.ones(n),
+                dark_warp=true[n],
+            )
+            cases = {
+                "static": subtract_ambient(still)[0].frames,
+                "unregistered": subtract_ambient(moving)[0].frames,
+                "registered": subtract_ambient(aligned)[0].frames,
+                "registered_no_irradiance": subtract_ambient(
+                    apply_registration(moving, reg, irradiance="none")
+                )[0].frames,
+                "true_warps": subtract_ambient(apply_registration(moving, oracle))[0].frames,
+                "intensity": subtract_ambient(apply_registration(moving, plain))[0].frames,
+            }
+            errors, maps, coverage = {}, {}, {}
+            for name, frames in cases.items():
+                errors[name], maps[name], coverage[name] = normals_of(frames, truth)
+            est = list(reg.warps) + [reg.dark_warp]
+            warp_err = _warp_error_px(est[1:], list(true[1:]), truth.face_mask)
+            walkers.append(
+                {
+                    "subject": subject,
+                    "session": session,
+                    "shift_px_per_frame": [float(px[0]), float(px[1])],
+                    "scale_per_frame": float(scale),
+                    "mean_angular_error_deg": errors,
+                    "face_coverage": coverage,
+                    "ratio_registered_to_static": errors["registered"] / errors["static"],
+                    "ratio_true_warps_to_static": errors["true_warps"] / errors["static"],
+                    "registration_error_px": {
+                        "frames": warp_err[: n - 1],
+                        "dark": warp_err[n - 1],
+                    },
+                    "frames_in_fit": reg.meta.get("frames_in_fit"),
+                    "register_time_s_first_call": t_reg,
+                }
+            )
+            if args.out:
+                _write_maps(Path(args.out), i, maps, truth.face_mask)
+            if timing is None:
+                t_ours, _ = median_time(lambda fs=moving: register_frames(fs), repeats=args.repeats)
+                t_plain, _ = median_time(
+                    lambda fs=moving: register_frames(fs, method="intensity"),
+                    repeats=args.repeats,
+                )
+                free = subtract_ambient(moving)[0].frames
+                dirs = rig.nominal_light_directions()
+                t_pf, _ = median_time(
+                    lambda f=free, dd=dirs: photoface_normals(f, dd, rig.light_intensities),
+                    repeats=args.repeats,
+                )
+                per = max(n - 1, 1)
+                timing = {
+                    "register_per_frame": t_ours / per,
+                    "intensity_per_frame": t_plain / per,
+                    "photoface2010_normals": t_pf,
+                }
+
+    ratios = np.array([w["ratio_registered_to_static"] for w in walkers])
+    oracle_ratios = np.array([w["ratio_true_warps_to_static"] for w in walkers])
+    frame_errs = np.concatenate([w["registration_error_px"]["frames"] for w in walkers])
+    payload = {
+        "size": list(booth.rig.image_size[::-1]),
+        "walkers": len(walkers),
+        "seed": args.seed,
+        "max_shift_px": args.max_shift,
+        "max_scale": args.max_scale,
+        "method": method,
+        "model": model,
+        "mean_angular_error_deg": {
+            name: float(np.mean([w["mean_angular_error_deg"][name] for w in walkers]))
+            for name in walkers[0]["mean_angular_error_deg"]
+        },
+        "ratio_registered_to_static": {
+            "mean": float(ratios.mean()),
+            "max": float(ratios.max()),
+            "target": TARGET_RATIO,
+            "meets_target_mean": bool(ratios.mean() <= TARGET_RATIO),
+            "meets_target_every_walker": bool(ratios.max() <= TARGET_RATIO),
+        },
+        "ratio_true_warps_to_static": {
+            "mean": float(oracle_ratios.mean()),
+            "max": float(oracle_ratios.max()),
+        },
+        "registration_error_px": {
+            "mean": float(frame_errs.mean()),
+            "max": float(frame_errs.max()),
+            "dark_mean": float(np.mean([w["registration_error_px"]["dark"] for w in walkers])),
+        },
+        "time_s": timing,
+        "ratio_register_per_frame_to_photoface2010": timing["register_per_frame"]
+        / timing["photoface2010_normals"],
+        "per_walker": walkers,
+        "environment": describe_environment(),
+    }
+    summary = (
+        f"{len(walkers)} walkers, up to {args.max_shift:g} px and {100 * args.max_scale:g} % "
+        f"per frame\n"
+        + "  mean angular error (deg): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in payload["mean_angular_error_deg"].items())
+        + f"\n  registered / static: mean {ratios.mean():.3f}, max {ratios.max():.3f} "
+        f"(target <= {TARGET_RATIO}); true warps / static: mean {oracle_ratios.mean():.3f}\n"
+        f"  registration error: mean {frame_errs.mean():.3f} px, max {frame_errs.max():.3f} px\n"
+        f"  register {1000 * timing['register_per_frame']:.1f} ms/frame "
+        f"({payload['ratio_register_per_frame_to_photoface2010']:.2f}x PHOTOFACE normals)"
+    )
+    emit(args, payload, summary)
+    return 0
+
+
+def _write_maps(out: Path, index: int, maps: dict, face) -> None:
+    from facebooth.outputs._images import false_colour, write_png
+
+    rows, cols = np.nonzero(face)
+    h, w = face.shape
+    r0, r1 = max(int(rows.min()) - 8, 0), min(int(rows.max()) + 9, h)
+    c0, c1 = max(int(cols.min()) - 8, 0), min(int(cols.max()) + 9, w)
+    panels = [false_colour(maps[k][r0:r1, c0:c1], lo=0.0, hi=20.0) for k in maps]
+    write_png(out / f"walker{index:02d}_angular_error_0-20deg.png", np.hstack(panels))
+    (out / "README.txt").write_text(
+        "walkerNN_angular_error_0-20deg.png: EBPS angular error on the face (0 to 20 degrees,"
+        " viridis), left to right: " + ", ".join(maps) + "\n"
+    )

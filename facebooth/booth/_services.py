@@ -1,0 +1,351 @@
+"""The booth's recognition side: calibrations and models in the gallery, templates,
+enrolment, identification and verification.
+
+Everything here goes through :class:`gallery_db.Gallery`; the array work is done by
+:mod:`recognition` and :mod:`facebooth.booth._walker`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from capture import FrameSet, Rig
+from gallery_db import CaptureData, Gallery, TemplateData
+from recognition import (
+    CosineMatcher,
+    EuclideanMatcher,
+    NormalMapDescriptor,
+    WithinScatterMatcher,
+    align_face,
+    threshold_at_fmr,
+)
+from reconstruct import Calibration, Reconstruction
+
+TEMPLATE_KIND = "normals"
+MATCHERS = {
+    "within_scatter": WithinScatterMatcher,
+    "cosine": CosineMatcher,
+    "euclidean": EuclideanMatcher,
+}
+CALIBRATION_ARRAYS = ("coefficients", "table_normals", "table_signatures", "residuals")
+
+
+# -- calibrations -------------------------------------------------------------------------
+def store_calibration(gallery: Gallery, calibration: Calibration, *, activate: bool = True) -> int:
+    """Store an EBPS calibration as the rig's (active) calibration."""
+    arrays = {name: np.asarray(getattr(calibration, name)) for name in CALIBRATION_ARRAYS}
+    meta = {
+        "created": calibration.created,
+        "light_ids": list(calibration.light_ids),
+        "sphere": _plain(calibration.sphere),
+        "meta": _plain(calibration.meta),
+    }
+    return gallery.store_calibration(
+        calibration.rig, calibration.degree, arrays, meta=meta, activate=activate
+    )
+
+
+def load_calibration(gallery: Gallery, rig: str) -> tuple[Calibration, int]:
+    """The rig's active calibration and its id (a clear error when there is none)."""
+    stored = gallery.active_calibration(rig)
+    meta = dict(stored.meta)
+    cal = Calibration(
+        rig=stored.rig,
+        degree=stored.degree,
+        **{name: stored.arrays[name] for name in CALIBRATION_ARRAYS},
+        created=meta.get("created", stored.created_at.isoformat()),
+        light_ids=tuple(meta.get("light_ids", ())),
+        sphere=meta.get("sphere", {}),
+        meta=meta.get("meta", {}),
+    )
+    return cal, stored.id
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+# -- models ----------------------------------------------------------------------------------
+@dataclass
+class BoothModels:
+    """The trained descriptor, the matcher and the decision threshold of a gallery."""
+
+    descriptor: NormalMapDescriptor
+    matcher: object
+    matcher_name: str
+    threshold: float
+    target_fmr: float
+    descriptor_id: int | None = None
+    matcher_id: int | None = None
+
+    @property
+    def template_version(self) -> str:
+        """Templates are valid for this trained descriptor only (code version and model id)."""
+        code = self.descriptor.version.replace("/", ":")
+        return f"{code}+m{self.descriptor_id}" if self.descriptor_id is not None else code
+
+
+def align(reconstruction: Reconstruction):
+    """The reconstruction on the canonical face grid."""
+    return align_face(
+        reconstruction.height,
+        reconstruction.normals,
+        reconstruction.mask,
+        reconstruction.mm_per_pixel,
+        reconstruction.albedo,
+    )
+
+
+def train_models(
+    aligned_faces,
+    labels,
+    *,
+    matcher: str = "within_scatter",
+    target_fmr: float = 1e-3,
+    holdout: float = 0.3,
+    seed: int = 0,
+) -> BoothModels:
+    """Learn the descriptor and the matcher from a training population; set the threshold.
+
+    The people are split: the descriptor and matcher learn from ``1 - holdout`` of them,
+    the threshold for ``target_fmr`` is measured on the held-out people's mated and
+    non-mated comparisons (scores on the training people themselves would be optimistic).
+
+    Parameters
+    ----------
+    aligned_faces : sequence of AlignedFace
+    labels : array_like of shape (n,)
+        Person of each face; each person needs at least two captures.
+    """
+    if matcher not in MATCHERS:
+        raise ValueError(f"matcher must be one of {sorted(MATCHERS)}; got {matcher!r}")
+    labels = np.asarray([str(v) for v in labels])
+    people, counts = np.unique(labels, return_counts=True)
+    if people.size < 4 or np.any(counts < 2):
+        raise ValueError(
+            f"training needs at least 4 people captured at least twice each; got {people.size} "
+            f"people, {int(np.sum(counts < 2))} captured once"
+        )
+    rng = np.random.default_rng(seed)
+    n_hold = int(round(holdout * people.size)) if holdout > 0 else 0
+    n_hold = min(max(n_hold, 2 if holdout > 0 else 0), people.size - 2)
+    held = set(rng.choice(people, size=n_hold, replace=False).tolist()) if n_hold else set()
+    fit_idx = [i for i, y in enumerate(labels) if y not in held]
+    hold_idx = [i for i, y in enumerate(labels) if y in held]
+    faces = list(aligned_faces)
+    descriptor = NormalMapDescriptor().fit([faces[i] for i in fit_idx], labels[fit_idx])
+    # a face covering too little of the support the others defined cannot be described
+    covered = descriptor.support_coverage(faces) >= float(descriptor.min_valid)
+    fit_idx = [i for i in fit_idx if covered[i]]
+    hold_idx = [i for i in hold_idx if covered[i]]
+    X_fit = descriptor.transform([faces[i] for i in fit_idx])
+    m = _make_matcher(matcher, descriptor).fit(X_fit, labels[fit_idx])
+    if hold_idx:
+        X_hold = descriptor.transform([faces[i] for i in hold_idx])
+        y_hold = labels[hold_idx]
+    else:
+        X_hold, y_hold = X_fit, labels[fit_idx]
+    scores = m.score(X_hold, X_hold)
+    same = y_hold[:, None] == y_hold[None, :]
+    upper = np.triu(np.ones_like(same), k=1)
+    op = threshold_at_fmr(scores[same & upper], scores[~same & upper], target_fmr)
+    return BoothModels(descriptor, m, matcher, float(op.threshold), float(target_fmr))
+
+
+def _make_matcher(name: str, descriptor: NormalMapDescriptor):
+    if name == "within_scatter":
+        return WithinScatterMatcher(groups=descriptor.feature_groups_)
+    return MATCHERS[name]()
+
+
+def store_models(gallery: Gallery, models: BoothModels) -> BoothModels:
+    """Store the models as the gallery's active ones, and the threshold with them."""
+    state = models.descriptor.get_state()
+    models.descriptor_id = gallery.store_model(
+        "descriptor", "normal-map", state["version"], state["arrays"], meta=state["meta"]
+    )
+    mstate = models.matcher.get_state()
+    models.matcher_id = gallery.store_model(
+        "matcher",
+        models.matcher_name,
+        mstate["kind"],
+        mstate["arrays"],
+        meta={"params": mstate["params"], "descriptor_id": models.descriptor_id},
+    )
+    gallery.set_threshold(
+        TEMPLATE_KIND, models.template_version, models.threshold, target_fmr=models.target_fmr
+    )
+    gallery.set_descriptor_version(TEMPLATE_KIND, models.template_version)
+    return models
+
+
+def load_models(gallery: Gallery) -> BoothModels:
+    """The gallery's active descriptor, matcher and threshold."""
+    d = gallery.active_model("descriptor")
+    m = gallery.active_model("matcher")
+    descriptor = NormalMapDescriptor.from_state(d.state())
+    cls = MATCHERS.get(m.name)
+    if cls is None:
+        raise ValueError(f"the gallery's matcher model {m.name!r} is unknown to this facebooth")
+    mstate = {"kind": m.version, "params": m.meta.get("params", {}), "arrays": dict(m.arrays)}
+    matcher = cls.from_state(mstate)
+    version = f"{descriptor.version.replace('/', ':')}+m{d.id}"
+    thr = gallery.threshold(TEMPLATE_KIND, version)
+    return BoothModels(
+        descriptor, matcher, m.name, float(thr.value), float(thr.target_fmr or 0.0), d.id, m.id
+    )
+
+
+# -- templates, enrolment, search -----------------------------------------------------------
+def frameset_hash(frameset: FrameSet) -> str:
+    """SHA-256 of a frame set's content (frames, dark frame, light ids)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(frameset.frames).tobytes())
+    if frameset.dark is not None:
+        h.update(np.ascontiguousarray(frameset.dark).tobytes())
+    h.update("\0".join(frameset.light_ids).encode())
+    return h.hexdigest()
+
+
+def face_vector(reconstruction: Reconstruction, models: BoothModels, *, aligned=None) -> np.ndarray:
+    """The normal-map descriptor of a reconstruction, float32 of shape (d,).
+
+    ``aligned`` (the reconstruction's :func:`align` result) saves aligning it again.
+    """
+    if aligned is None:
+        aligned = align(reconstruction)
+    return models.descriptor.transform([aligned])[0].astype(np.float32)
+
+
+def capture_data(
+    frameset: FrameSet,
+    reconstruction: Reconstruction,
+    vector: np.ndarray,
+    models: BoothModels,
+    *,
+    calibration_id: int | None,
+    session: str | None = None,
+    booth_id: str | None = None,
+    source_path=None,
+    extra_templates=(),
+) -> CaptureData:
+    """What the gallery stores of one enrolled capture: its hash, quality and templates."""
+    quality = {k: float(v) for k, v in reconstruction.quality.items() if isinstance(v, int | float)}
+    templates = (TemplateData(TEMPLATE_KIND, models.template_version, vector), *extra_templates)
+    return CaptureData(
+        content_hash=frameset_hash(frameset),
+        rig=frameset.rig,
+        templates=templates,
+        session=session,
+        booth_id=booth_id,
+        calibration_id=calibration_id,
+        quality=quality,
+        source_path=str(source_path) if source_path is not None else None,
+    )
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """A 1:N search: candidates best first, the decision at the stored threshold."""
+
+    candidates: tuple  # of (subject_id, score)
+    decision: str
+    threshold: float
+    event_id: int | None
+
+
+def search(gallery: Gallery, vector: np.ndarray, models: BoothModels, *, top_k: int = 5):
+    """Ranked candidates (subject, score) for a probe vector, best first."""
+    tm = gallery.template_matrix(TEMPLATE_KIND, models.template_version)
+    if tm.matrix.shape[0] == 0:
+        raise ValueError(
+            "the gallery has no enrolled templates for the active descriptor: enrol people first"
+        )
+    result = models.matcher.identify(
+        vector[None, :],
+        tm.matrix,
+        np.asarray(tm.subject_ids),
+        top_k=top_k,
+        threshold=models.threshold,
+    )[0]
+    return [(c.subject, float(c.score)) for c in result.candidates]
+
+
+def _event_context(frameset: FrameSet, models: BoothModels, booth_id) -> dict:
+    """What every identify and verify event records besides its result."""
+    return {
+        "threshold": models.threshold,
+        "capture_hash": frameset_hash(frameset),
+        "booth_id": booth_id,
+        "rig": frameset.rig,
+        "template_kind": TEMPLATE_KIND,
+        "template_version": models.template_version,
+    }
+
+
+def identify(
+    gallery: Gallery,
+    frameset: FrameSet,
+    vector: np.ndarray,
+    models: BoothModels,
+    *,
+    top_k: int = 5,
+    booth_id=None,
+) -> SearchResult:
+    """Search and store the identify event."""
+    candidates = search(gallery, vector, models, top_k=top_k)
+    decision = "known" if candidates and candidates[0][1] >= models.threshold else "unknown"
+    event = gallery.record_identification(
+        candidates,
+        decision=decision,
+        **_event_context(frameset, models, booth_id),
+    )
+    return SearchResult(tuple(candidates), decision, models.threshold, event)
+
+
+def verify(
+    gallery: Gallery,
+    subject_id: str,
+    frameset: FrameSet,
+    vector: np.ndarray,
+    models: BoothModels,
+    *,
+    booth_id=None,
+) -> dict:
+    """1:1: the probe's best score against the claimed subject's templates; event stored."""
+    tm = gallery.template_matrix(TEMPLATE_KIND, models.template_version, subject_ids=[subject_id])
+    if tm.matrix.shape[0] == 0:
+        raise ValueError(f"subject {subject_id!r} has no template for the active descriptor")
+    score = float(models.matcher.score(vector[None, :], tm.matrix).max())
+    decision = "accept" if score >= models.threshold else "reject"
+    event = gallery.record_verification(
+        subject_id,
+        score,
+        decision=decision,
+        **_event_context(frameset, models, booth_id),
+    )
+    return {
+        "subject": subject_id,
+        "score": score,
+        "decision": decision,
+        "threshold": models.threshold,
+        "event_id": event,
+    }
+
+
+def check_rig(frameset: FrameSet, rig: Rig) -> None:
+    if frameset.rig != rig.name:
+        raise ValueError(
+            f"frame set comes from rig {frameset.rig!r}, the booth's rig is {rig.name!r}"
+        )

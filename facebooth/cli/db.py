@@ -1,0 +1,85 @@
+"""``facebooth db upgrade | current | history``: the gallery database's schema.
+
+``upgrade`` creates the schema of a new database (a SQLite file is created) or migrates
+an older one to this version's revision, in one transaction. ``current`` says at which
+revision a database is, without changing it.
+"""
+
+from __future__ import annotations
+
+from facebooth._command import add_json_flag, emit
+from facebooth.cli._db import add_db_flag
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("db", help="gallery database schema (upgrade, current)")
+    sub = parser.add_subparsers(dest="db_command", metavar="ACTION", required=True)
+
+    up = sub.add_parser("upgrade", help="create or migrate the schema to this version's revision")
+    add_db_flag(up)
+    up.add_argument(
+        "--revision", default="head", help="target revision (default: head, the newest)"
+    )
+    add_json_flag(up)
+    up.set_defaults(func=run_upgrade)
+
+    cur = sub.add_parser("current", help="show the database's schema revision")
+    add_db_flag(cur)
+    add_json_flag(cur)
+    cur.set_defaults(func=run_current)
+
+    hist = sub.add_parser("history", help="list the schema revisions this version knows")
+    add_json_flag(hist)
+    hist.set_defaults(func=run_history)
+
+
+def run_upgrade(args):
+    from gallery_db import describe_url, make_engine, upgrade
+
+    engine = make_engine(args.db)
+    try:
+        before, after = upgrade(engine, args.revision)
+    finally:
+        engine.dispose()
+    where = describe_url(engine.url)
+    if before == after:
+        summary = f"{where}: already at schema revision {after}"
+    else:
+        summary = f"{where}: upgraded from {before or 'an empty database'} to revision {after}"
+    emit(args, {"url": where, "from": before, "to": after, "changed": before != after}, summary)
+
+
+def run_current(args):
+    from gallery_db import current_revision, describe_url, head_revision, make_engine
+
+    engine = make_engine(args.db, must_exist=True)
+    try:
+        current = current_revision(engine)
+    finally:
+        engine.dispose()
+    head = head_revision()
+    where = describe_url(engine.url)
+    if current == head:
+        state = "up to date"
+    elif current is None:
+        state = "no schema; run `facebooth db upgrade`"
+    else:
+        state = f"this version needs {head}; run `facebooth db upgrade`"
+    payload = {"url": where, "revision": current, "head": head, "up_to_date": current == head}
+    emit(args, payload, f"{where}: revision {current or 'none'} ({state})")
+
+
+def run_history(args):
+    from gallery_db import head_revision, revision_history
+
+    history = revision_history()
+    head = head_revision()
+    lines = [
+        f"{rev}{' (head)' if rev == head else ''}  {doc.splitlines()[0] if doc else ''}"
+        for rev, doc in history
+    ]
+    emit(
+        args,
+        {"head": head, "revisions": [{"revision": r, "message": d} for r, d in history]},
+        "\n".join(lines),
+    )

@@ -1,0 +1,205 @@
+"""``facebooth gallery list | show ID | delete ID | stats | models | activate-model ID``.
+
+What the gallery holds: subjects, counts, and the trained recognition models (descriptor,
+matcher) the booths share; ``activate-model`` switches the active model of a kind (e.g.
+back to an earlier descriptor).
+
+``delete`` erases a subject (right to erasure): its captures, templates, stored files
+and the candidate entries naming it in identify events; verify events that claimed it
+stay as anonymous records. It asks nothing, but on an interactive terminal it needs
+``--yes``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from facebooth._command import add_json_flag, emit
+from facebooth._errors import UsageError
+from facebooth.cli._db import add_db_flag, open_gallery, plain
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("gallery", help="list, show, delete enrolled subjects; stats")
+    sub = parser.add_subparsers(dest="gallery_command", metavar="ACTION", required=True)
+
+    ls = sub.add_parser("list", help="list the enrolled subjects")
+    add_db_flag(ls)
+    ls.add_argument("--limit", type=int, default=None, help="at most this many subjects")
+    ls.add_argument("--offset", type=int, default=0, help="skip this many subjects first")
+    add_json_flag(ls)
+    ls.set_defaults(func=run_list)
+
+    show = sub.add_parser("show", help="show a subject's captures, templates and events")
+    show.add_argument("subject", metavar="ID", help="the subject's external id")
+    add_db_flag(show)
+    show.add_argument(
+        "--events", type=int, default=10, metavar="N", help="show the N newest events naming it"
+    )
+    add_json_flag(show)
+    show.set_defaults(func=run_show)
+
+    delete = sub.add_parser("delete", help="erase a subject and everything stored of it")
+    delete.add_argument("subject", metavar="ID", help="the subject's external id")
+    add_db_flag(delete)
+    delete.add_argument(
+        "--yes", action="store_true", help="confirm the erasure (needed on an interactive terminal)"
+    )
+    add_json_flag(delete)
+    delete.set_defaults(func=run_delete)
+
+    stats = sub.add_parser("stats", help="counts of subjects, captures, templates, events")
+    add_db_flag(stats)
+    add_json_flag(stats)
+    stats.set_defaults(func=run_stats)
+
+    models = sub.add_parser("models", help="list the stored recognition models")
+    models.add_argument("--kind", default=None, help="only models of this kind (e.g. descriptor)")
+    add_db_flag(models)
+    add_json_flag(models)
+    models.set_defaults(func=run_models)
+
+    activate = sub.add_parser(
+        "activate-model", help="make a stored model the active one of its kind"
+    )
+    activate.add_argument("model_id", metavar="ID", type=int, help="the model's id")
+    add_db_flag(activate)
+    add_json_flag(activate)
+    activate.set_defaults(func=run_activate_model)
+
+
+def _when(t) -> str:
+    return t.strftime("%Y-%m-%d %H:%M:%SZ")
+
+
+def run_list(args):
+    if args.limit is not None and args.limit < 0:
+        raise UsageError(f"--limit must be >= 0; got {args.limit}")
+    if args.offset < 0:
+        raise UsageError(f"--offset must be >= 0; got {args.offset}")
+    with open_gallery(args) as g:
+        subjects = g.subjects(limit=args.limit, offset=args.offset)
+        total = g.count_subjects()
+    rows = [("subject", "name", "captures", "templates", "enrolled")]
+    rows += [
+        (s.subject_id, s.name or "", str(s.n_captures), str(s.n_templates), _when(s.created_at))
+        for s in subjects
+    ]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.append(f"{len(subjects)} of {total} subjects")
+    emit(args, {"total": total, "subjects": plain(subjects)}, "\n".join(lines))
+
+
+def run_show(args):
+    if args.events < 0:
+        raise UsageError(f"--events must be >= 0; got {args.events}")
+    with open_gallery(args) as g:
+        subject = g.subject(args.subject)
+        captures = g.captures(args.subject)
+        events = g.events(subject_id=args.subject, limit=args.events) if args.events else []
+    lines = [
+        f"subject {subject.subject_id}" + (f" ({subject.name})" if subject.name else ""),
+        f"  consent {_when(subject.consent_at)}, enrolled {_when(subject.created_at)}",
+        f"  {subject.n_captures} captures, {subject.n_templates} templates",
+    ]
+    for c in captures:
+        kinds = ", ".join(
+            f"{t.kind}:{t.version} {'x'.join(map(str, t.shape))}" for t in c.templates
+        )
+        lines.append(
+            f"  capture {c.id}: session {c.session or '-'}, rig {c.rig}, booth {c.booth_id or '-'}, "
+            f"{_when(c.captured_at)}, hash {c.content_hash[:12]}, templates [{kinds}]"
+            + (f", {len(c.files)} files" if c.files else "")
+        )
+    for e in events:
+        if e.kind == "verify":
+            what = f"verify {e.decision} score {e.score:.4g}"
+        elif e.kind == "identify":
+            mine = [c for c in e.candidates if c.subject_id == subject.subject_id]
+            what = (
+                f"identify {e.decision}, candidate rank {mine[0].rank} score {mine[0].score:.4g}"
+                if mine
+                else "identify"
+            )
+        else:
+            what = f"failed capture: {e.reason}"
+        lines.append(f"  event {e.id} {_when(e.occurred_at)}: {what}")
+    payload = {"subject": plain(subject), "captures": plain(captures), "events": plain(events)}
+    emit(args, payload, "\n".join(lines))
+
+
+def run_delete(args):
+    if not args.yes and sys.stdin is not None and sys.stdin.isatty():
+        raise UsageError(f"erasing subject {args.subject!r} cannot be undone; add --yes to confirm")
+    with open_gallery(args) as g:
+        report = g.delete_subject(args.subject)
+    summary = (
+        f"erased subject {report.subject_id}: {report.captures} captures, {report.templates} "
+        f"templates, {len(report.files_deleted)} stored files, {report.candidate_entries} "
+        f"candidate entries; {report.events_unlinked} events unlinked"
+        + (
+            f"; {len(report.files_missing)} stored files were already missing"
+            if report.files_missing
+            else ""
+        )
+    )
+    emit(args, plain(report), summary)
+
+
+def run_stats(args):
+    with open_gallery(args) as g:
+        stats = g.stats()
+    lines = [
+        f"gallery {stats.url} (schema {stats.schema_revision})",
+        f"  subjects {stats.subjects}, captures {stats.captures}, calibrations {stats.calibrations}",
+    ]
+    for key, t in stats.templates.items():
+        lines.append(f"  templates {key}: {t['count']} of shape {'x'.join(map(str, t['shape']))}")
+    for rig, cid in stats.active_calibrations.items():
+        lines.append(f"  rig {rig}: active calibration {cid}")
+    active = ", ".join(f"{k} {i}" for k, i in stats.active_models.items()) or "none"
+    lines.append(f"  models {stats.models}, active: {active}")
+    events = ", ".join(f"{k} {n}" for k, n in stats.events.items()) or "none"
+    lines.append(f"  events: {events}")
+    emit(args, plain(stats), "\n".join(lines))
+
+
+def _size(nbytes: int) -> str:
+    if nbytes < 1000:
+        return f"{nbytes} B"
+    return f"{nbytes / 1e3:.1f} kB" if nbytes < 1e6 else f"{nbytes / 1e6:.1f} MB"
+
+
+def run_models(args):
+    with open_gallery(args) as g:
+        models = g.models(args.kind)
+    rows = [("id", "kind", "name", "version", "arrays", "size", "created", "active")]
+    rows += [
+        (
+            str(m.id),
+            m.kind,
+            m.name,
+            m.version,
+            str(len(m.array_shapes)),
+            _size(m.nbytes),
+            _when(m.created_at),
+            "*" if m.active else "",
+        )
+        for m in models
+    ]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.append(f"{len(models)} models" + (f" of kind {args.kind}" if args.kind else ""))
+    emit(args, {"models": plain(models)}, "\n".join(lines))
+
+
+def run_activate_model(args):
+    with open_gallery(args) as g:
+        g.activate_model(args.model_id)
+        model = next(m for m in g.models() if m.id == args.model_id)
+    emit(
+        args,
+        plain(model),
+        f"model {model.id} ({model.name} {model.version}) is the active {model.kind} model",
+    )

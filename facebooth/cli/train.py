@@ -1,0 +1,93 @@
+"""``facebooth train --manifest FILE``: learn the descriptor, the matcher and the threshold.
+
+The manifest lists a training population (people captured at least twice, who need not
+be enrolled). Their frame sets are reconstructed and aligned; a share of the people is
+held out to measure the decision threshold at ``--target-fmr``; the models become the
+gallery's active ones. Templates made with an earlier descriptor no longer match: re-enrol.
+"""
+
+from __future__ import annotations
+
+from facebooth._command import add_json_flag, emit, progress
+from facebooth._errors import UsageError
+from facebooth.cli._context import add_booth_flags
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "train", help="train the recognition models from a labelled population", description=__doc__
+    )
+    p.add_argument("--manifest", required=True, help="training manifest (CSV or JSON)")
+    p.add_argument(
+        "--matcher", default="within_scatter", choices=["within_scatter", "cosine", "euclidean"]
+    )
+    p.add_argument(
+        "--target-fmr",
+        type=float,
+        default=1e-3,
+        help="false-match rate of the threshold (default 1e-3)",
+    )
+    p.add_argument(
+        "--holdout",
+        type=float,
+        default=0.3,
+        help="share of people held out for the threshold (default 0.3)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the hold-out split")
+    add_booth_flags(p)
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from capture import read_manifest
+    from facebooth.booth import _services as _booth
+    from facebooth.booth._walker import CaptureRejected
+    from facebooth.cli._context import BoothContext
+
+    if not 0 < args.target_fmr < 1:
+        raise UsageError(f"--target-fmr must lie in (0, 1); got {args.target_fmr}")
+    if not 0 <= args.holdout < 0.9:
+        raise UsageError(f"--holdout must lie in [0, 0.9); got {args.holdout}")
+    entries = read_manifest(args.manifest)
+    with BoothContext(args, need_models=False) as ctx:
+        faces, labels, refused = [], [], []
+        for e in progress(entries, desc="reconstructing"):
+            try:
+                _fs, recon, _d, _v = ctx.reconstruct(e.path)
+                faces.append(_booth.align(recon))
+                labels.append(e.subject)
+            except CaptureRejected as exc:
+                refused.append({"path": str(e.path), "reason": str(exc)})
+        models = _booth.train_models(
+            faces,
+            labels,
+            matcher=args.matcher,
+            target_fmr=args.target_fmr,
+            holdout=args.holdout,
+            seed=args.seed,
+        )
+        _booth.store_models(ctx.gallery, models)
+        stale = ctx.gallery.count_subjects()
+    payload = {
+        "people": len(set(labels)),
+        "captures": len(faces),
+        "refused": refused,
+        "matcher": args.matcher,
+        "threshold": models.threshold,
+        "target_fmr": models.target_fmr,
+        "template_version": models.template_version,
+        "descriptor_model_id": models.descriptor_id,
+        "matcher_model_id": models.matcher_id,
+        "enrolled_subjects_to_re_enrol": stale,
+    }
+    text = (
+        f"trained on {payload['people']} people ({payload['captures']} captures, {len(refused)} refused); "
+        f"threshold {models.threshold:.4f} at FMR {models.target_fmr:g}; template version {models.template_version}"
+    )
+    if stale:
+        text += (
+            f"\n{stale} enrolled subjects have templates of an earlier descriptor: re-enrol them"
+        )
+    emit(args, payload, text)
+    return 0

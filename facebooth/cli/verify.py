@@ -1,0 +1,43 @@
+"""``facebooth verify --subject ID FRAMESET``: 1:1 check of a claimed identity.
+
+The score is the best match against the subject's enrolled templates; the decision uses
+the gallery's stored threshold; the event is stored.
+"""
+
+from __future__ import annotations
+
+from facebooth._command import add_json_flag, emit
+from facebooth.cli._context import add_booth_flags
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("verify", help="verify a claimed identity (1:1)", description=__doc__)
+    p.add_argument("frameset", metavar="FRAMESET", help="frame-set folder of the walker")
+    p.add_argument("--subject", required=True, help="the claimed subject's id")
+    add_booth_flags(p)
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from facebooth.booth import _services as _booth
+    from facebooth.booth._walker import CaptureRejected
+    from facebooth.cli._context import BoothContext
+
+    with BoothContext(args) as ctx:
+        ctx.gallery.subject(args.subject)  # unknown subject: a clear error before any work
+        try:
+            frameset, _recon, _details, vector = ctx.reconstruct(
+                args.frameset, subject_id=args.subject
+            )
+        except CaptureRejected as exc:
+            raise ValueError(f"capture refused: {exc}") from None
+        result = _booth.verify(
+            ctx.gallery, args.subject, frameset, vector, ctx.models, booth_id=ctx.booth_id
+        )
+    emit(
+        args,
+        result,
+        f"{result['decision']}: {args.subject} score {result['score']:.4f} (threshold {result['threshold']:.4f})",
+    )
+    return 0

@@ -1,1 +1,0 @@
-"""Subcommands of the ``facebooth`` command, one module each (see :mod:`facebooth._cli`)."""

@@ -1,0 +1,26 @@
+"""Where the shared research data sets are: ``FACEBOOTH_DATA`` or ``../shared/datasets``."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def datasets_root() -> Path | None:
+    """The folder holding the research data sets, or None when there is none.
+
+    ``FACEBOOTH_DATA`` wins; otherwise ``shared/datasets`` beside the project checkout.
+    The folder is read-only: write outputs elsewhere.
+    """
+    env = os.environ.get("FACEBOOTH_DATA")
+    if env:
+        path = Path(env)
+        return path if path.is_dir() else None
+    here = Path(__file__).resolve().parents[2]
+    for candidate in (
+        here.parent / "shared" / "datasets",
+        Path.cwd().parent / "shared" / "datasets",
+    ):
+        if candidate.is_dir():
+            return candidate
+    return None

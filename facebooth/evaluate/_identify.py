@@ -1,0 +1,220 @@
+"""``facebooth eval identify``: identification and verification figures with plots.
+
+Two ways to give the data:
+
+- ``--synthetic N``: N synthetic people x ``--sessions`` plus ``--strangers`` non-mated
+  walkers, the descriptor trained on a disjoint synthetic population of
+  ``--train-people``; session 0 is the gallery, the later sessions and the strangers the
+  probes.
+- ``--manifest FILE --train-manifest FILE --calibration CAL``: labelled frame sets of
+  your own; ``--gallery-sessions`` and ``--probe-sessions`` say which sessions form the
+  gallery and the probes (probes of people absent from the gallery are the non-mated
+  searches). The training subjects must be disjoint from the test subjects.
+
+Every matcher (Euclidean, cosine, within-person scatter) is evaluated on the same
+descriptor. Outputs in ``--out``: CMC, DET and score-histogram PNGs, a CSV of every
+score, ``report.md`` and ``summary.json``; metric names follow ISO/IEC 19795-1 (FMR,
+FNMR, FTA) and NIST FRTE (FNIR, FPIR); confidence intervals by bootstrap over subjects.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from facebooth._command import add_json_flag, emit, progress
+from facebooth._errors import UsageError
+
+MATCHER_NAMES = ("euclidean", "cosine", "within_scatter")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "identify", help="identification/verification metrics with plots", description=__doc__
+    )
+    p.add_argument("--synthetic", type=int, default=None, metavar="N", help="N synthetic subjects")
+    p.add_argument(
+        "--sessions", type=int, default=3, help="sessions per synthetic subject (default 3)"
+    )
+    p.add_argument(
+        "--strangers", type=int, default=None, help="non-mated synthetic walkers (default N/2)"
+    )
+    p.add_argument(
+        "--train-people", type=int, default=80, help="synthetic training people (default 80)"
+    )
+    p.add_argument(
+        "--face-model",
+        default=None,
+        metavar="PATH",
+        help="Surrey Face Model folder (PCA identities)",
+    )
+    p.add_argument("--manifest", default=None, help="labelled test manifest (CSV or JSON)")
+    p.add_argument(
+        "--train-manifest", default=None, help="labelled training manifest (disjoint subjects)"
+    )
+    p.add_argument("--calibration", default=None, help="calibration folder for --manifest data")
+    p.add_argument("--rig", default="photoface-default", help="rig of --manifest data")
+    p.add_argument(
+        "--gallery-sessions", default="0", help="sessions that form the gallery (default 0)"
+    )
+    p.add_argument(
+        "--probe-sessions", default=None, help="sessions that form the probes (default: the others)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="booth seed and bootstrap seed (default 0)")
+    p.add_argument(
+        "--bootstrap", type=int, default=200, help="bootstrap replicates (default 200; 0: none)"
+    )
+    p.add_argument(
+        "--workers", type=int, default=None, help="processes for rendering and reconstruction"
+    )
+    p.add_argument("--out", default="eval-identify", help="output folder (default ./eval-identify)")
+    add_json_flag(p)
+    p.set_defaults(func=run)
+
+
+def _manifest_captures(entries, calibration, rig, desc):
+    from capture import load_frameset
+    from facebooth.bench._population import ProcessedCapture
+    from facebooth.booth._services import align
+    from facebooth.booth._walker import CaptureRejected, reconstruct_walker
+
+    out = []
+    for e in progress(entries, desc=desc):
+        try:
+            recon, _ = reconstruct_walker(load_frameset(e.path), calibration, rig)
+            out.append(
+                ProcessedCapture(
+                    e.subject, e.session, align(recon), None, recon.timings.get("total", 0.0)
+                )
+            )
+        except (CaptureRejected, ValueError, OSError) as exc:
+            out.append(ProcessedCapture(e.subject, e.session, None, str(exc), 0.0))
+    return out
+
+
+def run(args) -> int:
+    from facebooth.bench._environment import benchmark_environment
+
+    with benchmark_environment():
+        return _run(args)
+
+
+def _run(args) -> int:
+    from facebooth.bench._population import describable, synthetic_train_test, trainable
+    from facebooth.booth import _services as _booth
+    from facebooth.outputs._report import write_identification_evaluation
+
+    synthetic = args.synthetic is not None
+    if synthetic == (args.manifest is not None):
+        raise UsageError(
+            "give either --synthetic N or --manifest FILE (with --train-manifest and --calibration)"
+        )
+    gallery_sessions = set(args.gallery_sessions.split(","))
+    probe_sessions = set(args.probe_sessions.split(",")) if args.probe_sessions else None
+    if synthetic:
+        if args.synthetic < 2 or args.sessions < 2 or args.train_people < 4:
+            raise UsageError("need --synthetic >= 2, --sessions >= 2 and --train-people >= 4")
+        strangers = args.synthetic // 2 if args.strangers is None else args.strangers
+        _booth_obj, train, test = synthetic_train_test(
+            seed=args.seed,
+            face_model=args.face_model,
+            subjects=args.synthetic,
+            sessions=args.sessions,
+            strangers=strangers,
+            train_people=args.train_people,
+            workers=args.workers,
+        )
+        data = (
+            f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}): {args.synthetic} subjects x "
+            f"{args.sessions} sessions + {strangers} non-mated walkers; training population {args.train_people} "
+            f"other people x {args.sessions} sessions"
+        )
+    else:
+        if not args.train_manifest or not args.calibration:
+            raise UsageError("--manifest needs --train-manifest and --calibration")
+        from capture import load_rig, read_manifest
+        from facebooth.booth._calibration_io import load_calibration
+
+        test_entries = read_manifest(args.manifest)
+        train_entries = read_manifest(args.train_manifest)
+        shared = sorted({e.subject for e in test_entries} & {e.subject for e in train_entries})
+        if shared:
+            raise ValueError(
+                f"training and test subjects must be disjoint; {len(shared)} appear in both "
+                f"(e.g. {', '.join(shared[:5])})"
+            )
+        rig = load_rig(args.rig)
+        calibration = load_calibration(args.calibration, rig=rig.name, n_lights=rig.n_lights)
+        train = _manifest_captures(train_entries, calibration, rig, "training")
+        test = _manifest_captures(test_entries, calibration, rig, "test")
+        data = f"manifest {args.manifest} ({len(test_entries)} captures); training manifest {args.train_manifest}"
+    train_ok, train_dropped = trainable(train)
+    models = _booth.train_models(
+        [r.aligned for r in train_ok], [r.subject for r in train_ok], seed=args.seed
+    )
+    test = describable(test, models.descriptor)
+    # (the few training faces the descriptor cannot describe were left out of its fit)
+    train_ok = [r for r in describable(train_ok, models.descriptor) if r.aligned is not None]
+    ok = [r for r in test if r.aligned is not None]
+    fta = sum(r.aligned is None for r in test) / max(len(test), 1)
+    gallery = [r for r in ok if r.session in gallery_sessions and not r.subject.startswith("x")]
+    probes = [
+        r
+        for r in ok
+        if r.session not in gallery_sessions
+        and (probe_sessions is None or r.session in probe_sessions or r.subject.startswith("x"))
+    ]
+    if not gallery or not probes:
+        raise ValueError(
+            f"no gallery ({len(gallery)}) or no probe ({len(probes)}) captures for the sessions given"
+        )
+    descriptor = models.descriptor
+    Xt = descriptor.transform([r.aligned for r in train_ok])
+    yt = [r.subject for r in train_ok]
+    G = descriptor.transform([r.aligned for r in gallery])
+    P = descriptor.transform([r.aligned for r in probes])
+    scores = {}
+    for name in MATCHER_NAMES:
+        m = _booth._make_matcher(name, descriptor).fit(Xt, yt)
+        scores[name] = m.score(P, G)
+    protocol = (
+        f"gallery: sessions {sorted(gallery_sessions)} ({len(gallery)} captures); probes: "
+        f"{'the other sessions' if probe_sessions is None else sorted(probe_sessions)} and non-mated walkers "
+        f"({len(probes)} captures); descriptor {descriptor.version} trained on {len(set(yt))} disjoint people"
+    )
+    result = write_identification_evaluation(
+        Path(args.out),
+        scores,
+        [r.subject for r in probes],
+        [r.subject for r in gallery],
+        data=data,
+        protocol=protocol,
+        seed=args.seed,
+        fta=fta,
+        n_boot=args.bootstrap,
+    )
+    payload = {
+        "subjects": args.synthetic if synthetic else len({r.subject for r in gallery}),
+        **result,
+    }
+    payload["failed_captures"] = [
+        {"subject": r.subject, "session": r.session, "reason": r.reason}
+        for r in test
+        if r.aligned is None
+    ]
+    payload["training"] = {
+        "people_used": len(set(yt)),
+        "captures_used": len(yt),
+        "people_dropped": train_dropped,
+        "failed_captures": [
+            {"subject": r.subject, "session": r.session, "reason": r.reason}
+            for r in train
+            if r.aligned is None
+        ],
+    }
+    best = payload.get("best_matcher")
+    text = (
+        f"best matcher {best}: rank-1 {payload['rank1']:.4f}, EER {payload['eer']:.4f}, FNIR at FPIR 0.003 "
+        f"{payload['fnir_at_fpir'].get('0.003', float('nan')):.4f}, FTA {fta:.4f}; report in {args.out}/report.md"
+    )
+    emit(args, payload, text)
+    return 0

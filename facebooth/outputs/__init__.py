@@ -1,0 +1,1 @@
+"""Writers of what people look at: images, meshes, plots and reports."""
