@@ -1,12 +1,67 @@
-"""Printing results: JSON with ``--json``, a short human summary otherwise; progress bars."""
+"""What every command shares (the booth's, the benchmarks' and the evaluations'): argument
+types that check ranges, printing results (JSON with ``--json``, a short human summary
+otherwise), progress bars.
+
+The argument types are ``type=`` factories: argparse calls them on the option's text and
+turns their :class:`argparse.ArgumentTypeError` into a one-line usage error (exit 2) that
+names the option, so no command checks a range by hand after parsing.
+"""
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
 
 import numpy as np
+
+
+def _bound_text(lo, hi, lo_open, hi_open) -> str:
+    if lo is not None and hi is not None:
+        return f"in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+    if lo is not None:
+        return f"{'greater than' if lo_open else 'at least'} {lo}"
+    return f"{'less than' if hi_open else 'at most'} {hi}"
+
+
+def _ranged(kind, name, lo, hi, lo_open, hi_open):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {name}; got {text!r}") from None
+        if kind is float and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number; got {text!r}")
+        below = lo is not None and (value <= lo if lo_open else value < lo)
+        above = hi is not None and (value >= hi if hi_open else value > hi)
+        if below or above:
+            bounds = _bound_text(lo, hi, lo_open, hi_open)
+            raise argparse.ArgumentTypeError(f"must be {bounds}; got {text}")
+        return value
+
+    parse.__name__ = name  # argparse names the type in its messages
+    return parse
+
+
+def int_in(lo: int | None = None, hi: int | None = None):
+    """An argparse ``type=`` for a whole number in ``[lo, hi]`` (either end may be open-ended)."""
+    return _ranged(int, "a whole number", lo, hi, False, False)
+
+
+def float_in(
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+):
+    """An argparse ``type=`` for a finite number in the interval from ``lo`` to ``hi``.
+
+    ``lo_open`` / ``hi_open`` exclude the end itself (``float_in(0, lo_open=True)`` is
+    "positive").
+    """
+    return _ranged(float, "a number", lo, hi, lo_open, hi_open)
 
 
 def _jsonable(value):
