@@ -28,7 +28,6 @@ from capture._frameset import FrameSet, full_scale
 FORMAT = "facebooth-frameset"
 VERSION = 1
 MANIFEST = "frameset.json"
-IMAGE_SUFFIXES = (".png", ".pgm", ".tif", ".tiff")
 
 
 def read_image(path, *, bit_depth: int | None = None) -> np.ndarray:

@@ -212,13 +212,6 @@ def _level_matrix(level: int) -> np.ndarray:
     return np.diag([s, s, 1.0])
 
 
-def _huber_weights(err2: np.ndarray, k2: float) -> np.ndarray:
-    w = np.ones_like(err2)
-    big = err2 > k2
-    w[big] = np.sqrt(k2 / err2[big])
-    return w
-
-
 # -- the solver ----------------------------------------------------------------------------
 @dataclass
 class _LevelData:

@@ -17,8 +17,6 @@ noise and quantises to the bit depth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
@@ -39,25 +37,6 @@ def rotation_matrix(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.nda
     rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
     rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
     return rz @ ry @ rx
-
-
-@dataclass
-class Surface:
-    """What each pixel sees: a point, a normal and material; NaN where nothing is hit."""
-
-    point: np.ndarray  # (H, W, 3) metres
-    normal: np.ndarray  # (H, W, 3)
-    albedo: np.ndarray  # (H, W)
-    specular: np.ndarray
-    roughness: np.ndarray
-    f0: np.ndarray
-    kind: np.ndarray  # (H, W) int8: 0 background, 1 head, 2 clothes, 3 sphere
-    skin: np.ndarray  # (H, W) bool
-    local_uv: np.ndarray | None = None  # (H, W, 2) face-grid (column, row) of head pixels
-
-    @property
-    def depth_t(self):
-        return -self.point[..., 2]
 
 
 def pixel_rays(width: int, height: int, focal: float, cx: float, cy: float) -> np.ndarray:
