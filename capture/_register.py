@@ -56,6 +56,7 @@ import numpy as np
 
 from _checks import check_array, check_mask, check_option
 from capture._frameset import FrameSet
+from capture._sampling import remap_points
 
 REGISTRATION_METHODS = ("highpass", "log-highpass", "gradient-orientation", "intensity")
 MOTION_MODELS = ("constant-velocity", "independent")
@@ -63,6 +64,8 @@ HIGHPASS_SIGMA = 1.5
 FINE_SIGMA = 0.7
 INTERPOLATIONS = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC}
 REGISTRATION_META_KEY = "registration"
+# The solver samples its N points as rows of this many (N is padded to whole rows).
+_SAMPLE_WIDTH = 2048
 
 
 @dataclass(frozen=True, eq=False)
@@ -267,26 +270,6 @@ def _level_data(feat, base_w, keep_fraction) -> _LevelData:
     )
 
 
-_SAMPLE_WIDTH = 2048
-
-
-def _sample(image, mx, my) -> np.ndarray:
-    """Bilinear samples of ``image`` at columns ``mx`` and rows ``my`` (float32, (N,)).
-
-    ``cv2.remap`` takes maps of at most 32767 columns, so the N points are laid out as
-    rows of ``_SAMPLE_WIDTH`` (N is padded to a multiple of it by the caller).
-    """
-    shape = (mx.size // _SAMPLE_WIDTH, _SAMPLE_WIDTH)
-    out = cv2.remap(
-        image,
-        mx.reshape(shape),
-        my.reshape(shape),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
-    return out.ravel()
-
-
 def _align_level(ref: _LevelData, image, m0, *, max_iter, tol):
     """Inverse-compositional LK at one level. Returns (3x3 warp, iterations, converged,
     robust rms residual, overlap)."""
@@ -306,7 +289,13 @@ def _align_level(ref: _LevelData, image, m0, *, max_iter, tol):
         mx = mf[0, 0] * ref.cols + mf[0, 1] * ref.rows + mf[0, 2]
         my = mf[1, 0] * ref.cols + mf[1, 1] * ref.rows + mf[1, 2]
         inside = (mx >= 0) & (mx <= ww - 1) & (my >= 0) & (my <= hh - 1)
-        err = np.stack([_sample(image[c], mx, my) for c in range(c_)]) - ref.template
+        samples = [
+            remap_points(
+                image[c], mx, my, border_mode=cv2.BORDER_REPLICATE, row_width=_SAMPLE_WIDTH
+            )
+            for c in range(c_)
+        ]
+        err = np.stack(samples) - ref.template
         err2 = np.einsum("cn,cn->n", err, err)
         valid_w = ref.weight * inside
         if k2 is None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from _checks import check_array
-from capture._synth import SyntheticBooth
+from capture._synth import SyntheticBooth, _sample_grid
 from capture._synth_face import build_face
 from capture._synth_render import brdf_radiance, rotation_matrix, sensor, shadow_map
 
@@ -86,18 +86,9 @@ def render_photo(
     )
     shade = np.ones(rad.shape)
     if scene["grid"] is not None:
-        import cv2
-
         local = shadow_map(face, rot.T @ d)
         g = scene["grid"]
-        s = cv2.remap(
-            local.astype(np.float32),
-            g[..., 0].astype(np.float32),
-            g[..., 1].astype(np.float32),
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=1.0,
-        )
+        s = _sample_grid(local, g[..., 0], g[..., 1])
         shade = np.where(scene["head"], s, 1.0)
     direct = float(irradiance) * rad * shade
     signal = booth.exposure * (direct + booth._ambient(scene, p["ambient"]))

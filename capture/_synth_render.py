@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from capture._sampling import remap_points
 from capture._synth_face import NO_SURFACE, FaceGrid
 
 F0_SKIN = 0.028
@@ -32,11 +34,9 @@ def rotation_matrix(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.nda
     Yaw turns about y (positive: the face turns toward the image's right), pitch about x
     (positive: the face tilts up), roll about z (positive: counter-clockwise in the image).
     """
-    y, p, r = np.deg2rad([yaw_deg, pitch_deg, roll_deg])
-    ry = np.array([[np.cos(y), 0, np.sin(y)], [0, 1, 0], [-np.sin(y), 0, np.cos(y)]])
-    rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
-    rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
-    return rz @ ry @ rx
+    # Intrinsic z-y'-x'' angles: the matrix Rz(roll) @ Ry(yaw) @ Rx(pitch).
+    angles = [roll_deg, yaw_deg, pitch_deg]
+    return Rotation.from_euler("ZYX", angles, degrees=True).as_matrix()
 
 
 def pixel_rays(width: int, height: int, focal: float, cx: float, cy: float) -> np.ndarray:
@@ -47,37 +47,12 @@ def pixel_rays(width: int, height: int, focal: float, cx: float, cy: float) -> n
     return np.stack([(cols - cx) / focal, -(rows - cy) / focal, -np.ones_like(cols)], axis=-1)
 
 
-def _sample(
-    grid: np.ndarray,
-    gx: np.ndarray,
-    gy: np.ndarray,
-    *,
-    border=NO_SURFACE,
-    mode: int = cv2.BORDER_CONSTANT,
-    interpolation: int = cv2.INTER_LINEAR,
-) -> np.ndarray:
-    """Samples of ``grid`` at (column, row) coordinates ``gx, gy`` of any shape.
+def _sample(grid: np.ndarray, gx, gy, *, border=NO_SURFACE) -> np.ndarray:
+    """Bilinear samples of ``grid`` at (column, row) points ``gx, gy`` of any shape.
 
-    ``cv2.remap`` with border ``mode`` (``border`` is the constant border's value).
+    Outside the grid the value is ``border``.
     """
-    gx = np.asarray(gx)
-    gy = np.asarray(gy)
-    if gx.ndim != 2 or max(gx.shape) >= 32767:  # cv2.remap wants 2-D maps under SHRT_MAX
-        n = gx.size
-        width = 1024
-        pad = (-n) % width
-        fx = np.concatenate([gx.ravel(), np.full(pad, -10.0, dtype=gx.dtype)]).reshape(-1, width)
-        fy = np.concatenate([gy.ravel(), np.full(pad, -10.0, dtype=gy.dtype)]).reshape(-1, width)
-        out = _sample(grid, fx, fy, border=border, mode=mode, interpolation=interpolation)
-        return out.ravel()[:n].reshape(gx.shape)
-    return cv2.remap(
-        grid,
-        gx.astype(np.float32),
-        gy.astype(np.float32),
-        interpolation=interpolation,
-        borderMode=mode,
-        borderValue=float(border),
-    )
+    return remap_points(grid, gx, gy, border_value=border)
 
 
 def cast_head(
@@ -235,9 +210,7 @@ def shadow_map(
         s = k * step
         gx = cols + np.float32(du * s / step)
         gy = rows - np.float32(dv * s / step)
-        hs = cv2.remap(
-            hgt, gx, gy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=NO_SURFACE
-        )
+        hs = _sample(hgt, gx, gy)
         shadow_step(blocked, hs, hgt, float(rise * s))
     lit[blocked] = 0.0
     lit = cv2.GaussianBlur(lit, (3, 3), 0)
