@@ -402,21 +402,18 @@ def register_frames(
         ``"flash-lit"`` for a FrameSet with a dark frame, all pixels otherwise. The
         choice is recorded in ``meta["mask"]``.
     method : {"highpass", "log-highpass", "gradient-orientation", "intensity"}
-        Alignment feature (see the module docstring). ``"highpass"`` (default): the
-        frame minus its Gaussian blur (sigma 0.7 px), divided by its mean magnitude:
-        the finest texture and edges, which every light shows alike.
-        ``"log-highpass"``: the same on the log image (sigma 1.5 px).
-        ``"gradient-orientation"``: unit gradients of the log image. ``"intensity"``:
-        the frames themselves, normalised for gain and bias, which the change of light
-        misleads (kept as the baseline).
+        Alignment feature, compared in the module docstring. ``"highpass"`` (default):
+        the frame minus its Gaussian blur (sigma 0.7 px) over its mean magnitude: the
+        finest texture and edges, which every light shows alike. ``"intensity"`` (the
+        frames normalised for gain and bias, which the change of light misleads) is
+        the baseline.
     model : {"constant-velocity", "independent"}
         ``"independent"``: one similarity per frame. ``"constant-velocity"`` (default,
-        at least 3 frames): the walker moves at a constant velocity over the ~40 ms of
-        the flashes, so frame ``k`` at time ``t_k`` is ``p -> s_k (p - c + u_k t) + c``
-        with ``1/s_k = 1 - g u_k`` and ``u_k = t_k - t_ref``, plus a rotation rate: four
-        parameters fitted robustly to the per-frame estimates (weighted by elapsed
-        time, outlying frames dropped), which averages out the light-dependent errors
-        of each frame and gives the dark frame's warp.
+        at least 3 frames): over the ~40 ms of the flashes frame ``k`` at time ``t_k``
+        is ``p -> s_k (p - c + u_k t) + c`` with ``1/s_k = 1 - g u_k``, ``u_k = t_k -
+        t_ref``, plus a rotation rate: four parameters fitted robustly to the per-frame
+        estimates (weighted by elapsed time, outlying frames dropped), which averages
+        out each frame's light-dependent errors and gives the dark frame's warp.
     timestamps : ndarray of shape (n_frames,), optional
         Frame times in seconds; default the FrameSet's, else equally spaced.
     dark_timestamp : float, optional
@@ -441,20 +438,62 @@ def register_frames(
     -------
     Registration
         Warps of shape (n_frames, 2, 3), residuals, iterations, overlap; with the
-        constant-velocity model also the free per-frame warps (``meta["free_warps"]``),
-        the velocity, the frames kept in its fit (``meta["frames_in_fit"]``) and each
-        free warp's distance from the model (``meta["model_deviation_px"]``, at the
-        image corners).
+        constant-velocity model also, in ``meta``, the free per-frame warps, the
+        velocity, the frames kept in its fit and each free warp's distance from the
+        model (``"free_warps"``, ``"velocity"``, ``"frames_in_fit"``,
+        ``"model_deviation_px"``, at the image corners).
 
     Notes
     -----
-    The per-frame model is a similarity ``p -> s R (p - c) + c + t`` (scale ``s``,
-    rotation ``R``, translation ``t``; ``c`` the image centre), estimated by
-    inverse-compositional Lucas-Kanade with Huber weights, coarse to fine, in float32;
-    the solution is subpixel. Frames are registered in order of their time distance to
-    the reference, each starting from the constant-velocity prediction of those already
-    registered (the first from the identity), so a long pass stays within the basin of
-    convergence and few iterations are needed.
+    The per-frame model is a similarity ``p -> s R (p - c) + c + t`` (``c`` the image
+    centre), estimated by inverse-compositional Lucas-Kanade with Huber weights, coarse
+    to fine, in float32 (subpixel); see :func:`_register_in_time_order` for the order.
+    """
+    fs, frames, timestamps, dark_timestamp = _unpack_frameset(frames, timestamps, dark_timestamp)
+    arr = _check_frames(frames, reference=reference, method=method, model=model)
+    n, h, w = arr.shape
+    times, unit = _frame_times(timestamps, n)
+    region, mask_kind = _alignment_region(mask, fs, arr)
+    arr = _flash_light(arr, fs)
+    levels = _check_solver_options(levels, finest_level, max_iter, tol, keep_fraction, (h, w))
+    floor = _log_floor(arr[reference], region)
+    pyramids = [_pyramid(arr[k], levels) for k in range(n)]
+    ref_levels = _reference_levels(
+        pyramids[reference], region, method, floor, range(finest_level, levels), keep_fraction
+    )
+    centre = ((w - 1) / 2.0, (h - 1) / 2.0)
+    solver = {"method": method, "floor": floor, "max_iter": max_iter, "tol": tol}
+    u = times - times[reference]
+    warps, figures = _register_in_time_order(pyramids, ref_levels, u, reference, centre, **solver)
+    meta = {
+        "mask": mask_kind,
+        "mask_fraction": float(region.mean()),
+        "levels": int(levels),
+        "finest_level": int(finest_level),
+        "model": model,
+        "time_unit": unit,
+    }
+    dark_warp = None
+    if model == "constant-velocity":
+        u_dark = None if dark_timestamp is None else float(dark_timestamp) - times[reference]
+        warps, dark_warp, fit_meta = _constant_velocity_warps(warps, u, reference, centre, u_dark)
+        meta.update(fit_meta)
+    return Registration(
+        warps=warps[:, :2],
+        reference=int(reference),
+        shape=(h, w),
+        method=method,
+        dark_warp=dark_warp,
+        meta=meta,
+        **figures,
+    )
+
+
+def _unpack_frameset(frames, timestamps, dark_timestamp):
+    """The FrameSet (or None), its frames and, unless given, its times.
+
+    Returns (fs, frames, timestamps, dark_timestamp); the dark frame's time is only
+    taken from a FrameSet that holds a dark frame.
     """
     fs = frames if isinstance(frames, FrameSet) else None
     if fs is not None:
@@ -463,12 +502,17 @@ def register_frames(
             timestamps = fs.timestamps
         if dark_timestamp is None and fs.dark is not None:
             dark_timestamp = fs.dark_timestamp
+    return fs, frames, timestamps, dark_timestamp
+
+
+def _check_frames(frames, *, reference, method, model) -> np.ndarray:
+    """The frames (n_frames, H, W) checked against the method, model and reference."""
     arr = check_array("frames", frames, ndim=3, finite=True)
     if arr.shape[0] < 2:
         raise ValueError(f"frames must hold at least 2 frames to register; got {arr.shape[0]}")
     check_option("method", method, REGISTRATION_METHODS)
     check_option("model", model, MOTION_MODELS)
-    n, h, w = arr.shape
+    n = arr.shape[0]
     if model == "constant-velocity" and n < 3:
         raise ValueError(
             f"model='constant-velocity' needs at least 3 frames; got {n} (use 'independent')"
@@ -477,14 +521,26 @@ def register_frames(
         raise ValueError(f"reference must be a frame index; got {reference!r}")
     if not 0 <= reference < n:
         raise ValueError(f"reference must be a frame index in [0, {n - 1}]; got {reference}")
+    return arr
+
+
+def _frame_times(timestamps, n: int):
+    """Frame times (n,) and their unit: the timestamps in seconds, else frame numbers."""
     if timestamps is None:
-        times = np.arange(n, dtype=np.float64)
-        unit = "frames"
-    else:
-        times = check_array("timestamps", timestamps, shape=(n,), finite=True, dtype=np.float64)
-        unit = "s"
-        if len(np.unique(times)) != n:
-            raise ValueError(f"timestamps must be distinct; got {times.tolist()}")
+        return np.arange(n, dtype=np.float64), "frames"
+    times = check_array("timestamps", timestamps, shape=(n,), finite=True, dtype=np.float64)
+    if len(np.unique(times)) != n:
+        raise ValueError(f"timestamps must be distinct; got {times.tolist()}")
+    return times, "s"
+
+
+def _alignment_region(mask, fs, arr):
+    """The reference pixels (H, W) to align on, and how they were chosen.
+
+    Returns (region, kind) with kind "given", "all" or "flash-lit" (see
+    :func:`register_frames`'s ``mask``).
+    """
+    h, w = arr.shape[1:]
     mask_kind = "given"
     if isinstance(mask, str):
         check_option("mask", mask, ("auto", "flash-lit", "all"))
@@ -498,6 +554,11 @@ def register_frames(
     region = check_mask("mask", mask, (h, w))
     if not region.any():
         raise ValueError("mask must select at least one pixel; it is empty")
+    return region, mask_kind
+
+
+def _flash_light(arr, fs) -> np.ndarray:
+    """The float32 frames to align: less the FrameSet's dark frame when it has one."""
     arr = arr.astype(np.float32, copy=False)
     if np.any(arr < 0):
         raise ValueError(
@@ -510,9 +571,14 @@ def register_frames(
         # (The dark frame is not aligned yet; that leaves a weak ambient image in a thin
         # band along the silhouette, which the robust weights absorb.)
         arr = np.maximum(arr - fs.dark.astype(np.float32)[None], 0.0)
+    return arr
+
+
+def _check_solver_options(levels, finest_level, max_iter, tol, keep_fraction, shape) -> int:
+    """Check the solver's options; returns the pyramid levels (default from ``shape``)."""
     if levels is None:
         levels = 1
-        while min(h, w) / 2.0**levels >= 96:
+        while min(shape) / 2.0**levels >= 96:
             levels += 1
     if not isinstance(levels, int | np.integer) or levels < 1:
         raise ValueError(f"levels must be a positive integer; got {levels!r}")
@@ -524,102 +590,134 @@ def register_frames(
         raise ValueError(f"tol must be positive; got {tol!r}")
     if not 0.0 < keep_fraction <= 1.0:
         raise ValueError(f"keep_fraction must be in (0, 1]; got {keep_fraction!r}")
+    return levels
 
-    # The log floor: a small fraction of the bright end, so that noise in the dark does
-    # not turn into strong log gradients.
-    floor = 0.05 * float(np.percentile(arr[reference][region], 99.0)) + 1e-6
-    pyramids = [_pyramid(arr[k], levels) for k in range(n)]
-    mask_pyr = _pyramid(region.astype(np.float32), levels)
 
-    # Reference data per level: features at the informative pixels, steepest descent.
+def _log_floor(reference_frame, region) -> float:
+    """The log features' floor: 5 % of the reference's bright end (99th percentile).
+
+    Noise in the dark then does not turn into strong log gradients.
+    """
+    return 0.05 * float(np.percentile(reference_frame[region], 99.0)) + 1e-6
+
+
+def _level_features(image, method, floor, base_w) -> np.ndarray:
+    """Alignment channels of one pyramid level (intensity normalised on ``base_w``)."""
+    feat = _features(image, method, floor)
+    if method == "intensity":
+        feat = _normalise_intensity(feat, base_w)
+    return feat
+
+
+def _reference_levels(pyramid, region, method, floor, levels_used, keep_fraction) -> dict:
+    """Per pyramid level in ``levels_used``: the reference's (_LevelData, mask weight).
+
+    The features at the informative pixels and their steepest-descent rows.
+    """
+    mask_pyr = _pyramid(region.astype(np.float32), max(levels_used) + 1)
     ref_levels = {}
-    for lev in range(finest_level, levels):
+    for lev in levels_used:
         base_w = (mask_pyr[lev] > 0.5).astype(np.float32)
-        feat = _features(pyramids[reference][lev], method, floor)
-        if method == "intensity":
-            feat = _normalise_intensity(feat, base_w)
+        feat = _level_features(pyramid[lev], method, floor, base_w)
         ref_levels[lev] = (_level_data(feat, base_w, keep_fraction), base_w)
+    return ref_levels
 
+
+def _register_in_time_order(pyramids, ref_levels, u, reference, centre, **options):
+    """Register every frame, nearest in time to the reference first.
+
+    Each frame starts from the constant-velocity prediction of those already registered
+    (the first from the identity), so that a long pass (large total motion) stays inside
+    the basin of convergence. ``u`` (n,) is each frame's time since the reference's.
+
+    Returns
+    -------
+    warps : ndarray of shape (n, 3, 3)
+    figures : dict
+        ``residual_before``, ``residual_after``, ``iterations``, ``converged`` and
+        ``overlap``, each of shape (n,), as :class:`Registration` holds them.
+    """
+    n = len(pyramids)
     warps = np.zeros((n, 3, 3))
-    before = np.zeros(n)
-    after = np.zeros(n)
-    iterations = np.zeros(n, dtype=int)
-    converged = np.ones(n, dtype=bool)
-    overlap = np.ones(n)
-    centre_full = ((w - 1) / 2.0, (h - 1) / 2.0)
-    u_all = times - times[reference]
+    figures = {
+        "residual_before": np.zeros(n),
+        "residual_after": np.zeros(n),
+        "iterations": np.zeros(n, dtype=int),
+        "converged": np.ones(n, dtype=bool),
+        "overlap": np.ones(n),
+    }
     warps[reference] = np.eye(3)
     done: list[int] = []
-    # Frames nearest in time to the reference first; each later one starts from the
-    # constant-velocity prediction of those already registered, so that a long pass
-    # (large total motion) stays inside the basin of convergence.
-    for k in sorted((k for k in range(n) if k != reference), key=lambda j: abs(u_all[j])):
-        if done:
-            stacked = np.stack([warps[j] for j in [reference, *done]])
-            u_done = np.array([u_all[j] for j in [reference, *done]])
-            vel, _ = _fit_constant_velocity(stacked, u_done, 0, centre_full)
-            m_full = _velocity_warp(vel, u_all[k], centre_full)
-        else:
-            m_full = np.eye(3)
-        total_it = 0
-        conv = False
-        for lev in range(levels - 1, finest_level - 1, -1):
-            ref, base_w = ref_levels[lev]
-            img = _features(pyramids[k][lev], method, floor)
-            if method == "intensity":
-                img = _normalise_intensity(img, base_w)
-            s = _level_matrix(lev)
-            m_lev = s @ m_full @ np.linalg.inv(s)
-            m_lev, it, conv, rms, ov = _align_level(ref, img, m_lev, max_iter=max_iter, tol=tol)
-            if lev == levels - 1:
-                before[k] = _rms_identity(ref, img)
-            total_it += it
-            m_full = np.linalg.inv(s) @ m_lev @ s
-            after[k] = rms
-            overlap[k] = ov
-        warps[k] = m_full
-        iterations[k] = total_it
-        converged[k] = conv
+    for k in sorted((k for k in range(n) if k != reference), key=lambda j: abs(u[j])):
+        start = _predicted_warp(warps, u, [reference, *done], u[k], centre)
+        warps[k], frame_figures = _align_frame(pyramids[k], ref_levels, start, **options)
+        for name, value in frame_figures.items():
+            figures[name][k] = value
         done.append(k)
+    return warps, figures
 
-    meta = {
-        "mask": mask_kind,
-        "mask_fraction": float(region.mean()),
-        "levels": int(levels),
-        "finest_level": int(finest_level),
-        "model": model,
-        "time_unit": unit,
+
+def _predicted_warp(warps, u, registered, u_k, centre) -> np.ndarray:
+    """The 3x3 warp at time ``u_k`` that the frames ``registered`` (reference first) predict.
+
+    The identity when only the reference is registered.
+    """
+    if len(registered) == 1:
+        return np.eye(3)
+    stacked = np.stack([warps[j] for j in registered])
+    u_done = np.array([u[j] for j in registered])
+    vel, _ = _fit_constant_velocity(stacked, u_done, 0, centre)
+    return _velocity_warp(vel, u_k, centre)
+
+
+def _align_frame(pyramid, ref_levels, m_full, *, method, floor, max_iter, tol):
+    """Align one frame's pyramid on the reference, coarse to fine, from warp ``m_full``.
+
+    Returns the full-resolution 3x3 warp and the frame's figures (see
+    :func:`_register_in_time_order`).
+    """
+    coarsest = max(ref_levels)
+    total_it = 0
+    for lev in sorted(ref_levels, reverse=True):
+        ref, base_w = ref_levels[lev]
+        img = _level_features(pyramid[lev], method, floor, base_w)
+        s = _level_matrix(lev)
+        m_lev = s @ m_full @ np.linalg.inv(s)
+        m_lev, it, conv, rms, ov = _align_level(ref, img, m_lev, max_iter=max_iter, tol=tol)
+        if lev == coarsest:
+            before = _rms_identity(ref, img)
+        total_it += it
+        m_full = np.linalg.inv(s) @ m_lev @ s
+    figures = {
+        "residual_before": before,
+        "residual_after": rms,
+        "iterations": total_it,
+        "converged": conv,
+        "overlap": ov,
     }
-    dark_warp = None
-    if model == "constant-velocity":
-        centre = ((w - 1) / 2.0, (h - 1) / 2.0)
-        u = times - times[reference]
-        velocity, used = _fit_constant_velocity(warps, u, reference, centre)
-        meta["free_warps"] = warps[:, :2].tolist()
-        meta["velocity"] = velocity
-        meta["frames_in_fit"] = used
-        model_warps = np.stack([_velocity_warp(velocity, uk, centre) for uk in u])
+    return m_full, figures
+
+
+def _constant_velocity_warps(warps, u, reference, centre, u_dark):
+    """The constant-velocity model's warps (n, 3, 3) fitted to the free per-frame warps.
+
+    ``u`` (n,) is each frame's time since the reference's, ``u_dark`` the dark frame's
+    (or None). Returns (model warps, the dark frame's (2, 3) warp or None, meta):
+    ``meta`` holds the free warps, the velocity, the frames kept in the fit and each
+    free warp's distance from the model.
+    """
+    velocity, used = _fit_constant_velocity(warps, u, reference, centre)
+    model_warps = np.stack([_velocity_warp(velocity, uk, centre) for uk in u])
+    meta = {
+        "free_warps": warps[:, :2].tolist(),
+        "velocity": velocity,
+        "frames_in_fit": used,
         # How far each frame's own estimate is from the smooth motion: large values on
         # frames kept in the fit mean the walker did not move smoothly.
-        meta["model_deviation_px"] = _model_deviation(warps, model_warps, centre)
-        warps = model_warps
-        if dark_timestamp is not None:
-            dark_warp = _velocity_warp(velocity, float(dark_timestamp) - times[reference], centre)[
-                :2
-            ]
-    return Registration(
-        warps=warps[:, :2],
-        reference=int(reference),
-        shape=(h, w),
-        method=method,
-        residual_before=before,
-        residual_after=after,
-        iterations=iterations,
-        converged=converged,
-        overlap=overlap,
-        dark_warp=dark_warp,
-        meta=meta,
-    )
+        "model_deviation_px": _model_deviation(warps, model_warps, centre),
+    }
+    dark_warp = None if u_dark is None else _velocity_warp(velocity, u_dark, centre)[:2]
+    return model_warps, dark_warp, meta
 
 
 def _velocity_warp(velocity: dict, u: float, centre) -> np.ndarray:
@@ -779,6 +877,40 @@ def apply_registration(
         records the warps, figures and irradiance gains; its dark frame is warped with
         ``registration.dark_warp`` (refused when there is none).
     """
+    fs = _check_apply_options(frameset_or_frames, registration, interpolation, irradiance)
+    arr = _frames_like(registration, fs.frames if fs is not None else frameset_or_frames)
+    if light_positions is None and fs is not None:
+        light_positions = fs.light_positions
+    irradiance, gains = _irradiance_choice(
+        registration, irradiance, light_positions, subject_distance_m
+    )
+    dtype = arr.dtype if arr.dtype.kind == "f" else np.float32
+    dark = None
+    if fs is not None and fs.dark is not None:
+        dark = _warp(fs.dark, registration.dark_warp, registration.shape, interpolation, dtype)
+        if interpolation == "cubic":
+            np.maximum(dark, 0.0, out=dark)
+    out = _warped_frames(arr, registration, gains, dark, interpolation, dtype)
+    if fs is None:
+        return out
+    meta = dict(fs.meta)
+    record = registration.to_dict()
+    record["interpolation"] = interpolation
+    record["coverage_fraction"] = float(registration.coverage().mean())
+    record["irradiance"] = irradiance
+    record["irradiance_gains"] = gains.tolist()
+    if fs.timestamps is not None:
+        # Every frame now shows the subject at the reference frame's instant.
+        record["timestamps_before"] = fs.timestamps.tolist()
+    meta[REGISTRATION_META_KEY] = record
+    changes = {"frames": out, "meta": meta}
+    if dark is not None:
+        changes["dark"] = dark
+    return fs.replace(**changes)
+
+
+def _check_apply_options(frameset_or_frames, registration, interpolation, irradiance):
+    """Check :func:`apply_registration`'s options; returns the FrameSet or None."""
     if not isinstance(registration, Registration):
         raise ValueError(f"registration must be a Registration; got {type(registration).__name__}")
     check_option("interpolation", interpolation, tuple(INTERPOLATIONS))
@@ -790,47 +922,58 @@ def apply_registration(
             "the FrameSet itself (its dark_timestamp gives the dark frame's warp) or "
             "subtract the ambient light first"
         )
-    arr = check_array("frames", fs.frames if fs is not None else frameset_or_frames, ndim=3)
+    return fs
+
+
+def _frames_like(registration, frames) -> np.ndarray:
+    """The frames (n_frames, H, W), checked against the registration's size."""
+    arr = check_array("frames", frames, ndim=3)
     if arr.shape[0] != registration.n_frames or arr.shape[1:] != tuple(registration.shape):
         raise ValueError(
             f"frames must have shape ({registration.n_frames}, {registration.shape[0]}, "
             f"{registration.shape[1]}) like the registration; got {arr.shape}"
         )
-    if light_positions is None and fs is not None:
-        light_positions = fs.light_positions
+    return arr
+
+
+def _irradiance_choice(registration, irradiance, light_positions, subject_distance_m):
+    """The irradiance correction that runs ("auto" resolved) and its gains (n_frames,)."""
     if irradiance == "auto":
         irradiance = "none" if light_positions is None else "inverse-square"
     if irradiance == "inverse-square" and light_positions is None:
         raise ValueError(
             "irradiance='inverse-square' needs light_positions (the frame set has none)"
         )
-    gains = (
-        irradiance_gains(registration, light_positions, subject_distance_m)
-        if irradiance == "inverse-square"
-        else np.ones(registration.n_frames)
+    if irradiance == "inverse-square":
+        return irradiance, irradiance_gains(registration, light_positions, subject_distance_m)
+    return irradiance, np.ones(registration.n_frames)
+
+
+def _warp(image, matrix, shape, interpolation, dtype) -> np.ndarray:
+    """``image`` warped onto the reference by the (2, 3) ``matrix``; 0 where uncovered."""
+    h, w = shape
+    return cv2.warpAffine(
+        np.ascontiguousarray(image, dtype=dtype),
+        matrix,
+        (w, h),
+        flags=INTERPOLATIONS[interpolation] | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0.0,
     )
-    dtype = arr.dtype if arr.dtype.kind == "f" else np.float32
-    h, w = registration.shape
-    flags = INTERPOLATIONS[interpolation] | cv2.WARP_INVERSE_MAP
 
-    def warp(image, matrix):
-        return cv2.warpAffine(
-            np.ascontiguousarray(image, dtype=dtype),
-            matrix,
-            (w, h),
-            flags=flags,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=0.0,
-        )
 
-    dark = None
-    if fs is not None and fs.dark is not None:
-        dark = warp(fs.dark, registration.dark_warp)
-        if interpolation == "cubic":
-            np.maximum(dark, 0.0, out=dark)
+def _warped_frames(arr, registration, gains, dark, interpolation, dtype) -> np.ndarray:
+    """Every frame warped onto the reference, its flash light scaled by its gain.
+
+    With a (warped) dark frame only the flash light is scaled: ``g (frame - dark) + dark``.
+    Cubic overshoots below zero are clipped.
+    """
     out = np.empty(arr.shape, dtype=dtype)
     for k in range(arr.shape[0]):
-        frame = arr[k] if k == registration.reference else warp(arr[k], registration.warps[k])
+        if k == registration.reference:
+            frame = arr[k]
+        else:
+            frame = _warp(arr[k], registration.warps[k], registration.shape, interpolation, dtype)
         if interpolation == "cubic":
             frame = np.maximum(frame, 0.0)
         if gains[k] != 1.0:
@@ -839,19 +982,4 @@ def apply_registration(
             else:
                 frame = (gains[k] * frame).astype(dtype)
         out[k] = frame
-    if fs is None:
-        return out
-    meta = dict(fs.meta)
-    record = registration.to_dict()
-    record["interpolation"] = interpolation
-    record["coverage_fraction"] = float(registration.coverage().mean())
-    record["irradiance"] = irradiance
-    record["irradiance_gains"] = gains.tolist()
-    meta[REGISTRATION_META_KEY] = record
-    changes = {"frames": out, "meta": meta}
-    if dark is not None:
-        changes["dark"] = dark
-    if fs.timestamps is not None:
-        # Every frame now shows the subject at the reference frame's instant.
-        meta[REGISTRATION_META_KEY]["timestamps_before"] = fs.timestamps.tolist()
-    return fs.replace(**changes)
+    return out
