@@ -463,6 +463,55 @@ def register_scans(
     -------
     RegisteredScans
     """
+    images = _check_scans(scans, interpolation)
+    H, W = images[0].shape
+    grids = []
+    for k, img in enumerate(images):
+        try:
+            grids.append(find_checkerboard(img, pattern_size, max_detect_side=max_detect_side))
+        except ValueError as exc:
+            raise ValueError(f"scan {k}: {exc}") from None
+    ref = grids[0]
+    outline = _board_outline(ref)
+    options = _rigid_candidates(images, grids)
+    choice, sense = _turning_direction(options, images, outline)
+    _check_turns(choice, sense, max_corner_residual_px)
+    transforms = np.zeros((4, 2, 3))
+    residuals = np.zeros(4)
+    for k, (_, rot, trans, rms, _) in enumerate(choice):
+        transforms[k, :, :2] = rot
+        transforms[k, :, 2] = trans
+        residuals[k] = rms
+    # report each turn next to its nominal value (e.g. 269.8 rather than -90.2)
+    rotations = np.array(
+        [sense * 90.0 * k + _turn_error(c[0], sense * 90.0 * k) for k, c in enumerate(choice)]
+    )
+    rotations[0] = 0.0
+    covered, board = _coverage_and_board((H, W), transforms, outline)
+    x, y, w, h = _region_of_interest(roi, covered & ~board, (H, W))
+    sl = (slice(y, y + h), slice(x, x + w))
+    warped = _warp_crops(images, transforms, (x, y, w, h), interpolation)
+    mask = covered[sl] & ~board[sl] & np.all(np.isfinite(warped), axis=0)
+    matched = np.stack([c[4] for c in choice])
+    mapped = [
+        matched[k].reshape(-1, 2) @ transforms[k, :, :2].T + transforms[k, :, 2] for k in (1, 2, 3)
+    ]
+    all_res = np.concatenate([m - ref.reshape(-1, 2) for m in mapped])
+    return RegisteredScans(
+        scans=warped,
+        mask=mask,
+        rotations_deg=rotations,
+        transforms=transforms,
+        corner_residual_px=residuals,
+        corner_residual_rms_px=float(np.sqrt(np.mean(np.sum(all_res**2, axis=1)))),
+        roi=(x, y, w, h),
+        corners=matched,
+        board_mask=board[sl],
+    )
+
+
+def _check_scans(scans, interpolation) -> list[np.ndarray]:
+    """The four scans as float32 (H, W) images of one size (and check ``interpolation``)."""
     if len(scans) != 4:
         raise ValueError(f"scans must hold 4 images (0, 90, 180, 270 degrees); got {len(scans)}")
     images = [np.asarray(s, dtype=np.float32) for s in scans]
@@ -477,23 +526,18 @@ def register_scans(
             )
     if interpolation not in ("cubic", "linear"):
         raise ValueError(f"interpolation must be one of 'cubic', 'linear'; got {interpolation!r}")
-    H, W = images[0].shape
-    grids = []
-    for k, img in enumerate(images):
-        try:
-            grids.append(find_checkerboard(img, pattern_size, max_detect_side=max_detect_side))
-        except ValueError as exc:
-            raise ValueError(f"scan {k}: {exc}") from None
+    return images
 
-    ref = grids[0]
-    ref_dark = _first_cell_is_dark(images[0], ref)
-    ref_pts = ref.reshape(-1, 2)
-    # the board's outline: the inner corners' grid extended by two squares on every side
-    # (its outer squares and the white margin)
+
+def _board_outline(ref: np.ndarray) -> np.ndarray:
+    """The board's outline (4, 2): the inner corners' grid extended by two squares.
+
+    Two squares on every side: the board's outer squares and its white margin.
+    """
     rows_n, cols_n = ref.shape[:2]
     du = (ref[0, -1] - ref[0, 0]) / (cols_n - 1)
     dv = (ref[-1, 0] - ref[0, 0]) / (rows_n - 1)
-    outline = np.array(
+    return np.array(
         [
             ref[0, 0] - 2 * du - 2 * dv,
             ref[0, -1] + 2 * du - 2 * dv,
@@ -501,12 +545,20 @@ def register_scans(
             ref[-1, 0] - 2 * du + 2 * dv,
         ]
     )
-    step = float(np.median(np.linalg.norm(np.diff(ref, axis=1), axis=-1)))
 
-    # For each scan: the re-orderings that fit a rigid motion and show the same colours.
-    options: list[list[tuple[float, np.ndarray, np.ndarray, float, np.ndarray]]] = [
-        [(0.0, np.eye(2), np.zeros(2), 0.0, ref)]
-    ]
+
+def _rigid_candidates(images, grids) -> list[list[tuple]]:
+    """For each scan: the re-orderings of its corners that fit a rigid motion onto the
+    first scan's and show the same colours.
+
+    Each candidate is (xy turn in degrees, rotation (2, 2), translation (2,), corner
+    RMS, re-ordered grid); the first scan has only its own, the identity.
+    """
+    ref = grids[0]
+    ref_dark = _first_cell_is_dark(images[0], ref)
+    ref_pts = ref.reshape(-1, 2)
+    step = float(np.median(np.linalg.norm(np.diff(ref, axis=1), axis=-1)))
+    options = [[(0.0, np.eye(2), np.zeros(2), 0.0, ref)]]
     for k in range(1, 4):
         cands = []
         for g in _grid_symmetries(grids[k]):
@@ -524,18 +576,29 @@ def register_scans(
                 "motion (is the scan mirrored, or the board bent?)"
             )
         options.append(cands)
+    return options
 
-    def deviation(angle, nominal):
-        return abs((angle - nominal + 180.0) % 360.0 - 180.0)
 
+def _turn_error(angle: float, nominal: float) -> float:
+    """``angle - nominal`` (degrees) wrapped to [-180, 180)."""
+    return (angle - nominal + 180.0) % 360.0 - 180.0
+
+
+def _turning_direction(options, images, outline):
+    """Pick each scan's candidate for the turning direction that fits best.
+
+    For each direction (``sense`` +1: counterclockwise turns of 90 k degrees, -1:
+    clockwise), each scan's candidate nearest the nominal turn. Returns (the chosen
+    candidate per scan, sense).
+    """
     fits = []
     for sense in (1.0, -1.0):
         choice, total = [options[0][0]], 0.0
         for k in range(1, 4):
             nominal = sense * 90.0 * k
-            c = min(options[k], key=lambda o, n=nominal: deviation(o[0], n))
+            c = min(options[k], key=lambda o, n=nominal: abs(_turn_error(o[0], n)))
             choice.append(c)
-            total += deviation(c[0], nominal)
+            total += abs(_turn_error(c[0], nominal))
         fits.append((total, choice, sense))
     fits.sort(key=lambda f: f[0])
     same = all(a[4] is b[4] for a, b in zip(fits[0][1], fits[1][1], strict=True))
@@ -545,8 +608,13 @@ def register_scans(
         # scans resemble the first scan off the board.
         fits.sort(key=lambda f: -_content_agreement(images, [c[1:3] for c in f[1]], outline))
     _, choice, sense = fits[0]
+    return choice, sense
+
+
+def _check_turns(choice, sense, max_corner_residual_px) -> None:
+    """Refuse turns far from their nominal value, and corners that fit poorly."""
     for k in range(1, 4):
-        dev = deviation(choice[k][0], sense * 90.0 * k)
+        dev = abs(_turn_error(choice[k][0], sense * 90.0 * k))
         if dev > 30.0:
             raise ValueError(
                 f"scan {k} is turned by {choice[k][0]:.1f} degrees from scan 0; expected about "
@@ -558,24 +626,14 @@ def register_scans(
                 f"max_corner_residual_px={max_corner_residual_px}"
             )
 
-    transforms = np.zeros((4, 2, 3))
-    residuals = np.zeros(4)
-    for k, (_, rot, trans, rms, _) in enumerate(choice):
-        transforms[k, :, :2] = rot
-        transforms[k, :, 2] = trans
-        residuals[k] = rms
-    # report each turn next to its nominal value (e.g. 269.8 rather than -90.2)
-    rotations = np.array(
-        [
-            sense * 90.0 * k + ((c[0] - sense * 90.0 * k + 180.0) % 360.0 - 180.0)
-            for k, c in enumerate(choice)
-        ]
-    )
-    rotations[0] = 0.0
 
-    # Where all four scans have a value (scan k's frame mapped into the first's, less a
-    # two-pixel margin for the interpolation), and the board: the inner corners' grid
-    # extended by two squares on every side (the outer squares and the white margin).
+def _coverage_and_board(shape, transforms, outline):
+    """Pixels (H, W) of the first scan where all four scans have a value, and the board's.
+
+    A scan's frame is mapped into the first's less a two-pixel margin for the
+    interpolation; the board is its ``outline``.
+    """
+    H, W = shape
     covered = np.ones((H, W), dtype=np.uint8)
     frame = np.array([[2, 2], [W - 3, 2], [W - 3, H - 3], [2, H - 3]], dtype=np.float64)
     for k in range(1, 4):
@@ -585,32 +643,41 @@ def register_scans(
         covered &= one
     board = np.zeros((H, W), dtype=np.uint8)
     cv2.fillConvexPoly(board, np.round(outline * 16).astype(np.int32), 1, cv2.LINE_8, 4)
-    covered = covered.astype(bool)
-    board = board.astype(bool)
+    return covered.astype(bool), board.astype(bool)
 
+
+def _region_of_interest(roi, usable, shape) -> tuple[int, int, int, int]:
+    """The crop (x, y, w, h) that ``roi`` asks for ("auto": the largest rectangle of
+    ``usable`` pixels, "full", or a rectangle inside the first scan)."""
+    H, W = shape
     if isinstance(roi, str):
         if roi == "auto":
-            x, y, w, h = _auto_roi(covered & ~board, block=max(1, int(math.ceil(max(H, W) / 256))))
-        elif roi == "full":
-            x, y, w, h = 0, 0, W, H
-        else:
-            raise ValueError(f"roi must be 'auto', 'full' or (x, y, w, h); got {roi!r}")
-    else:
-        try:
-            x, y, w, h = (int(v) for v in roi)
-        except (TypeError, ValueError):
-            raise ValueError(f"roi must be 'auto', 'full' or (x, y, w, h); got {roi!r}") from None
-        if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > W or y + h > H:
-            raise ValueError(
-                f"roi must lie inside the first scan of size {W}x{H} (width x height); "
-                f"got x={x}, y={y}, w={w}, h={h}"
-            )
-    sl = (slice(y, y + h), slice(x, x + w))
+            return _auto_roi(usable, block=max(1, int(math.ceil(max(H, W) / 256))))
+        if roi == "full":
+            return 0, 0, W, H
+        raise ValueError(f"roi must be 'auto', 'full' or (x, y, w, h); got {roi!r}")
+    try:
+        x, y, w, h = (int(v) for v in roi)
+    except (TypeError, ValueError):
+        raise ValueError(f"roi must be 'auto', 'full' or (x, y, w, h); got {roi!r}") from None
+    if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > W or y + h > H:
+        raise ValueError(
+            f"roi must lie inside the first scan of size {W}x{H} (width x height); "
+            f"got x={x}, y={y}, w={w}, h={h}"
+        )
+    return x, y, w, h
 
-    # warp only the crop: output pixel d samples scan k at inverse(M_k) (d + (x, y))
+
+def _warp_crops(images, transforms, roi, interpolation) -> np.ndarray:
+    """The crop ``roi`` (x, y, w, h) of every scan in the first scan's frame, (4, h, w).
+
+    Only the crop is warped: output pixel d samples scan k at inverse(M_k) (d + (x, y));
+    NaN where a scan has no value.
+    """
+    x, y, w, h = roi
     flag = cv2.INTER_CUBIC if interpolation == "cubic" else cv2.INTER_LINEAR
     warped = np.empty((4, h, w), dtype=np.float32)
-    warped[0] = images[0][sl]
+    warped[0] = images[0][y : y + h, x : x + w]
     for k in range(1, 4):
         a_inv = np.linalg.inv(transforms[k, :, :2])
         b_inv = -a_inv @ transforms[k, :, 2]
@@ -623,20 +690,4 @@ def register_scans(
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=float("nan"),
         )
-    mask = covered[sl] & ~board[sl] & np.all(np.isfinite(warped), axis=0)
-    matched = np.stack([c[4] for c in choice])
-    mapped = [
-        matched[k].reshape(-1, 2) @ transforms[k, :, :2].T + transforms[k, :, 2] for k in (1, 2, 3)
-    ]
-    all_res = np.concatenate([m - ref_pts for m in mapped])
-    return RegisteredScans(
-        scans=warped,
-        mask=mask,
-        rotations_deg=rotations,
-        transforms=transforms,
-        corner_residual_px=residuals,
-        corner_residual_rms_px=float(np.sqrt(np.mean(np.sum(all_res**2, axis=1)))),
-        roi=(x, y, w, h),
-        corners=matched,
-        board_mask=board[sl],
-    )
+    return warped
