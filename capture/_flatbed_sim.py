@@ -211,6 +211,169 @@ def _board_value(bx, by, cols, rows):
     return out
 
 
+_PLATE_ALBEDO = 0.80  # the clamp's plate around the coin and the board
+
+
+@dataclass(frozen=True, eq=False)
+class _Clamp:
+    """The clamp in the first scan's xy frame: its board, its coin and its four turns.
+
+    Attributes
+    ----------
+    centre : ndarray of shape (2,)
+        The turn centre (xy).
+    board_origin : ndarray of shape (2,)
+        The board's bottom-left corner (xy).
+    square : float
+        Side of one board square in pixels.
+    pattern_size : tuple of int
+        Inner corners of the board, (columns, rows).
+    relief : _Relief
+        The coin.
+    thetas : ndarray of shape (4,)
+        Counterclockwise turn from the first scan to scan k (radians).
+    shifts : ndarray of shape (4, 2)
+        Shift (xy) of the clamp in scan k.
+    """
+
+    centre: np.ndarray
+    board_origin: np.ndarray
+    square: float
+    pattern_size: tuple[int, int]
+    relief: _Relief
+    thetas: np.ndarray
+    shifts: np.ndarray
+
+    @classmethod
+    def laid_out(cls, shape, pattern_size, rng, max_angle_jitter_deg, max_shift_px) -> _Clamp:
+        """The clamp filling a scan window of ``shape``, with random turns and shifts.
+
+        The turn centre is near the image centre; the board lies along the top edge of
+        the central square and the coin below it, so that every part stays in the window
+        after the turns. ``rng`` draws the coin's details, then the turns, then the
+        shifts.
+        """
+        H, W = shape
+        cols, rows = pattern_size
+        side = min(H, W)
+        centre = np.array([(W - 1) / 2.0, -(H - 1) / 2.0])
+        half = side / 2.0
+        square = 0.62 * side / (cols + 3)  # board plus its white margin: 62 % of the side
+        board_w = (cols + 1) * square
+        board_h = (rows + 1) * square
+        board_origin = centre + np.array([-board_w / 2.0, half - 0.06 * side - board_h])
+        coin_top = board_origin[1] - 1.6 * square
+        coin_radius = 0.5 * (coin_top - (centre[1] - half + 0.06 * side))
+        coin_radius = min(coin_radius, 0.42 * side)
+        coin_centre = np.array([centre[0], coin_top - coin_radius])
+        relief = _Relief(coin_centre, coin_radius, rng)
+        jitter = rng.uniform(-max_angle_jitter_deg, max_angle_jitter_deg, 3)
+        thetas = np.deg2rad(np.array([0.0, 90.0, 180.0, 270.0]) + np.concatenate([[0.0], jitter]))
+        shifts = np.vstack([[0.0, 0.0], rng.uniform(-max_shift_px, max_shift_px, size=(3, 2))])
+        return cls(centre, board_origin, square, (cols, rows), relief, thetas, shifts)
+
+    def to_object(self, xk, yk, k):
+        """xy points of scan k -> xy points of the object in the first scan's frame."""
+        rinv = _rot(-self.thetas[k])
+        dx = xk - self.centre[0] - self.shifts[k, 0]
+        dy = yk - self.centre[1] - self.shifts[k, 1]
+        return (
+            rinv[0, 0] * dx + rinv[0, 1] * dy + self.centre[0],
+            rinv[1, 0] * dx + rinv[1, 1] * dy + self.centre[1],
+        )
+
+    def board_value(self, ox, oy):
+        """The board's reflectance at object xy points (NaN off the board)."""
+        bx, by = self.board_coords(ox, oy)
+        return _board_value(bx, by, *self.pattern_size)
+
+    def board_coords(self, ox, oy):
+        """Object xy points in board units (squares from the board's origin)."""
+        return (ox - self.board_origin[0]) / self.square, (oy - self.board_origin[1]) / self.square
+
+    def relief_normals(self, ox, oy):
+        """The coin's height and unit normal (h, nx, ny, nz) at object xy points."""
+        h, gx, gy = self.relief.evaluate(ox, oy)
+        nz = 1.0 / np.sqrt(1.0 + gx * gx + gy * gy)
+        return h, -gx * nz, -gy * nz, nz
+
+    @property
+    def relief_margin(self) -> float:
+        """How far beyond the coin's radius its soft edge is evaluated (pixels)."""
+        return 6 * self.relief.edge_w
+
+    def fill_truth(self, px, py, truth: dict) -> None:
+        """Write the ground truth at xy points of the first scan into ``truth``'s arrays.
+
+        ``truth`` holds views of ``normals``, ``height``, ``albedo``, ``object_mask`` and
+        ``board_mask`` of the points' shape; off the coin they are left as they are.
+        """
+        near_coin = self.relief.inside(px, py, margin=self.relief_margin)
+        if near_coin.any():
+            h, nx, ny, nz = self.relief_normals(px[near_coin], py[near_coin])
+            truth["height"][near_coin] = h
+            truth["normals"][near_coin] = np.stack([nx, ny, nz], axis=-1)
+            truth["albedo"][near_coin] = self.relief.albedo(px[near_coin], py[near_coin])
+        truth["object_mask"][...] = self.relief.inside(px, py)
+        truth["board_mask"][...] = np.isfinite(self.board_value(px, py))
+
+    def scan(self, px, py, r0, k, light, n_sub):
+        """Noise-free intensities of scan k at its xy points ``px, py`` (rows from ``r0``).
+
+        The coin is point-sampled; the flat printed board is supersampled by
+        ``n_sub`` x ``n_sub`` near its lines (anti-aliasing).
+        """
+        cols, rows = self.pattern_size
+        ox, oy = self.to_object(px, py, k)
+        image = np.full(px.shape, _PLATE_ALBEDO * light[2])
+        near_coin = self.relief.inside(ox, oy, margin=self.relief_margin)
+        if near_coin.any():
+            _, nx0, ny0, nz = self.relief_normals(ox[near_coin], oy[near_coin])
+            c, s = np.cos(self.thetas[k]), np.sin(self.thetas[k])
+            nxk = c * nx0 - s * ny0  # the normal turned with the clamp into scan k
+            nyk = s * nx0 + c * ny0
+            cos = np.maximum(nxk * light[0] + nyk * light[1] + nz * light[2], 0.0)
+            image[near_coin] = self.relief.albedo(ox[near_coin], oy[near_coin]) * cos
+        bx, by = self.board_coords(ox, oy)
+        bval = _board_value(bx, by, cols, rows)
+        on = np.isfinite(bval)
+        if not on.any():
+            return image
+        # pixels whose footprint may cross a board line (in board units, from the centre)
+        edge_band = 0.75 / self.square
+        edge = (np.abs(bx - np.round(bx)) < edge_band) | (np.abs(by - np.round(by)) < edge_band)
+        edge &= (bx > -1 - edge_band) & (bx < cols + 2 + edge_band)
+        edge &= (by > -1 - edge_band) & (by < rows + 2 + edge_band)
+        val = np.where(on, bval, _PLATE_ALBEDO)
+        if edge.any():
+            er, ec = np.nonzero(edge)
+            val[er, ec] = self._supersampled_board(er + r0, ec, k, n_sub)
+        paint = on | edge
+        image[paint] = val[paint] * light[2]
+        return image
+
+    def _supersampled_board(self, er, ec, k, n_sub):
+        """Mean board (or plate) reflectance over the footprint of scan k's pixels (er, ec)."""
+        offs = (np.arange(n_sub) + 0.5) / n_sub - 0.5
+        acc = np.zeros(er.shape)
+        for dr in offs:
+            for dc in offs:
+                v = self.board_value(*self.to_object(ec + dc, -(er + dr), k))
+                acc += np.where(np.isfinite(v), v, _PLATE_ALBEDO)
+        return acc / (n_sub * n_sub)
+
+    def pixel_transforms(self) -> np.ndarray:
+        """Affine maps (4, 2, 3) from pixels (column, row) of scan k to the first scan's."""
+        transforms = np.zeros((4, 2, 3))
+        flip = np.diag([1.0, -1.0])  # u = (col, row); xy = (col, -row)
+        for k in range(4):
+            rinv = _rot(-self.thetas[k])
+            # xy0 = rinv (xyk - c - t) + c  ->  u0 = F xy0, xyk = F uk
+            transforms[k, :, :2] = flip @ rinv @ flip
+            transforms[k, :, 2] = flip @ (self.centre - rinv @ (self.centre + self.shifts[k]))
+        return transforms
+
+
 def simulate_flatbed(
     shape=(768, 768),
     *,
@@ -260,141 +423,42 @@ def simulate_flatbed(
     if not 5.0 <= alpha_deg <= 85.0:
         raise ValueError(f"alpha_deg must be within [5, 85]; got {alpha_deg}")
     rng = np.random.default_rng(seed)
-    side = min(H, W)
     if max_shift_px is None:
-        max_shift_px = 0.01 * side
-
-    # Clamp geometry in the first scan's xy frame (x = col, y = -row). The turn centre is
-    # near the image centre; the board lies along the top edge of the central square and
-    # the coin below it, so that every part stays in the window after the turns.
-    centre = np.array([(W - 1) / 2.0, -(H - 1) / 2.0])
-    half = side / 2.0
-    square = 0.62 * side / (cols + 3)  # board plus its white margin spans 62 % of the side
-    board_w = (cols + 1) * square
-    board_h = (rows + 1) * square
-    board_origin = centre + np.array([-board_w / 2.0, half - 0.06 * side - board_h])  # bottom-left
-    coin_top = board_origin[1] - 1.6 * square
-    coin_radius = 0.5 * (coin_top - (centre[1] - half + 0.06 * side))
-    coin_radius = min(coin_radius, 0.42 * side)
-    coin_centre = np.array([centre[0], coin_top - coin_radius])
-    relief = _Relief(coin_centre, coin_radius, rng)
-
-    thetas = np.deg2rad(
-        np.array([0.0, 90.0, 180.0, 270.0])
-        + np.concatenate([[0.0], rng.uniform(-max_angle_jitter_deg, max_angle_jitter_deg, 3)])
-    )
-    shifts = np.vstack([[0.0, 0.0], rng.uniform(-max_shift_px, max_shift_px, size=(3, 2))])
-
+        max_shift_px = 0.01 * min(H, W)
+    clamp = _Clamp.laid_out((H, W), (cols, rows), rng, max_angle_jitter_deg, max_shift_px)
     a = np.deg2rad(alpha_deg)
     phi = np.deg2rad(light_azimuth_deg)
     light = np.array([np.cos(a) * np.cos(phi), np.cos(a) * np.sin(phi), np.sin(a)])
 
-    plate = 0.80
-    relief_margin = 6 * relief.edge_w
-    n_sub = int(supersample)
-    offs = (np.arange(n_sub) + 0.5) / n_sub - 0.5
-    # pixels whose footprint may cross a board line (in board units, from the pixel centre)
-    edge_band = 0.75 / square
-
-    def to_object(xk, yk, k):
-        """xy points of scan k -> xy points of the object in the first scan's frame."""
-        rinv = _rot(-thetas[k])
-        dx = xk - centre[0] - shifts[k, 0]
-        dy = yk - centre[1] - shifts[k, 1]
-        return (
-            rinv[0, 0] * dx + rinv[0, 1] * dy + centre[0],
-            rinv[1, 0] * dx + rinv[1, 1] * dy + centre[1],
-        )
-
-    def board_coords(ox, oy):
-        return (ox - board_origin[0]) / square, (oy - board_origin[1]) / square
-
-    def relief_normals(ox, oy):
-        h, gx, gy = relief.evaluate(ox, oy)
-        nz = 1.0 / np.sqrt(1.0 + gx * gx + gy * gy)
-        return h, -gx * nz, -gy * nz, nz
-
     scans = np.empty((4, H, W), dtype=np.float32)
-    normals = np.zeros((H, W, 3))
-    normals[..., 2] = 1.0
-    height = np.zeros((H, W))
-    albedo = np.full((H, W), plate)
-    board_mask = np.zeros((H, W), dtype=bool)
-    object_mask = np.zeros((H, W), dtype=bool)
+    truth = {
+        "normals": np.zeros((H, W, 3)),
+        "height": np.zeros((H, W)),
+        "albedo": np.full((H, W), _PLATE_ALBEDO),
+        "object_mask": np.zeros((H, W), dtype=bool),
+        "board_mask": np.zeros((H, W), dtype=bool),
+    }
+    truth["normals"][..., 2] = 1.0
     band_rows = max(1, 2**19 // W)  # render in bands of rows to bound the memory
     for r0 in range(0, H, band_rows):
         r1 = min(H, r0 + band_rows)
         rr, cc = np.mgrid[r0:r1, 0:W]
         px = cc.astype(float)
         py = -rr.astype(float)
-        # ground truth in the first scan's frame
-        near_coin = relief.inside(px, py, margin=relief_margin)
-        if near_coin.any():
-            h, nx, ny, nz = relief_normals(px[near_coin], py[near_coin])
-            height[r0:r1][near_coin] = h
-            normals[r0:r1][near_coin] = np.stack([nx, ny, nz], axis=-1)
-            albedo[r0:r1][near_coin] = relief.albedo(px[near_coin], py[near_coin])
-        object_mask[r0:r1] = relief.inside(px, py)
-        board_mask[r0:r1] = np.isfinite(_board_value(*board_coords(px, py), cols, rows))
+        clamp.fill_truth(px, py, {name: value[r0:r1] for name, value in truth.items()})
         for k in range(4):
-            ox, oy = to_object(px, py, k)
-            image = np.full(px.shape, plate * light[2])
-            near_coin = relief.inside(ox, oy, margin=relief_margin)
-            if near_coin.any():
-                _, nx0, ny0, nz = relief_normals(ox[near_coin], oy[near_coin])
-                c, s = np.cos(thetas[k]), np.sin(thetas[k])
-                nxk = c * nx0 - s * ny0  # the normal turned with the clamp into scan k
-                nyk = s * nx0 + c * ny0
-                cos = np.maximum(nxk * light[0] + nyk * light[1] + nz * light[2], 0.0)
-                image[near_coin] = relief.albedo(ox[near_coin], oy[near_coin]) * cos
-            # the printed board is flat; pixels near a line are supersampled (anti-aliasing)
-            bx, by = board_coords(ox, oy)
-            bval = _board_value(bx, by, cols, rows)
-            on = np.isfinite(bval)
-            if on.any():
-                edge = (np.abs(bx - np.round(bx)) < edge_band) | (
-                    np.abs(by - np.round(by)) < edge_band
-                )
-                edge &= (bx > -1 - edge_band) & (bx < cols + 2 + edge_band)
-                edge &= (by > -1 - edge_band) & (by < rows + 2 + edge_band)
-                val = np.where(on, bval, plate)
-                if edge.any():
-                    er, ec = np.nonzero(edge)
-                    acc = np.zeros(er.shape)
-                    for dr in offs:
-                        for dc in offs:
-                            sx, sy = to_object(ec + dc, -(er + r0 + dr), k)
-                            v = _board_value(*board_coords(sx, sy), cols, rows)
-                            acc += np.where(np.isfinite(v), v, plate)
-                    val[er, ec] = acc / (n_sub * n_sub)
-                paint = on | edge
-                image[paint] = val[paint] * light[2]
+            image = clamp.scan(px, py, r0, k, light, int(supersample))
             image += rng.normal(0.0, noise, size=image.shape)
             scans[k, r0:r1] = np.clip(image, 0.0, 1.0)
-
-    # pixel maps scan k -> scan 0: u = (col, row); xy = (col, -row)
-    transforms = np.zeros((4, 2, 3))
-    flip = np.diag([1.0, -1.0])
-    for k in range(4):
-        rinv = _rot(-thetas[k])
-        A = flip @ rinv @ flip
-        # xy0 = rinv (xyk - c - t) + c  ->  u0 = F xy0, xyk = F uk
-        b = flip @ (centre - rinv @ (centre + shifts[k]))
-        transforms[k, :, :2] = A
-        transforms[k, :, 2] = b
     return SimulatedFlatbed(
         scans=scans,
-        normals=normals,
-        height=height,
-        albedo=albedo,
-        object_mask=object_mask,
-        board_mask=board_mask,
-        rotations_deg=np.rad2deg(thetas),
-        transforms=transforms,
+        **truth,
+        rotations_deg=np.rad2deg(clamp.thetas),
+        transforms=clamp.pixel_transforms(),
         alpha_deg=float(alpha_deg),
         light_azimuth_deg=float(light_azimuth_deg),
         noise=float(noise),
         pattern_size=(cols, rows),
-        square_px=float(square),
-        meta={"seed": int(seed), "shifts_xy": shifts, "coin_radius_px": float(coin_radius)},
+        square_px=float(clamp.square),
+        meta={"seed": int(seed), "shifts_xy": clamp.shifts, "coin_radius_px": clamp.relief.R},
     )
