@@ -77,59 +77,33 @@ def _grid():
     return np.meshgrid(u, v)
 
 
-# Mean procedural identity: name -> value. Feature tuples are (u, v, su, sv, amplitude) in mm.
-_MEAN = {
-    "head_a": 78.0,
-    "head_b": 112.0,
-    "head_c": 92.0,
-    "jaw_taper": 0.28,
-    "front_flatness": 1.45,
-    "brow": (28.0, 37.0, 15.0, 5.0, 4.0),
-    "glabella": (0.0, 33.0, 9.0, 7.0, 3.0),
-    "socket": (32.0, 22.0, 13.0, 9.0, -11.0),
-    "eyeball": (32.0, 21.0, 8.0, 5.0, 5.0),
-    "bridge_v": 24.0,
-    "tip_v": -8.0,
-    "tip_height": 24.0,
-    "nose_width": 8.5,
-    "ala": (14.0, -11.0, 6.0, 5.0, 7.0),
-    "cheekbone": (42.0, 2.0, 14.0, 12.0, 6.0),
-    "cheek": (35.0, -24.0, 16.0, 14.0, 4.0),
-    "upper_lip": (0.0, -33.0, 17.0, 4.5, 6.0),
-    "lower_lip": (0.0, -44.0, 14.0, 4.5, 6.0),
-    "chin": (0.0, -70.0, 16.0, 10.0, 9.0),
-    "sulcus": (0.0, -55.0, 14.0, 4.0, -3.0),
-    "temple": (60.0, 30.0, 10.0, 20.0, -5.0),
-    "hairline": 62.0,
-    "hair_curve": 0.006,
-    "skin_tone": 0.55,
-}
-# Standard deviations between people (same structure).
-_SPREAD = {
-    "head_a": 3.5,
-    "head_b": 4.5,
-    "head_c": 3.5,
-    "jaw_taper": 0.06,
-    "front_flatness": 0.12,
-    "brow": (2.0, 2.0, 2.0, 1.0, 1.2),
-    "glabella": (0.0, 2.0, 1.5, 1.5, 1.0),
-    "socket": (2.0, 2.0, 1.5, 1.2, 2.5),
-    "eyeball": (2.0, 2.0, 0.8, 0.6, 1.0),
-    "bridge_v": 2.5,
-    "tip_v": 2.5,
-    "tip_height": 3.5,
-    "nose_width": 1.2,
-    "ala": (1.8, 1.5, 1.0, 1.0, 1.5),
-    "cheekbone": (3.0, 3.0, 2.0, 2.0, 1.8),
-    "cheek": (3.0, 3.0, 2.5, 2.5, 1.5),
-    "upper_lip": (0.0, 2.0, 2.0, 0.8, 1.5),
-    "lower_lip": (0.0, 2.0, 2.0, 0.8, 1.5),
-    "chin": (0.0, 3.0, 2.5, 2.0, 2.5),
-    "sulcus": (0.0, 2.0, 2.0, 0.8, 1.0),
-    "temple": (3.0, 3.0, 2.0, 3.0, 1.5),
-    "hairline": 8.0,
-    "hair_curve": 0.002,
-    "skin_tone": 0.09,
+# The procedural identity: name -> (mean, standard deviation between people). Feature
+# tuples are (u, v, su, sv, amplitude) in mm.
+_PARAMETERS = {
+    "head_a": (78.0, 3.5),
+    "head_b": (112.0, 4.5),
+    "head_c": (92.0, 3.5),
+    "jaw_taper": (0.28, 0.06),
+    "front_flatness": (1.45, 0.12),
+    "brow": ((28.0, 37.0, 15.0, 5.0, 4.0), (2.0, 2.0, 2.0, 1.0, 1.2)),
+    "glabella": ((0.0, 33.0, 9.0, 7.0, 3.0), (0.0, 2.0, 1.5, 1.5, 1.0)),
+    "socket": ((32.0, 22.0, 13.0, 9.0, -11.0), (2.0, 2.0, 1.5, 1.2, 2.5)),
+    "eyeball": ((32.0, 21.0, 8.0, 5.0, 5.0), (2.0, 2.0, 0.8, 0.6, 1.0)),
+    "bridge_v": (24.0, 2.5),
+    "tip_v": (-8.0, 2.5),
+    "tip_height": (24.0, 3.5),
+    "nose_width": (8.5, 1.2),
+    "ala": ((14.0, -11.0, 6.0, 5.0, 7.0), (1.8, 1.5, 1.0, 1.0, 1.5)),
+    "cheekbone": ((42.0, 2.0, 14.0, 12.0, 6.0), (3.0, 3.0, 2.0, 2.0, 1.8)),
+    "cheek": ((35.0, -24.0, 16.0, 14.0, 4.0), (3.0, 3.0, 2.5, 2.5, 1.5)),
+    "upper_lip": ((0.0, -33.0, 17.0, 4.5, 6.0), (0.0, 2.0, 2.0, 0.8, 1.5)),
+    "lower_lip": ((0.0, -44.0, 14.0, 4.5, 6.0), (0.0, 2.0, 2.0, 0.8, 1.5)),
+    "chin": ((0.0, -70.0, 16.0, 10.0, 9.0), (0.0, 3.0, 2.5, 2.0, 2.5)),
+    "sulcus": ((0.0, -55.0, 14.0, 4.0, -3.0), (0.0, 2.0, 2.0, 0.8, 1.0)),
+    "temple": ((60.0, 30.0, 10.0, 20.0, -5.0), (3.0, 3.0, 2.0, 3.0, 1.5)),
+    "hairline": (62.0, 8.0),
+    "hair_curve": (0.006, 0.002),
+    "skin_tone": (0.55, 0.09),
 }
 _ASYMMETRIC = ("brow", "socket", "eyeball", "ala", "cheekbone", "cheek", "temple")
 
@@ -141,7 +115,7 @@ class FaceModel:
     Attributes
     ----------
     params : dict
-        Procedural shape and appearance parameters (see ``_MEAN``).
+        Procedural shape and appearance parameters (see ``_PARAMETERS``).
     texture_seed : int
         Seed of the person's albedo details (blemishes, skin texture, hair strands).
     mesh_height : ndarray or None
@@ -157,8 +131,7 @@ class FaceModel:
 def sample_identity(rng: np.random.Generator, pca_model: PcaFaceModel | None = None) -> FaceModel:
     """Draw one person: procedural parameters around the mean, or PCA coefficients."""
     params = {}
-    for key, mean in _MEAN.items():
-        sd = _SPREAD[key]
+    for key, (mean, sd) in _PARAMETERS.items():
         if isinstance(mean, tuple):
             base = np.asarray(mean) + rng.normal(size=len(mean)) * np.asarray(sd)
             params[key] = base
@@ -229,48 +202,106 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
     smile = float(expression.get("smile", 0.0))
     mouth = float(expression.get("mouth_open", 0.0))
     brow_raise = float(expression.get("brow_raise", 0.0))
-    p = dict(identity.params)
+    p = _with_expression(identity.params, smile, mouth, brow_raise)
     U, V = _grid()
-
-    # Terms that vary along one axis only are computed on one row (or column) and
-    # broadcast: the same operations per grid point, on 1/401 (1/541) of the points.
-    Vc = V[:, :1]
-    Ur = U[:1, :]
-    a, b, c = p["head_a"], p["head_b"], p["head_c"]
-    taper = 1.0 - p["jaw_taper"] * np.clip(-Vc / b, 0.0, 1.0) ** 2
-    r2 = (U / (a * taper)) ** 2 + (V / b) ** 2
+    height, r2 = _head_height(p, U, V, smile, mouth)
     inside = r2 < 1.0
-    base = c * np.sqrt(np.clip(1.0 - r2 ** p["front_flatness"], 0.0, None))
+    if identity.mesh_height is not None:
+        height = _blend_mesh(height, identity.mesh_height)
+    rng = np.random.default_rng(identity.texture_seed)
+    hair, strands = _hair(p, U, V, inside, rng)
+    hair_soft = cv2.GaussianBlur(hair.astype(np.float32), (0, 0), 4.0)
+    height = height + hair_soft * 7.0 + hair * strands * 0.8
+    height = np.where(inside, height, NO_SURFACE).astype(np.float32)
+    albedo, lips, eyes, nostrils = _albedo(p, U, V, rng, hair, strands)
+    specular, roughness = _gloss(U, V, rng, hair, lips)
+    eyes_grown = cv2.dilate(eyes.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    skin = inside & ~hair & ~eyes_grown & ~nostrils & (r2 < 0.97)
+    return FaceGrid(
+        height=height,
+        albedo=albedo,
+        specular=specular,
+        roughness=roughness,
+        skin=skin,
+        hair=hair & inside,
+        u0=float(U[0, 0]),
+        v0=float(V[0, 0]),
+        step=GRID_MM,
+    )
 
-    feat = np.zeros_like(U)
+
+def _with_expression(params: dict, smile: float, mouth: float, brow_raise: float) -> dict:
+    """A copy of the identity's parameters with the expression's features moved.
+
+    The brow rises, the cheeks lift and the lips widen with a smile; the lower lip and
+    the chin drop with an open mouth.
+    """
+    p = dict(params)
     brow = np.array(p["brow"], dtype=float)
     brow[1] += 3.0 * brow_raise
     p["brow"] = brow
-    feat += _bilateral(U, V, p, "brow")
-    feat += _gauss(U, V, *p["glabella"])
-    feat += _bilateral(U, V, p, "socket")
-    feat += _bilateral(U, V, p, "temple")
-    feat += _bilateral(U, V, p, "cheekbone")
     cheek = np.array(p["cheek"], dtype=float)
     cheek[4] += 2.5 * smile
     p["cheek"] = cheek
-    feat += _bilateral(U, V, p, "cheek")
-
-    # Nose: a ridge rising from the bridge to the tip, then falling to the philtrum.
-    bridge_v, tip_v, tip_h, width = p["bridge_v"], p["tip_v"], p["tip_height"], p["nose_width"]
-    t = np.clip((bridge_v - Vc) / (bridge_v - tip_v), 0.0, 1.0)
-    along = np.where(Vc >= tip_v, 0.25 + 0.75 * t**1.3, np.exp(-0.5 * ((Vc - tip_v) / 5.0) ** 2))
-    above = np.where(Vc > bridge_v, np.exp(-0.5 * ((Vc - bridge_v) / 6.0) ** 2), 1.0)
-    sigma_u = width * (0.55 + 0.45 * t)
-    feat += tip_h * along * above * np.exp(-0.5 * (U / sigma_u) ** 2)
-    feat += _bilateral(U, V, p, "ala")
-
-    # Mouth: lips, the mouth line, corners lifted by a smile, lowered by an open mouth.
     ul = np.array(p["upper_lip"], dtype=float)
     ll = np.array(p["lower_lip"], dtype=float)
     ul[2] *= 1.0 + 0.25 * smile
     ll[2] *= 1.0 + 0.25 * smile
     ll[1] -= 4.0 * mouth
+    p["upper_lip"], p["lower_lip"] = ul, ll
+    chin = np.array(p["chin"], dtype=float)
+    chin[1] -= 4.0 * mouth
+    p["chin"] = chin
+    return p
+
+
+def _head_height(p: dict, U, V, smile: float, mouth: float):
+    """The procedural head's height (Gv, Gu) in mm, and its ellipse radius squared.
+
+    An ellipsoid (tapered toward the jaw, flattened in front) plus Gaussian features
+    that fade toward the head's silhouette. ``r2`` < 1 inside the head.
+    """
+    # Terms that vary along one axis only are computed on one row (or column) and
+    # broadcast: the same operations per grid point, on 1/401 (1/541) of the points.
+    Vc = V[:, :1]
+    a, b, c = p["head_a"], p["head_b"], p["head_c"]
+    taper = 1.0 - p["jaw_taper"] * np.clip(-Vc / b, 0.0, 1.0) ** 2
+    r2 = (U / (a * taper)) ** 2 + (V / b) ** 2
+    base = c * np.sqrt(np.clip(1.0 - r2 ** p["front_flatness"], 0.0, None))
+
+    feat = np.zeros_like(U)
+    feat += _bilateral(U, V, p, "brow")
+    feat += _gauss(U, V, *p["glabella"])
+    feat += _bilateral(U, V, p, "socket")
+    feat += _bilateral(U, V, p, "temple")
+    feat += _bilateral(U, V, p, "cheekbone")
+    feat += _bilateral(U, V, p, "cheek")
+    feat += _nose(p, U, Vc)
+    feat += _bilateral(U, V, p, "ala")
+    _add_mouth(feat, p, U, V, smile, mouth)
+    feat += _gauss(U, V, *p["chin"]) + _gauss(U, V, *p["sulcus"])
+
+    # Features fade toward the head's silhouette so that the outline stays smooth.
+    fade = np.clip((1.0 - r2) / 0.25, 0.0, 1.0)
+    return base + feat * fade, r2
+
+
+def _nose(p: dict, U, Vc):
+    """The nose: a ridge rising from the bridge to the tip, then falling to the philtrum."""
+    bridge_v, tip_v, tip_h, width = p["bridge_v"], p["tip_v"], p["tip_height"], p["nose_width"]
+    t = np.clip((bridge_v - Vc) / (bridge_v - tip_v), 0.0, 1.0)
+    along = np.where(Vc >= tip_v, 0.25 + 0.75 * t**1.3, np.exp(-0.5 * ((Vc - tip_v) / 5.0) ** 2))
+    above = np.where(Vc > bridge_v, np.exp(-0.5 * ((Vc - bridge_v) / 6.0) ** 2), 1.0)
+    sigma_u = width * (0.55 + 0.45 * t)
+    return tip_h * along * above * np.exp(-0.5 * (U / sigma_u) ** 2)
+
+
+def _add_mouth(feat, p: dict, U, V, smile: float, mouth: float) -> None:
+    """Add (in place) the lips and the mouth line to the features ``feat``.
+
+    The mouth's corners are lifted by a smile and its line lowered by an open mouth.
+    """
+    ul, ll = p["upper_lip"], p["lower_lip"]
     feat += _gauss(U, V, *ul) + _gauss(U, V, *ll)
     line_v = 0.5 * (ul[1] + ll[1])
     feat += _gauss(
@@ -278,33 +309,39 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
     )
     feat += _gauss(U, V, 21.0, line_v + 3.0, 4.0, 4.0, 3.0 * smile)
     feat += _gauss(U, V, -21.0, line_v + 3.0, 4.0, 4.0, 3.0 * smile)
-    chin = np.array(p["chin"], dtype=float)
-    chin[1] -= 4.0 * mouth
-    feat += _gauss(U, V, *chin) + _gauss(U, V, *p["sulcus"])
 
-    # Features fade toward the head's silhouette so that the outline stays smooth.
-    fade = np.clip((1.0 - r2) / 0.25, 0.0, 1.0)
-    height = base + feat * fade
 
-    if identity.mesh_height is not None:
-        mesh = identity.mesh_height
-        footprint = np.isfinite(mesh)
-        dist = cv2.distanceTransform(footprint.astype(np.uint8), cv2.DIST_L2, 5) * GRID_MM
-        wgt = np.clip(dist / 15.0, 0.0, 1.0)
-        height = np.where(footprint, wgt * np.nan_to_num(mesh) + (1 - wgt) * height, height)
+def _blend_mesh(height, mesh):
+    """``height`` with the face model's ``mesh`` (NaN outside it) blended in.
 
-    rng = np.random.default_rng(identity.texture_seed)
-    # Hair: above a curved hairline and on the sides of the upper head, with volume and strands.
+    The mesh takes over within 15 mm of its footprint's edge.
+    """
+    footprint = np.isfinite(mesh)
+    dist = cv2.distanceTransform(footprint.astype(np.uint8), cv2.DIST_L2, 5) * GRID_MM
+    wgt = np.clip(dist / 15.0, 0.0, 1.0)
+    return np.where(footprint, wgt * np.nan_to_num(mesh) + (1 - wgt) * height, height)
+
+
+def _hair(p: dict, U, V, inside, rng):
+    """Hair above a curved hairline and on the sides of the upper head, and its strands.
+
+    Returns (hair mask (Gv, Gu), strand noise (Gv, Gu)); draws the strands from ``rng``.
+    """
+    Ur, Vc = U[:1, :], V[:, :1]
     hairline = p["hairline"] + p["hair_curve"] * Ur**2 * 2.0
-    hair = inside & ((Vc > hairline) | ((np.abs(Ur) > 0.84 * a) & (Vc > 5.0)))
-    strands = _smooth_noise(rng, U.shape, 1.2)
-    hair_soft = cv2.GaussianBlur(hair.astype(np.float32), (0, 0), 4.0)
-    height = height + hair_soft * 7.0 + hair * strands * 0.8
-    height = np.where(inside, height, NO_SURFACE).astype(np.float32)
+    hair = inside & ((Vc > hairline) | ((np.abs(Ur) > 0.84 * p["head_a"]) & (Vc > 5.0)))
+    return hair, _smooth_noise(rng, U.shape, 1.2)
 
-    # Albedo.
-    tone = p["skin_tone"]
-    albedo = np.full(U.shape, tone, dtype=np.float32)
+
+def _albedo(p: dict, U, V, rng, hair, strands):
+    """The face's albedo (Gv, Gu) float32, with its lips, eyes and nostrils masks.
+
+    Skin tone with smooth variation, darker brows, lips and nostrils, blemishes, eyes
+    (white and iris) and hair; draws the variation, the blemishes and the hair's albedo
+    from ``rng``, in that order.
+    """
+    Ur, Vc = U[:1, :], V[:, :1]
+    albedo = np.full(U.shape, p["skin_tone"], dtype=np.float32)
     albedo *= 1.0 + 0.04 * _smooth_noise(rng, U.shape, 6.0)
     albedo *= 1.0 + 0.015 * _smooth_noise(rng, U.shape, 0.8)
     albedo *= 1.0 - 0.06 * (_bilateral(U, V, {"c": (35.0, -15.0, 14.0, 12.0, 1.0)}, "c") > 0.5)
@@ -313,6 +350,7 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
         U, V, -bf[0], bf[1] + 2.5, bf[2], 3.2, 1.0
     )
     albedo *= 1.0 - 0.55 * np.clip(brows, 0, 1)
+    ul, ll = p["upper_lip"], p["lower_lip"]
     lips = (
         _gauss(U, V, 0, ul[1], ul[2], ul[3] * 1.2, 1.0)
         + _gauss(U, V, 0, ll[1], ll[2], ll[3] * 1.2, 1.0)
@@ -332,13 +370,18 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
         albedo = np.where(e & iris, 0.12, albedo)
     nostrils = np.zeros(U.shape, dtype=bool)
     for sign in (1.0, -1.0):
-        nostrils |= ((Ur - sign * 6.5) / 3.5) ** 2 + ((Vc - (tip_v - 6.0)) / 2.2) ** 2 < 1.0
+        nostrils |= ((Ur - sign * 6.5) / 3.5) ** 2 + ((Vc - (p["tip_v"] - 6.0)) / 2.2) ** 2 < 1.0
     albedo = np.where(nostrils, albedo * 0.3, albedo)
     hair_albedo = np.float32(np.clip(0.08 + 0.17 * rng.random(), 0.05, 0.3))
     albedo = np.where(hair, hair_albedo * (1.0 + 0.3 * strands), albedo)
-    albedo = np.clip(albedo, 0.02, 0.95).astype(np.float32)
+    return np.clip(albedo, 0.02, 0.95).astype(np.float32), lips, eyes, nostrils
 
-    # Glossiness: the T-zone (forehead and nose) is oilier and smoother.
+
+def _gloss(U, V, rng, hair, lips):
+    """Specular strength and roughness (Gv, Gu) float32; the skin's oiliness from ``rng``.
+
+    The T-zone (forehead and nose) is oilier and smoother; hair and lips differ.
+    """
     oil = float(np.clip(0.11 + 0.03 * rng.normal(), 0.04, 0.2))
     tzone = np.clip(_gauss(U, V, 0, 45, 35, 14, 1.0) + _gauss(U, V, 0, 5, 10, 22, 1.0), 0, 1)
     specular = (oil * (1.0 + 1.2 * tzone)).astype(np.float32)
@@ -346,20 +389,7 @@ def build_face(identity: FaceModel, expression: dict | None = None) -> FaceGrid:
     specular = np.where(hair, 0.15, specular).astype(np.float32)
     roughness = np.where(hair, 0.2, roughness).astype(np.float32)
     specular = np.where(lips, specular * 1.4, specular).astype(np.float32)
-
-    eyes_grown = cv2.dilate(eyes.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
-    skin = inside & ~hair & ~eyes_grown & ~nostrils & (r2 < 0.97)
-    return FaceGrid(
-        height=height,
-        albedo=albedo,
-        specular=specular,
-        roughness=roughness,
-        skin=skin,
-        hair=hair & inside,
-        u0=float(U[0, 0]),
-        v0=float(V[0, 0]),
-        step=GRID_MM,
-    )
+    return specular, roughness
 
 
 class PcaFaceModel:
@@ -414,7 +444,7 @@ class PcaFaceModel:
 
         x = verts[:, 0]
         y = verts[:, 1] - 8.0
-        z = verts[:, 2] + _MEAN["head_c"] + 28.0
+        z = verts[:, 2] + _PARAMETERS["head_c"][0] + 28.0
         U, V = _grid()
         interp = LinearNDInterpolator(np.column_stack([x, y]), z)
         height = interp(U, V)
