@@ -111,6 +111,38 @@ class YaleBSet:
     names: tuple
     ambient: dict = field(default_factory=dict)
 
+    @classmethod
+    def from_angles(
+        cls, images, subjects, labels, azimuth, elevation, *, bad, names, ambient=None
+    ) -> YaleBSet:
+        """A set whose light directions and subsets follow from the lights' angles.
+
+        Parameters
+        ----------
+        images : array_like of shape (N, H, W)
+            Grey levels (stored as float32).
+        subjects : tuple of str
+        labels, azimuth, elevation, bad : array_like of shape (N,)
+            Subject indices, light angles in degrees and the ``.pgm.bad`` flags.
+        names : sequence of str
+        ambient : dict, optional
+            Ambient image per subject (default none).
+        """
+        az = np.asarray(azimuth, dtype=float)
+        el = np.asarray(elevation, dtype=float)
+        return cls(
+            images=np.asarray(images).astype(np.float32),
+            subjects=tuple(subjects),
+            labels=np.asarray(labels, dtype=int),
+            azimuth=az,
+            elevation=el,
+            light_directions=yaleb_light_direction(az, el),
+            subset=yaleb_subset(az, el),
+            bad=np.asarray(bad, dtype=bool),
+            names=tuple(names),
+            ambient={} if ambient is None else ambient,
+        )
+
     def select(self, keep) -> YaleBSet:
         """The rows where boolean ``keep`` of shape (N,) is true (same subjects)."""
         keep = np.asarray(keep, dtype=bool)
@@ -253,17 +285,13 @@ def load_yaleb(root, *, subjects=None, size=None, include_bad=True) -> YaleBSet:
             amb = _read_pgm(amb_path)
             if amb.shape == shape:
                 ambient[folder.name] = _resize(amb, size)
-    az = np.asarray(az, dtype=float)
-    el = np.asarray(el, dtype=float)
-    return YaleBSet(
-        images=np.stack(images).astype(np.float32),
-        subjects=tuple(p.name for p in folders),
-        labels=np.asarray(labels, dtype=int),
-        azimuth=az,
-        elevation=el,
-        light_directions=yaleb_light_direction(az, el),
-        subset=yaleb_subset(az, el),
-        bad=np.asarray(bad, dtype=bool),
-        names=tuple(names),
+    return YaleBSet.from_angles(
+        np.stack(images),
+        tuple(p.name for p in folders),
+        labels,
+        az,
+        el,
+        bad=bad,
+        names=names,
         ambient=ambient,
     )

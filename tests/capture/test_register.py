@@ -36,14 +36,25 @@ def _face_error(w_est, w_true, mask):
     return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
 
 
-def test_known_warps_recovered_despite_changing_light(static_walker):
+def _walker_warps(static_walker, n, velocity_px):
+    """The static walker's ambient-free frames and truth, and the true warps of n frames.
+
+    A walker moving at a constant ``velocity_px`` (columns, rows per frame) that comes
+    closer by +0.6 % scale per frame. Returns (frameset, ambient-free, truth, warps).
+    """
     fs, truth, _ = static_walker
     af, _ = subtract_ambient(fs)
     h, w = fs.shape
     centre = ((w - 1) / 2, (h - 1) / 2)
+    vx, vy = velocity_px
+    true = [_similarity(1.0 / (1.0 - 0.006 * k), vx * k, vy * k, centre) for k in range(n)]
+    return fs, af, truth, true
+
+
+def test_known_warps_recovered_despite_changing_light(static_walker):
+    fs, af, truth, true = _walker_warps(static_walker, 4, (1.2, -0.8))
+    h, w = fs.shape
     face = truth.face_mask
-    # A walker: a constant velocity of (1.2, -0.8) px and +0.6 % scale per frame.
-    true = [_similarity(1.0 / (1.0 - 0.006 * k), 1.2 * k, -0.8 * k, centre) for k in range(4)]
     frames = np.stack(
         [
             # Forward warp: frame k at true_k(p) shows what the reference shows at p.
@@ -107,12 +118,12 @@ def test_constant_velocity_walker_and_dark_frame(booth, static_walker):
     assert e_after < 0.5 * e_before
 
 
-def test_apply_registration_checks():
-    frames = np.random.default_rng(0).random((3, 40, 50)).astype(np.float32)
-    reg = Registration(
-        warps=np.stack([np.eye(3)[:2]] * 3),
+def _three_frame_registration(warps, shape):
+    """A Registration of three frames with the given warps (2, 3) and no figures."""
+    return Registration(
+        warps=warps,
         reference=0,
-        shape=(40, 50),
+        shape=shape,
         method="intensity",
         residual_before=np.zeros(3),
         residual_after=np.zeros(3),
@@ -120,6 +131,11 @@ def test_apply_registration_checks():
         converged=np.ones(3, bool),
         overlap=np.ones(3),
     )
+
+
+def test_apply_registration_checks():
+    frames = np.random.default_rng(0).random((3, 40, 50)).astype(np.float32)
+    reg = _three_frame_registration(np.stack([np.eye(3)[:2]] * 3), (40, 50))
     assert np.array_equal(apply_registration(frames, reg), frames)
     with pytest.raises(ValueError, match=r"frames must have shape \(3, 40, 50\)"):
         apply_registration(frames[:, :30], reg)
@@ -142,17 +158,7 @@ def test_register_input_errors():
 def test_irradiance_gains_inverse_square():
     s = np.array([1.0, 1.01, 1.02])
     warps = np.stack([np.array([[k, 0.0, 0.0], [0.0, k, 0.0]]) for k in s])
-    reg = Registration(
-        warps=warps,
-        reference=0,
-        shape=(10, 10),
-        method="intensity",
-        residual_before=np.zeros(3),
-        residual_after=np.zeros(3),
-        iterations=np.zeros(3, int),
-        converged=np.ones(3, bool),
-        overlap=np.ones(3),
-    )
+    reg = _three_frame_registration(warps, (10, 10))
     lights = np.array([[0.8, 0.0, 0.0], [0.0, 0.6, 0.0], [-0.7, -0.2, 0.1]])
     g = irradiance_gains(reg, lights, subject_distance_m=2.0)
     for k in range(3):
@@ -171,12 +177,9 @@ def test_irradiance_gains_inverse_square():
 
 
 def test_flash_lit_mask_ignores_a_static_background(static_walker):
-    fs, truth, _ = static_walker
-    af, _ = subtract_ambient(fs)
+    fs, af, truth, true = _walker_warps(static_walker, 5, (1.5, -1.0))
     h, w = fs.shape
-    centre = ((w - 1) / 2, (h - 1) / 2)
     face = truth.face_mask
-    true = [_similarity(1.0 / (1.0 - 0.006 * k), 1.5 * k, -1.0 * k, centre) for k in range(5)]
     # A room-lit, high-contrast background that does not move (posters, a window frame).
     rows, cols = np.mgrid[0:h, 0:w]
     background = np.where(((rows // 12) + (cols // 12)) % 2 == 0, 0.35, 0.05).astype(np.float32)

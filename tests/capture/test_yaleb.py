@@ -98,18 +98,9 @@ def _tiny_set(images):
     from capture import YaleBSet
 
     n = len(images)
-    a, e = np.zeros(n), np.zeros(n)
-    return YaleBSet(
-        images=np.asarray(images, dtype=np.float32),
-        subjects=("yaleB01",),
-        labels=np.zeros(n, dtype=int),
-        azimuth=a,
-        elevation=e,
-        light_directions=yaleb_light_direction(a, e),
-        subset=yaleb_subset(a, e),
-        bad=np.zeros(n, dtype=bool),
-        names=tuple(f"yaleB01_P00A+000E+00_{i}.pgm" for i in range(n)),
-    )
+    names = [f"yaleB01_P00A+000E+00_{i}.pgm" for i in range(n)]
+    zeros = np.zeros(n)
+    return YaleBSet.from_angles(images, ("yaleB01",), zeros, zeros, zeros, bad=zeros, names=names)
 
 
 def test_resized_translates_by_whole_pixels_then_averages_blocks():
