@@ -34,9 +34,9 @@ from gallery_db._errors import (
     TemplateShapeError,
     UnknownSubjectError,
 )
+from gallery_db._events import EVENT_KINDS, IDENTIFY_DECISIONS, VERIFY_DECISIONS
 from gallery_db._records import (
     CalibrationInfo,
-    Candidate,
     CaptureData,
     CaptureInfo,
     Enrolment,
@@ -53,11 +53,10 @@ from gallery_db._records import (
     TemplateMatrix,
     Threshold,
 )
-from gallery_db._repository import EVENT_KINDS, IDENTIFY_DECISIONS, VERIFY_DECISIONS, Gallery
+from gallery_db._repository import Gallery
 
 __all__ = [
     "CalibrationInfo",
-    "Candidate",
     "CaptureData",
     "CaptureInfo",
     "DEFAULT_DB",

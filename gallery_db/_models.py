@@ -24,7 +24,7 @@ Times are stored in UTC and come back timezone-aware.
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any
+from typing import Any, ClassVar
 
 from sqlalchemy import (
     JSON,
@@ -41,7 +41,7 @@ from sqlalchemy import (
     UniqueConstraint,
     text,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+from sqlalchemy.orm import DeclarativeBase, Mapped, declared_attr, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
 
 NAMING_CONVENTION = {
@@ -153,81 +153,103 @@ class Template(Base):
     capture: Mapped[Capture] = relationship(back_populates="templates")
 
 
-class Calibration(Base):
-    __tablename__ = "calibration"
-    __table_args__ = (
-        Index(
-            "uq_calibration_active_rig",
-            "rig",
-            unique=True,
-            sqlite_where=text("active"),
-            postgresql_where=text("active"),
-        ),
-    )
+class _ActiveOwner:
+    """Columns of a row that owns named arrays, at most one of them active per key.
+
+    A subclass names its key column in ``_active_key`` (``rig`` for calibrations,
+    ``kind`` for models); the partial unique index on it allows one active row per key.
+    """
+
+    _active_key: ClassVar[str]
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    rig: Mapped[str] = mapped_column(String(64), index=True)
-    degree: Mapped[int] = mapped_column(Integer)
     meta: Mapped[dict[str, Any]] = mapped_column(JSON)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
     active: Mapped[bool] = mapped_column(Boolean)
+
+    @declared_attr.directive
+    def __table_args__(cls):
+        return (
+            Index(
+                f"uq_{cls.__tablename__}_active_{cls._active_key}",
+                cls._active_key,
+                unique=True,
+                sqlite_where=text("active"),
+                postgresql_where=text("active"),
+            ),
+        )
+
+
+class _NamedArray:
+    """Columns of one named array of an owner row: dtype string, shape and bytes.
+
+    A subclass gives the owner's table (``_owner``, whose id column is ``<owner>_id``) and
+    the widths of the name and dtype columns; names are unique per owner.
+    """
+
+    _owner: ClassVar[str]
+    _name_length: ClassVar[int]
+    _dtype_length: ClassVar[int]
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+
+    @declared_attr
+    def name(cls) -> Mapped[str]:
+        return mapped_column(String(cls._name_length))
+
+    @declared_attr
+    def dtype(cls) -> Mapped[str]:
+        return mapped_column(String(cls._dtype_length))
+
+    shape: Mapped[list[int]] = mapped_column(JSON)
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+    @declared_attr.directive
+    def __table_args__(cls):
+        return (UniqueConstraint(f"{cls._owner}_id", "name"),)
+
+
+class Calibration(_ActiveOwner, Base):
+    __tablename__ = "calibration"
+    _active_key = "rig"
+
+    rig: Mapped[str] = mapped_column(String(64), index=True)
+    degree: Mapped[int] = mapped_column(Integer)
 
     arrays: Mapped[list[CalibrationArray]] = relationship(
         back_populates="calibration", cascade="all, delete-orphan", passive_deletes=True
     )
 
 
-class CalibrationArray(Base):
+class CalibrationArray(_NamedArray, Base):
     __tablename__ = "calibration_array"
-    __table_args__ = (UniqueConstraint("calibration_id", "name"),)
+    _owner, _name_length, _dtype_length = "calibration", 64, 16
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
     calibration_id: Mapped[int] = mapped_column(
         ForeignKey("calibration.id", ondelete="CASCADE"), index=True
     )
-    name: Mapped[str] = mapped_column(String(64))
-    dtype: Mapped[str] = mapped_column(String(16))
-    shape: Mapped[list[int]] = mapped_column(JSON)
-    data: Mapped[bytes] = mapped_column(LargeBinary)
 
     calibration: Mapped[Calibration] = relationship(back_populates="arrays")
 
 
-class Model(Base):
+class Model(_ActiveOwner, Base):
     __tablename__ = "model"
-    __table_args__ = (
-        Index(
-            "uq_model_active_kind",
-            "kind",
-            unique=True,
-            sqlite_where=text("active"),
-            postgresql_where=text("active"),
-        ),
-    )
+    _active_key = "kind"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
     kind: Mapped[str] = mapped_column(String(32), index=True)
     name: Mapped[str] = mapped_column(String(64))
     version: Mapped[str] = mapped_column(String(64))
-    meta: Mapped[dict[str, Any]] = mapped_column(JSON)
-    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
-    active: Mapped[bool] = mapped_column(Boolean)
 
     arrays: Mapped[list[ModelArray]] = relationship(
         back_populates="model", cascade="all, delete-orphan", passive_deletes=True
     )
 
 
-class ModelArray(Base):
+class ModelArray(_NamedArray, Base):
     __tablename__ = "model_array"
-    __table_args__ = (UniqueConstraint("model_id", "name"),)
+    _owner, _name_length, _dtype_length = "model", 128, 32
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
     model_id: Mapped[int] = mapped_column(ForeignKey("model.id", ondelete="CASCADE"), index=True)
-    name: Mapped[str] = mapped_column(String(128))
-    dtype: Mapped[str] = mapped_column(String(32))
-    shape: Mapped[list[int]] = mapped_column(JSON)
-    data: Mapped[bytes] = mapped_column(LargeBinary)
 
     model: Mapped[Model] = relationship(back_populates="arrays")
 

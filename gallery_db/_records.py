@@ -13,8 +13,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from recognition import Candidate
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._:+-]*$")
 
@@ -435,15 +439,6 @@ class ModelInfo:
 
 
 @dataclass(frozen=True)
-class Candidate:
-    """One ranked candidate of an identify event (rank 1 is the best)."""
-
-    rank: int
-    subject_id: str
-    score: float
-
-
-@dataclass(frozen=True)
 class EventRecord:
     """A stored identify, verify or failed-capture event.
 
@@ -466,7 +461,7 @@ class EventRecord:
     stage: str | None
     reason: str | None
     source_path: str | None
-    candidates: tuple[Candidate, ...]
+    candidates: tuple[Candidate, ...]  # recognition.Candidate, best first (rank 1)
 
 
 @dataclass(frozen=True)

@@ -116,7 +116,7 @@ def run_show(args):
         if e.kind == "verify":
             what = f"verify {e.decision} score {e.score:.4g}"
         elif e.kind == "identify":
-            mine = [c for c in e.candidates if c.subject_id == subject.subject_id]
+            mine = [c for c in e.candidates if c.subject == subject.subject_id]
             what = (
                 f"identify {e.decision}, candidate rank {mine[0].rank} score {mine[0].score:.4g}"
                 if mine
@@ -125,8 +125,21 @@ def run_show(args):
         else:
             what = f"failed capture: {e.reason}"
         lines.append(f"  event {e.id} {_when(e.occurred_at)}: {what}")
-    payload = {"subject": plain(subject), "captures": plain(captures), "events": plain(events)}
+    payload = {
+        "subject": plain(subject),
+        "captures": plain(captures),
+        "events": [_event_json(e) for e in events],
+    }
     emit(args, payload, "\n".join(lines))
+
+
+def _event_json(event) -> dict:
+    """An event as JSON; its candidates (recognition.Candidate) keep the keys rank, subject_id, score."""
+    out = plain(event)
+    out["candidates"] = [
+        {"rank": c.rank, "subject_id": c.subject, "score": c.score} for c in event.candidates
+    ]
+    return out
 
 
 def run_delete(args):

@@ -104,7 +104,7 @@ def _process(ctx, item: Path, top: int, root: Path) -> None:
                 "frameset": item.name,
                 "decision": e.decision,
                 "threshold": e.threshold,
-                "candidates": [{"subject": c.subject_id, "score": c.score} for c in e.candidates],
+                "candidates": [{"subject": c.subject, "score": c.score} for c in e.candidates],
                 "event_id": e.id,
                 "resumed": True,
             }

@@ -115,4 +115,4 @@ def test_gallery_delete(filled, capsys, monkeypatch):
     assert "no subject 'ann'" in capsys.readouterr().err
     with Gallery(db_url) as g:
         assert [s.subject_id for s in g.subjects()] == ["ben"]
-        assert [c.subject_id for c in g.events()[0].candidates] == ["ben"]
+        assert [c.subject for c in g.events()[0].candidates] == ["ben"]

@@ -80,7 +80,7 @@ def test_erasure_leaves_nothing_of_the_subject(gallery):
         if (table, column) in subject_fks:
             assert value != victim_pk, (table, column)
     assert not gallery.has_subject(VICTIM)
-    assert all(c.subject_id != VICTIM for e in gallery.events(limit=None) for c in e.candidates)
+    assert all(c.subject != VICTIM for e in gallery.events(limit=None) for c in e.candidates)
 
     # the files: deleted, and the subject's folder with them; the other subject's intact
     for path in victim_paths:
@@ -91,7 +91,7 @@ def test_erasure_leaves_nothing_of_the_subject(gallery):
 
     # the events stay as anonymous records
     e = gallery.event(ident)
-    assert [(c.rank, c.subject_id) for c in e.candidates] == [(2, "keeper")]
+    assert [(c.rank, c.subject) for c in e.candidates] == [(2, "keeper")]
     assert gallery.event(only_victim).candidates == ()
     v = gallery.event(verify)
     assert (v.subject_id, v.decision, v.capture_hash) == (None, "accept", None)

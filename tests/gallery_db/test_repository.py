@@ -306,7 +306,7 @@ def test_events(gallery):
     )
     e = gallery.event(ident)
     assert e.kind == "identify" and e.decision == "known" and e.threshold == 0.8
-    assert [(c.rank, c.subject_id, c.score) for c in e.candidates] == [
+    assert [(c.rank, c.subject, c.score) for c in e.candidates] == [
         (1, "q", 0.91),
         (2, "p", 0.42),
     ]

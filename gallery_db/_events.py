@@ -1,0 +1,282 @@
+"""Identify, verify and failed-capture events with their ranked candidates.
+
+Part of :class:`gallery_db.Gallery` (see :mod:`gallery_db._repository`).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Iterable
+
+import sqlalchemy as sa
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from _checks import check_option
+from gallery_db._errors import NotFoundError
+from gallery_db._models import Event, EventCandidate, Subject
+from gallery_db._records import EventRecord, check_name, check_score, check_text, check_time
+from gallery_db._store import Store, check_subject_id, now
+
+EVENT_KINDS = ("identify", "verify", "failed_capture")
+IDENTIFY_DECISIONS = ("known", "unknown")
+VERIFY_DECISIONS = ("accept", "reject")
+
+
+class Events(Store):
+    """Record and read identify, verify and failed-capture events."""
+
+    def _add_event(self, s: Session, **values) -> Event:
+        event = Event(**values)
+        s.add(event)
+        s.flush()
+        return event
+
+    def record_identification(
+        self,
+        candidates: Iterable,
+        *,
+        decision: str,
+        threshold: float | None,
+        capture_hash: str | None = None,
+        booth_id: str | None = None,
+        rig: str | None = None,
+        template_kind: str | None = None,
+        template_version: str | None = None,
+        occurred_at: dt.datetime | None = None,
+    ) -> int:
+        """Store an identify event: the ranked candidates, the decision and the threshold.
+
+        Parameters
+        ----------
+        candidates : iterable of (subject_id, score) or of recognition.Candidate
+            Best first (rank 1); every subject must be enrolled. The ranks stored are
+            the positions in this order.
+        decision : {"known", "unknown"}
+            The outcome at ``threshold``.
+        threshold : float or None
+            The threshold the decision used.
+        capture_hash : str, optional
+            Content hash of the probe frame set.
+
+        Returns
+        -------
+        int
+            The event's id.
+        """
+        check_option("decision", decision, IDENTIFY_DECISIONS)
+        threshold = check_score("threshold", threshold, optional=True)
+        pairs = _candidate_pairs(candidates)
+        common = self._event_common(capture_hash, booth_id, rig, template_kind, template_version)
+        with self._session() as s, s.begin():
+            ids = self._subject_ids(s, [sid for sid, _ in pairs])
+            event = self._add_event(
+                s,
+                kind="identify",
+                occurred_at=check_time("occurred_at", occurred_at) or now(),
+                decision=decision,
+                threshold=threshold,
+                **common,
+            )
+            for rank, (sid, score) in enumerate(pairs, start=1):
+                s.add(
+                    EventCandidate(event_id=event.id, rank=rank, subject_id=ids[sid], score=score)
+                )
+            return event.id
+
+    def record_verification(
+        self,
+        subject_id: str,
+        score: float,
+        *,
+        decision: str,
+        threshold: float | None,
+        capture_hash: str | None = None,
+        booth_id: str | None = None,
+        rig: str | None = None,
+        template_kind: str | None = None,
+        template_version: str | None = None,
+        occurred_at: dt.datetime | None = None,
+    ) -> int:
+        """Store a verify event: the claimed subject, the score and the decision.
+
+        ``decision`` is ``"accept"`` or ``"reject"``; the claimed subject must be enrolled.
+        """
+        check_subject_id(subject_id)
+        score = check_score("score", score)
+        check_option("decision", decision, VERIFY_DECISIONS)
+        threshold = check_score("threshold", threshold, optional=True)
+        common = self._event_common(capture_hash, booth_id, rig, template_kind, template_version)
+        with self._session() as s, s.begin():
+            subj = self._subject_row(s, subject_id)
+            return self._add_event(
+                s,
+                kind="verify",
+                occurred_at=check_time("occurred_at", occurred_at) or now(),
+                decision=decision,
+                threshold=threshold,
+                score=score,
+                subject_id=subj.id,
+                **common,
+            ).id
+
+    def record_failed_capture(
+        self,
+        reason: str,
+        *,
+        stage: str | None = None,
+        capture_hash: str | None = None,
+        source_path: str | None = None,
+        booth_id: str | None = None,
+        rig: str | None = None,
+        subject_id: str | None = None,
+        occurred_at: dt.datetime | None = None,
+    ) -> int:
+        """Store a failed-capture event: a frame set refused, with its reason.
+
+        Parameters
+        ----------
+        reason : str
+            Why it was refused (one line, e.g. "too dark: median 0.8% of full scale").
+        stage : str, optional
+            Where it failed, e.g. ``"ambient"``, ``"face"``, ``"calibration"``.
+        subject_id : str, optional
+            The subject it was meant for. Linked only when that subject is enrolled; the id
+            of a person who is not enrolled is not stored.
+        """
+        check_text("reason", reason, max_len=4000)
+        check_name("stage", stage, max_len=32) if stage is not None else None
+        common = self._event_common(capture_hash, booth_id, rig, None, None)
+        with self._session() as s, s.begin():
+            link = None
+            if subject_id is not None:
+                check_subject_id(subject_id)
+                link = s.scalar(select(Subject.id).where(Subject.external_id == subject_id))
+            return self._add_event(
+                s,
+                kind="failed_capture",
+                occurred_at=check_time("occurred_at", occurred_at) or now(),
+                decision="refused",
+                stage=stage,
+                reason=reason,
+                source_path=None if source_path is None else str(source_path),
+                subject_id=link,
+                **common,
+            ).id
+
+    @staticmethod
+    def _event_common(capture_hash, booth_id, rig, template_kind, template_version) -> dict:
+        check_text("capture_hash", capture_hash, max_len=128, optional=True)
+        check_text("booth_id", booth_id, max_len=64, optional=True)
+        if rig is not None:
+            check_name("rig", rig)
+        if template_kind is not None:
+            check_name("template_kind", template_kind, max_len=32)
+        if template_version is not None:
+            check_name("template_version", template_version)
+        return {
+            "capture_hash": capture_hash,
+            "booth_id": booth_id,
+            "rig": rig,
+            "template_kind": template_kind,
+            "template_version": template_version,
+        }
+
+    def _event_records(self, s: Session, events) -> list[EventRecord]:
+        from recognition import Candidate  # see _candidate_pairs
+
+        subject_ids = {e.subject_id for e in events if e.subject_id is not None}
+        for e in events:
+            subject_ids.update(c.subject_id for c in e.candidates)
+        names = {}
+        if subject_ids:
+            names = dict(
+                s.execute(
+                    select(Subject.id, Subject.external_id).where(Subject.id.in_(subject_ids))
+                ).all()
+            )
+        return [
+            EventRecord(
+                id=e.id,
+                kind=e.kind,
+                occurred_at=e.occurred_at,
+                decision=e.decision,
+                booth_id=e.booth_id,
+                rig=e.rig,
+                template_kind=e.template_kind,
+                template_version=e.template_version,
+                threshold=e.threshold,
+                score=e.score,
+                capture_hash=e.capture_hash,
+                subject_id=None if e.subject_id is None else names[e.subject_id],
+                stage=e.stage,
+                reason=e.reason,
+                source_path=e.source_path,
+                candidates=tuple(
+                    Candidate(subject=names[c.subject_id], score=c.score, rank=c.rank)
+                    for c in e.candidates
+                ),
+            )
+            for e in events
+        ]
+
+    def event(self, event_id: int) -> EventRecord:
+        """One stored event; :class:`NotFoundError` when there is none."""
+        with self._session() as s:
+            e = s.get(Event, event_id)
+            if e is None:
+                raise NotFoundError(f"no event {event_id} in the gallery")
+            return self._event_records(s, [e])[0]
+
+    def events(
+        self,
+        *,
+        kind: str | None = None,
+        subject_id: str | None = None,
+        limit: int | None = 100,
+    ) -> list[EventRecord]:
+        """Stored events, newest first.
+
+        Parameters
+        ----------
+        kind : {"identify", "verify", "failed_capture"}, optional
+            Only events of this kind.
+        subject_id : str, optional
+            Only events naming this subject (claimed, or among the candidates).
+        limit : int or None
+            At most this many (None: all).
+        """
+        query = select(Event).order_by(Event.occurred_at.desc(), Event.id.desc())
+        if kind is not None:
+            check_option("kind", kind, EVENT_KINDS)
+            query = query.where(Event.kind == kind)
+        if limit is not None:
+            query = query.limit(int(limit))
+        with self._session() as s:
+            if subject_id is not None:
+                check_subject_id(subject_id)
+                subj = self._subject_row(s, subject_id)
+                named = select(EventCandidate.event_id).where(EventCandidate.subject_id == subj.id)
+                query = query.where(sa.or_(Event.subject_id == subj.id, Event.id.in_(named)))
+            return self._event_records(s, list(s.scalars(query)))
+
+
+def _candidate_pairs(candidates) -> list[tuple[str, float]]:
+    """``(subject_id, score)`` of each candidate, checked."""
+    # recognition pulls in scikit-learn and SciPy: imported when events are written or
+    # read, so that opening a gallery (``facebooth db``, ``gallery list``) stays quick.
+    from recognition import Candidate
+
+    pairs = []
+    for item in candidates:
+        if isinstance(item, Candidate):
+            sid, score = item.subject, item.score
+        else:
+            try:
+                sid, score = item
+            except (TypeError, ValueError) as exc:
+                raise ValueError(
+                    f"candidates must hold (subject_id, score) pairs; got {item!r}"
+                ) from exc
+        pairs.append((check_subject_id(sid), check_score("candidate score", score)))
+    return pairs

@@ -1,0 +1,195 @@
+"""Named arrays with one active per key: what calibrations and trained models both are.
+
+A calibration (one active per rig) and a trained model (one active per kind) are each a
+row with JSON metadata and a set of named arrays stored bit for bit. :class:`NamedArrays`
+is that concept written once: one rule for the arrays (:func:`gallery_db._records.array_bytes`:
+any plain dtype, no object or structured arrays), the same transaction for storing and
+activating (the writer's lock on SQLite, an advisory lock per key on PostgreSQL, so that
+two booths activating at once wait for each other) and the same reads.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import sqlalchemy as sa
+from sqlalchemy import delete, func, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from gallery_db._errors import GalleryError, NotFoundError
+from gallery_db._records import array_bytes, check_name, check_time, stored_array
+from gallery_db._store import Store, check_json, now
+
+
+@dataclass(frozen=True)
+class NamedArrays:
+    """Rows of ``owner`` with named arrays in ``array``, at most one active per ``key``.
+
+    Parameters
+    ----------
+    owner : type
+        The mapped class of the rows (:class:`Calibration`, :class:`Model`), with the
+        columns ``id``, ``meta``, ``created_at``, ``active`` and ``key``.
+    array : type
+        The mapped class of their arrays (``name``, ``dtype``, ``shape``, ``data``) and
+        ``<noun>_id``, the owner's id.
+    key : str
+        The column of which each value has at most one active row (``"rig"``, ``"kind"``).
+    noun : str
+        What a row is called in messages and in the PostgreSQL lock's name.
+    busy : str
+        The message when another booth activated a row of the same key at the same
+        moment; ``{key}`` is replaced by the key's value.
+    """
+
+    owner: type
+    array: type
+    key: str
+    noun: str
+    busy: str
+
+    def array_rows(self, arrays, *, allow_empty: bool) -> list:
+        """Check ``arrays`` (a mapping of name to ndarray) and return their rows, unsaved."""
+        if not isinstance(arrays, Mapping):
+            raise ValueError(
+                f"arrays must be a mapping of name to ndarray; got {type(arrays).__name__}"
+            )
+        if not arrays and not allow_empty:
+            raise ValueError("arrays must be a non-empty mapping of name to ndarray")
+        rows = []
+        max_len = self.array.name.type.length
+        for name, value in arrays.items():
+            check_name("arrays name", name, max_len=max_len)
+            dtype, shape, data = array_bytes(f"arrays[{name!r}]", value)
+            rows.append(self.array(name=name, dtype=dtype, shape=shape, data=data))
+        return rows
+
+    def insert(self, s: Session, key_value: str, rows: list, *, activate: bool, **values) -> int:
+        """Store a row with its array rows in ``s``'s transaction; return its id.
+
+        ``values`` are the other columns. With ``activate`` the row becomes the active
+        one of ``key_value`` (the previous one is deactivated).
+        """
+        Store._begin_write(s)
+        key_column = getattr(self.owner, self.key)
+        if activate:
+            self._lock(s, key_value)
+            s.execute(
+                update(self.owner)
+                .where(key_column == key_value, self.owner.active.is_(True))
+                .values(active=False)
+            )
+        row = self.owner(**{self.key: key_value}, active=activate, **values)
+        row.arrays = rows
+        s.add(row)
+        try:
+            s.flush()
+        except IntegrityError as exc:
+            raise GalleryError(self.busy.format(key=key_value)) from exc
+        return row.id
+
+    def activate(self, s: Session, row_id: int) -> None:
+        """Make the stored row ``row_id`` the active one of its key, in ``s``'s transaction."""
+        Store._begin_write(s)
+        row = self.get(s, row_id)
+        key_value = getattr(row, self.key)
+        self._lock(s, key_value)
+        s.execute(
+            update(self.owner)
+            .where(
+                getattr(self.owner, self.key) == key_value,
+                self.owner.active.is_(True),
+                self.owner.id != row.id,
+            )
+            .values(active=False)
+        )
+        try:
+            s.execute(update(self.owner).where(self.owner.id == row.id).values(active=True))
+        except IntegrityError as exc:
+            raise GalleryError(self.busy.format(key=key_value)) from exc
+
+    def delete(self, s: Session, row: object) -> None:
+        """Delete ``row`` and its arrays in ``s``'s transaction."""
+        s.execute(delete(self.array).where(self._owner_id == row.id))
+        s.execute(delete(self.owner).where(self.owner.id == row.id))
+
+    def get(self, s: Session, row_id: int):
+        """The stored row ``row_id``; :class:`NotFoundError` when there is none."""
+        row = s.get(self.owner, row_id)
+        if row is None:
+            raise NotFoundError(f"no {self.noun} {row_id} in the gallery")
+        return row
+
+    def active(self, s: Session, key_value: str):
+        """The active row of ``key_value``, or None."""
+        return s.scalars(
+            select(self.owner).where(
+                getattr(self.owner, self.key) == key_value, self.owner.active.is_(True)
+            )
+        ).one_or_none()
+
+    def count(self, s: Session, key_value: str) -> int:
+        """How many rows of ``key_value`` are stored."""
+        key_column = getattr(self.owner, self.key)
+        return int(s.scalar(select(func.count(self.owner.id)).where(key_column == key_value)))
+
+    @staticmethod
+    def arrays(row) -> dict[str, np.ndarray]:
+        """The row's arrays by name, in storage order: fresh arrays, bit for bit."""
+        return {
+            a.name: stored_array(a.dtype, a.shape, a.data)
+            for a in sorted(row.arrays, key=lambda a: a.id)
+        }
+
+    def listing(self, s: Session, key_value: str | None) -> list[tuple[object, list[tuple]]]:
+        """Rows newest first (of ``key_value``, or all), each with ``(name, dtype, shape, nbytes)``
+        of its arrays in storage order, without reading the arrays' bytes."""
+        query = select(self.owner).order_by(self.owner.created_at.desc(), self.owner.id.desc())
+        if key_value is not None:
+            query = query.where(getattr(self.owner, self.key) == key_value)
+        rows = list(s.scalars(query))
+        arrays: dict[int, list] = {r.id: [] for r in rows}
+        if rows:
+            a = self.array
+            for owner_id, *summary in s.execute(
+                select(self._owner_id, a.name, a.dtype, a.shape, func.length(a.data))
+                .where(self._owner_id.in_(list(arrays)))
+                .order_by(a.id)
+            ):
+                arrays[owner_id].append(tuple(summary))
+        return [(r, arrays[r.id]) for r in rows]
+
+    @property
+    def _owner_id(self):
+        return getattr(self.array, f"{self.noun}_id")
+
+    def _lock(self, s: Session, key_value: str) -> None:
+        """Serialise activations of ``key_value`` by several booths until the transaction ends.
+
+        On PostgreSQL a transaction-level advisory lock keyed by the noun and the key's
+        value: a second booth activating a row of the same key waits instead of failing
+        on the unique index. SQLite needs none: its writers are serialised by the
+        database lock (taken at the transaction's start by :meth:`Store._begin_write`).
+        """
+        if s.get_bind().dialect.name != "postgresql":
+            return
+        digest = hashlib.sha256(f"facebooth.{self.noun}.active:{key_value}".encode()).digest()
+        key = int.from_bytes(digest[:8], "big", signed=True)
+        s.execute(sa.text("SELECT pg_advisory_xact_lock(:key)"), {"key": key})
+
+
+def check_stored_values(meta, activate, created_at) -> tuple[dict, bool, dt.datetime]:
+    """Check the ``meta``, ``activate`` and ``created_at`` arguments of a store call."""
+    if isinstance(activate, np.bool_):
+        activate = bool(activate)
+    if not isinstance(activate, bool):
+        raise ValueError(f"activate must be a bool; got {activate!r}")
+    if meta is not None and not isinstance(meta, Mapping):
+        raise ValueError(f"meta must be a mapping; got {type(meta).__name__}")
+    meta = dict(check_json("meta", dict(meta or {})))
+    return meta, activate, check_time("created_at", created_at) or now()
