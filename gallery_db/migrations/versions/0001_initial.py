@@ -16,6 +16,25 @@ _TIME = sa.DateTime(timezone=True)
 
 
 def upgrade() -> None:
+    # Parents before children (foreign keys); each helper creates one table and its indexes.
+    _subject()
+    _calibration()
+    _calibration_array()
+    _capture()
+    _template()
+    _event()
+    _event_candidate()
+    _setting()
+
+
+def _foreign_key(table: str, column: str, parent: str, ondelete: str) -> sa.ForeignKeyConstraint:
+    """``table.column`` references ``parent.id``, named by the models' naming convention."""
+    return sa.ForeignKeyConstraint(
+        [column], [f"{parent}.id"], name=f"fk_{table}_{column}_{parent}", ondelete=ondelete
+    )
+
+
+def _subject() -> None:
     op.create_table(
         "subject",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -26,6 +45,9 @@ def upgrade() -> None:
         sa.PrimaryKeyConstraint("id", name="pk_subject"),
         sa.UniqueConstraint("external_id", name="uq_subject_external_id"),
     )
+
+
+def _calibration() -> None:
     op.create_table(
         "calibration",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -45,6 +67,9 @@ def upgrade() -> None:
         sqlite_where=sa.text("active"),
         postgresql_where=sa.text("active"),
     )
+
+
+def _calibration_array() -> None:
     op.create_table(
         "calibration_array",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -53,18 +78,16 @@ def upgrade() -> None:
         sa.Column("dtype", sa.String(16), nullable=False),
         sa.Column("shape", sa.JSON(), nullable=False),
         sa.Column("data", sa.LargeBinary(), nullable=False),
-        sa.ForeignKeyConstraint(
-            ["calibration_id"],
-            ["calibration.id"],
-            name="fk_calibration_array_calibration_id_calibration",
-            ondelete="CASCADE",
-        ),
+        _foreign_key("calibration_array", "calibration_id", "calibration", "CASCADE"),
         sa.PrimaryKeyConstraint("id", name="pk_calibration_array"),
         sa.UniqueConstraint(
             "calibration_id", "name", name="uq_calibration_array_calibration_id_name"
         ),
     )
     op.create_index("ix_calibration_array_calibration_id", "calibration_array", ["calibration_id"])
+
+
+def _capture() -> None:
     op.create_table(
         "capture",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -77,23 +100,16 @@ def upgrade() -> None:
         sa.Column("quality", sa.JSON(), nullable=False),
         sa.Column("source_path", sa.String(4096), nullable=True),
         sa.Column("content_hash", sa.String(128), nullable=False),
-        sa.ForeignKeyConstraint(
-            ["subject_id"],
-            ["subject.id"],
-            name="fk_capture_subject_id_subject",
-            ondelete="CASCADE",
-        ),
-        sa.ForeignKeyConstraint(
-            ["calibration_id"],
-            ["calibration.id"],
-            name="fk_capture_calibration_id_calibration",
-            ondelete="SET NULL",
-        ),
+        _foreign_key("capture", "subject_id", "subject", "CASCADE"),
+        _foreign_key("capture", "calibration_id", "calibration", "SET NULL"),
         sa.PrimaryKeyConstraint("id", name="pk_capture"),
         sa.UniqueConstraint("content_hash", name="uq_capture_content_hash"),
     )
     op.create_index("ix_capture_subject_id", "capture", ["subject_id"])
     op.create_index("ix_capture_calibration_id", "capture", ["calibration_id"])
+
+
+def _template() -> None:
     op.create_table(
         "template",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -103,16 +119,14 @@ def upgrade() -> None:
         sa.Column("dims", sa.Integer(), nullable=False),
         sa.Column("shape", sa.JSON(), nullable=False),
         sa.Column("data", sa.LargeBinary(), nullable=False),
-        sa.ForeignKeyConstraint(
-            ["capture_id"],
-            ["capture.id"],
-            name="fk_template_capture_id_capture",
-            ondelete="CASCADE",
-        ),
+        _foreign_key("template", "capture_id", "capture", "CASCADE"),
         sa.PrimaryKeyConstraint("id", name="pk_template"),
     )
     op.create_index("ix_template_capture_id", "template", ["capture_id"])
     op.create_index("ix_template_kind_version", "template", ["kind", "version"])
+
+
+def _event() -> None:
     op.create_table(
         "event",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -130,17 +144,15 @@ def upgrade() -> None:
         sa.Column("stage", sa.String(32), nullable=True),
         sa.Column("reason", sa.Text(), nullable=True),
         sa.Column("source_path", sa.String(4096), nullable=True),
-        sa.ForeignKeyConstraint(
-            ["subject_id"],
-            ["subject.id"],
-            name="fk_event_subject_id_subject",
-            ondelete="SET NULL",
-        ),
+        _foreign_key("event", "subject_id", "subject", "SET NULL"),
         sa.PrimaryKeyConstraint("id", name="pk_event"),
     )
     op.create_index("ix_event_kind_occurred_at", "event", ["kind", "occurred_at"])
     op.create_index("ix_event_capture_hash", "event", ["capture_hash"])
     op.create_index("ix_event_subject_id", "event", ["subject_id"])
+
+
+def _event_candidate() -> None:
     op.create_table(
         "event_candidate",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -148,23 +160,16 @@ def upgrade() -> None:
         sa.Column("rank", sa.Integer(), nullable=False),
         sa.Column("subject_id", sa.Integer(), nullable=False),
         sa.Column("score", sa.Double(), nullable=False),
-        sa.ForeignKeyConstraint(
-            ["event_id"],
-            ["event.id"],
-            name="fk_event_candidate_event_id_event",
-            ondelete="CASCADE",
-        ),
-        sa.ForeignKeyConstraint(
-            ["subject_id"],
-            ["subject.id"],
-            name="fk_event_candidate_subject_id_subject",
-            ondelete="CASCADE",
-        ),
+        _foreign_key("event_candidate", "event_id", "event", "CASCADE"),
+        _foreign_key("event_candidate", "subject_id", "subject", "CASCADE"),
         sa.PrimaryKeyConstraint("id", name="pk_event_candidate"),
         sa.UniqueConstraint("event_id", "rank", name="uq_event_candidate_event_id_rank"),
     )
     op.create_index("ix_event_candidate_event_id", "event_candidate", ["event_id"])
     op.create_index("ix_event_candidate_subject_id", "event_candidate", ["subject_id"])
+
+
+def _setting() -> None:
     op.create_table(
         "setting",
         sa.Column("key", sa.String(128), nullable=False),
