@@ -14,28 +14,33 @@ import numpy as np
 
 from gallery_db._errors import NotFoundError
 from gallery_db._models import Calibration, CalibrationArray
-from gallery_db._named_arrays import NamedArrays, check_stored_values
+from gallery_db._named_arrays import NamedArrays
 from gallery_db._records import CalibrationInfo, StoredCalibration, check_name
 from gallery_db._store import Store
 
 CALIBRATIONS = NamedArrays(
     Calibration,
     CalibrationArray,
-    key="rig",
-    noun="calibration",
     busy="another calibration of rig {key!r} was activated at the same time; retry",
 )
 
 
+def _calibration_fields(cal: Calibration) -> dict:
+    """What :class:`StoredCalibration` and :class:`CalibrationInfo` both say of a calibration."""
+    return {
+        "id": cal.id,
+        "rig": cal.rig,
+        "degree": cal.degree,
+        "created_at": cal.created_at,
+        "active": bool(cal.active),
+    }
+
+
 def _stored_calibration(cal: Calibration) -> StoredCalibration:
     return StoredCalibration(
-        cal.id,
-        cal.rig,
-        cal.degree,
-        MappingProxyType(CALIBRATIONS.arrays(cal)),
-        MappingProxyType(dict(cal.meta)),
-        cal.created_at,
-        bool(cal.active),
+        **_calibration_fields(cal),
+        arrays=MappingProxyType(CALIBRATIONS.arrays(cal)),
+        meta=MappingProxyType(dict(cal.meta)),
     )
 
 
@@ -92,23 +97,20 @@ class Calibrations(Store):
         check_name("rig", rig)
         if isinstance(degree, bool) or not isinstance(degree, int | np.integer) or degree < 0:
             raise ValueError(f"degree must be a non-negative int; got {degree!r}")
-        rows = CALIBRATIONS.array_rows(arrays, allow_empty=False)
-        meta, activate, created_at = check_stored_values(meta, activate, created_at)
-        with self._session() as s, s.begin():
-            return CALIBRATIONS.insert(
-                s,
-                rig,
-                rows,
-                activate=activate,
-                degree=int(degree),
-                meta=meta,
-                created_at=created_at,
-            )
+        return CALIBRATIONS.store(
+            self,
+            rig,
+            arrays,
+            allow_empty=False,
+            meta=meta,
+            activate=activate,
+            created_at=created_at,
+            degree=int(degree),
+        )
 
     def activate_calibration(self, calibration_id: int) -> None:
         """Make a stored calibration the active one of its rig (the previous one is deactivated)."""
-        with self._session() as s, s.begin():
-            CALIBRATIONS.activate(s, calibration_id)
+        CALIBRATIONS.activate(self, calibration_id)
 
     def calibration(self, calibration_id: int) -> StoredCalibration:
         """A stored calibration with its arrays; :class:`NotFoundError` when there is none."""
@@ -134,12 +136,8 @@ class Calibrations(Store):
         with self._session() as s:
             return [
                 CalibrationInfo(
-                    c.id,
-                    c.rig,
-                    c.degree,
-                    c.created_at,
-                    bool(c.active),
-                    MappingProxyType({name: tuple(shape) for name, _, shape, _ in arrays}),
+                    **_calibration_fields(c),
+                    array_shapes=MappingProxyType({a[0]: tuple(a[2]) for a in arrays}),
                 )
                 for c, arrays in CALIBRATIONS.listing(s, rig)
             ]

@@ -10,7 +10,6 @@ two booths activating at once wait for each other) and the same reads.
 
 from __future__ import annotations
 
-import datetime as dt
 import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -28,20 +27,17 @@ from gallery_db._store import Store, check_json, now
 
 @dataclass(frozen=True)
 class NamedArrays:
-    """Rows of ``owner`` with named arrays in ``array``, at most one active per ``key``.
+    """Rows of ``owner`` with named arrays in ``array``, at most one active per key.
 
     Parameters
     ----------
     owner : type
-        The mapped class of the rows (:class:`Calibration`, :class:`Model`), with the
-        columns ``id``, ``meta``, ``created_at``, ``active`` and ``key``.
+        The mapped class of the rows (:class:`Calibration`, :class:`Model`): an
+        ``_ActiveOwner`` of :mod:`gallery_db._models`, whose ``_active_key`` names the
+        column of which each value has at most one active row (``rig``, ``kind``). Its
+        table's name is what a row is called in messages and in the PostgreSQL lock.
     array : type
-        The mapped class of their arrays (``name``, ``dtype``, ``shape``, ``data``) and
-        ``<noun>_id``, the owner's id.
-    key : str
-        The column of which each value has at most one active row (``"rig"``, ``"kind"``).
-    noun : str
-        What a row is called in messages and in the PostgreSQL lock's name.
+        The mapped class of its arrays, a ``_NamedArray`` with the column ``<owner>_id``.
     busy : str
         The message when another booth activated a row of the same key at the same
         moment; ``{key}`` is replaced by the key's value.
@@ -49,11 +45,17 @@ class NamedArrays:
 
     owner: type
     array: type
-    key: str
-    noun: str
     busy: str
 
-    def array_rows(self, arrays, *, allow_empty: bool) -> list:
+    @property
+    def key(self) -> str:
+        return self.owner._active_key
+
+    @property
+    def noun(self) -> str:
+        return self.owner.__tablename__
+
+    def _array_rows(self, arrays, *, allow_empty: bool) -> list:
         """Check ``arrays`` (a mapping of name to ndarray) and return their rows, unsaved."""
         if not isinstance(arrays, Mapping):
             raise ValueError(
@@ -69,49 +71,73 @@ class NamedArrays:
             rows.append(self.array(name=name, dtype=dtype, shape=shape, data=data))
         return rows
 
-    def insert(self, s: Session, key_value: str, rows: list, *, activate: bool, **values) -> int:
-        """Store a row with its array rows in ``s``'s transaction; return its id.
+    def store(
+        self,
+        store: Store,
+        key_value: str,
+        arrays,
+        *,
+        allow_empty: bool,
+        meta,
+        activate,
+        created_at,
+        **columns,
+    ) -> int:
+        """Check and store a row with its arrays in one transaction of ``store``; return its id.
 
-        ``values`` are the other columns. With ``activate`` the row becomes the active
-        one of ``key_value`` (the previous one is deactivated).
+        ``columns`` are the row's other columns (checked by the caller). With
+        ``activate`` the row becomes the active one of ``key_value`` (the previous one is
+        deactivated); nothing is stored when a check fails.
         """
-        Store._begin_write(s)
-        key_column = getattr(self.owner, self.key)
-        if activate:
-            self._lock(s, key_value)
-            s.execute(
-                update(self.owner)
-                .where(key_column == key_value, self.owner.active.is_(True))
-                .values(active=False)
+        rows = self._array_rows(arrays, allow_empty=allow_empty)
+        if isinstance(activate, np.bool_):
+            activate = bool(activate)
+        if not isinstance(activate, bool):
+            raise ValueError(f"activate must be a bool; got {activate!r}")
+        if meta is not None and not isinstance(meta, Mapping):
+            raise ValueError(f"meta must be a mapping; got {type(meta).__name__}")
+        meta = dict(check_json("meta", dict(meta or {})))
+        created_at = check_time("created_at", created_at) or now()
+        with store._session() as s, s.begin():
+            store._begin_write(s)
+            if activate:
+                self._deactivate(s, key_value)
+            row = self.owner(
+                **{self.key: key_value},
+                active=activate,
+                meta=meta,
+                created_at=created_at,
+                **columns,
             )
-        row = self.owner(**{self.key: key_value}, active=activate, **values)
-        row.arrays = rows
-        s.add(row)
-        try:
-            s.flush()
-        except IntegrityError as exc:
-            raise GalleryError(self.busy.format(key=key_value)) from exc
-        return row.id
+            row.arrays = rows
+            s.add(row)
+            try:
+                s.flush()
+            except IntegrityError as exc:
+                raise GalleryError(self.busy.format(key=key_value)) from exc
+            return row.id
 
-    def activate(self, s: Session, row_id: int) -> None:
-        """Make the stored row ``row_id`` the active one of its key, in ``s``'s transaction."""
-        Store._begin_write(s)
-        row = self.get(s, row_id)
-        key_value = getattr(row, self.key)
+    def activate(self, store: Store, row_id: int) -> None:
+        """Make the stored row ``row_id`` the active one of its key, in one transaction."""
+        with store._session() as s, s.begin():
+            store._begin_write(s)
+            row = self.get(s, row_id)
+            key_value = getattr(row, self.key)
+            self._deactivate(s, key_value, but=row.id)
+            try:
+                s.execute(update(self.owner).where(self.owner.id == row.id).values(active=True))
+            except IntegrityError as exc:
+                raise GalleryError(self.busy.format(key=key_value)) from exc
+
+    def _deactivate(self, s: Session, key_value: str, *, but: int | None = None) -> None:
+        """Lock ``key_value`` for the transaction and deactivate its active row (except ``but``)."""
         self._lock(s, key_value)
-        s.execute(
-            update(self.owner)
-            .where(
-                getattr(self.owner, self.key) == key_value,
-                self.owner.active.is_(True),
-                self.owner.id != row.id,
-            )
-            .values(active=False)
+        query = update(self.owner).where(
+            getattr(self.owner, self.key) == key_value, self.owner.active.is_(True)
         )
-        try:
-            s.execute(update(self.owner).where(self.owner.id == row.id).values(active=True))
-        except IntegrityError as exc:
-            raise GalleryError(self.busy.format(key=key_value)) from exc
+        if but is not None:
+            query = query.where(self.owner.id != but)
+        s.execute(query.values(active=False))
 
     def delete(self, s: Session, row: object) -> None:
         """Delete ``row`` and its arrays in ``s``'s transaction."""
@@ -181,15 +207,3 @@ class NamedArrays:
         digest = hashlib.sha256(f"facebooth.{self.noun}.active:{key_value}".encode()).digest()
         key = int.from_bytes(digest[:8], "big", signed=True)
         s.execute(sa.text("SELECT pg_advisory_xact_lock(:key)"), {"key": key})
-
-
-def check_stored_values(meta, activate, created_at) -> tuple[dict, bool, dt.datetime]:
-    """Check the ``meta``, ``activate`` and ``created_at`` arguments of a store call."""
-    if isinstance(activate, np.bool_):
-        activate = bool(activate)
-    if not isinstance(activate, bool):
-        raise ValueError(f"activate must be a bool; got {activate!r}")
-    if meta is not None and not isinstance(meta, Mapping):
-        raise ValueError(f"meta must be a mapping; got {type(meta).__name__}")
-    meta = dict(check_json("meta", dict(meta or {})))
-    return meta, activate, check_time("created_at", created_at) or now()

@@ -14,30 +14,30 @@ import numpy as np
 
 from gallery_db._errors import GalleryError, NotFoundError
 from gallery_db._models import Model, ModelArray
-from gallery_db._named_arrays import NamedArrays, check_stored_values
+from gallery_db._named_arrays import NamedArrays
 from gallery_db._records import ModelInfo, StoredModel, check_name, check_text
 from gallery_db._store import Store
 
 MODELS = NamedArrays(
-    Model,
-    ModelArray,
-    key="kind",
-    noun="model",
-    busy="another {key} model was activated at the same time; retry",
+    Model, ModelArray, busy="another {key} model was activated at the same time; retry"
 )
 
 
+def _model_fields(model: Model) -> dict:
+    """What :class:`StoredModel` and :class:`ModelInfo` both say of a stored model."""
+    return {
+        "id": model.id,
+        "kind": model.kind,
+        "name": model.name,
+        "version": model.version,
+        "meta": MappingProxyType(dict(model.meta)),
+        "created_at": model.created_at,
+        "active": bool(model.active),
+    }
+
+
 def _stored_model(model: Model) -> StoredModel:
-    return StoredModel(
-        id=model.id,
-        kind=model.kind,
-        name=model.name,
-        version=model.version,
-        meta=MappingProxyType(dict(model.meta)),
-        arrays=MappingProxyType(MODELS.arrays(model)),
-        created_at=model.created_at,
-        active=bool(model.active),
-    )
+    return StoredModel(**_model_fields(model), arrays=MappingProxyType(MODELS.arrays(model)))
 
 
 class Models(Store):
@@ -99,24 +99,21 @@ class Models(Store):
         check_name("kind", kind, max_len=32)
         check_name("name", name)
         check_text("version", version, max_len=64)
-        rows = MODELS.array_rows(arrays, allow_empty=True)
-        meta, activate, created_at = check_stored_values(meta, activate, created_at)
-        with self._session() as s, s.begin():
-            return MODELS.insert(
-                s,
-                kind,
-                rows,
-                activate=activate,
-                name=name,
-                version=version,
-                meta=meta,
-                created_at=created_at,
-            )
+        return MODELS.store(
+            self,
+            kind,
+            arrays,
+            allow_empty=True,
+            meta=meta,
+            activate=activate,
+            created_at=created_at,
+            name=name,
+            version=version,
+        )
 
     def activate_model(self, model_id: int) -> None:
         """Make a stored model the active one of its kind (the previous one is deactivated)."""
-        with self._session() as s, s.begin():
-            MODELS.activate(s, model_id)
+        MODELS.activate(self, model_id)
 
     def delete_model(self, model_id: int) -> None:
         """Delete a stored model that is not active, with its arrays.
@@ -172,13 +169,7 @@ class Models(Store):
         with self._session() as s:
             return [
                 ModelInfo(
-                    id=m.id,
-                    kind=m.kind,
-                    name=m.name,
-                    version=m.version,
-                    meta=MappingProxyType(dict(m.meta)),
-                    created_at=m.created_at,
-                    active=bool(m.active),
+                    **_model_fields(m),
                     array_shapes=MappingProxyType({a[0]: tuple(a[2]) for a in arrays}),
                     array_dtypes=MappingProxyType({a[0]: a[1] for a in arrays}),
                     nbytes=int(sum(a[3] for a in arrays)),
