@@ -2,10 +2,16 @@
 
 A calibration (one active per rig) and a trained model (one active per kind) are each a
 row with JSON metadata and a set of named arrays stored bit for bit. :class:`NamedArrays`
-is that concept written once: one rule for the arrays (:func:`gallery_db._records.array_bytes`:
-any plain dtype, no object or structured arrays), the same transaction for storing and
-activating (the writer's lock on SQLite, an advisory lock per key on PostgreSQL, so that
-two booths activating at once wait for each other) and the same reads.
+is that concept written once, for both:
+
+- one rule for the arrays, :func:`gallery_db._records.array_bytes`: any plain dtype
+  (bool, int, float, complex, datetime, ``S``, ``U``, ``V``), no object or structured
+  arrays. It is the wider of the two rules the copies had, the one every caller meets:
+  a trained descriptor stores its class labels as ``<U..`` strings;
+- one transaction for storing and for activating: the writer's lock from the start on
+  SQLite, and on PostgreSQL an advisory lock per key, so that two booths activating a
+  row of the same rig or kind wait for each other instead of failing on the unique index;
+- the same reads (by id, the active one of a key, a listing without the arrays' bytes).
 """
 
 from __future__ import annotations
