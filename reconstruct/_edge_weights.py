@@ -21,14 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reconstruct._integrate import (
-    _anchors,
-    _components,
-    edge_system,
-    grid_rhs,
-    pixel_half_weights,
-    solve_system,
-)
+from reconstruct._poisson import grid_rhs, poisson_system, solve_system
 
 __all__ = ["adaptive_integration", "cauchy_edge_factors", "edge_residuals"]
 
@@ -122,9 +115,7 @@ def adaptive_integration(
         Solver figures plus ``rounds``, ``total_iterations``, ``sigma`` and
         ``edge_factors`` ``(fx, fy)`` (the factors of the last round).
     """
-    wx0, tx, wy0, ty = edge_system(gu, gv, valid, pixel_half_weights(weight, valid))
-    labels, n = _components(wx0, wy0, valid)
-    mass = _anchors(labels, n, wx0, wy0)
+    wx0, tx, wy0, ty, labels, n, mass = poisson_system(gu, gv, valid, weight)
     f = grid_rhs(wx0, tx, wy0, ty)
     opts = dict(solver=solver, implementation=implementation, tol=tol, maxiter=maxiter)
     z, info = solve_system(wx0, wy0, mass, f, labels, **opts)

@@ -6,14 +6,9 @@ import numpy as np
 import pytest
 
 from reconstruct import frankot_chellappa, integrate
-from reconstruct._integrate import (
-    difference_operator,
-    edge_system,
-    grid_rhs,
-    laplacian_matrix,
-    pixel_gradients,
-)
+from reconstruct._integrate import pixel_gradients
 from reconstruct._multigrid import numba_available
+from reconstruct._poisson import difference_operator, edge_system, grid_rhs, laplacian_matrix
 
 IMPLEMENTATIONS = ["numpy"] + (["numba"] if numba_available() else [])
 

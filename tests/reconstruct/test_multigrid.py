@@ -7,8 +7,8 @@ import pytest
 import scipy.ndimage
 import scipy.sparse
 
-from reconstruct._integrate import laplacian_matrix
 from reconstruct._multigrid import GridLaplacian, _coarsen, numba_available, pcg_multigrid
+from reconstruct._poisson import laplacian_matrix
 
 IMPLEMENTATIONS = ["numpy"] + (["numba"] if numba_available() else [])
 
