@@ -10,6 +10,7 @@ image plane and compares the bilinearly interpolated height with the ray's heigh
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from _checks import (
@@ -101,7 +102,6 @@ _numba_kernel = None
 def _get_numba_kernel():
     global _numba_kernel
     if _numba_kernel is None:
-        import numba
 
         @numba.njit(cache=False)
         def kernel(h, m, dc, dr, dz, tolerance, out):

@@ -81,8 +81,7 @@ median residual of each, in one call.
 keeping only the largest values (a bounded min-heap), from which the percentile's two
 order statistics are read exactly.
 
-They compile on first call (never at import; importing this module does not import
-numba) and numba keeps the machine code in its disk cache, which a new process loads
+They compile on first call (never at import) and numba keeps the machine code in its disk cache, which a new process loads
 (about 0.3 s with numba's start-up, instead of about 6 s of compilation): they are
 module-level functions, see :func:`_jit`. The numpy references are the brute-force path
 of :meth:`reconstruct.SignatureTable.lookup` and ``reconstruct._nearlight``.
@@ -92,6 +91,7 @@ from __future__ import annotations
 
 import functools
 
+import numba
 import numpy as np
 
 CHUNK = 512  # pixels of a row per stage: the stage buffers stay in the L1/L2 cache
@@ -162,16 +162,13 @@ def get_threshold_kernel():
 def _jit():
     """Replace the kernels below by their numba dispatchers, in this module's namespace.
 
-    They stay plain functions until a kernel is asked for, so that importing reconstruct
-    does not import numba; nothing compiles here (a dispatcher compiles on its first
-    call). They are module-level functions, not closures, because numba's disk cache
+    They stay plain functions until a kernel is asked for; nothing compiles here (a
+    dispatcher compiles on its first call). They are module-level functions, not closures, because numba's disk cache
     keys a closure by its pickled cell contents, and a captured dispatcher pickles with
     a new identifier in every process: the cache never hit, each process recompiled the
     pixel kernel (about 6 s) and added a cache file. Calls between the kernels resolve
     through this namespace, hence the replacement in place.
     """
-    import numba
-
     g = globals()
     for f in _INLINED:
         g[f.__name__] = numba.njit(inline="always", **_OPTS)(f)

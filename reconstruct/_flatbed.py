@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from _checks import check_array, check_mask, check_normals, check_option, float_dtype
@@ -175,17 +176,9 @@ def _solve_pixels(flat, mask, L, P, Pd, drop, nrm, rho, slopes, res, dropped):
 _COMPILED = {}
 
 
-def _numba_available() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("numba") is not None
-
-
 def _compiled_solver():
     """The numba-compiled :func:`_solve_pixels` (compiled on first use, cached on disk)."""
     if "solve" not in _COMPILED:
-        import numba
-
         _COMPILED["solve"] = numba.njit(cache=True, nogil=True)(_solve_pixels)
     return _COMPILED["solve"]
 
@@ -223,7 +216,7 @@ def flatbed_normals(
         shadow (it reads 0, not a negative cosine) and is left out; the normal comes from
         the others. ``"none"``: plain least squares over all scans (the paper's eq. 4).
     implementation : {"auto", "numba", "numpy"}
-        One compiled pass per pixel (numba; "auto" when it is installed) or the numpy
+        One compiled pass per pixel (numba; "auto") or the numpy
         reference; both give the same result.
 
     Returns
@@ -461,17 +454,13 @@ def _curvature_pixels(p, q, curv, curl):
 
 def _compiled_curvature():
     if "curvature" not in _COMPILED:
-        import numba
-
         _COMPILED["curvature"] = numba.njit(cache=True, nogil=True)(_curvature_pixels)
     return _COMPILED["curvature"]
 
 
 def _use_numba(implementation: str) -> bool:
     check_option("implementation", implementation, ("auto", "numba", "numpy"))
-    if implementation == "numba" and not _numba_available():
-        raise ValueError("implementation 'numba' requested but numba is not installed")
-    return implementation == "numba" or (implementation == "auto" and _numba_available())
+    return implementation in ("auto", "numba")
 
 
 def _curvature_numba(normals, mask):
@@ -499,7 +488,7 @@ def mean_curvature(normals, mask=None, *, implementation: str = "auto") -> np.nd
     mask : ndarray of shape (H, W), optional
         Pixels to use.
     implementation : {"auto", "numba", "numpy"}
-        One compiled pass (numba; "auto" when installed) or the numpy reference.
+        One compiled pass (numba; "auto") or the numpy reference.
 
     Returns
     -------
@@ -535,7 +524,7 @@ def integrability(normals, mask=None, *, implementation: str = "auto") -> np.nda
     mask : ndarray of shape (H, W), optional
         Pixels to use.
     implementation : {"auto", "numba", "numpy"}
-        One compiled pass (numba; "auto" when installed) or the numpy reference.
+        One compiled pass (numba; "auto") or the numpy reference.
 
     Returns
     -------

@@ -191,7 +191,7 @@ def integrate(
         Multigrid-preconditioned conjugate gradients (linear time and memory; "auto")
         or a sparse direct solve (SuperLU; the reference, not linear).
     implementation : {"auto", "numba", "numpy"}
-        Kernels of the multigrid solver ("auto": numba when installed).
+        Kernels of the multigrid solver ("auto": numba).
     tol : float
         Relative residual at which the multigrid solver stops.
     maxiter : int

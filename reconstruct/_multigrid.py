@@ -24,22 +24,12 @@ numpy reference with the same arithmetic.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-__all__ = ["GridLaplacian", "numba_available", "pcg_multigrid"]
+__all__ = ["GridLaplacian", "pcg_multigrid"]
 
 _COARSEST = 64  # a level with at most this many pixels is solved exactly
-
-try:  # numba is optional: the numpy reference below does the same work, slower
-    import numba as _numba
-except ImportError:  # pragma: no cover - depends on the installation
-    _numba = None
-
-
-def numba_available() -> bool:
-    """True when the numba kernels can be used."""
-    return _numba is not None
-
 
 # --------------------------------------------------------------------------- numpy kernels
 
@@ -89,7 +79,7 @@ def _numba_kernels():
     """Compile (once, lazily) and return the numba kernels."""
     if _NB:
         return _NB
-    njit = _numba.njit(cache=True, nogil=True, fastmath=False)
+    njit = numba.njit(cache=True, nogil=True, fastmath=False)
 
     @njit
     def sweep(x, f, wx, wy, dinv, colour):
@@ -212,8 +202,6 @@ class GridLaplacian:
     """
 
     def __init__(self, wx, wy, mass, *, implementation="numba"):
-        if implementation == "numba" and not numba_available():
-            raise ValueError("implementation 'numba' requested but numba is not installed")
         self.implementation = implementation
         self.levels = []
         wx = np.ascontiguousarray(wx, dtype=np.float64)

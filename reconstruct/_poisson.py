@@ -17,7 +17,7 @@ import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.sparse.linalg
 
-from reconstruct._multigrid import GridLaplacian, numba_available, pcg_multigrid
+from reconstruct._multigrid import GridLaplacian, pcg_multigrid
 
 __all__ = [
     "anchor_masses",
@@ -208,9 +208,7 @@ def solve_system(wx, wy, mass, f, labels, *, solver, implementation, tol, maxite
         if a.shape[0]:
             x[active] = scipy.sparse.linalg.spsolve(a.tocsc(), f[active])
         return x, {"solver": "direct", "implementation": "scipy-superlu", "iterations": 1}
-    impl = implementation
-    if impl == "auto":
-        impl = "numba" if numba_available() else "numpy"
+    impl = "numba" if implementation == "auto" else implementation
     op = GridLaplacian(wx, wy, mass, implementation=impl)
     x, info = pcg_multigrid(op, f, x0, tol=tol, maxiter=maxiter)
     if not info["converged"]:

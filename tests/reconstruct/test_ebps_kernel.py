@@ -33,12 +33,6 @@ def calibration():
     return calibrate_sphere(frames, degree=4, table_size=3000)
 
 
-def test_import_does_not_import_numba():
-    code = "import sys, reconstruct; print('numba' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
-
-
 def test_a_new_process_loads_the_kernel_from_the_disk_cache(calibration, tmp_path):
     # The kernels were closures capturing other dispatchers: numba keys a closure's
     # cache entry by its pickled cells, a dispatcher pickles with a per-process id, so

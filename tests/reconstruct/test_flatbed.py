@@ -122,8 +122,6 @@ def test_integrability_zero_for_a_surface_and_not_for_a_curl():
 
 @pytest.mark.parametrize("impl", ["numpy", "numba"])
 def test_scaling_the_scans_keeps_the_normals_and_float32_stays_float32(impl):
-    if impl == "numba":
-        pytest.importorskip("numba")
     n_true, _, x, _ = _dimple(20.0, 41)
     scans = _render(n_true, np.full(x.shape, 0.6), ROT, alpha=45.0)
     lit = np.all(scans > 0, axis=0)
@@ -138,8 +136,6 @@ def test_scaling_the_scans_keeps_the_normals_and_float32_stays_float32(impl):
 
 @pytest.mark.parametrize("impl", ["numpy", "numba"])
 def test_residual_flags_a_misfit_and_nan_marks_missing_pixels(impl):
-    if impl == "numba":
-        pytest.importorskip("numba")
     x, _ = _grid(21)
     n_true = _normals_from_gradient(np.full(x.shape, 0.1), np.zeros(x.shape))
     scans = _render(n_true, np.full(x.shape, 0.5), ROT, alpha=45.0)
@@ -172,8 +168,6 @@ def test_wrong_inputs_are_refused():
 
 @pytest.mark.parametrize("impl", ["numpy", "numba"])
 def test_a_scan_in_attached_shadow_is_dropped(impl):
-    if impl == "numba":
-        pytest.importorskip("numba")
     x, _ = _grid(11)
     n_true = _normals_from_gradient(np.zeros(x.shape), np.full(x.shape, 1.5))  # steep, faces -y
     scans = _render(n_true, np.full(x.shape, 0.5), ROT, alpha=40.0)
@@ -190,7 +184,6 @@ def test_a_scan_in_attached_shadow_is_dropped(impl):
 
 
 def test_numba_and_numpy_implementations_agree():
-    pytest.importorskip("numba")
     n_true, _, x, _ = _dimple(20.0, 41)
     rng = np.random.default_rng(0)
     scans = _render(n_true, 0.5 + 0.1 * np.sin(x / 5.0), ROT, alpha=35.0)
@@ -212,7 +205,6 @@ def test_numba_and_numpy_implementations_agree():
 
 
 def test_curvature_implementations_agree():
-    pytest.importorskip("numba")
     n_true, _, x, y = _dimple(15.0, 41)
     n_true[3, 4] = np.nan
     mask = np.hypot(x, y) < 18

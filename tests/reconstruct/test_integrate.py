@@ -7,10 +7,9 @@ import pytest
 
 from reconstruct import frankot_chellappa, integrate
 from reconstruct._integrate import pixel_gradients
-from reconstruct._multigrid import numba_available
 from reconstruct._poisson import difference_operator, edge_system, grid_rhs, laplacian_matrix
 
-IMPLEMENTATIONS = ["numpy"] + (["numba"] if numba_available() else [])
+IMPLEMENTATIONS = ["numpy", "numba"]
 
 
 # --------------------------------------------------------------------------- helpers

@@ -7,10 +7,10 @@ import pytest
 import scipy.ndimage
 import scipy.sparse
 
-from reconstruct._multigrid import GridLaplacian, _coarsen, numba_available, pcg_multigrid
+from reconstruct._multigrid import GridLaplacian, _coarsen, pcg_multigrid
 from reconstruct._poisson import laplacian_matrix
 
-IMPLEMENTATIONS = ["numpy"] + (["numba"] if numba_available() else [])
+IMPLEMENTATIONS = ["numpy", "numba"]
 
 
 def random_problem(h=9, w=11, seed=0):
@@ -64,8 +64,6 @@ def test_vcycle_is_symmetric_positive_definite(implementation):
 
 
 def test_numba_and_numpy_kernels_agree():
-    if not numba_available():
-        pytest.skip("numba not installed")
     wx, wy, mass = random_problem(40, 33, seed=2)
     f = np.random.default_rng(3).standard_normal(mass.shape)
     a = GridLaplacian(wx, wy, mass, implementation="numpy")
