@@ -488,6 +488,134 @@ def _euler(R):
     return float(yaw), float(pitch), float(roll)
 
 
+def _checked_inputs(height, normals, mask, mm_per_pixel, albedo, grid_size, extent_mm, radius_mm):
+    """Checked arrays of :func:`align_face`, the pixels to use and the scalars.
+
+    Returns ``(height, normals, albedo or None, valid, mm_per_pixel, grid_size)``;
+    ``valid`` is the mask's pixels with finite values, spikes removed.
+    """
+    h = check_array("height", height, ndim=2)
+    n = check_normals("normals", normals)
+    check_same_shape(height=h, normals=n[..., 0])
+    m = check_mask("mask", mask, h.shape)
+    a = None
+    if albedo is not None:
+        a = check_array("albedo", albedo, ndim=2, dtype=np.float64)
+        check_same_shape(height=h, albedo=a)
+    s = float(mm_per_pixel)
+    if not (np.isfinite(s) and s > 0):
+        raise ValueError(f"mm_per_pixel must be a positive number; got {mm_per_pixel}")
+    G = int(grid_size)
+    if G < 4:
+        raise ValueError(f"grid_size must be >= 4; got {grid_size}")
+    if not float(extent_mm) > 0 or not float(radius_mm) > 0:
+        raise ValueError(
+            f"extent_mm and radius_mm must be positive; got {extent_mm} and {radius_mm}"
+        )
+    valid = m & np.isfinite(h) & np.all(np.isfinite(n), axis=2)
+    if a is not None:
+        valid &= np.isfinite(a)
+    if valid.sum() < 200:
+        raise ValueError(f"no face found: only {int(valid.sum())} valid pixels in mask")
+    valid = _drop_spikes(h, valid, 5.0 / s, 25.0)
+    return h, n, a, valid, s, G
+
+
+def _cropped_surface(h, n, a, valid, s, spacing):
+    """The :class:`_Surface` of the valid pixels' bounding box (3 pixels of margin)."""
+    rows, cols = np.nonzero(valid)
+    pad = 3
+    r0, r1 = max(rows.min() - pad, 0), min(rows.max() + pad + 1, h.shape[0])
+    c0, c1 = max(cols.min() - pad, 0), min(cols.max() + pad + 1, h.shape[1])
+    crop = np.s_[r0:r1, c0:c1]
+    sigma_px = 0.4 * spacing / s if spacing > 1.5 * s else 0.0
+    return _Surface(
+        h[crop].astype(np.float64),
+        n[crop].astype(np.float64),
+        None if a is None else a[crop],
+        valid[crop],
+        s,
+        r0,
+        c0,
+        sigma_px,
+    )
+
+
+def _pick_nose_tip(surf, P, N, radius, sym_spacing, max_tilt_deg):
+    """The first nose tip and face frame: the best-scoring convex cap; ``(tip, R)``."""
+    s = surf.s
+    # Several convex caps may compete (chin, cheek creases of a mesh outline): keep the
+    # most convex one whose score (median normal asymmetry + tilt of the facing axis, in
+    # degrees) is within 15 degrees of the best candidate's.
+    found = []
+    for cand in _initial_tips(surf, 6.0 / s, 25.0 / s, 25.0 / s):
+        try:
+            z = _facing_axis(P, N, cand, radius)
+        except ValueError:
+            continue
+        if z[2] < np.cos(np.deg2rad(max_tilt_deg)):
+            continue
+        Rc = _frame_from_z(z, np.array([1.0, 0.0, 0.0]))
+        try:
+            sym_deg = _symmetry(surf, Rc, cand, radius, sym_spacing, coarse=True)[3]
+        except ValueError:
+            continue
+        tilt_deg = float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
+        found.append((sym_deg + tilt_deg, cand, Rc))
+    if not found:
+        raise ValueError(
+            f"no face found: no nose-tip candidate with skin facing the camera within "
+            f"{max_tilt_deg:g} degrees around it"
+        )
+    best = min(f[0] for f in found)
+    _, tip, R = next(f for f in found if f[0] <= best + 15.0)  # most convex acceptable
+    return tip, R
+
+
+def _refine_pose(surf, P, N, tip, R, radius, sym_spacing, n_iter):
+    """Rounds of symmetry plane, facing axis and nose tip; ``(tip, R, rms, sym_deg)``."""
+    rms = sym_deg = np.nan
+    z = _facing_axis(P, N, tip, radius)
+    R = _frame_from_z(z, R[0])
+    for it in range(max(1, int(n_iter))):
+        theta, d, rms, sym_deg = _symmetry(surf, R, tip, radius, sym_spacing, coarse=it == 0)
+        x = np.cos(theta) * R[0] + np.sin(theta) * R[1]
+        R = _frame_from_z(z, x)
+        tip = tip + d * R[0]
+        # The axis of the patch completed by its mirror image (a side of the face
+        # without values does not turn it), then x made orthogonal to it again.
+        z_new, _ = _symmetric_axis(surf, R, tip, radius, sym_spacing)
+        turn = float(np.degrees(np.arccos(np.clip(np.dot(z, z_new), -1.0, 1.0))))
+        z = z_new
+        R = _frame_from_z(z, R[0])
+        new_tip = _tip_on_profile(surf, R, tip, 12.0, sym_spacing)
+        moved = np.linalg.norm(new_tip - tip)
+        tip = new_tip
+        if moved < 0.05 and abs(theta) < 1e-4 and abs(d) < 0.05 and turn < 0.05:
+            break
+    return tip, R, rms, sym_deg
+
+
+def _sample_grid(surf, R, tip, u0, v0, spacing, G):
+    """Height, normals and albedo on the G x G canonical grid; ``(W, nn, alb, ok)``."""
+    jj, ii = np.meshgrid(np.arange(G), np.arange(G))
+    U = u0 + jj * spacing
+    V = v0 - ii * spacing
+    W, rr, cc = surf.cast(R, tip, U, V)
+    ok = np.isfinite(W)
+    vmask = _bilinear(surf.real.astype(np.float64), rr, cc)
+    ok &= np.nan_to_num(vmask) > 0.999
+    nn = _bilinear(surf.n_out, rr, cc) @ R.T
+    nn /= np.linalg.norm(nn, axis=-1, keepdims=True)
+    ok &= np.all(np.isfinite(nn), axis=-1)
+    if surf.a is not None:
+        alb = _bilinear(surf.a, rr, cc)
+        ok &= np.isfinite(alb)
+    else:
+        alb = np.full(W.shape, np.nan)
+    return W, nn, alb, ok
+
+
 # ------------------------------------------------------------------------ public
 
 
@@ -545,113 +673,21 @@ def align_face(
         For malformed inputs, or "no face found" when the surface lacks a nose-like
         protrusion with skin around it.
     """
-    h = check_array("height", height, ndim=2)
-    n = check_normals("normals", normals)
-    check_same_shape(height=h, normals=n[..., 0])
-    m = check_mask("mask", mask, h.shape)
-    a = None
-    if albedo is not None:
-        a = check_array("albedo", albedo, ndim=2, dtype=np.float64)
-        check_same_shape(height=h, albedo=a)
-    s = float(mm_per_pixel)
-    if not (np.isfinite(s) and s > 0):
-        raise ValueError(f"mm_per_pixel must be a positive number; got {mm_per_pixel}")
-    G = int(grid_size)
-    if G < 4:
-        raise ValueError(f"grid_size must be >= 4; got {grid_size}")
-    if not float(extent_mm) > 0 or not float(radius_mm) > 0:
-        raise ValueError(
-            f"extent_mm and radius_mm must be positive; got {extent_mm} and {radius_mm}"
-        )
-    valid = m & np.isfinite(h) & np.all(np.isfinite(n), axis=2)
-    if a is not None:
-        valid &= np.isfinite(a)
-    if valid.sum() < 200:
-        raise ValueError(f"no face found: only {int(valid.sum())} valid pixels in mask")
-    valid = _drop_spikes(h, valid, 5.0 / s, 25.0)
-    rows, cols = np.nonzero(valid)
-    pad = 3
-    r0, r1 = max(rows.min() - pad, 0), min(rows.max() + pad + 1, h.shape[0])
-    c0, c1 = max(cols.min() - pad, 0), min(cols.max() + pad + 1, h.shape[1])
-    crop = np.s_[r0:r1, c0:c1]
-    spacing = float(extent_mm) / G
-    sigma_px = 0.4 * spacing / s if spacing > 1.5 * s else 0.0
-    surf = _Surface(
-        h[crop].astype(np.float64),
-        n[crop].astype(np.float64),
-        None if a is None else a[crop],
-        valid[crop],
-        s,
-        r0,
-        c0,
-        sigma_px,
+    h, n, a, valid, s, G = _checked_inputs(
+        height, normals, mask, mm_per_pixel, albedo, grid_size, extent_mm, radius_mm
     )
+    spacing = float(extent_mm) / G
+    surf = _cropped_surface(h, n, a, valid, s, spacing)
     P, N, _, _ = surf.points()
     radius = float(radius_mm)
     sym_spacing = max(2.0, 2 * s)
-    # Several convex caps may compete (chin, cheek creases of a mesh outline): keep the
-    # most convex one whose score (median normal asymmetry + tilt of the facing axis, in
-    # degrees) is within 15 degrees of the best candidate's.
-    found = []
-    for cand in _initial_tips(surf, 6.0 / s, 25.0 / s, 25.0 / s):
-        try:
-            z = _facing_axis(P, N, cand, radius)
-        except ValueError:
-            continue
-        if z[2] < np.cos(np.deg2rad(max_tilt_deg)):
-            continue
-        Rc = _frame_from_z(z, np.array([1.0, 0.0, 0.0]))
-        try:
-            sym_deg = _symmetry(surf, Rc, cand, radius, sym_spacing, coarse=True)[3]
-        except ValueError:
-            continue
-        tilt_deg = float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
-        found.append((sym_deg + tilt_deg, cand, Rc))
-    if not found:
-        raise ValueError(
-            f"no face found: no nose-tip candidate with skin facing the camera within "
-            f"{max_tilt_deg:g} degrees around it"
-        )
-    best = min(f[0] for f in found)
-    _, tip, R = next(f for f in found if f[0] <= best + 15.0)  # most convex acceptable
-    rms = sym_deg = np.nan
-    z = _facing_axis(P, N, tip, radius)
-    R = _frame_from_z(z, R[0])
-    for it in range(max(1, int(n_iter))):
-        theta, d, rms, sym_deg = _symmetry(surf, R, tip, radius, sym_spacing, coarse=it == 0)
-        x = np.cos(theta) * R[0] + np.sin(theta) * R[1]
-        R = _frame_from_z(z, x)
-        tip = tip + d * R[0]
-        # The axis of the patch completed by its mirror image (a side of the face
-        # without values does not turn it), then x made orthogonal to it again.
-        z_new, _ = _symmetric_axis(surf, R, tip, radius, sym_spacing)
-        turn = float(np.degrees(np.arccos(np.clip(np.dot(z, z_new), -1.0, 1.0))))
-        z = z_new
-        R = _frame_from_z(z, R[0])
-        new_tip = _tip_on_profile(surf, R, tip, 12.0, sym_spacing)
-        moved = np.linalg.norm(new_tip - tip)
-        tip = new_tip
-        if moved < 0.05 and abs(theta) < 1e-4 and abs(d) < 0.05 and turn < 0.05:
-            break
-    # the output grid
+    tip, R = _pick_nose_tip(surf, P, N, radius, sym_spacing, max_tilt_deg)
+    tip, R, rms, sym_deg = _refine_pose(surf, P, N, tip, R, radius, sym_spacing, n_iter)
     u0 = float(centre_mm[0]) - extent_mm / 2 + spacing / 2
     v0 = float(centre_mm[1]) + extent_mm / 2 - spacing / 2
-    jj, ii = np.meshgrid(np.arange(G), np.arange(G))
-    U = u0 + jj * spacing
-    V = v0 - ii * spacing
-    W, rr, cc = surf.cast(R, tip, U, V)
-    ok = np.isfinite(W)
-    vmask = _bilinear(surf.real.astype(np.float64), rr, cc)
-    ok &= np.nan_to_num(vmask) > 0.999
-    nn = _bilinear(surf.n_out, rr, cc) @ R.T
-    nn /= np.linalg.norm(nn, axis=-1, keepdims=True)
-    ok &= np.all(np.isfinite(nn), axis=-1)
-    if surf.a is not None:
-        alb = _bilinear(surf.a, rr, cc)
-        ok &= np.isfinite(alb)
-    else:
-        alb = np.full(W.shape, np.nan)
+    W, nn, alb, ok = _sample_grid(surf, R, tip, u0, v0, spacing, G)
     yaw, pitch, roll = _euler(R)
+    r0, c0 = surf.r0, surf.c0
     tip_px = (-tip[1] / s + r0, tip[0] / s + c0)
     tip_mm = np.array([tip[0] + c0 * s, tip[1] - r0 * s, tip[2]])
     plane_normal = R[0].copy()

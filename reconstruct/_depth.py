@@ -22,6 +22,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from _checks import check_array, check_mask, check_option
+from reconstruct._ebps import Calibration, default_dark_threshold, ebps_normals
+from reconstruct._signature import IMPLEMENTATIONS
 
 __all__ = ["DistanceEstimate", "estimate_distance"]
 
@@ -65,8 +67,6 @@ def _median_residual(frames, calibration, near_lights, sample, dark, distances, 
             near=near,
             rounds=near_lights.n_iter,
         )
-    from reconstruct._ebps import ebps_normals
-
     out = []
     for d in distances:
         res = ebps_normals(
@@ -104,6 +104,70 @@ def _subsampled(frames, near_lights, region, stride):
         principal_point=((ppx - c0) / stride, (ppy - r0) / stride),
     )
     return np.ascontiguousarray(frames[(slice(None), *box)]), lights, region[box]
+
+
+def _checked_inputs(frames, calibration, near_lights, mask, initial_m, log_span, implementation):
+    """Checked arguments of :func:`estimate_distance` but the counts: ``(frames, mask, lo, hi)``."""
+    if not isinstance(calibration, Calibration):
+        raise ValueError(f"calibration must be a Calibration; got {type(calibration).__name__}")
+    check_option("implementation", implementation, IMPLEMENTATIONS)
+    arr = check_array("frames", frames, ndim=3)
+    calibration.check_compatible(n_lights=arr.shape[0])
+    if near_lights.positions.shape[0] != arr.shape[0]:
+        raise ValueError(
+            f"near_lights must place {arr.shape[0]} lights; got {near_lights.positions.shape[0]}"
+        )
+    region = check_mask("mask", mask, arr.shape[1:])
+    if not np.isfinite(initial_m) or initial_m <= 0:
+        raise ValueError(f"initial_m must be a positive distance in metres; got {initial_m!r}")
+    lo, hi = (float(v) for v in log_span)
+    if not lo < 0.0 < hi:
+        raise ValueError(f"log_span must be (negative, positive); got {log_span!r}")
+    return arr, region, lo, hi
+
+
+def _check_counts(**counts):
+    """Each ``name=(value, least)`` must be an integer >= least."""
+    for name, (value, least) in counts.items():
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
+            raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
+
+
+def _coarse_to_fine(residuals, lo, hi, n_coarse, n_fine):
+    """Scan ``[lo, hi]``, then the two intervals around the minimum; ascending ``(logs, resid)``.
+
+    ``residuals`` maps an array of log-ratios to their median residuals.
+    """
+    coarse = np.linspace(lo, hi, n_coarse)
+    r_coarse = residuals(coarse)
+    i = int(np.argmin(r_coarse))
+    fine = np.linspace(coarse[max(i - 1, 0)], coarse[min(i + 1, n_coarse - 1)], n_fine)
+    # the scan's points again (the middle one only up to rounding) are not tried twice
+    fine = fine[np.min(np.abs(fine[:, None] - coarse[None, :]), axis=1) > 1e-9]
+    r_fine = residuals(fine)
+    logs = np.concatenate([coarse, fine])
+    resid = np.concatenate([r_coarse, r_fine])
+    order = np.argsort(logs)
+    return logs[order], resid[order]
+
+
+def _parabola_minimum(logs, resid):
+    """The least residual's log-ratio, refined by a parabola; ``(best, at_bound)``."""
+    j = int(np.argmin(resid))
+    best = logs[j]
+    at_bound = bool(j == 0 or j == logs.size - 1)
+    if not at_bound:
+        # vertex of the parabola through the minimum and its two neighbours
+        x = logs[j - 1 : j + 2]
+        y = resid[j - 1 : j + 2]
+        denom = (x[0] - x[1]) * (x[0] - x[2]) * (x[1] - x[2])
+        a = (x[2] * (y[1] - y[0]) + x[1] * (y[0] - y[2]) + x[0] * (y[2] - y[1])) / denom
+        b = (
+            x[2] ** 2 * (y[0] - y[1]) + x[1] ** 2 * (y[2] - y[0]) + x[0] ** 2 * (y[1] - y[2])
+        ) / denom
+        if a > 0:
+            best = float(np.clip(-b / (2 * a), x[0], x[2]))
+    return best, at_bound
 
 
 def estimate_distance(
@@ -163,74 +227,27 @@ def estimate_distance(
     -------
     DistanceEstimate
     """
-    from reconstruct._ebps import Calibration
-    from reconstruct._signature import IMPLEMENTATIONS
-
-    if not isinstance(calibration, Calibration):
-        raise ValueError(f"calibration must be a Calibration; got {type(calibration).__name__}")
-    check_option("implementation", implementation, IMPLEMENTATIONS)
-    arr = check_array("frames", frames, ndim=3)
-    calibration.check_compatible(n_lights=arr.shape[0])
-    if near_lights.positions.shape[0] != arr.shape[0]:
-        raise ValueError(
-            f"near_lights must place {arr.shape[0]} lights; got {near_lights.positions.shape[0]}"
-        )
-    region = check_mask("mask", mask, arr.shape[1:])
-    if not np.isfinite(initial_m) or initial_m <= 0:
-        raise ValueError(f"initial_m must be a positive distance in metres; got {initial_m!r}")
-    lo, hi = (float(v) for v in log_span)
-    if not lo < 0.0 < hi:
-        raise ValueError(f"log_span must be (negative, positive); got {log_span!r}")
-    for name, value, least in (
-        ("n_coarse", n_coarse, 3),
-        ("n_fine", n_fine, 3),
-        ("stride", stride, 1),
-        ("rounds", rounds, 1),
-    ):
-        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
-            raise ValueError(f"{name} must be an integer >= {least}; got {value!r}")
+    arr, region, lo, hi = _checked_inputs(
+        frames, calibration, near_lights, mask, initial_m, log_span, implementation
+    )
+    _check_counts(
+        n_coarse=(n_coarse, 3), n_fine=(n_fine, 3), stride=(stride, 1), rounds=(rounds, 1)
+    )
     small, lights, sample = _subsampled(arr, replace(near_lights, n_iter=rounds), region, stride)
     n_sample = int(sample.sum())
     if n_sample < min_pixels:
         raise ValueError(
             f"mask must hold at least {min_pixels} sampled pixels (stride {stride}); got {n_sample}"
         )
-    if dark_threshold is None:
-        from reconstruct._ebps import default_dark_threshold
+    # the whole frames' threshold, as the full look-up would use
+    dark = default_dark_threshold(arr) if dark_threshold is None else float(dark_threshold)
 
-        # the whole frames' threshold, as the full look-up would use
-        dark = default_dark_threshold(arr)
-    else:
-        dark = float(dark_threshold)
-    coarse = np.linspace(lo, hi, n_coarse)
-    r_coarse = _median_residual(
-        small, calibration, lights, sample, dark, initial_m * np.exp(coarse), implementation
-    )
-    i = int(np.argmin(r_coarse))
-    fine = np.linspace(coarse[max(i - 1, 0)], coarse[min(i + 1, n_coarse - 1)], n_fine)
-    # the scan's points again (the middle one only up to rounding) are not tried twice
-    fine = fine[np.min(np.abs(fine[:, None] - coarse[None, :]), axis=1) > 1e-9]
-    r_fine = _median_residual(
-        small, calibration, lights, sample, dark, initial_m * np.exp(fine), implementation
-    )
-    logs = np.concatenate([coarse, fine])
-    resid = np.concatenate([r_coarse, r_fine])
-    order = np.argsort(logs)
-    logs, resid = logs[order], resid[order]
-    j = int(np.argmin(resid))
-    best = logs[j]
-    at_bound = bool(j == 0 or j == logs.size - 1)
-    if not at_bound:
-        # vertex of the parabola through the minimum and its two neighbours
-        x = logs[j - 1 : j + 2]
-        y = resid[j - 1 : j + 2]
-        denom = (x[0] - x[1]) * (x[0] - x[2]) * (x[1] - x[2])
-        a = (x[2] * (y[1] - y[0]) + x[1] * (y[0] - y[2]) + x[0] * (y[2] - y[1])) / denom
-        b = (
-            x[2] ** 2 * (y[0] - y[1]) + x[1] ** 2 * (y[2] - y[0]) + x[0] ** 2 * (y[1] - y[2])
-        ) / denom
-        if a > 0:
-            best = float(np.clip(-b / (2 * a), x[0], x[2]))
+    def residuals(logs):
+        distances = initial_m * np.exp(logs)
+        return _median_residual(small, calibration, lights, sample, dark, distances, implementation)
+
+    logs, resid = _coarse_to_fine(residuals, lo, hi, n_coarse, n_fine)
+    best, at_bound = _parabola_minimum(logs, resid)
     return DistanceEstimate(
         distance_m=float(initial_m * np.exp(best)),
         at_bound=at_bound,

@@ -215,12 +215,7 @@ def calibrate_sphere(
     arr = arr.astype(float_dtype(arr), copy=False)
     if not albedo > 0:
         raise ValueError(f"albedo must be positive; got {albedo}")
-    if center is None or radius is None:
-        outline = find_sphere(arr, mask=mask)
-        center = outline.center if center is None else center
-        radius = outline.radius if radius is None else radius
-    center = (float(center[0]), float(center[1]))
-    radius = float(radius)
+    center, radius = _sphere_outline(arr, center, radius, mask)
     pixels, sample_ok = sphere_sample_mask(
         arr, center, radius, rim=rim, saturation=saturation, dark=dark, mask=fit_mask
     )
@@ -238,7 +233,30 @@ def calibrate_sphere(
     coefs, resid = fit_shading(
         n, obs, degree=degree, weights=weights, albedo=albedo, robust=robust, shadow=level
     )
+    sphere = {
+        "center": list(center),
+        "radius": radius,
+        "albedo": float(albedo),
+        "n_pixels": int(pixels.sum()),
+        "rim": float(rim),
+        "shadow_level": level,
+        "focal": None if focal is None else float(focal),
+    }
     table = SignatureTable.from_model(coefs, degree, table_size)
+    return _new_calibration(table, coefs, degree, resid, rig, light_ids, sphere, meta)
+
+
+def _sphere_outline(frames, center, radius, mask):
+    """The sphere's centre ``(cx, cy)`` and radius: those given, the others found."""
+    if center is None or radius is None:
+        outline = find_sphere(frames, mask=mask)
+        center = outline.center if center is None else center
+        radius = outline.radius if radius is None else radius
+    return (float(center[0]), float(center[1])), float(radius)
+
+
+def _new_calibration(table, coefs, degree, resid, rig, light_ids, sphere, meta):
+    """The :class:`Calibration` of a fitted model and its table, dated now."""
     cal = Calibration(
         rig=str(rig),
         degree=int(degree),
@@ -248,15 +266,7 @@ def calibrate_sphere(
         residuals=resid,
         created=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         light_ids=tuple(light_ids),
-        sphere={
-            "center": list(center),
-            "radius": radius,
-            "albedo": float(albedo),
-            "n_pixels": int(pixels.sum()),
-            "rim": float(rim),
-            "shadow_level": level,
-            "focal": None if focal is None else float(focal),
-        },
+        sphere=sphere,
         meta=dict(meta or {}),
     )
     cal._table = table
@@ -355,6 +365,93 @@ def default_dark_threshold(frames, fraction: float = 0.01) -> float:
     return float(fraction * p)
 
 
+def _checked_frames(frames, calibration, rig, light_ids, method, refine, implementation):
+    """The frames of :func:`ebps_normals`, checked with the calibration and the options."""
+    if not isinstance(calibration, Calibration):
+        raise ValueError(f"calibration must be a Calibration; got {type(calibration).__name__}")
+    arr = check_array("frames", frames, ndim=3)
+    calibration.check_compatible(rig=rig, n_lights=arr.shape[0], light_ids=light_ids)
+    check_option("method", method, LOOKUP_METHODS)
+    check_option("refine", refine, REFINE_METHODS)
+    check_option("implementation", implementation, IMPLEMENTATIONS)
+    return arr
+
+
+def _near_params(near_lights, depth, near_mask, refine, region, m):
+    """The kernel's near-light parameters and the corrected pixels, or ``(None, None)``."""
+    if near_lights is None:
+        for name, value in (("depth", depth), ("near_mask", near_mask)):
+            if value is not None:
+                raise ValueError(f"{name} is only used with near_lights")
+        return None, None
+    h, w = region.shape
+    if not isinstance(near_lights, NearLights):
+        raise ValueError(f"near_lights must be a NearLights; got {type(near_lights).__name__}")
+    if near_lights.positions.shape[0] != m:
+        raise ValueError(f"near_lights must place {m} lights; got {near_lights.positions.shape[0]}")
+    if refine != "affine":
+        raise ValueError(f"near_lights needs refine='affine'; got {refine!r}")
+    if depth is None:
+        raise ValueError("near_lights needs depth (metres along the optical axis)")
+    corrected = region if near_mask is None else region & check_mask("near_mask", near_mask, (h, w))
+    near = near_lights.kernel_params(check_depth(depth, (h, w), corrected))
+    if near_mask is not None:
+        near["region"] = corrected
+    return near, corrected
+
+
+def _compiled_lookup(arr, calibration, region, dark, min_lit, refine, search, near, dtype):
+    """The compiled kernel's look-up; ``(normals, albedo, residual, valid, n_lit)``."""
+    frames_in = arr if arr.dtype in (np.float32, np.float64) else arr.astype(dtype)
+    out = calibration.table.run_kernel(
+        frames_in,
+        np.ascontiguousarray(region),
+        dark=dark,
+        min_lit=min_lit,
+        refine=refine,
+        search=search,
+        near=near,
+        out_dtype=dtype,
+    )
+    return out["normals"], out["albedo"], out["residual"], out["valid"], out["n_lit"]
+
+
+def _numpy_lookup(arr, calibration, region, dark, min_lit, lookup, near_light):
+    """The reference look-up; ``(normals, albedo, residual, valid, n_lit)``.
+
+    ``lookup`` holds the method, refinement and implementation of
+    :meth:`SignatureTable.lookup`; ``near_light`` is ``(near, corrected, near_lights)``.
+    """
+    near, corrected, near_lights = near_light
+    dtype = float_dtype(arr)
+    m, h, w = arr.shape
+    finite = np.all(np.isfinite(arr), axis=0)
+    # a float64 threshold: numpy compares float32 frames with a Python float in float32
+    n_lit = np.sum(np.where(np.isfinite(arr), arr, 0) > np.float64(dark), axis=0)
+    n_lit = n_lit.astype(np.uint8) if m < 256 else n_lit
+    valid = region & finite & (n_lit >= min_lit)
+    normals = np.full((h, w, 3), np.nan, dtype=dtype)
+    albedo = np.full((h, w), np.nan, dtype=dtype)
+    residual = np.full((h, w), np.nan, dtype=dtype)
+    # far-light look-up where no correction applies, the near-light one where it does
+    fix = valid & corrected if near is not None else np.zeros_like(valid)
+    far = valid & ~fix
+    if far.any():
+        n, a, r, _ = calibration.table.lookup(arr[:, far].T, **lookup)
+        normals[far] = n
+        albedo[far] = a
+        residual[far] = r
+    if fix.any():
+        rows, cols = np.nonzero(fix)
+        z = near["depth"]
+        z = np.full(rows.shape, z[0, 0]) if z.shape == (1, 1) else z[fix]
+        n, a, r = near_light_numpy(calibration.table, arr[:, fix].T, cols, rows, z, near_lights)
+        normals[fix] = n
+        albedo[fix] = a
+        residual[fix] = r
+    return normals, albedo, residual, valid, n_lit
+
+
 def ebps_normals(
     frames,
     calibration: Calibration,
@@ -407,13 +504,7 @@ def ebps_normals(
     -------
     EBPSResult
     """
-    if not isinstance(calibration, Calibration):
-        raise ValueError(f"calibration must be a Calibration; got {type(calibration).__name__}")
-    arr = check_array("frames", frames, ndim=3)
-    calibration.check_compatible(rig=rig, n_lights=arr.shape[0], light_ids=light_ids)
-    check_option("method", method, LOOKUP_METHODS)
-    check_option("refine", refine, REFINE_METHODS)
-    check_option("implementation", implementation, IMPLEMENTATIONS)
+    arr = _checked_frames(frames, calibration, rig, light_ids, method, refine, implementation)
     if isinstance(min_lit, bool) or not isinstance(min_lit, int | np.integer) or min_lit < 3:
         raise ValueError(f"min_lit must be an integer >= 3; got {min_lit!r}")
     m, h, w = arr.shape
@@ -422,71 +513,24 @@ def ebps_normals(
     if dark_threshold is None:
         dark_threshold = default_dark_threshold(arr)
     dark_threshold = float(dark_threshold)
-    near = None
-    if near_lights is not None:
-        if not isinstance(near_lights, NearLights):
-            raise ValueError(f"near_lights must be a NearLights; got {type(near_lights).__name__}")
-        if near_lights.positions.shape[0] != m:
-            raise ValueError(
-                f"near_lights must place {m} lights; got {near_lights.positions.shape[0]}"
-            )
-        if refine != "affine":
-            raise ValueError(f"near_lights needs refine='affine'; got {refine!r}")
-        if depth is None:
-            raise ValueError("near_lights needs depth (metres along the optical axis)")
-        corrected = (
-            region if near_mask is None else region & check_mask("near_mask", near_mask, (h, w))
-        )
-        near = near_lights.kernel_params(check_depth(depth, (h, w), corrected))
-        if near_mask is not None:
-            near["region"] = corrected
-    else:
-        for name, value in (("depth", depth), ("near_mask", near_mask)):
-            if value is not None:
-                raise ValueError(f"{name} is only used with near_lights")
+    near, corrected = _near_params(near_lights, depth, near_mask, refine, region, m)
     if method != "brute" and implementation == "numba" and refine != "gauss-newton":
-        frames_in = arr if arr.dtype in (np.float32, np.float64) else arr.astype(dtype)
-        out = calibration.table.run_kernel(
-            frames_in,
-            np.ascontiguousarray(region),
-            dark=dark_threshold,
-            min_lit=min_lit,
-            refine=refine,
-            search="exact" if method == "grid-exact" else "seeded",
-            near=near,
-            out_dtype=dtype,
+        search = "exact" if method == "grid-exact" else "seeded"
+        normals, albedo, residual, valid, n_lit = _compiled_lookup(
+            arr, calibration, region, dark_threshold, min_lit, refine, search, near, dtype
         )
-        normals, albedo, residual = out["normals"], out["albedo"], out["residual"]
-        valid, n_lit = out["valid"], out["n_lit"]
-        marked = region & ~valid
     else:
-        finite = np.all(np.isfinite(arr), axis=0)
-        # a float64 threshold: numpy compares float32 frames with a Python float in float32
-        n_lit = np.sum(np.where(np.isfinite(arr), arr, 0) > np.float64(dark_threshold), axis=0)
-        n_lit = n_lit.astype(np.uint8) if m < 256 else n_lit
-        valid = region & finite & (n_lit >= min_lit)
-        marked = region & ~valid
-        normals = np.full((h, w, 3), np.nan, dtype=dtype)
-        albedo = np.full((h, w), np.nan, dtype=dtype)
-        residual = np.full((h, w), np.nan, dtype=dtype)
-        # far-light look-up where no correction applies, the near-light one where it does
-        fix = valid & corrected if near is not None else np.zeros_like(valid)
-        far = valid & ~fix
-        if far.any():
-            n, a, r, _ = calibration.table.lookup(
-                arr[:, far].T, method=method, refine=refine, implementation=implementation
-            )
-            normals[far] = n
-            albedo[far] = a
-            residual[far] = r
-        if fix.any():
-            rows, cols = np.nonzero(fix)
-            z = near["depth"]
-            z = np.full(rows.shape, z[0, 0]) if z.shape == (1, 1) else z[fix]
-            n, a, r = near_light_numpy(calibration.table, arr[:, fix].T, cols, rows, z, near_lights)
-            normals[fix] = n
-            albedo[fix] = a
-            residual[fix] = r
+        lookup = dict(method=method, refine=refine, implementation=implementation)
+        normals, albedo, residual, valid, n_lit = _numpy_lookup(
+            arr,
+            calibration,
+            region,
+            dark_threshold,
+            min_lit,
+            lookup,
+            (near, corrected, near_lights),
+        )
+    marked = region & ~valid
     ran = "numpy" if method == "brute" else implementation
     return EBPSResult(
         normals=normals,

@@ -226,10 +226,24 @@ def flatbed_normals(
         sensor, or whose albedo is not positive are NaN. The residual is the RMS over all
         scans of ``max(0, l_k . g) - I_k`` (the clamped model, so a dropped scan counts).
     """
+    I, lights = _checked_scans(scans, rotations_deg, alpha_deg, light_azimuth_deg)
+    n, H, W = I.shape
+    m = check_mask("mask", mask, (H, W))
+    dt = float_dtype(I)
+    I = I.astype(dt, copy=False)
+    check_option("shadows", shadows, ("drop", "none"))
+    drop = shadows == "drop" and n >= 4
+    if _use_numba(implementation):
+        return _flatbed_numba(I, m, lights, drop, dt)
+    return _flatbed_numpy(I, m, lights, drop, dt)
+
+
+def _checked_scans(scans, rotations_deg, alpha_deg, light_azimuth_deg):
+    """The scans of :func:`flatbed_normals`, checked, and their lamp directions."""
     I = check_array("scans", scans, ndim=3)
     if I.dtype.kind not in "fiu":
         raise ValueError(f"scans must be numeric; got dtype {I.dtype}")
-    n, H, W = I.shape
+    n = I.shape[0]
     lights = flatbed_lights(rotations_deg, alpha_deg=alpha_deg, light_azimuth_deg=light_azimuth_deg)
     if lights.shape[0] != n:
         raise ValueError(f"rotations_deg must have one angle per scan ({n}); got {lights.shape[0]}")
@@ -241,13 +255,12 @@ def flatbed_normals(
             f"the turns {list(np.round(np.asarray(rotations_deg, float), 1))} do not light the "
             "object from enough directions (the lamp directions are nearly coplanar)"
         )
-    m = check_mask("mask", mask, (H, W))
-    dt = float_dtype(I)
-    I = I.astype(dt, copy=False)
-    check_option("shadows", shadows, ("drop", "none"))
-    drop = shadows == "drop" and n >= 4
-    if _use_numba(implementation):
-        return _flatbed_numba(I, m, lights, drop, dt)
+    return I, lights
+
+
+def _flatbed_numpy(I, m, lights, drop, dt) -> FlatbedNormals:
+    """The numpy reference of :func:`flatbed_normals` (same result as the compiled pass)."""
+    n, H, W = I.shape
     L = lights.astype(dt)
     flat = I.reshape(n, -1)
     g = np.linalg.pinv(lights).astype(dt) @ flat  # (3, H*W): rho * n; NaN where a scan is NaN

@@ -148,6 +148,31 @@ def _bounding_box(valid):
     return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
 
 
+def _integrate_box(normals, valid, weight, k, box, discontinuities, solve):
+    """Poisson integration of the pixels inside ``box`` (the mask's bounding box).
+
+    Returns the height of the box (component means removed; the depth under
+    perspective), the component labels, their number and the solver's info.
+    """
+    # crop to the box (the intrinsics' principal point moves with it)
+    if k is not None:
+        k = k.copy()
+        k[0, 2] -= box[1].start
+        k[1, 2] -= box[0].start
+    gu, gv, ok = pixel_gradients(normals[box], valid[box], k)
+    w = np.ones(ok.shape) if weight is None else weight[box]
+    if discontinuities == "adaptive":
+        z, labels, n, info = adaptive_integration(gu, gv, ok, w, **solve)
+    else:
+        wx, tx, wy, ty, labels, n, mass = poisson_system(gu, gv, ok, w)
+        f = grid_rhs(wx, tx, wy, ty)
+        z, info = solve_system(wx, wy, mass, f, labels, **solve)
+    z = _component_mean_free(z, labels, n)
+    if k is not None:
+        z = np.exp(z)
+    return z, labels, n, info
+
+
 def integrate(
     normals,
     mask=None,
@@ -248,34 +273,14 @@ def integrate(
         height = frankot_chellappa(normals, mask, intrinsics=intrinsics)
         return (height, {"solver": "fft"}) if return_info else height
     normals, valid, weight, k = _prepare(normals, mask, weight, intrinsics)
-    shape = valid.shape
-    height = np.full(shape, np.nan, dtype=out_dtype)
-    info = {"solver": None, "components": 0, "pixels": 0}
+    height = np.full(valid.shape, np.nan, dtype=out_dtype)
     box = _bounding_box(valid)
     if box is None:
+        info = {"solver": None, "components": 0, "pixels": 0}
         return (height, info) if return_info else height
-    # crop to the mask's bounding box (the intrinsics' principal point moves with it)
-    if k is not None:
-        k = k.copy()
-        k[0, 2] -= box[1].start
-        k[1, 2] -= box[0].start
-    gu, gv, ok = pixel_gradients(normals[box], valid[box], k)
-    w = np.ones(ok.shape) if weight is None else weight[box]
-    solve = dict(
-        solver="multigrid" if solver == "auto" else solver,
-        implementation=implementation,
-        tol=tol,
-        maxiter=maxiter,
-    )
-    if discontinuities == "adaptive":
-        z, labels, n, info = adaptive_integration(gu, gv, ok, w, **solve)
-    else:
-        wx, tx, wy, ty, labels, n, mass = poisson_system(gu, gv, ok, w)
-        f = grid_rhs(wx, tx, wy, ty)
-        z, info = solve_system(wx, wy, mass, f, labels, **solve)
-    z = _component_mean_free(z, labels, n)
-    if k is not None:
-        z = np.exp(z)
+    solver = "multigrid" if solver == "auto" else solver
+    solve = dict(solver=solver, implementation=implementation, tol=tol, maxiter=maxiter)
+    z, labels, n, info = _integrate_box(normals, valid, weight, k, box, discontinuities, solve)
     height[box] = z
     info.update(
         components=int(n),

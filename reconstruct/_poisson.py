@@ -223,21 +223,14 @@ def solve_system(wx, wy, mass, f, labels, *, solver, implementation, tol, maxite
 def poisson_system(gu, gv, valid, weight):
     """The anchored system of a gradient field with per-pixel weights.
 
-    Parameters
-    ----------
-    gu, gv : ndarray of shape (H, W)
-        Gradients along the column and the row.
-    valid : ndarray of shape (H, W), bool
-        Pixels of the domain.
-    weight : ndarray of shape (H, W)
-        Per-pixel confidence (see :func:`reconstruct.integrate`).
+    ``gu``, ``gv`` and ``valid`` are those of :func:`edge_system`; ``weight`` (H, W) is
+    the confidence of each pixel (see :func:`reconstruct.integrate`), which weights its
+    one-sided equations.
 
     Returns
     -------
-    wx, tx : ndarray of shape (H, W - 1)
-        Weights and targets of the horizontal edges (see :func:`edge_system`).
-    wy, ty : ndarray of shape (H - 1, W)
-        Weights and targets of the vertical edges.
+    wx, tx, wy, ty : ndarray
+        Edge weights and targets (see :func:`edge_system`).
     labels : ndarray of shape (H, W), int
         Component of each pixel, -1 for none (see :func:`edge_components`).
     n : int

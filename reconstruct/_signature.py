@@ -46,6 +46,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from _checks import check_array, check_option
 from reconstruct._ebps_kernel import get_kernel, get_scan_kernel, record_offsets
@@ -167,6 +168,74 @@ def _signature_jacobian(coefficients, degree, normals):
     return t, norm, jt, jl, e1, e2
 
 
+def _chart_cells(t, cell_factor):
+    """The signatures' 2-D chart and its cells (about one entry per cell).
+
+    Returns ``(chart, uv, lo, span, cell, (gy, gx), order, starts)``: the chart's
+    (2, m) orthonormal rows, the entries' chart coordinates, the bounding box's corner
+    and size, the cell side and the grid's shape, the entries sorted by cell and the
+    start of each cell in that order.
+    """
+    centred = t - t.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    chart = np.ascontiguousarray(vt[:2])  # (2, m), orthonormal rows
+    uv = t @ chart.T
+    lo = uv.min(axis=0)
+    span = np.maximum(uv.max(axis=0) - lo, 1e-12)
+    n = t.shape[0]
+    # about one entry per cell over the chart's bounding box
+    cell = float(np.sqrt(span[0] * span[1] / n)) * cell_factor
+    gx = max(1, int(np.ceil(span[0] / cell)))
+    gy = max(1, int(np.ceil(span[1] / cell)))
+    ix = np.clip(((uv[:, 0] - lo[0]) / cell).astype(np.int64), 0, gx - 1)
+    iy = np.clip(((uv[:, 1] - lo[1]) / cell).astype(np.int64), 0, gy - 1)
+    cid = iy * gx + ix
+    order = np.argsort(cid, kind="stable")
+    starts = np.searchsorted(cid[order], np.arange(gx * gy + 1)).astype(np.int64)
+    return chart, uv, lo, span, cell, (gy, gx), order, starts
+
+
+def _fine_seeds(uv, lo, span, cell, normals):
+    """Fine seed grid: the chart-nearest entry of each fine cell's centre.
+
+    Returns ``(f_cell, (fgy, fgx), seed, ambiguous)``; a fine cell is ambiguous when
+    entries whose normals are far from the seed's project near it (the chart folds or
+    is strongly compressed there).
+    """
+    f_cell = cell / SEED_REFINEMENT
+    fgx = max(1, int(np.ceil(span[0] / f_cell)))
+    fgy = max(1, int(np.ceil(span[1] / f_cell)))
+    fx, fy = np.meshgrid(
+        lo[0] + (np.arange(fgx) + 0.5) * f_cell, lo[1] + (np.arange(fgy) + 0.5) * f_cell
+    )
+    centres = np.column_stack([fx.ravel(), fy.ravel()])
+    chart_tree = cKDTree(uv)
+    _, seed = chart_tree.query(centres)
+    dist, near_idx = chart_tree.query(
+        centres, k=AMBIGUITY_K, distance_upper_bound=AMBIGUITY_RADIUS * cell
+    )
+    found = np.isfinite(dist)
+    near_idx = np.where(found, near_idx, 0)
+    cos = np.einsum("fkc,fc->fk", normals[near_idx], normals[seed])
+    spacing = np.sqrt(2 * np.pi / len(normals))
+    ambiguous = np.any(found & (cos < np.cos(AMBIGUITY_SPACINGS * spacing)), axis=1)
+    return f_cell, (fgy, fgx), seed, ambiguous
+
+
+def _normal_grid_seeds(normals):
+    """The nearest entry of each cell of the normals' (x, y) in [-1, 1]^2: ``(n_cells, seed)``."""
+    spacing = np.sqrt(2 * np.pi / len(normals))
+    n_cells = int(np.ceil(2.0 / (NORMAL_GRID_FRACTION * spacing)))
+    gc = -1.0 + (np.arange(n_cells) + 0.5) * 2.0 / n_cells
+    gxx, gyy = np.meshgrid(gc, gc)
+    q = np.column_stack([gxx.ravel(), gyy.ravel(), np.zeros(gxx.size)])
+    rr = np.hypot(q[:, 0], q[:, 1])
+    q[:, :2] /= np.maximum(rr, 1.0)[:, None]
+    q[:, 2] = np.sqrt(np.clip(1.0 - q[:, 0] ** 2 - q[:, 1] ** 2, 0.0, None))
+    _, n_seed = cKDTree(normals).query(q)
+    return n_cells, n_seed
+
+
 @dataclass
 class SignatureTable:
     """Table of normals and signatures of a fitted shading model, with its look-up.
@@ -234,84 +303,23 @@ class SignatureTable:
         if "grid" in aux:
             return aux["grid"]
         t = self.signatures
-        centred = t - t.mean(axis=0)
-        _, _, vt = np.linalg.svd(centred, full_matrices=False)
-        chart = np.ascontiguousarray(vt[:2])  # (2, m), orthonormal rows
-        uv = t @ chart.T
-        lo = uv.min(axis=0)
-        span = np.maximum(uv.max(axis=0) - lo, 1e-12)
         n = t.shape[0]
-        # about one entry per cell over the chart's bounding box
-        cell = float(np.sqrt(span[0] * span[1] / n)) * self._aux.get("cell_factor", 1.2)
-        gx = max(1, int(np.ceil(span[0] / cell)))
-        gy = max(1, int(np.ceil(span[1] / cell)))
-        ix = np.clip(((uv[:, 0] - lo[0]) / cell).astype(np.int64), 0, gx - 1)
-        iy = np.clip(((uv[:, 1] - lo[1]) / cell).astype(np.int64), 0, gy - 1)
-        cid = iy * gx + ix
-        order = np.argsort(cid, kind="stable")
-        starts = np.searchsorted(cid[order], np.arange(gx * gy + 1)).astype(np.int64)
+        chart, uv, lo, span, cell, (gy, gx), order, starts = _chart_cells(
+            t, self._aux.get("cell_factor", 1.2)
+        )
         e1, e2 = aux["e1"][order], aux["e2"][order]
         rank = np.empty(n, dtype=np.int64)
         rank[order] = np.arange(n)
         # neighbour graph on the hemisphere, in sorted positions
-        from scipy.spatial import cKDTree
-
         n_nbr = min(N_NEIGHBOURS, n - 1)
         _, nb = cKDTree(self.normals).query(self.normals, k=n_nbr + 1)
         nbr = rank[nb[:, 1:]][order]
-        # fine seed grid: the chart-nearest entry of each fine cell's centre
-        f_cell = cell / SEED_REFINEMENT
-        fgx = max(1, int(np.ceil(span[0] / f_cell)))
-        fgy = max(1, int(np.ceil(span[1] / f_cell)))
-        fx, fy = np.meshgrid(
-            lo[0] + (np.arange(fgx) + 0.5) * f_cell, lo[1] + (np.arange(fgy) + 0.5) * f_cell
-        )
-        centres = np.column_stack([fx.ravel(), fy.ravel()])
-        chart_tree = cKDTree(uv)
-        _, seed = chart_tree.query(centres)
-        # ambiguous fine cells: entries whose normals are far from the seed's project
-        # near the cell (the chart folds or is strongly compressed there)
-        dist, near_idx = chart_tree.query(
-            centres, k=AMBIGUITY_K, distance_upper_bound=AMBIGUITY_RADIUS * cell
-        )
-        found = np.isfinite(dist)
-        near_idx = np.where(found, near_idx, 0)
-        cos = np.einsum("fkc,fc->fk", self.normals[near_idx], self.normals[seed])
-        spacing = np.sqrt(2 * np.pi / n)
-        ambiguous = np.any(found & (cos < np.cos(AMBIGUITY_SPACINGS * spacing)), axis=1)
-        # normal grid: the nearest entry of each cell of the normals' (x, y) in [-1, 1]^2
-        n_cells = int(np.ceil(2.0 / (NORMAL_GRID_FRACTION * spacing)))
-        gc = -1.0 + (np.arange(n_cells) + 0.5) * 2.0 / n_cells
-        gxx, gyy = np.meshgrid(gc, gc)
-        q = np.column_stack([gxx.ravel(), gyy.ravel(), np.zeros(gxx.size)])
-        rr = np.hypot(q[:, 0], q[:, 1])
-        q[:, :2] /= np.maximum(rr, 1.0)[:, None]
-        q[:, 2] = np.sqrt(np.clip(1.0 - q[:, 0] ** 2 - q[:, 1] ** 2, 0.0, None))
-        _, n_seed = cKDTree(self.normals).query(q)
+        f_cell, (fgy, fgx), seed, ambiguous = _fine_seeds(uv, lo, span, cell, self.normals)
+        n_cells, n_seed = _normal_grid_seeds(self.normals)
         # d(L_i)/dn as a torque n x grad L_i: the change of L_i(R n) for a small rotation
         _, jac = shading_and_jacobian(self.coefficients, self.degree, self.normals)
         torque = np.cross(self.normals[:, None, :], jac)
-        # one record per entry, read by the kernel's refinement, fields in the order of
-        # reconstruct._ebps_kernel.RECORD_FIELDS (the order the far-light step reads
-        # them): signature (m), pinv (2 x m), normal (3), tangents (2 x 3), signature
-        # Jacobian (2 x m), ||L||, its gradient (2)
-        m = t.shape[1]
-        so = order
-        rec = np.concatenate(
-            [
-                t[so],
-                aux["pinv"][so].reshape(n, 2 * m),
-                self.normals[so],
-                e1,
-                e2,
-                np.transpose(aux["jt"][so], (0, 2, 1)).reshape(n, 2 * m),
-                self.norms[so, None],
-                aux["gnorm"][so],
-            ],
-            axis=1,
-        )
-        if rec.shape[1] != record_offsets(m)["size"]:
-            raise AssertionError("the record layout disagrees with the kernel's")
+        rec = self._entry_records(aux, order, e1, e2)
         grid = {
             "chart": chart,
             "origin": lo.astype(np.float64),
@@ -340,6 +348,33 @@ class SignatureTable:
         }
         aux["grid"] = grid
         return grid
+
+    def _entry_records(self, aux, order, e1, e2):
+        """One record per entry (sorted order), read by the kernel's refinement.
+
+        Fields in the order of reconstruct._ebps_kernel.RECORD_FIELDS (the order the
+        far-light step reads them): signature (m), pinv (2 x m), normal (3), tangents
+        (2 x 3), signature Jacobian (2 x m), ||L||, its gradient (2).
+        """
+        t = self.signatures
+        n, m = t.shape
+        so = order
+        rec = np.concatenate(
+            [
+                t[so],
+                aux["pinv"][so].reshape(n, 2 * m),
+                self.normals[so],
+                e1,
+                e2,
+                np.transpose(aux["jt"][so], (0, 2, 1)).reshape(n, 2 * m),
+                self.norms[so, None],
+                aux["gnorm"][so],
+            ],
+            axis=1,
+        )
+        if rec.shape[1] != record_offsets(m)["size"]:
+            raise AssertionError("the record layout disagrees with the kernel's")
+        return rec
 
     def prepare(self, method="grid"):
         """Build the look-up structures now (otherwise done on the first look-up)."""
