@@ -64,10 +64,7 @@ def _check_X(name, X, n_features=None) -> np.ndarray:
 
 
 class _Matcher(BaseEstimator):
-    """Shared identify/verify logic; subclasses implement ``fit`` and ``_embed``/``score``."""
-
-    def _embed(self, X):  # pragma: no cover - abstract
-        raise NotImplementedError
+    """Shared identify/verify logic; subclasses implement ``fit`` and ``_score``."""
 
     def score(self, probe_X, gallery_X):
         """Similarity of every probe to every gallery vector.
