@@ -135,27 +135,27 @@ def _smooth(values, valid, sigma):
 
 
 def _bilinear(img, rows, cols):
-    """Bilinear samples of ``img`` (H, W[, C]) at float positions; NaN outside or near NaN."""
+    """Bilinear samples of ``img`` (H, W[, C]) at float positions; NaN outside or near NaN.
+
+    A position needs its four neighbours inside the image (NaN on the last row and
+    column too); a NaN neighbour makes the sample NaN, whatever its weight.
+    """
     H, W = img.shape[:2]
     r0 = np.floor(rows)
     c0 = np.floor(cols)
     inside = np.isfinite(rows) & np.isfinite(cols) & (r0 >= 0) & (c0 >= 0)
     inside &= (r0 <= H - 2) & (c0 <= W - 2)
-    r0i = np.where(inside, r0, 0).astype(np.intp)
-    c0i = np.where(inside, c0, 0).astype(np.intp)
-    fr = np.where(inside, rows - r0, 0.0)
-    fc = np.where(inside, cols - c0, 0.0)
+    at = np.stack([np.where(inside, rows, 0.0), np.where(inside, cols, 0.0)])
     if img.ndim == 3:
-        fr = fr[..., None]
-        fc = fc[..., None]
-    v = (
-        img[r0i, c0i] * (1 - fr) * (1 - fc)
-        + img[r0i, c0i + 1] * (1 - fr) * fc
-        + img[r0i + 1, c0i] * fr * (1 - fc)
-        + img[r0i + 1, c0i + 1] * fr * fc
-    )
-    mask = inside[..., None] if img.ndim == 3 else inside
-    return np.where(mask, v, np.nan)
+        v = np.stack(
+            [
+                ndimage.map_coordinates(img[..., c], at, order=1, prefilter=False)
+                for c in range(img.shape[2])
+            ],
+            axis=-1,
+        )
+        return np.where(inside[..., None], v, np.nan)
+    return np.where(inside, ndimage.map_coordinates(img, at, order=1, prefilter=False), np.nan)
 
 
 def _fill_holes(height, valid, s):
