@@ -657,6 +657,9 @@ def cone_projection(
     return fit, coef, dist
 
 
+_ROBUST_PARAMS = ("threshold", "scale", "n_iter", "noise_floor", "saturation")
+
+
 class ConeMatcher:
     """Nearest illumination cone (or cone subspace) classifier.
 
@@ -852,15 +855,9 @@ class ConeMatcher:
         return subspace_distance(template, images)
 
     def _robust_to(self, template, images):
-        return robust_cone_distance(
-            template,
-            images,
-            threshold=self.threshold,
-            scale=self.scale,
-            n_iter=self.n_iter,
-            noise_floor=self.noise_floor,
-            saturation=self.saturation,
-        )
+        # the robust fit's parameters are the matcher's own, under the same names
+        params = {name: getattr(self, name) for name in _ROBUST_PARAMS}
+        return robust_cone_distance(template, images, **params)
 
     def decision_function(self, images, translations=None) -> np.ndarray:
         """Scores of shape (n_images, n_templates): minus the distances (higher is closer)."""
