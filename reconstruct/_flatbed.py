@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from _checks import check_array, check_mask, check_normals, check_option, float_dtype
@@ -175,17 +176,9 @@ def _solve_pixels(flat, mask, L, P, Pd, drop, nrm, rho, slopes, res, dropped):
 _COMPILED = {}
 
 
-def _numba_available() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("numba") is not None
-
-
 def _compiled_solver():
     """The numba-compiled :func:`_solve_pixels` (compiled on first use, cached on disk)."""
     if "solve" not in _COMPILED:
-        import numba
-
         _COMPILED["solve"] = numba.njit(cache=True, nogil=True)(_solve_pixels)
     return _COMPILED["solve"]
 
@@ -223,7 +216,7 @@ def flatbed_normals(
         shadow (it reads 0, not a negative cosine) and is left out; the normal comes from
         the others. ``"none"``: plain least squares over all scans (the paper's eq. 4).
     implementation : {"auto", "numba", "numpy"}
-        One compiled pass per pixel (numba; "auto" when it is installed) or the numpy
+        One compiled pass per pixel (numba; "auto") or the numpy
         reference; both give the same result.
 
     Returns
@@ -233,10 +226,24 @@ def flatbed_normals(
         sensor, or whose albedo is not positive are NaN. The residual is the RMS over all
         scans of ``max(0, l_k . g) - I_k`` (the clamped model, so a dropped scan counts).
     """
+    I, lights = _checked_scans(scans, rotations_deg, alpha_deg, light_azimuth_deg)
+    n, H, W = I.shape
+    m = check_mask("mask", mask, (H, W))
+    dt = float_dtype(I)
+    I = I.astype(dt, copy=False)
+    check_option("shadows", shadows, ("drop", "none"))
+    drop = shadows == "drop" and n >= 4
+    if _use_numba(implementation):
+        return _flatbed_numba(I, m, lights, drop, dt)
+    return _flatbed_numpy(I, m, lights, drop, dt)
+
+
+def _checked_scans(scans, rotations_deg, alpha_deg, light_azimuth_deg):
+    """The scans of :func:`flatbed_normals`, checked, and their lamp directions."""
     I = check_array("scans", scans, ndim=3)
     if I.dtype.kind not in "fiu":
         raise ValueError(f"scans must be numeric; got dtype {I.dtype}")
-    n, H, W = I.shape
+    n = I.shape[0]
     lights = flatbed_lights(rotations_deg, alpha_deg=alpha_deg, light_azimuth_deg=light_azimuth_deg)
     if lights.shape[0] != n:
         raise ValueError(f"rotations_deg must have one angle per scan ({n}); got {lights.shape[0]}")
@@ -248,13 +255,12 @@ def flatbed_normals(
             f"the turns {list(np.round(np.asarray(rotations_deg, float), 1))} do not light the "
             "object from enough directions (the lamp directions are nearly coplanar)"
         )
-    m = check_mask("mask", mask, (H, W))
-    dt = float_dtype(I)
-    I = I.astype(dt, copy=False)
-    check_option("shadows", shadows, ("drop", "none"))
-    drop = shadows == "drop" and n >= 4
-    if _use_numba(implementation):
-        return _flatbed_numba(I, m, lights, drop, dt)
+    return I, lights
+
+
+def _flatbed_numpy(I, m, lights, drop, dt) -> FlatbedNormals:
+    """The numpy reference of :func:`flatbed_normals` (same result as the compiled pass)."""
+    n, H, W = I.shape
     L = lights.astype(dt)
     flat = I.reshape(n, -1)
     g = np.linalg.pinv(lights).astype(dt) @ flat  # (3, H*W): rho * n; NaN where a scan is NaN
@@ -461,17 +467,13 @@ def _curvature_pixels(p, q, curv, curl):
 
 def _compiled_curvature():
     if "curvature" not in _COMPILED:
-        import numba
-
         _COMPILED["curvature"] = numba.njit(cache=True, nogil=True)(_curvature_pixels)
     return _COMPILED["curvature"]
 
 
 def _use_numba(implementation: str) -> bool:
     check_option("implementation", implementation, ("auto", "numba", "numpy"))
-    if implementation == "numba" and not _numba_available():
-        raise ValueError("implementation 'numba' requested but numba is not installed")
-    return implementation == "numba" or (implementation == "auto" and _numba_available())
+    return implementation in ("auto", "numba")
 
 
 def _curvature_numba(normals, mask):
@@ -499,7 +501,7 @@ def mean_curvature(normals, mask=None, *, implementation: str = "auto") -> np.nd
     mask : ndarray of shape (H, W), optional
         Pixels to use.
     implementation : {"auto", "numba", "numpy"}
-        One compiled pass (numba; "auto" when installed) or the numpy reference.
+        One compiled pass (numba; "auto") or the numpy reference.
 
     Returns
     -------
@@ -535,7 +537,7 @@ def integrability(normals, mask=None, *, implementation: str = "auto") -> np.nda
     mask : ndarray of shape (H, W), optional
         Pixels to use.
     implementation : {"auto", "numba", "numpy"}
-        One compiled pass (numba; "auto" when installed) or the numpy reference.
+        One compiled pass (numba; "auto") or the numpy reference.
 
     Returns
     -------
