@@ -24,6 +24,7 @@ from capture._flatbed_sim import SimulatedFlatbed, simulate_flatbed
 from capture._frameset import FrameSet
 from capture._io import load_frameset, read_image, save_frameset
 from capture._manifest import ManifestEntry, read_manifest, write_manifest
+from capture._photo_crop import photo_crops
 from capture._register import (
     Registration,
     apply_registration,
@@ -78,6 +79,7 @@ __all__ = [
     "load_seitz",
     "load_yaleb",
     "parse_yaleb_name",
+    "photo_crops",
     "procrustes",
     "read_image",
     "read_manifest",

@@ -10,9 +10,12 @@ names the option, so no command checks a range by hand after parsing.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import datetime as dt
 import json
 import math
 import sys
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -64,23 +67,35 @@ def float_in(
     return _ranged(float, "a number", lo, hi, lo_open, hi_open)
 
 
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+def jsonable(value, *, nan_as_none: bool = True):
+    """``value`` made of JSON's types: dicts (string keys), lists, numbers, strings, None.
+
+    Dataclass instances become dicts of their fields, mappings dicts, tuples lists,
+    datetimes ISO 8601 text, numpy arrays and scalars Python lists and numbers. JSON has
+    no NaN or infinity: with ``nan_as_none`` they become None ("not measured"); without
+    it they stay floats (for stores whose JSON accepts them).
+    """
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v, nan_as_none=nan_as_none) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return _jsonable(value.item())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None  # JSON has no NaN; null says "not measured"
+        return [jsonable(v, nan_as_none=nan_as_none) for v in value]
+    if isinstance(value, dt.datetime):
+        return value.isoformat()
+    if isinstance(value, np.ndarray | np.generic):
+        return jsonable(value.tolist(), nan_as_none=nan_as_none)
+    if nan_as_none and isinstance(value, float) and not math.isfinite(value):
+        return None
     return value
+
+
+_jsonable = jsonable  # the research commands' name for it
 
 
 def to_json(payload) -> str:
     """Serialise ``payload`` (numpy scalars and arrays allowed; NaN becomes null)."""
-    return json.dumps(_jsonable(payload), indent=2)
+    return json.dumps(jsonable(payload), indent=2)
 
 
 def add_json_flag(parser) -> None:

@@ -51,6 +51,13 @@ from recognition._metrics import (
     roc,
     threshold_at_fmr,
 )
+from recognition._photo_pose import (
+    PhotoFit,
+    initial_pose,
+    photo_to_grid,
+    prepare_photo,
+    project_points,
+)
 from recognition._photometric import (
     fit_albedo,
     fit_gbr,
@@ -86,6 +93,7 @@ __all__: list[str] = [
     "MATCHER_NAMES",
     "NormalMapDescriptor",
     "OperatingPoint",
+    "PhotoFit",
     "WithinScatterMatcher",
     "align_face",
     "bootstrap_ci",
@@ -110,12 +118,16 @@ __all__: list[str] = [
     "fta",
     "gbr",
     "height_normals",
+    "initial_pose",
     "integrability_transform",
     "make_matcher",
     "mated_ranks",
     "model_height_basis",
     "pair_scores",
+    "photo_to_grid",
     "photometric_stereo",
+    "prepare_photo",
+    "project_points",
     "random_light_directions",
     "rank3_factorisation",
     "render_lamp_photos",

@@ -13,6 +13,7 @@ from reconstruct._accuracy import (
     height_error_stats,
 )
 from reconstruct._baselines import photoface_normals, sphere_light_directions, woodham_normals
+from reconstruct._booth_normals import BoothNormals, BoothNormalsError, booth_normals
 from reconstruct._depth import DistanceEstimate, estimate_distance
 from reconstruct._ebps import (
     Calibration,
@@ -45,6 +46,8 @@ from reconstruct._signature import SignatureTable, fibonacci_hemisphere
 from reconstruct._sphere import SphereOutline, find_sphere, sphere_normals, sphere_sample_mask
 
 __all__: list[str] = [
+    "BoothNormals",
+    "BoothNormalsError",
     "Calibration",
     "DistanceEstimate",
     "EBPSResult",
@@ -58,6 +61,7 @@ __all__: list[str] = [
     "align_height",
     "angular_error",
     "angular_error_stats",
+    "booth_normals",
     "calibrate_sphere",
     "default_dark_threshold",
     "ebps_normals",

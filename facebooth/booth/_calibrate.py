@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from capture import FrameSet, Rig
 from capture._ambient import subtract_ambient
-from reconstruct import Calibration, calibrate_sphere, find_sphere
+from reconstruct import (
+    Calibration,
+    calibrate_sphere,
+    find_sphere,
+    render_virtual_sphere,
+    sphere_normals,
+)
 
 
 def calibrate_rig(
@@ -72,3 +80,67 @@ def calibrate_rig(
         meta=meta,
     )
     return cal, outline, frames
+
+
+@dataclass(frozen=True)
+class VirtualSphereCheck:
+    """The real sphere beside the one the calibration renders (the check of §5.7).
+
+    Attributes
+    ----------
+    inside : ndarray of shape (H, W) of bool
+        The sphere's pixels.
+    virtual : ndarray of shape (n_lights, H, W)
+        Each light's shading function rendered on the sphere's normals.
+    difference : ndarray of shape (n_lights, H, W)
+        ``|real - virtual|`` on the sphere, NaN elsewhere.
+    top : ndarray of shape (n_lights,)
+        Each real frame's 99.5th percentile on the sphere (the grey scale's top).
+    mean_relative_error : ndarray of shape (n_lights,)
+        Mean difference over the mean real value, per light.
+    """
+
+    inside: np.ndarray
+    virtual: np.ndarray
+    difference: np.ndarray
+    top: np.ndarray
+    mean_relative_error: np.ndarray
+
+
+def virtual_sphere_check(
+    calibration: Calibration, outline, frames, rig: Rig, *, albedo: float = 1.0
+) -> VirtualSphereCheck:
+    """Render the calibration on the sphere it came from and compare with the real frames.
+
+    Parameters
+    ----------
+    calibration : Calibration
+    outline : SphereOutline
+        The sphere's outline in ``frames``.
+    frames : ndarray of shape (n_lights, H, W)
+        The ambient-free sphere frames (:func:`calibrate_rig`).
+    rig : Rig
+        Its camera places the sphere's normals.
+    albedo : float
+        The sphere's albedo.
+    """
+    normals = sphere_normals(
+        frames.shape[1:],
+        outline.center,
+        outline.radius,
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+    )
+    virtual = render_virtual_sphere(
+        calibration.coefficients, calibration.degree, normals, albedo=albedo
+    )
+    inside = np.all(np.isfinite(normals), axis=2)
+    diff = np.where(inside[None], np.abs(frames - virtual), np.nan)
+    top = np.array([float(np.percentile(f[inside], 99.5)) for f in frames])
+    rel = np.array(
+        [
+            float(np.nanmean(d[inside]) / max(np.mean(f[inside]), 1e-12))
+            for d, f in zip(diff, frames, strict=True)
+        ]
+    )
+    return VirtualSphereCheck(inside, virtual, diff, top, rel)

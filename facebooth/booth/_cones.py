@@ -21,9 +21,10 @@ deterministic SVD) for the fast projection. The gallery alone is therefore enoug
 :func:`identify_image`; the version string states every parameter of the construction.
 
 A photo (one ordinary grey image, e.g. a 640 x 480 camera frame under an unknown lamp) is
-brought onto a candidate's grid in two steps. The face crop
-(:func:`capture.crop_face`, Haar cascade with the bright-component fallback, method
-recorded) gives the face's place and size. Then the candidate's canonical surface points
+brought onto a candidate's grid in two steps. The face boxes of :func:`capture.photo_crops`
+(Haar cascade on the photo and on lamp-flattened variants, the bright component as the
+last resort, method recorded) give the face's place and size. Then
+(:func:`recognition.photo_to_grid`) the candidate's canonical surface points
 are projected into the photo under a pose (image position of the nose tip, scale, yaw,
 pitch, roll; orthographic camera at the face's scale), the photo is sampled there, and
 the pose is the one that minimises the photo's distance to the candidate's cone subspace
@@ -36,18 +37,21 @@ need no separate detector (the nose tip is the grid's origin).
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from _checks import check_array, check_option
+from capture import photo_crops
 from gallery_db import TemplateData
 from recognition import (
     ConeTemplate,
     cone_distance,
     cone_template_from_rays,
     extreme_rays,
+    initial_pose,
+    photo_to_grid,
+    prepare_photo,
 )
 
 CONE_KIND = "cone"
@@ -55,12 +59,6 @@ N_RAYS = 80
 DIMS = 11
 HEIGHT_SCALE = 0.7
 _HEADER = 4
-# Where the nose tip sits in a Haar face box (fraction of the box height below its centre)
-# and the box width in mm: measured on synthetic walkers; only the starting point of the
-# pose search, which then moves by up to SEARCH_PX.
-NOSE_BELOW_CENTRE = 0.11
-HAAR_BOX_MM = 144.0
-SEARCH_PX = 36.0
 METHODS = ("subspace", "cone")
 # Decision threshold on the distance when the gallery stores none: the equal-error point
 # of known/unknown measured by ``facebooth bench identify-image`` (20 people, 100 photos,
@@ -197,185 +195,6 @@ def load_cones(gallery, version: str | None = None) -> list[BoothCone]:
     ]
 
 
-# -- a photo on a candidate's grid ----------------------------------------------------------
-def _rotation(yaw, pitch, roll):
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cr, sr = np.cos(roll), np.sin(roll)
-    rz = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
-    return rz @ ry @ rx
-
-
-def project_points(points_mm, pose) -> tuple[np.ndarray, np.ndarray]:
-    """Image (column, row) of canonical points under a pose.
-
-    Parameters
-    ----------
-    points_mm : ndarray of shape (P, 3)
-        Canonical (u, v, w) in mm.
-    pose : array_like of shape (6,)
-        ``(column, row, log px_per_mm, yaw, pitch, roll)``: the nose tip's pixel, the
-        scale, and the rotation ``Rz(roll) Ry(yaw) Rx(pitch)`` (radians) from canonical to
-        camera axes (x right, y up, z toward the camera; row = -y).
-
-    Returns
-    -------
-    cols, rows : ndarray of shape (P,)
-    """
-    c, r, logk, yaw, pitch, roll = np.asarray(pose, dtype=np.float64)
-    cam = points_mm @ _rotation(yaw, pitch, roll).T
-    k = np.exp(logk)
-    return c + k * cam[:, 0], r - k * cam[:, 1]
-
-
-def _sample(image, cols, rows):
-    out = cv2.remap(
-        image,
-        cols.astype(np.float32).reshape(1, -1),
-        rows.astype(np.float32).reshape(1, -1),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=0.0,
-    )
-    return out.reshape(cols.shape).astype(np.float64)
-
-
-def prepare_photo(image, spacing_mm: float, px_per_mm: float) -> np.ndarray:
-    """The photo as float32, smoothed to the grid's spacing (no aliasing when sampled)."""
-    img = check_array("image", image, ndim=2, finite=True).astype(np.float32)
-    sigma = 0.4 * spacing_mm * px_per_mm
-    if sigma > 0.5:
-        img = cv2.GaussianBlur(img, (0, 0), sigma)
-    return img
-
-
-@dataclass(frozen=True)
-class PhotoFit:
-    """A photo fitted onto one candidate's grid.
-
-    Attributes
-    ----------
-    grid_image : ndarray of shape (G, G)
-        The photo sampled at the candidate's surface points; NaN outside its mask.
-    pose : ndarray of shape (6,)
-        ``(column, row, log px_per_mm, yaw, pitch, roll)`` (see :func:`project_points`).
-    subspace_distance : float
-        Relative distance to the candidate's k-D subspace at that pose, in [0, 1].
-    """
-
-    grid_image: np.ndarray
-    pose: np.ndarray
-    subspace_distance: float
-    extra: dict = field(default_factory=dict)
-
-
-def initial_pose(crop, *, px_per_mm=None) -> np.ndarray:
-    """A starting pose from a face crop: the nose tip below the box centre, frontal.
-
-    ``px_per_mm`` defaults to the Haar box width over :data:`HAAR_BOX_MM`.
-    """
-    x, y, w, h = crop.raw_box
-    k = float(px_per_mm) if px_per_mm is not None else w / HAAR_BOX_MM
-    if not (np.isfinite(k) and k > 0):
-        raise ValueError(f"px_per_mm must be a positive number; got {px_per_mm!r}")
-    return np.array([x + w / 2, y + h / 2 + NOSE_BELOW_CENTRE * h, np.log(k), 0.0, 0.0, 0.0])
-
-
-def photo_to_grid(photo, template: BoothCone, start, *, search_px=None, max_angle_deg=25.0):
-    """Bring a prepared photo onto a candidate's grid by the pose nearest its cone.
-
-    Parameters
-    ----------
-    photo : ndarray of shape (H, W)
-        From :func:`prepare_photo`.
-    template : BoothCone
-    start : ndarray of shape (6,)
-        Starting pose (:func:`initial_pose`).
-    search_px : float, optional
-        How far (pixels) the nose tip may move from the start (default
-        :data:`SEARCH_PX`).
-    max_angle_deg : float
-        Bound on yaw, pitch and roll.
-
-    Returns
-    -------
-    PhotoFit
-    """
-    search_px = SEARCH_PX if search_px is None else float(search_px)
-    start = np.asarray(start, dtype=np.float64)
-    pts = template.points_mm
-    basis = template.cone.basis.astype(np.float64)
-
-    def residual(pose):
-        x = _sample(photo, *project_points(pts, pose))
-        n = np.linalg.norm(x)
-        if n == 0:
-            return np.ones_like(x) / np.sqrt(x.size)
-        x = x / n
-        return x - basis @ (basis.T @ x)
-
-    # coarse: position and scale on a grid, frontal
-    offsets = np.arange(-3, 4) * (search_px / 4.0)
-    best = (np.inf, start)
-    for dlog in (-0.08, 0.0, 0.08):
-        for dr in offsets:
-            for dc in offsets:
-                pose = start + np.array([dc, dr, dlog, 0.0, 0.0, 0.0])
-                d = float(np.sum(residual(pose) ** 2))
-                if d < best[0]:
-                    best = (d, pose)
-    x0 = best[1]
-    a = np.deg2rad(max_angle_deg)
-    lo = np.array([start[0] - search_px, start[1] - search_px, start[2] - 0.2, -a, -a, -a])
-    hi = np.array([start[0] + search_px, start[1] + search_px, start[2] + 0.2, a, a, a])
-    pose, cost, nfev = _levenberg_marquardt(residual, np.clip(x0, lo, hi), lo, hi, _STEPS)
-    values = _sample(photo, *project_points(pts, pose))
-    grid = np.full(template.cone.mask.shape, np.nan)
-    grid[template.cone.mask] = values
-    return PhotoFit(grid, pose, float(cost), {"evaluations": nfev})
-
-
-_STEPS = np.array([0.5, 0.5, 0.005, 0.005, 0.005, 0.005])  # finite-difference steps
-
-
-def _levenberg_marquardt(residual, x0, lo, hi, steps, *, n_iter=20, rtol=1e-4):
-    """Minimise ``||residual(x)||`` within the box [lo, hi] (forward-difference Jacobian).
-
-    Returns the minimiser, the residual norm there and the number of evaluations.
-    """
-    x = np.asarray(x0, dtype=np.float64).copy()
-    r = residual(x)
-    cost = float(r @ r)
-    lam, nfev = 1e-2, 1
-    for _ in range(n_iter):
-        J = np.empty((r.size, x.size))
-        for i in range(x.size):
-            xi = x.copy()
-            xi[i] += steps[i]
-            J[:, i] = (residual(xi) - r) / steps[i]
-        nfev += x.size
-        g = J.T @ r
-        H = J.T @ J
-        D = np.diag(np.diag(H) + 1e-12)
-        gain = 0.0
-        for _ in range(5):
-            xn = np.clip(x - np.linalg.solve(H + lam * D, g), lo, hi)
-            rn = residual(xn)
-            nfev += 1
-            cn = float(rn @ rn)
-            if cn < cost:
-                gain = (cost - cn) / cost
-                x, r, cost = xn, rn, cn
-                lam = max(lam / 3.0, 1e-6)
-                break
-            lam *= 4.0
-        if gain < rtol:
-            break
-    return x, float(np.sqrt(cost)), nfev
-
-
 # -- identification -------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ImageMatch:
@@ -461,7 +280,7 @@ def rank_photo(
     photo = prepare_photo(img, spacing, float(np.exp(starts[0][2])))
     best = {}
     for t in cones:
-        fits = [photo_to_grid(photo, t, s0) for s0 in starts]
+        fits = [photo_to_grid(photo, t.cone, t.points_mm, s0) for s0 in starts]
         k = int(np.argmin([f.subspace_distance for f in fits]))
         fit = fits[k]
         if method == "cone":
@@ -486,70 +305,6 @@ def rank_photo(
             )
     ranked = sorted(best.values(), key=lambda m: (m.distance, m.subject))
     return (ranked[:top_k] if top_k else ranked), crops
-
-
-def photo_crops(image, *, min_separation_px=12.0):
-    """Face boxes of an ordinary photo, for starting the pose search (best guess first).
-
-    A lamp from the side leaves half the face dark, where the Haar cascade often finds
-    no face or a face-like part. The cascade (:func:`capture.crop_face`,
-    ``detector="haar"``) is therefore run on the photo (method ``"haar"``), on the photo
-    divided by its blur at 40 and 20 px (``"haar:ratio40"``, ``"haar:ratio20"``: local
-    contrast, which removes most of the lamp's gradient) and on its logarithm
-    (``"haar:log"``); on 40 synthetic walkers under random lamps within 60 degrees these
-    found 35 faces, the plain photo 24. The bright component (``"bright"``) is tried only
-    when the cascade finds nothing: under a lamp that also lights the background it need
-    not be the head (so the ``"auto"`` check of the Haar box against it does not apply).
-    Boxes whose centres lie within ``min_separation_px`` of an earlier one are dropped.
-
-    Returns
-    -------
-    list of capture.Crop
-        Non-empty; each ``method`` names the variant, ``attempts`` what every try reported.
-
-    Raises
-    ------
-    ValueError
-        When no variant finds a face.
-    """
-    from capture import crop_face
-
-    img = check_array("image", image, ndim=2, finite=True).astype(np.float32)
-    variants = (
-        ("haar", img, "haar"),
-        ("haar:ratio40", img / (cv2.GaussianBlur(img, (0, 0), 40.0) + 1e-3), "haar"),
-        ("haar:ratio20", img / (cv2.GaussianBlur(img, (0, 0), 20.0) + 1e-3), "haar"),
-        ("haar:log", np.log(np.maximum(img, 0.0) + 0.01), "haar"),
-        ("bright", img, "bright"),
-    )
-    attempts, found = {}, []
-    for name, variant, detector in variants:
-        if detector == "bright" and found:
-            attempts[name] = "not tried (the cascade found a face)"
-            continue
-        try:
-            crop = crop_face(variant.astype(np.float32), detector=detector)
-        except ValueError as exc:
-            attempts[name] = str(exc)
-            continue
-        attempts[name] = "found"
-        found.append((name, crop))
-    if not found:
-        detail = "; ".join(f"{k}: {v}" for k, v in attempts.items())
-        raise ValueError(f"no face found in the image ({detail})")
-    out, centres = [], []
-    for name, crop in found:
-        x, y, w, h = crop.raw_box
-        c = np.array([x + w / 2, y + h / 2])
-        if any(np.linalg.norm(c - o) < min_separation_px for o in centres):
-            continue
-        centres.append(c)
-        out.append(
-            type(crop)(
-                crop.box, name, crop.score, crop.raw_box, crop.image_size, crop.pad, attempts
-            )
-        )
-    return out
 
 
 def _spacing(cone: BoothCone) -> float:

@@ -16,35 +16,70 @@ gallery (SQLite) and a table on stdout.
 from __future__ import annotations
 
 import shutil
-from argparse import Namespace
 from pathlib import Path
 
 import numpy as np
 
 from capture import DEFAULT_RIG_NAME, load_frameset, load_rig, read_manifest
+from facebooth.booth._booth import Booth
+from facebooth.booth._calibrate import calibrate_rig
 from facebooth.booth._synthesis import write_synthetic_booth
+from facebooth.booth._walker import CaptureRejected
+
+BOOTH_ID = "demo-booth"
 
 
 def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int = 0) -> dict:
-    from facebooth.booth import _services as _booth
-    from facebooth.booth._calibrate import calibrate_rig
-    from facebooth.booth._pipeline import write_reconstruction
-    from facebooth.booth._walker import CaptureRejected
-    from facebooth.cli._context import BoothContext
-    from facebooth.cli.enroll import _enrol_one
-    from facebooth.outputs._images import write_png
-    from facebooth.outputs._overview import frames_overview
-    from gallery_db import Gallery
+    """Run the demo under ``out``; its summary (JSON-able) and its text table.
 
+    Returns
+    -------
+    dict
+        ``summary``: the walkers' decisions, the photo's identification and the files
+        written; ``text``: the same as a table for a terminal.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    data = out / "booth"
+    booth_data, training = _write_booth_data(out, subjects, train_people, seed)
+    db_url = _calibrated_gallery(out / "gallery.sqlite", booth_data["calibration"])
+    with Booth(db_url, booth_id=BOOTH_ID, need_models=False) as booth:
+        models, _labels, refused = booth.train(read_manifest(training["manifest"]), seed=seed)
+    if refused:
+        raise CaptureRejected(refused[0]["reason"], "training")
+    with Booth(db_url, booth_id=BOOTH_ID) as booth:
+        entries = read_manifest(booth_data["manifest"])
+        for e in entries:
+            if e.session == "0":
+                booth.enrol(e.subject, [e.path], sessions=["0"])
+        rows, example = _identify_walkers(booth, [e for e in entries if e.session != "0"])
+        photo = _lamp_photo(booth, out, seed)
+    files = _write_figures(out, rows, example, models.threshold)
+    table = [{k: v for k, v in r.items() if k != "normals"} for r in rows]
+    payload = {
+        "subjects": subjects,
+        "train_people": train_people,
+        "seed": seed,
+        "walkers": table,
+        "correct": sum(r.get("correct", False) for r in rows),
+        "threshold": models.threshold,
+        "photo": photo,
+        "files": {k: str(v) for k, v in files.items() if k != "report"},
+    }
+    head = (
+        f"synthetic booth (seed {seed}): {subjects} people enrolled, {len(rows)} walkers "
+        f"identified (2 never enrolled); training population {train_people} other people"
+    )
+    return {"summary": payload, "text": _summary_text(head, payload, example, files)}
+
+
+def _write_booth_data(out: Path, subjects: int, train_people: int, seed: int):
+    """The synthetic booth's frame sets: the booth's people and the training population."""
     # People 0..subjects-1 are enrolled, the next two never are; the training population
     # is other people again (ids from 1000).
-    summary = write_synthetic_booth(
-        data, subjects=subjects, sessions=2, seed=seed, strangers=2, overwrite=True
+    booth_data = write_synthetic_booth(
+        out / "booth", subjects=subjects, sessions=2, seed=seed, strangers=2, overwrite=True
     )
-    train_summary = write_synthetic_booth(
+    training = write_synthetic_booth(
         out / "training",
         subjects=train_people,
         sessions=2,
@@ -52,87 +87,96 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
         first_subject=1000,
         overwrite=True,
     )
-    db_path = out / "gallery.sqlite"
+    return booth_data, training
+
+
+def _calibrated_gallery(db_path: Path, sphere_frameset) -> str:
+    """A fresh gallery at ``db_path`` holding the rig's calibration from the sphere; its URL."""
     for leftover in (
         db_path,
         Path(f"{db_path}-wal"),
         Path(f"{db_path}-shm"),
-        out / "gallery.sqlite_files",
+        db_path.parent / "gallery.sqlite_files",
     ):
         if leftover.is_dir():
             shutil.rmtree(leftover)
         elif leftover.exists():
             leftover.unlink()
+    db_url = f"sqlite:///{db_path}"
     rig = load_rig(DEFAULT_RIG_NAME)
-    calibration, _outline, _ = calibrate_rig(load_frameset(summary["calibration"]), rig)
-    with Gallery(f"sqlite:///{db_path}", create=True) as gallery:
-        _booth.store_calibration(gallery, calibration)
-    args = Namespace(db=f"sqlite:///{db_path}", rig=DEFAULT_RIG_NAME, booth_id="demo-booth")
+    calibration, _outline, _ = calibrate_rig(load_frameset(sphere_frameset), rig)
+    with Booth(db_url, rig=rig, need_models=False, create=True) as booth:
+        booth.store_calibration(calibration)
+    return db_url
 
-    with BoothContext(args, need_models=False) as ctx:
-        faces, labels = [], []
-        for e in read_manifest(train_summary["manifest"]):
-            _fs, recon, _d, _v = ctx.reconstruct(e.path)
-            faces.append(_booth.align(recon))
-            labels.append(e.subject)
-        models = _booth.store_models(ctx.gallery, _booth.train_models(faces, labels, seed=seed))
 
-    entries = read_manifest(summary["manifest"])
-    rows = []
-    with BoothContext(args) as ctx:
-        for e in entries:
-            if e.session == "0":
-                _enrol_one(ctx, e.subject, [e.path], sessions=["0"])
-        example = None
-        for e in entries:
-            if e.session == "0":
-                continue
-            try:
-                frameset, recon, details, vector = ctx.reconstruct(e.path)
-            except CaptureRejected as exc:
-                rows.append({"walker": e.path.parent.name, "truth": e.subject, "refused": str(exc)})
-                continue
-            result = _booth.identify(
-                ctx.gallery, frameset, vector, models, top_k=3, booth_id="demo-booth"
-            )
-            enrolled = e.session != "stranger"
-            best, score = result.candidates[0]
-            correct = (
-                (result.decision == "known" and best == e.subject)
-                if enrolled
-                else result.decision == "unknown"
-            )
-            rows.append(
-                {
-                    "walker": f"{e.subject}/{e.session}",
-                    "truth": e.subject if enrolled else f"{e.subject} (never enrolled)",
-                    "decision": result.decision,
-                    "best": best,
-                    "score": score,
-                    "correct": bool(correct),
-                    "normals": recon.normals,
-                }
-            )
-            if example is None:
-                example = (e, frameset, recon, details)
-        photo = _lamp_photo(ctx.gallery, out, seed)
-    e, frameset, recon, details = example
+def _identify_walkers(booth: Booth, entries):
+    """Identify every later walker; the table's rows and the first walker's capture."""
+    rows, example = [], None
+    for e in entries:
+        try:
+            capture = booth.reconstruct(e.path)
+        except CaptureRejected as exc:
+            rows.append({"walker": e.path.parent.name, "truth": e.subject, "refused": str(exc)})
+            continue
+        result = booth.search(capture, top_k=3)
+        enrolled = e.session != "stranger"
+        best = result.candidates[0]
+        correct = (
+            (result.decision == "known" and best.subject == e.subject)
+            if enrolled
+            else result.decision == "unknown"
+        )
+        rows.append(
+            {
+                "walker": f"{e.subject}/{e.session}",
+                "truth": e.subject if enrolled else f"{e.subject} (never enrolled)",
+                "decision": result.decision,
+                "best": best.subject,
+                "score": best.score,
+                "correct": bool(correct),
+                "normals": capture.reconstruction.normals,
+            }
+        )
+        if example is None:
+            example = (e, capture)
+    return rows, example
+
+
+def _write_figures(out: Path, rows, example, threshold) -> dict:
+    """One walker's reconstruction files, its frames and the identification summary."""
+    from facebooth.booth._pipeline import write_reconstruction
+    from facebooth.outputs._images import write_png
+    from facebooth.outputs._overview import frames_overview
+
+    _e, capture = example
+    frameset = capture.frameset
     report = write_reconstruction(
-        recon, details, out / "reconstruction", light_ids=frameset.light_ids
+        capture.reconstruction,
+        capture.details,
+        out / "reconstruction",
+        light_ids=frameset.light_ids,
     )
     overview = write_png(
         out / "walker_overview.png",
         frames_overview(frameset.frames - frameset.dark, None, labels=frameset.light_ids),
     )
-    summary_png = _summary_png(rows, models.threshold, out / "identification_summary.png")
-    table = [{k: v for k, v in r.items() if k != "normals"} for r in rows]
-    n_ok = sum(r.get("correct", False) for r in rows)
-    lines = [
-        f"synthetic booth (seed {seed}): {subjects} people enrolled, {len(rows)} walkers identified "
-        f"(2 never enrolled); training population {train_people} other people",
-        f"  {'walker':<18} {'truth':<28} {'decision':<8} {'best':<7} {'score':>7}",
-    ]
-    for r in table:
+    summary_png = _summary_png(rows, threshold, out / "identification_summary.png")
+    return {
+        "reconstruction": out / "reconstruction",
+        "identification_summary_png": summary_png,
+        "walker_overview_png": overview,
+        "gallery": out / "gallery.sqlite",
+        "report": report,
+    }
+
+
+def _summary_text(head: str, payload: dict, example, files: dict) -> str:
+    """The demo's table for a terminal."""
+    e, capture = example
+    photo = payload["photo"]
+    lines = [head, f"  {'walker':<18} {'truth':<28} {'decision':<8} {'best':<7} {'score':>7}"]
+    for r in payload["walkers"]:
         if "refused" in r:
             lines.append(f"  {r['walker']:<18} refused: {r['refused']}")
             continue
@@ -140,54 +184,36 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
         lines.append(
             f"  {r['walker']:<18} {r['truth']:<28} {r['decision']:<8} {r['best']:<7} {r['score']:7.3f}  {mark}"
         )
+    timings = files["report"].get("timings_s", capture.reconstruction.timings)
     lines += [
-        f"  {n_ok}/{len(rows)} walkers handled correctly (threshold {models.threshold:.3f})",
-        f"reconstruction of {e.subject}/{e.session}: {out / 'reconstruction'} (stages "
-        + ", ".join(
-            f"{k} {v * 1000:.0f} ms" for k, v in report.get("timings_s", recon.timings).items()
-        )
+        f"  {payload['correct']}/{len(payload['walkers'])} walkers handled correctly "
+        f"(threshold {payload['threshold']:.3f})",
+        f"reconstruction of {e.subject}/{e.session}: {files['reconstruction']} (stages "
+        + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in timings.items())
         + ")",
         f"photo of {photo['truth']} (a later session) under a lamp the booth never used "
         f"({photo['lamp_angle_deg']:.0f} deg off axis), identify-image: {photo['decision']}, "
         f"best {photo['best']} (cone distance {photo['distance']:.3f}) "
         f"{'ok' if photo['best'] == photo['truth'] else 'WRONG'}: {photo['png']}",
-        f"identification summary: {summary_png}",
-        f"walker frames: {overview}",
-        f"gallery: {db_path}",
+        f"identification summary: {files['identification_summary_png']}",
+        f"walker frames: {files['walker_overview_png']}",
+        f"gallery: {files['gallery']}",
     ]
-    payload = {
-        "subjects": subjects,
-        "train_people": train_people,
-        "seed": seed,
-        "walkers": table,
-        "correct": n_ok,
-        "threshold": models.threshold,
-        "photo": photo,
-        "files": {
-            "reconstruction": str(out / "reconstruction"),
-            "identification_summary_png": str(summary_png),
-            "walker_overview_png": str(overview),
-            "gallery": str(db_path),
-        },
-    }
-    return {"summary": payload, "text": "\n".join(lines)}
+    return "\n".join(lines)
 
 
-def _lamp_photo(gallery, out: Path, seed: int) -> dict:
+def _lamp_photo(booth: Booth, out: Path, seed: int) -> dict:
     """One grey photo of enrolled person 0 under a random lamp, identified by its cones."""
     from capture import SyntheticBooth
     from capture._synth_photo import render_photo
-    from facebooth.booth._cones import identify_image
     from facebooth.outputs._images import write_png
     from recognition import random_light_directions
 
-    booth = SyntheticBooth(seed=seed)
+    synthetic = SyntheticBooth(seed=seed)
     light = random_light_directions(1, seed=seed + 11, max_angle=60.0)[0]
-    image, _ = render_photo(booth, 0, 1, light, seed=seed)
+    image, _ = render_photo(synthetic, 0, 1, light, seed=seed)
     png = write_png(out / "photo_lamp.png", np.rint(np.clip(image, 0, 1) * 65535).astype(np.uint16))
-    result = identify_image(
-        gallery, image, top_k=3, px_per_mm=1.0 / booth.rig.mm_per_pixel(), booth_id="demo-booth"
-    )
+    result = booth.identify_image(image, top_k=3)
     best = result.candidates[0]
     return {
         "truth": "s0000",

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from facebooth._command import to_json
-from facebooth.booth._walker import PipelineOptions, reconstruct_walker
+from facebooth.booth._walker import PipelineOptions, WalkerDetails, reconstruct_walker
 from facebooth.outputs._images import false_colour, normals_to_rgb, scalar_to_gray, write_png
 from reconstruct import Reconstruction
 
@@ -29,7 +29,7 @@ def run_pipeline(frameset, calibration, rig, options: PipelineOptions | None = N
     -------
     reconstruction : Reconstruction
         On the crop's grid.
-    details : dict
+    details : WalkerDetails
         As :func:`reconstruct_walker` returns it.
 
     Raises
@@ -48,7 +48,7 @@ def uncrop(values, crop_box, image_size, *, fill=np.nan) -> np.ndarray:
     values : ndarray of shape (h, w) or (h, w, k)
         On the crop's grid.
     crop_box : tuple of int
-        ``(x, y, w, h)`` of the crop in the image (``details["crop"]["box"]``).
+        ``(x, y, w, h)`` of the crop in the image (``details.crop.box``).
     image_size : tuple of int
         (H, W) of the image.
     fill : scalar
@@ -96,7 +96,7 @@ def overview_image(frames, recon: Reconstruction, light_ids=None) -> np.ndarray:
     Parameters
     ----------
     frames : ndarray of shape (n_lights, h, w)
-        The registered, ambient-free, cropped frames (``details["frames"]``).
+        The registered, ambient-free, cropped frames (``details.frames``).
     recon : Reconstruction
         On the same grid.
     """
@@ -128,7 +128,7 @@ def overview_image(frames, recon: Reconstruction, light_ids=None) -> np.ndarray:
 
 
 def write_reconstruction(
-    recon: Reconstruction, details: dict, out_dir, *, light_ids=None, extra=None
+    recon: Reconstruction, details: WalkerDetails, out_dir, *, light_ids=None, extra=None
 ) -> dict:
     """Write a reconstruction's files and ``report.json``; return the report.
 
@@ -144,7 +144,8 @@ def write_reconstruction(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    crop = details.get("crop") or {}
+    details = details.to_dict()
+    crop = details["crop"]
     np.savez_compressed(
         out / "normals.npz",
         normals=recon.normals.astype(np.float32),
@@ -181,7 +182,7 @@ def write_reconstruction(
     names = {"npz": "height_npz", "png16": "height_16bit_png", "false_colour": "height_png"}
     names.update(relief="height_relief_png", ply="mesh_ply", obj="mesh_obj")
     files.update({names[k]: v for k, v in surface.items()})
-    frames = details.get("frames")
+    frames = details["frames"]
     if frames is not None:
         files["overview_png"] = write_png(
             out / "overview.png", overview_image(frames, recon, light_ids)
@@ -193,8 +194,8 @@ def write_reconstruction(
         "crop": {k: v for k, v in crop.items()},
         "mask_fraction": float(recon.quality.get("mask_fraction", recon.mask.mean())),
         "quality": dict(recon.quality),
-        "registration": details.get("registration"),
-        "scale": details.get("scale"),
+        "registration": details["registration"],
+        "scale": details["scale"],
         "height_mm": {
             "pixels": int(height.size),
             "range": float(np.ptp(height)) if height.size else float("nan"),

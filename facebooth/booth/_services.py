@@ -12,11 +12,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from capture import FrameSet, Rig
+from capture import FrameSet
+from facebooth._command import jsonable
 from gallery_db import CaptureData, Gallery, TemplateData
 from recognition import (
     CosineMatcher,
     EuclideanMatcher,
+    Identification,
     NormalMapDescriptor,
     WithinScatterMatcher,
     align_face,
@@ -40,8 +42,8 @@ def store_calibration(gallery: Gallery, calibration: Calibration, *, activate: b
     meta = {
         "created": calibration.created,
         "light_ids": list(calibration.light_ids),
-        "sphere": _plain(calibration.sphere),
-        "meta": _plain(calibration.meta),
+        "sphere": jsonable(calibration.sphere, nan_as_none=False),
+        "meta": jsonable(calibration.meta, nan_as_none=False),
     }
     return gallery.store_calibration(
         calibration.rig, calibration.degree, arrays, meta=meta, activate=activate
@@ -62,18 +64,6 @@ def load_calibration(gallery: Gallery, rig: str) -> tuple[Calibration, int]:
         meta=meta.get("meta", {}),
     )
     return cal, stored.id
-
-
-def _plain(value):
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 # -- models ----------------------------------------------------------------------------------
@@ -257,29 +247,33 @@ def capture_data(
 
 @dataclass(frozen=True)
 class SearchResult:
-    """A 1:N search: candidates best first, the decision at the stored threshold."""
+    """A 1:N search: candidates best first, the decision at the stored threshold.
 
-    candidates: tuple  # of (subject_id, score)
+    ``candidates`` is a tuple of :class:`recognition.Candidate` (subject, score, rank).
+    """
+
+    candidates: tuple
     decision: str
     threshold: float
     event_id: int | None
 
 
-def search(gallery: Gallery, vector: np.ndarray, models: BoothModels, *, top_k: int = 5):
-    """Ranked candidates (subject, score) for a probe vector, best first."""
+def search(
+    gallery: Gallery, vector: np.ndarray, models: BoothModels, *, top_k: int = 5
+) -> Identification:
+    """The matcher's 1:N search of a probe vector at the models' threshold."""
     tm = gallery.template_matrix(TEMPLATE_KIND, models.template_version)
     if tm.matrix.shape[0] == 0:
         raise ValueError(
             "the gallery has no enrolled templates for the active descriptor: enrol people first"
         )
-    result = models.matcher.identify(
+    return models.matcher.identify(
         vector[None, :],
         tm.matrix,
         np.asarray(tm.subject_ids),
         top_k=top_k,
         threshold=models.threshold,
     )[0]
-    return [(c.subject, float(c.score)) for c in result.candidates]
 
 
 def _event_context(frameset: FrameSet, models: BoothModels, booth_id) -> dict:
@@ -304,14 +298,14 @@ def identify(
     booth_id=None,
 ) -> SearchResult:
     """Search and store the identify event."""
-    candidates = search(gallery, vector, models, top_k=top_k)
-    decision = "known" if candidates and candidates[0][1] >= models.threshold else "unknown"
+    found = search(gallery, vector, models, top_k=top_k)
+    decision = "known" if found.known else "unknown"
     event = gallery.record_identification(
-        candidates,
+        [(c.subject, c.score) for c in found.candidates],
         decision=decision,
         **_event_context(frameset, models, booth_id),
     )
-    return SearchResult(tuple(candidates), decision, models.threshold, event)
+    return SearchResult(found.candidates, decision, models.threshold, event)
 
 
 def verify(
@@ -342,10 +336,3 @@ def verify(
         "threshold": models.threshold,
         "event_id": event,
     }
-
-
-def check_rig(frameset: FrameSet, rig: Rig) -> None:
-    if frameset.rig != rig.name:
-        raise ValueError(
-            f"frame set comes from rig {frameset.rig!r}, the booth's rig is {rig.name!r}"
-        )

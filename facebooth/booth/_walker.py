@@ -2,7 +2,8 @@
 
 Stages (each timed): registration of the raw frames (the walker moves between the
 flashes), ambient subtraction with the registered dark frame, face crop, EBPS normals
-(near-light corrected at the face's photometric distance: :func:`booth_normals`), the
+(near-light corrected at the face's photometric distance:
+:func:`reconstruct.booth_normals`), the
 weight mask, weighted Poisson integration. Pure computation on in-memory values;
 the commands read and write the files around it.
 """
@@ -10,22 +11,24 @@ the commands read and write the files around it.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from contextlib import contextmanager
+from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
-from capture import FrameSet, Rig
+from capture import Crop, FrameSet, Rig
 from capture._ambient import subtract_ambient
 from capture._crop import apply_crop, crop_face
-from capture._register import apply_registration, register_frames
+from capture._register import Registration, apply_registration, register_frames
 from reconstruct import (
+    BoothNormalsError,
     Calibration,
+    DistanceEstimate,
+    EBPSResult,
     NearLights,
     Reconstruction,
-    default_dark_threshold,
+    booth_normals,
     ebps_normals,
-    estimate_distance,
     integrate,
     weight_mask,
 )
@@ -118,172 +121,112 @@ def estimate_mm_per_pixel(mask: np.ndarray, rig: Rig, face_width_mm: float) -> t
     return mm_per_pixel, distance_m
 
 
+class StageTimer:
+    """Wall-clock seconds of named stages, in the order they ran.
+
+    ``with timer.stage("crop"): ...`` records the block's time under ``"crop"`` (a stage
+    that raises records nothing).
+    """
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str):
+        t0 = time.perf_counter()
+        yield
+        self.seconds[name] = time.perf_counter() - t0
+
+
 @dataclass(frozen=True)
-class BoothNormals:
-    """Result of :func:`booth_normals`.
+class DistanceFigures:
+    """The face's distance as measured two ways (metres along the optical axis).
+
+    ``face_width_m`` is implied by the face's width in the image
+    (:func:`estimate_mm_per_pixel`); ``photometric_m`` (with ``at_bound`` and ``pixels``
+    of :func:`reconstruct.estimate_distance`) when the photometric search ran.
+    """
+
+    face_width_m: float
+    photometric_m: float | None = None
+    at_bound: bool | None = None
+    pixels: int | None = None
+
+    def to_dict(self) -> dict:
+        out = {}
+        if self.photometric_m is not None:
+            out.update(photometric_m=self.photometric_m, at_bound=self.at_bound, pixels=self.pixels)
+        out["face_width_m"] = self.face_width_m
+        return out
+
+
+@dataclass(frozen=True)
+class PixelScale:
+    """The reconstruction's scale: pixel size at the face, the distance, where it came from
+    (``"photometric"``, ``"nominal"``, ``"given"`` or ``"face_width"``) and the projection
+    the heights were integrated with."""
+
+    mm_per_pixel: float
+    distance_m: float
+    source: str
+    projection: str
+
+    def to_dict(self) -> dict:
+        return {
+            "mm_per_pixel": self.mm_per_pixel,
+            "distance_m": self.distance_m,
+            "source": self.source,
+            "projection": self.projection,
+        }
+
+
+@dataclass(frozen=True)
+class WalkerDetails:
+    """What :func:`reconstruct_walker` reports besides the reconstruction.
 
     Attributes
     ----------
-    result : EBPSResult
-        The look-up of the whole frames: near-light corrected within the margin of the
-        coarse face mask, far-light elsewhere.
-    distance_m : float
-        The face's distance the correction used (metres along the optical axis).
-    estimate : DistanceEstimate or None
-        The photometric search, when it ran (no ``distance_m`` given).
-    coarse_face : ndarray of shape (ceil(H / stride), ceil(W / stride)) of bool
-        The weight mask of the coarse look-up (the face; on whole frames also the neck
-        and clothes that the sampling joins to it).
-    near_region : ndarray of shape (H, W) of bool
-        The pixels that got the near-light correction.
+    crop : capture.Crop
+        The face box in the camera image and how it was found.
+    registration : capture.Registration or None
+        The motion registration (None when it was skipped).
+    distance : DistanceFigures
+    scale : PixelScale
+    frames : ndarray of shape (n_lights, h, w)
+        The registered, ambient-free, cropped frames.
     """
 
-    result: object
-    distance_m: float
-    estimate: object
-    coarse_face: np.ndarray
-    near_region: np.ndarray
+    crop: Crop
+    registration: Registration | None
+    distance: DistanceFigures
+    scale: PixelScale
+    frames: np.ndarray
 
+    def registration_figures(self) -> dict | None:
+        """The registration's method, residuals and shifts as plain numbers."""
+        reg = self.registration
+        if reg is None:
+            return None
+        return {
+            "method": reg.method,
+            "residual_before": [float(v) for v in reg.residual_before],
+            "residual_after": [float(v) for v in reg.residual_after],
+            "shift_px": [[float(w[0, 2]), float(w[1, 2])] for w in reg.warps],
+        }
 
-def booth_normals(
-    frames,
-    calibration: Calibration,
-    lights: NearLights,
-    *,
-    distance_m: float | None = None,
-    initial_distance_m: float = 2.0,
-    search_span: tuple[float, float] = (-0.4, 0.4),
-    stride: int = 4,
-    distance_stride: int = 2,
-    margin_px: int = 7,
-    mask_sigma: float = 0.02,
-    coarse_min_weight: float = 0.3,
-    n_coarse: int = 7,
-    n_fine: int = 5,
-    method: str = "grid",
-    implementation: str = "numba",
-) -> BoothNormals:
-    """The booth's normal stage: where the face is and how far, then one look-up.
+    def to_dict(self) -> dict:
+        """``registration``, ``crop``, ``distance``, ``scale`` (plain values) and ``frames``."""
+        return {
+            "registration": self.registration_figures(),
+            "crop": self.crop.to_dict(),
+            "distance": self.distance.to_dict(),
+            "scale": self.scale.to_dict(),
+            "frames": self.frames,
+        }
 
-    1. A far-light look-up of every ``stride``-th pixel (a camera of focal
-       ``f / stride``) and its weight mask find the face.
-    2. :func:`reconstruct.estimate_distance` on every ``distance_stride``-th pixel of
-       that coarse face, over ``initial_distance_m * exp(search_span)`` (unless
-       ``distance_m`` is given).
-    3. One look-up of the whole frames, near-light corrected at that distance within
-       ``margin_px`` plus one coarse cell of the coarse face, far-light elsewhere.
-
-    The coarse pass costs about a sixteenth of a full look-up at ``stride=4`` and spares
-    the full far-light look-up and weight mask that a correction restricted to the face
-    needs otherwise; the dark threshold is that of the coarse pixels (the same
-    percentile, of a sixteenth of the pixels). The coarse sampling breaks the thin line
-    of zero weight under the jaw, so the coarse mask takes in the neck and clothes: they
-    are corrected too (at nearly the face's depth) and, on the synthetic booth, moved the
-    distance by under 2 % (as much as the face alone at full resolution).
-
-    Parameters
-    ----------
-    frames : ndarray of shape (n_lights, H, W)
-        Ambient-free frames (NaN where saturated), lights in the calibration's order.
-    calibration : Calibration
-    lights : NearLights
-        Principal point in the coordinates of ``frames``.
-    distance_m : float, optional
-        A known distance (a range sensor, the rig's nominal one): no search.
-    initial_distance_m : float
-        Centre of the searched range (the rig's nominal subject distance).
-    search_span : (float, float)
-        The searched range, as natural logarithms of the ratio to ``initial_distance_m``.
-    stride, distance_stride : int
-        Subsampling of the coarse pass, and of the coarse face for the distance.
-    n_coarse, n_fine : int
-        Distances of :func:`reconstruct.estimate_distance`'s two scans. Its coarse scan
-        over the +-40 % range is 7 distances (steps of 14 %), not its default 13: on 12
-        walkers of each of two booth seeds (0 and 7) the normals were as good (2.21 and
-        2.22 deg against 2.25 and 2.24) and the scan costs 9 look-ups instead of 15.
-        Five (steps of 22 %) were as good on those walkers but not on the demo's: two
-        of its eight walkers were then misidentified, none with seven.
-    margin_px : int
-        Margin of the corrected region around the coarse face, in full-frame pixels.
-    mask_sigma : float
-        Noise level of the coarse weight mask.
-
-    Returns
-    -------
-    BoothNormals
-
-    Raises
-    ------
-    CaptureRejected
-        When the coarse pass finds no face or too little of it for the distance.
-    """
-    for name, value in (("stride", stride), ("distance_stride", distance_stride)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1; got {value!r}")
-    _, h, w = frames.shape
-    coarse_frames = frames[:, ::stride, ::stride]
-    dark = default_dark_threshold(coarse_frames)
-    coarse = ebps_normals(
-        coarse_frames,
-        calibration,
-        dark_threshold=dark,
-        method=method,
-        implementation=implementation,
-    )
-    # the full frames' opening (5 px) is below a coarse pixel: only the closing stays
-    wm = weight_mask(
-        coarse_frames,
-        coarse.normals,
-        coarse.residual,
-        sigma=mask_sigma,
-        centre=(w / 2 / stride, h / 2 / stride),
-        open_size=0,
-        close_size=2,
-        min_weight=coarse_min_weight,
-    )
-    face = wm.mask & coarse.valid
-    if not face.any():
-        raise CaptureRejected("no reliable face pixels in the coarse look-up", "mask")
-    estimate = None
-    if distance_m is None:
-        ppx, ppy = lights.principal_point
-        coarse_lights = replace(
-            lights, focal=lights.focal / stride, principal_point=(ppx / stride, ppy / stride)
-        )
-        try:
-            estimate = estimate_distance(
-                coarse_frames, calibration, coarse_lights, face, initial_distance_m,
-                log_span=search_span, stride=distance_stride, dark_threshold=dark,
-                n_coarse=n_coarse, n_fine=n_fine,
-            )  # fmt: skip
-        except ValueError as exc:
-            raise CaptureRejected(str(exc), "distance") from None
-        distance_m = estimate.distance_m
-    # each coarse pixel stands for the stride x stride block it starts
-    gh, gw = face.shape
-    block = cv2.resize(
-        face.view(np.uint8), (gw * stride, gh * stride), interpolation=cv2.INTER_NEAREST
-    )[:h, :w]
-    size = 2 * (int(margin_px) + stride) + 1
-    square = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))
-    near_region = cv2.dilate(block, square).view(bool)
-    result = ebps_normals(
-        frames,
-        calibration,
-        dark_threshold=dark,
-        method=method,
-        implementation=implementation,
-        near_lights=lights,
-        depth=distance_m,
-        near_mask=near_region,
-    )
-    return BoothNormals(
-        result=result,
-        distance_m=float(distance_m),
-        estimate=estimate,
-        coarse_face=face,
-        near_region=near_region,
-    )
+    def __getitem__(self, key: str):
+        # callers that still index the details by key get the plain values
+        return self.to_dict()[key]
 
 
 def reconstruct_walker(
@@ -293,7 +236,7 @@ def reconstruct_walker(
     options: PipelineOptions | None = None,
     *,
     mm_per_pixel: float | None = None,
-) -> tuple[Reconstruction, dict]:
+) -> tuple[Reconstruction, WalkerDetails]:
     """Run the whole capture pipeline on one walker's frame set.
 
     Parameters
@@ -312,10 +255,8 @@ def reconstruct_walker(
     Returns
     -------
     reconstruction : Reconstruction
-        On the cropped grid.
-    details : dict
-        ``crop`` (box in the original image and method), ``registration`` figures,
-        ``frames`` (the registered, ambient-free, cropped frames (n, h, w)), ``scale``.
+        On the cropped grid; ``timings`` holds each stage's seconds and their total.
+    details : WalkerDetails
 
     Raises
     ------
@@ -325,56 +266,107 @@ def reconstruct_walker(
     """
     opts = options or PipelineOptions()
     check_calibration_matches(frameset, calibration)
-    timings = {}
-    details = {}
+    timer = StageTimer()
+    with timer.stage("register"):
+        reg = register_frames(frameset) if opts.register else None
+        registered = apply_registration(frameset, reg) if reg is not None else frameset
+    with timer.stage("ambient"):
+        ambient_free, saturated = _subtract_ambient(registered)
+    _check_signal(ambient_free.frames, opts.min_signal)
+    with timer.stage("crop"):
+        crop, cropped, sat = _crop(ambient_free, saturated, opts)
+    frames = cropped.frames
+    # saturated values are no observation: the look-ups skip them
+    looked_up = np.where(sat, np.nan, frames) if sat.any() else frames
+    known_distance = None if mm_per_pixel is None else mm_per_pixel * rig.focal_px / 1000.0
+    with timer.stage("normals"):
+        stage = _normals(looked_up, crop, calibration, rig, opts, known_distance)
+    ebps = stage.ebps
+    if ebps.valid.mean() < opts.min_mask_fraction:
+        raise CaptureRejected(
+            f"too dark: only {100 * ebps.valid.mean():.1f} % of the face box has a normal",
+            "normals",
+        )
+    h, w = frames.shape[1:]
+    with timer.stage("mask"):
+        wm = weight_mask(
+            np.nan_to_num(frames),
+            ebps.normals,
+            ebps.residual,
+            sigma=opts.mask_sigma,
+            centre=(w / 2, h / 2),
+        )
+    fraction = float(wm.mask.mean())
+    if fraction < opts.min_mask_fraction:
+        raise CaptureRejected(f"only {100 * fraction:.1f} % of the face box is reliable", "mask")
+    width_mm_per_pixel, width_distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
+    scale = _pixel_scale(
+        stage, rig, opts, known_distance, mm_per_pixel, width_mm_per_pixel, width_distance
+    )
+    # The closing fills small holes of the mask (nostrils, eye corners) that have no
+    # normal; the integrated region is the part with one.
+    mask = wm.mask & ebps.valid
+    normals = np.where(mask[..., None], ebps.normals, np.nan)
+    with timer.stage("integrate"):
+        height = _integrate(normals, mask, wm.weight, crop, rig, opts, scale)
+    timings = timer.seconds
+    timings["total"] = float(sum(timings.values()))
+    quality = _quality(cropped, crop, ebps, wm, fraction, scale.distance_m, stage.near_light)
+    recon = Reconstruction(
+        normals=normals.astype(np.float32),
+        albedo=np.where(mask, ebps.albedo, np.nan).astype(np.float32),
+        residual=ebps.residual.astype(np.float32),
+        weight=np.where(mask, wm.weight, 0.0).astype(np.float32),
+        mask=mask,
+        height=height.astype(np.float32),
+        mm_per_pixel=float(scale.mm_per_pixel),
+        timings=timings,
+        quality=quality,
+    )
+    distance = _distance_figures(stage.estimate, width_distance)
+    return recon, WalkerDetails(crop, reg, distance, scale, frames)
 
-    t0 = time.perf_counter()
-    if opts.register:
-        reg = register_frames(frameset)
-        registered = apply_registration(frameset, reg)
-        details["registration"] = {
-            "method": reg.method,
-            "residual_before": [float(v) for v in reg.residual_before],
-            "residual_after": [float(v) for v in reg.residual_after],
-            "shift_px": [[float(w[0, 2]), float(w[1, 2])] for w in reg.warps],
-        }
-    else:
-        registered = frameset
-        details["registration"] = None
-    timings["register"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
+def _subtract_ambient(registered):
     try:
-        ambient_free, saturated = subtract_ambient(registered)
+        return subtract_ambient(registered)
     except ValueError as exc:
         raise CaptureRejected(str(exc), "ambient") from None
-    timings["ambient"] = time.perf_counter() - t0
+
+
+def _check_signal(ambient_free_frames, min_signal: float) -> None:
     # The booth's own light must dominate somewhere: the brightest 1 % of pixels of the
     # ambient-free frames below ``min_signal`` of full scale means the flashes did not fire
     # (or the subject is far out of range); relative thresholds further on would not notice.
-    signal = float(np.percentile(ambient_free.frames.max(axis=0), 99))
-    if signal < opts.min_signal:
+    signal = float(np.percentile(ambient_free_frames.max(axis=0), 99))
+    if signal < min_signal:
         raise CaptureRejected(
             f"too dark: the booth's lights add at most {signal:.4f} of full scale "
-            f"(at least {opts.min_signal} expected); did the flashes fire?",
+            f"(at least {min_signal} expected); did the flashes fire?",
             "ambient",
         )
 
-    t0 = time.perf_counter()
+
+def _crop(ambient_free, saturated, opts):
+    """The face box, the cropped frame set and its saturation mask."""
     try:
         crop = crop_face(ambient_free, detector=opts.crop_detector, pad=opts.crop_pad)
     except ValueError as exc:
         raise CaptureRejected(f"no face found ({exc})", "crop") from None
-    cropped = apply_crop(ambient_free, crop)
-    sat = saturated[(slice(None), *crop.slices)]
-    timings["crop"] = time.perf_counter() - t0
-    details["crop"] = crop.to_dict()
+    return crop, apply_crop(ambient_free, crop), saturated[(slice(None), *crop.slices)]
 
-    frames = cropped.frames
-    # saturated values are no observation: the look-ups skip them
-    looked_up = np.where(sat, np.nan, frames) if sat.any() else frames
-    h, w = frames.shape[1:]
 
+@dataclass(frozen=True)
+class _NormalsStage:
+    ebps: EBPSResult
+    corrected: bool  # near-light corrected
+    distance_m: float | None  # the correction's distance
+    scale_source: str | None  # where that distance came from
+    estimate: DistanceEstimate | None
+    near_light: str  # what the quality figures say of the correction
+
+
+def _normals(looked_up, crop, calibration, rig, opts, known_distance) -> _NormalsStage:
     # Near lights: the sphere taught the shading at its own place; the face is elsewhere
     # (closer or farther, off the axis). The look-up divides out each light's fall-off
     # and turns its direction to the face's place, at the distance where the look-up's
@@ -382,26 +374,35 @@ def reconstruct_walker(
     sphere_radius = (
         calibration.meta.get("sphere_radius_m") if isinstance(calibration.meta, dict) else None
     )
-    known_distance = None if mm_per_pixel is None else mm_per_pixel * rig.focal_px / 1000.0
-    details["distance"] = {}
-    corrected = opts.near_light and sphere_radius is not None
-    if corrected:
-        t0 = time.perf_counter()
-        x0, y0 = crop.box[0], crop.box[1]
-        lights = NearLights.from_calibration(
+    if not (opts.near_light and sphere_radius is not None):
+        ebps = ebps_normals(
+            looked_up,
             calibration,
-            rig.light_positions,
-            sphere_radius_m=float(sphere_radius),
-            focal=rig.focal_px,
-            principal_point=rig.principal_point,
-            frames_origin=(x0, y0),
+            method=opts.lookup_method,
+            refine=opts.lookup_refine,
+            implementation=opts.implementation,
         )
-        if known_distance is not None:
-            scale_source, fixed = "given", known_distance
-        elif opts.photometric_distance:
-            scale_source, fixed = "photometric", None
-        else:
-            scale_source, fixed = "nominal", rig.subject_distance_m
+        why = (
+            "disabled"
+            if not opts.near_light
+            else "the calibration does not know the sphere's radius"
+        )
+        return _NormalsStage(ebps, False, None, None, None, f"off ({why})")
+    lights = NearLights.from_calibration(
+        calibration,
+        rig.light_positions,
+        sphere_radius_m=float(sphere_radius),
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+        frames_origin=(crop.box[0], crop.box[1]),
+    )
+    if known_distance is not None:
+        source, fixed = "given", known_distance
+    elif opts.photometric_distance:
+        source, fixed = "photometric", None
+    else:
+        source, fixed = "nominal", rig.subject_distance_m
+    try:
         stage = booth_normals(
             looked_up,
             calibration,
@@ -412,62 +413,29 @@ def reconstruct_walker(
             method=opts.lookup_method,
             implementation=opts.implementation,
         )
-        ebps, distance = stage.result, stage.distance_m
-        if stage.estimate is not None:
-            details["distance"].update(
-                photometric_m=stage.estimate.distance_m,
-                at_bound=stage.estimate.at_bound,
-                pixels=stage.estimate.pixels,
-            )
-        timings["normals"] = time.perf_counter() - t0
-        near = f"on (depth {distance:.3f} m, {scale_source})"
-    else:
-        near = (
-            "off (disabled)"
-            if not opts.near_light
-            else "off (the calibration does not know the sphere's radius)"
-        )
-        t0 = time.perf_counter()
-        ebps = ebps_normals(
-            looked_up,
-            calibration,
-            method=opts.lookup_method,
-            refine=opts.lookup_refine,
-            implementation=opts.implementation,
-        )
-        timings["normals"] = time.perf_counter() - t0
-    if ebps.valid.mean() < opts.min_mask_fraction:
-        raise CaptureRejected(
-            f"too dark: only {100 * ebps.valid.mean():.1f} % of the face box has a normal",
-            "normals",
-        )
-    t0 = time.perf_counter()
-    wm = weight_mask(
-        np.nan_to_num(frames),
-        ebps.normals,
-        ebps.residual,
-        sigma=opts.mask_sigma,
-        centre=(w / 2, h / 2),
-    )
-    timings["mask"] = time.perf_counter() - t0
-    fraction = float(wm.mask.mean())
-    if fraction < opts.min_mask_fraction:
-        raise CaptureRejected(f"only {100 * fraction:.1f} % of the face box is reliable", "mask")
-    width_mm_per_pixel, width_distance = estimate_mm_per_pixel(wm.mask, rig, opts.face_width_mm)
-    details["distance"]["face_width_m"] = width_distance
-    if corrected:
+    except BoothNormalsError as exc:
+        raise CaptureRejected(str(exc), exc.step) from None
+    near = f"on (depth {stage.distance_m:.3f} m, {source})"
+    return _NormalsStage(stage.result, True, stage.distance_m, source, stage.estimate, near)
+
+
+def _pixel_scale(
+    stage, rig, opts, known_distance, mm_per_pixel, width_mm_per_pixel, width_distance
+) -> PixelScale:
+    """The scale: the corrected look-up's distance, else a given one, else the face width's."""
+    if stage.corrected:
+        source, distance = stage.scale_source, stage.distance_m
         mm_per_pixel = distance * 1000.0 / rig.focal_px
     elif known_distance is not None:
-        scale_source, distance = "given", known_distance
+        source, distance = "given", known_distance
     else:
-        scale_source = "face_width"
+        source = "face_width"
         mm_per_pixel, distance = width_mm_per_pixel, width_distance
+    return PixelScale(mm_per_pixel, distance, source, opts.projection)
 
-    # The closing fills small holes of the mask (nostrils, eye corners) that have no
-    # normal; the integrated region is the part with one.
-    mask = wm.mask & ebps.valid
-    normals = np.where(mask[..., None], ebps.normals, np.nan)
-    t0 = time.perf_counter()
+
+def _integrate(normals, mask, weight, crop, rig, opts, scale: PixelScale) -> np.ndarray:
+    """Heights in mm toward the camera on the crop's grid."""
     if opts.projection == "perspective":
         # The camera is perspective and the face spans several degrees of view: the
         # normals give the log-depth's gradient along each pixel's ray, and the distance
@@ -476,22 +444,15 @@ def reconstruct_walker(
         k = rig.intrinsics.copy()
         k[0, 2] -= crop.box[0]
         k[1, 2] -= crop.box[1]
-        relative = integrate(normals, mask, weight=wm.weight, method=opts.integration, intrinsics=k)
+        relative = integrate(normals, mask, weight=weight, method=opts.integration, intrinsics=k)
         # each component has geometric-mean depth 1; heights toward the camera in mm
-        height = (1.0 - relative) * (distance * 1000.0)
-    else:
-        height = integrate(normals, mask, weight=wm.weight, method=opts.integration)
-        height = height * mm_per_pixel
-    timings["integrate"] = time.perf_counter() - t0
+        return (1.0 - relative) * (scale.distance_m * 1000.0)
+    height = integrate(normals, mask, weight=weight, method=opts.integration)
+    return height * scale.mm_per_pixel
 
-    details["scale"] = {
-        "mm_per_pixel": mm_per_pixel,
-        "distance_m": distance,
-        "source": scale_source,
-        "projection": opts.projection,
-    }
-    height = height.astype(np.float32)
-    quality = {
+
+def _quality(cropped, crop, ebps, wm, fraction, distance, near_light) -> dict:
+    return {
         **{k: v for k, v in cropped.meta.get("ambient", {}).items() if k != "subtracted"},
         "crop_method": crop.method,
         "mask_fraction": fraction,
@@ -501,19 +462,11 @@ def reconstruct_walker(
         if wm.mask.any()
         else float("nan"),
         "distance_m": distance,
-        "near_light": near,
+        "near_light": near_light,
     }
-    timings["total"] = float(sum(timings.values()))
-    recon = Reconstruction(
-        normals=normals.astype(np.float32),
-        albedo=np.where(mask, ebps.albedo, np.nan).astype(np.float32),
-        residual=ebps.residual.astype(np.float32),
-        weight=np.where(mask, wm.weight, 0.0).astype(np.float32),
-        mask=mask,
-        height=height,
-        mm_per_pixel=float(mm_per_pixel),
-        timings=timings,
-        quality=quality,
-    )
-    details["frames"] = frames
-    return recon, details
+
+
+def _distance_figures(estimate, width_distance) -> DistanceFigures:
+    if estimate is None:
+        return DistanceFigures(width_distance)
+    return DistanceFigures(width_distance, estimate.distance_m, estimate.at_bound, estimate.pixels)

@@ -4,13 +4,16 @@ Each booth subcommand is a module of :mod:`facebooth.cli` (the research commands
 :mod:`facebooth.bench` and :mod:`facebooth.evaluate`), each with ``register(subparsers)``,
 which adds its parser and sets ``func`` (called with the parsed namespace, returns an
 exit code or ``None``). Errors become one line on stderr: exit 2 for bad usage, 1 for
-failures; ``--debug`` shows the traceback.
+failures; ``--debug`` shows the traceback. With ``--json`` the error is also printed on
+stdout as one JSON object ``{"error": MESSAGE, "exit_code": N}``, so that a caller
+reading JSON always gets JSON.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import sys
 import traceback
 
@@ -41,9 +44,19 @@ COMMAND_MODULES = (
 _COMMAND_PACKAGES = {"bench": "facebooth.bench", "eval": "facebooth.evaluate"}
 
 
+class _UsageExit(SystemExit):
+    """argparse's exit 2 on bad usage, with the one-line message it printed."""
+
+    def __init__(self, message: str):
+        super().__init__(2)
+        self.message = message
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2, as argparse does, but with our prefix
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        line = f"{self.prog}: error: {message}"
+        print(line, file=sys.stderr)
+        raise _UsageExit(line)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,40 +75,53 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _json_error(message: str, code: int) -> None:
+    print(json.dumps({"error": message, "exit_code": code}), flush=True)
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except _UsageExit as exc:
+        if "--json" in argv:
+            _json_error(exc.message, 2)
+        raise
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
     try:
         code = args.func(args)
-    except UsageError as exc:
-        if args.debug:
-            traceback.print_exc()
-        print(f"facebooth {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
-        print(f"facebooth {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except (CommandError, ValueError, OSError, KeyError, RuntimeError) as exc:
+        return _fail(args, "interrupted", "interrupted", 130)
+    except Exception as exc:
         if args.debug:
             traceback.print_exc()
-        message = str(exc) if str(exc) else type(exc).__name__
-        if isinstance(exc, KeyError):
-            message = f"missing key {exc}"
-        print(f"facebooth {args.command}: error: {message}", file=sys.stderr)
-        return 1
-    except Exception as exc:  # an unexpected bug: still one line unless --debug
-        if args.debug:
-            traceback.print_exc()
-        print(
-            f"facebooth {args.command}: internal error: {type(exc).__name__}: {exc} "
-            "(rerun with --debug for the traceback)",
-            file=sys.stderr,
-        )
-        return 1
+        return _fail(args, *_error_message(exc))
     return 0 if code is None else int(code)
+
+
+def _error_message(exc: Exception) -> tuple[str, str, int]:
+    """What the line says of a command's error (kind, message) and the exit code."""
+    if isinstance(exc, UsageError):
+        return "error", str(exc), 2
+    if isinstance(exc, KeyError):
+        return "error", f"missing key {exc}", 1
+    if isinstance(exc, CommandError | ValueError | OSError | RuntimeError):
+        return "error", str(exc) if str(exc) else type(exc).__name__, 1
+    # an unexpected bug: still one line unless --debug
+    detail = f"{type(exc).__name__}: {exc} (rerun with --debug for the traceback)"
+    return "internal error", detail, 1
+
+
+def _fail(args, kind: str, message: str, code: int) -> int:
+    """One line on stderr (and the JSON error object with ``--json``); the exit code."""
+    line = f"facebooth {args.command}: {kind}" + ("" if kind == message else f": {message}")
+    print(line, file=sys.stderr)
+    if getattr(args, "json", False):
+        _json_error(message, code)
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

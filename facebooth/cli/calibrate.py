@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit
+from facebooth._command import add_json_flag, emit, int_in
 from facebooth._errors import UsageError
 from facebooth.cli._db import add_db_flag
 
@@ -28,8 +28,8 @@ def register(subparsers) -> None:
         action="store_true",
         help="store the calibration in the gallery (--db) as the rig's active one",
     )
-    p.add_argument("--degree", type=int, default=6, help="monomial basis degree (default 6)")
-    p.add_argument("--table-size", type=int, default=10000, help="signature table size")
+    p.add_argument("--degree", type=int_in(1), default=6, help="monomial basis degree (default 6)")
+    p.add_argument("--table-size", type=int_in(100), default=10000, help="signature table size")
     p.add_argument("--albedo", type=float, default=1.0, help="albedo of the sphere (default 1)")
     p.add_argument("--rim", type=float, default=0.04, help="excluded rim band (fraction of r)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing calibration")
@@ -39,17 +39,10 @@ def register(subparsers) -> None:
 
 def run(args):
     from capture import load_frameset, load_rig
+    from facebooth.booth import Booth
     from facebooth.booth._calibrate import calibrate_rig
     from facebooth.booth._calibration_io import save_calibration
-    from facebooth.booth._services import store_calibration
-    from facebooth.cli._db import open_gallery
-    from facebooth.outputs._images import false_colour, scalar_to_gray, write_png
-    from reconstruct import render_virtual_sphere, sphere_normals
 
-    if args.degree < 1:
-        raise UsageError(f"--degree must be >= 1; got {args.degree}")
-    if args.table_size < 100:
-        raise UsageError(f"--table-size must be >= 100; got {args.table_size}")
     if args.out is None and not args.store:
         raise UsageError("give --out CAL (a calibration folder) or --store (the gallery), or both")
     rig = load_rig(args.rig)
@@ -65,38 +58,20 @@ def run(args):
     )
     stored_id = None
     if args.store:
-        with open_gallery(args, create=True) as gallery:
-            stored_id = store_calibration(gallery, cal)
+        with Booth(args.db, rig=rig, need_models=False, create=True) as booth:
+            stored_id = booth.store_calibration(cal)
+    residuals = dict(zip(fs.light_ids, cal.residuals.tolist(), strict=True))
     if args.out is None:
         payload = {
             "calibration_id": stored_id,
             "rig": cal.rig,
             "degree": cal.degree,
-            "residuals": dict(zip(fs.light_ids, cal.residuals.tolist(), strict=True)),
+            "residuals": residuals,
         }
         emit(args, payload, f"stored calibration {stored_id} for rig {cal.rig!r} in the gallery")
         return 0
     path = save_calibration(cal, args.out, overwrite=args.overwrite)
-    normals = sphere_normals(
-        frames.shape[1:],
-        outline.center,
-        outline.radius,
-        focal=rig.focal_px,
-        principal_point=rig.principal_point,
-    )
-    virtual = render_virtual_sphere(cal.coefficients, cal.degree, normals, albedo=args.albedo)
-    inside = np.all(np.isfinite(normals), axis=2)
-    rel_err = []
-    for i, lid in enumerate(fs.light_ids):
-        hi = float(np.percentile(frames[i][inside], 99.5))
-        real = np.where(inside, frames[i], np.nan)
-        diff = np.where(inside, np.abs(frames[i] - virtual[i]), np.nan)
-        side = np.concatenate(
-            [scalar_to_gray(real, lo=0, hi=hi), scalar_to_gray(virtual[i], lo=0, hi=hi)], axis=1
-        )
-        write_png(path / "virtual" / f"{lid}_real_virtual.png", side)
-        write_png(path / "virtual" / f"{lid}_difference.png", false_colour(diff, lo=0, hi=0.1 * hi))
-        rel_err.append(float(np.nanmean(diff[inside]) / max(np.mean(frames[i][inside]), 1e-12)))
+    check = _write_virtual_sphere(cal, outline, frames, rig, fs.light_ids, path, args.albedo)
     payload = {
         "calibration": str(path),
         "calibration_id": stored_id,
@@ -109,8 +84,10 @@ def run(args):
             "rms_px": outline.rms,
         },
         "fit_pixels": cal.sphere["n_pixels"],
-        "residuals": dict(zip(fs.light_ids, cal.residuals.tolist(), strict=True)),
-        "virtual_mean_relative_error": dict(zip(fs.light_ids, rel_err, strict=True)),
+        "residuals": residuals,
+        "virtual_mean_relative_error": dict(
+            zip(fs.light_ids, check.mean_relative_error.tolist(), strict=True)
+        ),
     }
     summary = (
         f"calibration {path}: sphere at ({outline.center[0]:.2f}, {outline.center[1]:.2f}) "
@@ -118,3 +95,24 @@ def run(args):
         + ", ".join(f"{k} {v:.4f}" for k, v in payload["residuals"].items())
     )
     emit(args, payload, summary)
+
+
+def _write_virtual_sphere(cal, outline, frames, rig, light_ids, path, albedo):
+    """``CAL/virtual``: each light's real and virtual sphere side by side, and their difference."""
+    from facebooth.booth._calibrate import virtual_sphere_check
+    from facebooth.outputs._images import false_colour, scalar_to_gray, write_png
+
+    check = virtual_sphere_check(cal, outline, frames, rig, albedo=albedo)
+    for i, lid in enumerate(light_ids):
+        hi = float(check.top[i])
+        real = np.where(check.inside, frames[i], np.nan)
+        side = np.concatenate(
+            [scalar_to_gray(real, lo=0, hi=hi), scalar_to_gray(check.virtual[i], lo=0, hi=hi)],
+            axis=1,
+        )
+        write_png(path / "virtual" / f"{lid}_real_virtual.png", side)
+        write_png(
+            path / "virtual" / f"{lid}_difference.png",
+            false_colour(check.difference[i], lo=0, hi=0.1 * hi),
+        )
+    return check

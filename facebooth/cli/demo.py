@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from facebooth._command import add_json_flag, emit
+from facebooth._command import add_json_flag, emit, int_in
 
 
 def register(subparsers) -> None:
@@ -18,10 +18,10 @@ def register(subparsers) -> None:
     p.add_argument(
         "--out", default="facebooth-demo", help="output folder (default ./facebooth-demo)"
     )
-    p.add_argument("--subjects", type=int, default=6, help="people to enrol (default 6)")
+    p.add_argument("--subjects", type=int_in(2), default=6, help="people to enrol (default 6)")
     p.add_argument(
         "--train-people",
-        type=int,
+        type=int_in(4),
         default=10,
         help="people of the training population (default 10)",
     )
@@ -31,13 +31,8 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from facebooth._errors import UsageError
     from facebooth.booth._demo import run_demo
 
-    if args.subjects < 2:
-        raise UsageError(f"--subjects must be at least 2; got {args.subjects}")
-    if args.train_people < 4:
-        raise UsageError(f"--train-people must be at least 4; got {args.train_people}")
     result = run_demo(
         Path(args.out), subjects=args.subjects, train_people=args.train_people, seed=args.seed
     )

@@ -15,7 +15,7 @@ from collections import defaultdict
 
 from facebooth._command import add_json_flag, emit, progress
 from facebooth._errors import UsageError
-from facebooth.cli._context import add_booth_flags
+from facebooth.cli._context import add_booth_flags, booth_from_args
 
 
 def register(subparsers) -> None:
@@ -39,46 +39,9 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _enrol_one(ctx, subject, paths, *, name=None, sessions=None, add=False):
-    from facebooth.booth import _services as _booth
-    from facebooth.booth._cones import cone_template_data
-
-    calibration, calibration_id = ctx.calibration
-    if not add and ctx.gallery.has_subject(subject):
-        raise ValueError(f"subject {subject!r} is already enrolled (use --add to add captures)")
-    captures = []
-    for i, path in enumerate(paths):
-        frameset, recon, _details, vector, aligned = ctx.reconstruct(
-            path, subject_id=subject, return_aligned=True
-        )
-        captures.append(
-            _booth.capture_data(
-                frameset,
-                recon,
-                vector,
-                ctx.models,
-                calibration_id=calibration_id,
-                session=sessions[i] if sessions else None,
-                booth_id=ctx.booth_id,
-                source_path=path,
-                extra_templates=(cone_template_data(aligned),),
-            )
-        )
-    if add:
-        result = ctx.gallery.add_captures(subject, captures)
-    else:
-        result = ctx.gallery.enroll(subject, captures, name=name)
-    return {
-        "subject": subject,
-        "captures": list(result.capture_ids),
-        "templates": len(result.template_ids),
-    }
-
-
 def run(args) -> int:
     from capture import read_manifest
-    from facebooth.booth._walker import CaptureRejected
-    from facebooth.cli._context import BoothContext
+    from facebooth.booth import CaptureRejected
 
     if args.manifest is None:
         if not args.subject:
@@ -89,10 +52,12 @@ def run(args) -> int:
         raise UsageError(
             "--manifest enrols the manifest's subjects: give no --subject or FRAMESET with it"
         )
-    with BoothContext(args) as ctx:
+    with booth_from_args(args) as booth:
         if args.manifest is None:
             try:
-                result = _enrol_one(ctx, args.subject, args.framesets, name=args.name, add=args.add)
+                result = booth.enrol(
+                    args.subject, args.framesets, name=args.name, add=args.add
+                ).to_dict()
             except CaptureRejected as exc:
                 raise ValueError(
                     f"enrolment of {args.subject!r} refused, nothing stored: {exc}"
@@ -109,15 +74,13 @@ def run(args) -> int:
         done, failed = [], []
         for subject, entries in progress(list(groups.items()), desc="enrolling"):
             try:
-                done.append(
-                    _enrol_one(
-                        ctx,
-                        subject,
-                        [e.path for e in entries],
-                        sessions=[e.session for e in entries],
-                        add=args.add,
-                    )
+                enrolment = booth.enrol(
+                    subject,
+                    [e.path for e in entries],
+                    sessions=[e.session for e in entries],
+                    add=args.add,
                 )
+                done.append(enrolment.to_dict())
             except (CaptureRejected, ValueError, RuntimeError) as exc:
                 failed.append({"subject": subject, "reason": str(exc)})
         payload = {"enrolled": len(done), "failed": failed, "subjects": done}

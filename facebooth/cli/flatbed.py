@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, to_json
+from facebooth._command import add_json_flag, emit, float_in, to_json
 from facebooth._errors import UsageError
 
 
@@ -54,7 +54,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
         "--alpha",
-        type=float,
+        type=float_in(0, 90, lo_open=True, hi_open=True),
         default=45.0,
         metavar="DEG",
         help="the lamp's angle to the platen in degrees (default 45); slopes scale with tan(alpha)",
@@ -82,7 +82,7 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--gamma",
-        type=float,
+        type=float_in(0, lo_open=True),
         default=1.0,
         help="make tone-curved scans linear: value ** GAMMA (about 2.2 for sRGB; default 1)",
     )
@@ -95,7 +95,7 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--dpi",
-        type=float,
+        type=float_in(0, lo_open=True),
         default=None,
         help="the scan's resolution; with it the mesh is in millimetres (default: pixels)",
     )
@@ -111,13 +111,7 @@ def run(args) -> int:
 
     pattern = _parse_pattern(args.board)
     roi = _parse_roi(args.roi)
-    if not 0.0 < args.alpha < 90.0:
-        raise UsageError(f"--alpha must be in (0, 90) degrees; got {args.alpha}")
     t0 = time.perf_counter()
-    if args.dpi is not None and not args.dpi > 0:
-        raise UsageError(f"--dpi must be positive; got {args.dpi}")
-    if not args.gamma > 0:
-        raise UsageError(f"--gamma must be positive; got {args.gamma}")
     images = [read_scan(path, gamma=args.gamma) for path in args.scans]
     t_read = time.perf_counter() - t0
     result = process_flatbed(

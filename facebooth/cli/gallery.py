@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import sys
 
-from facebooth._command import add_json_flag, emit
+from facebooth._command import add_json_flag, emit, int_in, jsonable
 from facebooth._errors import UsageError
-from facebooth.cli._db import add_db_flag, open_gallery, plain
+from facebooth.cli._db import add_db_flag, open_gallery
 
 
 def register(subparsers) -> None:
@@ -25,8 +25,8 @@ def register(subparsers) -> None:
 
     ls = sub.add_parser("list", help="list the enrolled subjects")
     add_db_flag(ls)
-    ls.add_argument("--limit", type=int, default=None, help="at most this many subjects")
-    ls.add_argument("--offset", type=int, default=0, help="skip this many subjects first")
+    ls.add_argument("--limit", type=int_in(0), default=None, help="at most this many subjects")
+    ls.add_argument("--offset", type=int_in(0), default=0, help="skip this many subjects first")
     add_json_flag(ls)
     ls.set_defaults(func=run_list)
 
@@ -34,7 +34,11 @@ def register(subparsers) -> None:
     show.add_argument("subject", metavar="ID", help="the subject's external id")
     add_db_flag(show)
     show.add_argument(
-        "--events", type=int, default=10, metavar="N", help="show the N newest events naming it"
+        "--events",
+        type=int_in(0),
+        default=10,
+        metavar="N",
+        help="show the N newest events naming it",
     )
     add_json_flag(show)
     show.set_defaults(func=run_show)
@@ -73,10 +77,6 @@ def _when(t) -> str:
 
 
 def run_list(args):
-    if args.limit is not None and args.limit < 0:
-        raise UsageError(f"--limit must be >= 0; got {args.limit}")
-    if args.offset < 0:
-        raise UsageError(f"--offset must be >= 0; got {args.offset}")
     with open_gallery(args) as g:
         subjects = g.subjects(limit=args.limit, offset=args.offset)
         total = g.count_subjects()
@@ -88,12 +88,10 @@ def run_list(args):
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.append(f"{len(subjects)} of {total} subjects")
-    emit(args, {"total": total, "subjects": plain(subjects)}, "\n".join(lines))
+    emit(args, {"total": total, "subjects": jsonable(subjects)}, "\n".join(lines))
 
 
 def run_show(args):
-    if args.events < 0:
-        raise UsageError(f"--events must be >= 0; got {args.events}")
     with open_gallery(args) as g:
         subject = g.subject(args.subject)
         captures = g.captures(args.subject)
@@ -125,7 +123,11 @@ def run_show(args):
         else:
             what = f"failed capture: {e.reason}"
         lines.append(f"  event {e.id} {_when(e.occurred_at)}: {what}")
-    payload = {"subject": plain(subject), "captures": plain(captures), "events": plain(events)}
+    payload = {
+        "subject": jsonable(subject),
+        "captures": jsonable(captures),
+        "events": jsonable(events),
+    }
     emit(args, payload, "\n".join(lines))
 
 
@@ -144,7 +146,7 @@ def run_delete(args):
             else ""
         )
     )
-    emit(args, plain(report), summary)
+    emit(args, jsonable(report), summary)
 
 
 def run_stats(args):
@@ -162,7 +164,7 @@ def run_stats(args):
     lines.append(f"  models {stats.models}, active: {active}")
     events = ", ".join(f"{k} {n}" for k, n in stats.events.items()) or "none"
     lines.append(f"  events: {events}")
-    emit(args, plain(stats), "\n".join(lines))
+    emit(args, jsonable(stats), "\n".join(lines))
 
 
 def _size(nbytes: int) -> str:
@@ -191,7 +193,7 @@ def run_models(args):
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.append(f"{len(models)} models" + (f" of kind {args.kind}" if args.kind else ""))
-    emit(args, {"models": plain(models)}, "\n".join(lines))
+    emit(args, {"models": jsonable(models)}, "\n".join(lines))
 
 
 def run_activate_model(args):
@@ -200,6 +202,6 @@ def run_activate_model(args):
         model = next(m for m in g.models() if m.id == args.model_id)
     emit(
         args,
-        plain(model),
+        jsonable(model),
         f"model {model.id} ({model.name} {model.version}) is the active {model.kind} model",
     )

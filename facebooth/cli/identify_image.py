@@ -11,9 +11,8 @@ default measured on synthetic walkers (``facebooth bench identify-image``).
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit
-from facebooth._errors import UsageError
-from facebooth.cli._context import add_booth_flags
+from facebooth._command import add_json_flag, emit, int_in
+from facebooth.cli._context import add_booth_flags, booth_from_args
 
 ENCODINGS = ("linear", "srgb")
 
@@ -25,7 +24,7 @@ def register(subparsers) -> None:
         description=__doc__,
     )
     p.add_argument("image", metavar="IMAGE", help="grey image (PNG, PGM or TIFF)")
-    p.add_argument("--top", type=int, default=5, help="candidates to list (default 5)")
+    p.add_argument("--top", type=int_in(1), default=5, help="candidates to list (default 5)")
     p.add_argument(
         "--encoding",
         choices=ENCODINGS,
@@ -60,30 +59,15 @@ def srgb_to_linear(values):
 
 
 def run(args) -> int:
-    from capture import load_rig, read_image
-    from facebooth.booth._cones import identify_image
-    from facebooth.cli._db import open_gallery
+    from capture import read_image
 
-    if args.top < 1:
-        raise UsageError(f"--top must be at least 1; got {args.top}")
     image = read_image(args.image)
     if args.encoding == "srgb":
         image = srgb_to_linear(image)
-    rig = load_rig(args.rig)
-    px_per_mm = 1.0 / rig.mm_per_pixel() if args.scale_from == "rig" else None
-    gallery = open_gallery(args)
-    try:
-        result = identify_image(
-            gallery,
-            image,
-            top_k=args.top,
-            px_per_mm=px_per_mm,
-            method=args.method,
-            booth_id=args.booth_id,
-            rig=rig.name,
+    with booth_from_args(args, need_models=False) as booth:
+        result = booth.identify_image(
+            image, top_k=args.top, scale_from_rig=args.scale_from == "rig", method=args.method
         )
-    finally:
-        gallery.close()
     payload = {
         "image": str(args.image),
         "decision": result.decision,

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit
-from facebooth._errors import UsageError
+from facebooth._command import add_json_flag, emit, int_in
 
 
 def register(subparsers) -> None:
@@ -13,10 +12,13 @@ def register(subparsers) -> None:
         description="Render N subjects x K sessions of synthetic walkers with ground truth "
         "(normals, height, albedo, masks, pose), the reference sphere, and manifest.csv.",
     )
-    p.add_argument("--subjects", type=int, default=5, help="number of subjects (default 5)")
-    p.add_argument("--sessions", type=int, default=2, help="sessions per subject (default 2)")
+    p.add_argument("--subjects", type=int_in(1), default=5, help="number of subjects (default 5)")
+    p.add_argument("--sessions", type=int_in(1), default=2, help="sessions per subject (default 2)")
     p.add_argument(
-        "--strangers", type=int, default=0, help="extra never-enrolled walkers, one session each"
+        "--strangers",
+        type=int_in(0),
+        default=0,
+        help="extra never-enrolled walkers, one session each",
     )
     p.add_argument(
         "--seed", type=int, default=0, help="booth seed; same seed, same bytes (default 0)"
@@ -39,12 +41,6 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from facebooth.booth._synthesis import write_synthetic_booth
 
-    if args.subjects < 1:
-        raise UsageError(f"--subjects must be at least 1; got {args.subjects}")
-    if args.sessions < 1:
-        raise UsageError(f"--sessions must be at least 1; got {args.sessions}")
-    if args.strangers < 0:
-        raise UsageError(f"--strangers must be non-negative; got {args.strangers}")
     summary = write_synthetic_booth(
         args.out,
         subjects=args.subjects,

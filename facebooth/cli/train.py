@@ -8,9 +8,8 @@ gallery's active ones. Templates made with an earlier descriptor no longer match
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit, progress
-from facebooth._errors import UsageError
-from facebooth.cli._context import add_booth_flags
+from facebooth._command import add_json_flag, emit, float_in, progress
+from facebooth.cli._context import add_booth_flags, booth_from_args
 
 
 def register(subparsers) -> None:
@@ -23,13 +22,13 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--target-fmr",
-        type=float,
+        type=float_in(0, 1, lo_open=True, hi_open=True),
         default=1e-3,
         help="false-match rate of the threshold (default 1e-3)",
     )
     p.add_argument(
         "--holdout",
-        type=float,
+        type=float_in(0, 0.9, hi_open=True),
         default=0.3,
         help="share of people held out for the threshold (default 0.3)",
     )
@@ -41,37 +40,21 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from capture import read_manifest
-    from facebooth.booth import _services as _booth
-    from facebooth.booth._walker import CaptureRejected
-    from facebooth.cli._context import BoothContext
 
-    if not 0 < args.target_fmr < 1:
-        raise UsageError(f"--target-fmr must lie in (0, 1); got {args.target_fmr}")
-    if not 0 <= args.holdout < 0.9:
-        raise UsageError(f"--holdout must lie in [0, 0.9); got {args.holdout}")
     entries = read_manifest(args.manifest)
-    with BoothContext(args, need_models=False) as ctx:
-        faces, labels, refused = [], [], []
-        for e in progress(entries, desc="reconstructing"):
-            try:
-                _fs, recon, _d, _v = ctx.reconstruct(e.path)
-                faces.append(_booth.align(recon))
-                labels.append(e.subject)
-            except CaptureRejected as exc:
-                refused.append({"path": str(e.path), "reason": str(exc)})
-        models = _booth.train_models(
-            faces,
-            labels,
+    with booth_from_args(args, need_models=False) as booth:
+        models, labels, refused = booth.train(
+            entries,
             matcher=args.matcher,
             target_fmr=args.target_fmr,
             holdout=args.holdout,
             seed=args.seed,
+            progress=lambda items: progress(items, desc="reconstructing"),
         )
-        _booth.store_models(ctx.gallery, models)
-        stale = ctx.gallery.count_subjects()
+        stale = booth.gallery.count_subjects()
     payload = {
         "people": len(set(labels)),
-        "captures": len(faces),
+        "captures": len(labels),
         "refused": refused,
         "matcher": args.matcher,
         "threshold": models.threshold,

@@ -7,7 +7,7 @@ the gallery's stored threshold; the event is stored.
 from __future__ import annotations
 
 from facebooth._command import add_json_flag, emit
-from facebooth.cli._context import add_booth_flags
+from facebooth.cli._context import add_booth_flags, booth_from_args
 
 
 def register(subparsers) -> None:
@@ -20,21 +20,13 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    from facebooth.booth import _services as _booth
-    from facebooth.booth._walker import CaptureRejected
-    from facebooth.cli._context import BoothContext
+    from facebooth.booth import CaptureRejected
 
-    with BoothContext(args) as ctx:
-        ctx.gallery.subject(args.subject)  # unknown subject: a clear error before any work
+    with booth_from_args(args) as booth:
         try:
-            frameset, _recon, _details, vector = ctx.reconstruct(
-                args.frameset, subject_id=args.subject
-            )
+            result = booth.verify(args.subject, args.frameset)
         except CaptureRejected as exc:
             raise ValueError(f"capture refused: {exc}") from None
-        result = _booth.verify(
-            ctx.gallery, args.subject, frameset, vector, ctx.models, booth_id=ctx.booth_id
-        )
     emit(
         args,
         result,

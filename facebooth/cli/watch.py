@@ -19,8 +19,9 @@ import signal
 import time
 from pathlib import Path
 
+from facebooth._command import float_in
 from facebooth._errors import UsageError
-from facebooth.cli._context import add_booth_flags
+from facebooth.cli._context import add_booth_flags, booth_from_args
 
 STATE_DIRS = ("processing", "done", "failed")
 
@@ -32,7 +33,10 @@ def register(subparsers) -> None:
     p.add_argument("inbox", metavar="INBOX_DIR", help="folder the booth drops frame sets into")
     p.add_argument("--top", type=int, default=5, help="candidates per walker (default 5)")
     p.add_argument(
-        "--poll", type=float, default=1.0, help="seconds between looks at the inbox (default 1)"
+        "--poll",
+        type=float_in(0, lo_open=True),
+        default=1.0,
+        help="seconds between looks at the inbox (default 1)",
     )
     p.add_argument("--once", action="store_true", help="process what is there, then exit")
     add_booth_flags(p)
@@ -71,17 +75,16 @@ def _emit(payload) -> None:
     print(json.dumps(payload), flush=True)
 
 
-def _process(ctx, item: Path, top: int, root: Path) -> None:
+def _process(booth, item: Path, top: int, root: Path) -> None:
     from capture import load_frameset
-    from facebooth.booth import _services as _booth
-    from facebooth.booth._walker import CaptureRejected
-    from facebooth.cli.identify import identify_path
+    from facebooth.booth import CaptureRejected
+    from facebooth.booth._services import frameset_hash
 
     result_file = item / "result.json"
     if not result_file.is_file():
         # The event may be stored while result.json is not (stopped in between).
         try:
-            content_hash = _booth.frameset_hash(load_frameset(item))
+            content_hash = frameset_hash(load_frameset(item))
         except (OSError, ValueError) as exc:
             (item / "reason.txt").write_text(f"unreadable frame set: {exc}\n")
             _emit(
@@ -95,7 +98,7 @@ def _process(ctx, item: Path, top: int, root: Path) -> None:
             return
         stored = [
             e
-            for e in ctx.gallery.events(kind="identify", limit=500)
+            for e in booth.gallery.events(kind="identify", limit=500)
             if e.capture_hash == content_hash
         ]
         if stored:
@@ -110,7 +113,7 @@ def _process(ctx, item: Path, top: int, root: Path) -> None:
             }
         else:
             try:
-                payload = identify_path(ctx, item, top)
+                payload = booth.identify(item, top_k=top).to_dict()
             except (CaptureRejected, ValueError) as exc:
                 (item / "reason.txt").write_text(f"{exc}\n")
                 _emit({"frameset": item.name, "status": "failed", "reason": str(exc)})
@@ -125,13 +128,9 @@ def _process(ctx, item: Path, top: int, root: Path) -> None:
 
 
 def run(args) -> int:
-    from facebooth.cli._context import BoothContext
-
     root = Path(args.inbox)
     if not root.is_dir():
         raise UsageError(f"INBOX_DIR {root} is not a folder")
-    if args.poll <= 0:
-        raise UsageError(f"--poll must be positive; got {args.poll}")
     for name in STATE_DIRS:
         (root / name).mkdir(exist_ok=True)
     stop = {"now": False}
@@ -141,10 +140,10 @@ def run(args) -> int:
 
     previous = signal.signal(signal.SIGTERM, _stop)
     try:
-        with BoothContext(args) as ctx:
+        with booth_from_args(args) as booth:
             for item in sorted((root / "processing").iterdir()):  # left over from a stop
                 if item.is_dir():
-                    _process(ctx, item, args.top, root)
+                    _process(booth, item, args.top, root)
             while not stop["now"]:
                 waiting = sorted(
                     p
@@ -162,7 +161,7 @@ def run(args) -> int:
                     if claimed.exists():  # another watcher holds one of that name: keep both
                         claimed = root / "processing" / f"{item.name}.{int(time.time() * 1000)}"
                     os.replace(item, claimed)
-                    _process(ctx, claimed, args.top, root)
+                    _process(booth, claimed, args.top, root)
                 if args.once:
                     break
                 time.sleep(args.poll)

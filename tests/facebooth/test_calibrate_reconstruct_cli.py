@@ -193,18 +193,7 @@ def test_mismatched_frames_and_calibration_fail_clearly(sphere_sets, capsys):
     assert code == 1 and "no calibration at" in capsys.readouterr().err
     with pytest.raises(ValueError, match="frames come from rig 'other-rig'"):
         load_calibration(cal_dir, rig="other-rig")
-    assert (
-        main(
-            [
-                "calibrate",
-                str(root / "sphere"),
-                "--rig",
-                "photoface-default",
-                "--out",
-                str(root / "c3"),
-                "--degree",
-                "0",
-            ]
-        )
-        == 2
-    )
+    calibrate = ["calibrate", str(root / "sphere"), "--rig", "photoface-default"]
+    with pytest.raises(SystemExit) as exc:
+        main([*calibrate, "--out", str(root / "c3"), "--degree", "0"])
+    assert exc.value.code == 2

@@ -42,10 +42,12 @@ def test_usage_error_is_one_line_exit_2(capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("facebooth synth: error:") and "--subjects" in err[-1]
-    assert main(["synth", "--subjects", "0", "--out", "x"]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["synth", "--subjects", "0", "--out", "x"])
+    assert exc.value.code == 2
     assert (
         capsys.readouterr().err.strip()
-        == "facebooth synth: error: --subjects must be at least 1; got 0"
+        == "facebooth synth: error: argument --subjects: must be at least 1; got 0"
     )
 
 

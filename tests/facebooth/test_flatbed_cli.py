@@ -77,7 +77,10 @@ def test_flatbed_command_usage_errors(scan_files, tmp_path, capsys):
     assert main(["flatbed", *paths, "--out", str(tmp_path), "--board", "nine"]) == 2
     assert "--board must be COLUMNSxROWS" in capsys.readouterr().err
     assert main(["flatbed", *paths, "--out", str(tmp_path), "--roi", "1,2"]) == 2
-    assert main(["flatbed", *paths, "--out", str(tmp_path), "--alpha", "95"]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["flatbed", *paths, "--out", str(tmp_path), "--alpha", "95"])
+    assert exc.value.code == 2
+    assert "argument --alpha: must be in (0, 90); got 95" in capsys.readouterr().err
     missing = [*paths[:3], str(tmp_path / "nope.png")]
     assert main(["flatbed", *missing, "--out", str(tmp_path)]) == 1
     assert "scan not found" in capsys.readouterr().err

@@ -6,23 +6,25 @@ import json
 import numpy as np
 import pytest
 
-from capture import SyntheticBooth
+from capture import SyntheticBooth, photo_crops
 from capture._synth_photo import render_photo
 from facebooth.booth._cones import (
     CONE_KIND,
     cone_template_data,
     cone_version,
     identify_image,
-    initial_pose,
-    photo_crops,
-    photo_to_grid,
-    prepare_photo,
-    project_points,
     unpack_template,
 )
 from facebooth.cli._main import main
 from facebooth.outputs._images import write_png
-from recognition import align_face, random_light_directions
+from recognition import (
+    align_face,
+    initial_pose,
+    photo_to_grid,
+    prepare_photo,
+    project_points,
+    random_light_directions,
+)
 
 SEED = 7
 
@@ -72,7 +74,10 @@ def test_pose_of_a_photo_is_recovered(truth_template):
     )
     k = 1 / booth.rig.mm_per_pixel()
     photo = prepare_photo(image, aligned.spacing_mm, k)
-    fits = [photo_to_grid(photo, cone, initial_pose(c, px_per_mm=k)) for c in photo_crops(image)]
+    fits = [
+        photo_to_grid(photo, cone.cone, cone.points_mm, initial_pose(c, px_per_mm=k))
+        for c in photo_crops(image)
+    ]
     fit = min(fits, key=lambda f: f.subspace_distance)
     col, row = fit.pose[0], fit.pose[1]
     true_row, true_col = photo_truth.nose_tip_px
@@ -163,7 +168,9 @@ def test_identify_image_errors(enrolled, tmp_path):
     _root, db = enrolled
     png = tmp_path / "p.png"
     write_png(png, np.zeros((10, 10), np.uint16))
-    assert main(["identify-image", str(png), "--db", db, "--top", "0"]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["identify-image", str(png), "--db", db, "--top", "0"])
+    assert exc.value.code == 2
     assert main(["identify-image", str(png), "--db", db]) == 1  # no face in a black image
     empty = tmp_path / "empty.sqlite"
     with Gallery(f"sqlite:///{empty}", create=True) as g:

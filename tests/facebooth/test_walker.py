@@ -7,8 +7,8 @@ from capture import SyntheticBooth, default_rig
 from capture._ambient import subtract_ambient
 from facebooth.booth._calibrate import calibrate_rig
 from facebooth.booth._pipeline import uncrop
-from facebooth.booth._walker import PipelineOptions, booth_normals, reconstruct_walker
-from reconstruct import NearLights, ebps_normals, height_error_stats
+from facebooth.booth._walker import PipelineOptions, reconstruct_walker
+from reconstruct import NearLights, booth_normals, ebps_normals, height_error_stats
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,347 @@
+"""The booth as one object: a gallery, a rig, its calibration and models, and the services.
+
+:class:`Booth` is built from plain values (a database URL, a rig name), so that the
+command line, a REST service or a notebook drive the same code: reconstruct a walker,
+enrol a subject, identify and verify walkers, identify a photo, train the models and
+store a calibration. It prints nothing and parses no arguments.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from capture import DEFAULT_RIG_NAME, FrameSet, Rig, load_frameset, load_rig
+from facebooth.booth import _services
+from facebooth.booth._walker import CaptureRejected, PipelineOptions, reconstruct_walker
+from recognition import AlignedFace
+from reconstruct import Calibration, Reconstruction
+
+
+def open_gallery(db_url: str | None = None, *, create: bool = False):
+    """Open the gallery at ``db_url`` (a SQLite file or a SQLAlchemy URL).
+
+    ``None`` means ``$FACEBOOTH_DB``, else ``./facebooth.sqlite``. ``create=True`` gives a
+    new (empty) database the current schema; a database at an older schema is refused
+    with a message to run ``facebooth db upgrade``.
+    """
+    from gallery_db import Gallery
+
+    return Gallery(db_url, create=create)
+
+
+@dataclass(frozen=True)
+class BoothCapture:
+    """One frame set through the booth's pipeline.
+
+    Attributes
+    ----------
+    frameset : capture.FrameSet
+    reconstruction : reconstruct.Reconstruction
+        On the crop's grid.
+    details : WalkerDetails
+        What :func:`reconstruct_walker` reports besides the reconstruction.
+    vector : ndarray of shape (d,) or None
+        The descriptor of the active models (None when the booth has none loaded).
+    aligned : recognition.AlignedFace or None
+        The face on the canonical grid, when asked for.
+    """
+
+    frameset: FrameSet
+    reconstruction: Reconstruction
+    details: object
+    vector: np.ndarray | None
+    aligned: AlignedFace | None = None
+
+
+@dataclass(frozen=True)
+class Enrolment:
+    """A subject's enrolment: the stored captures and the number of templates."""
+
+    subject: str
+    capture_ids: tuple
+    n_templates: int
+
+    def to_dict(self) -> dict:
+        return {
+            "subject": self.subject,
+            "captures": list(self.capture_ids),
+            "templates": self.n_templates,
+        }
+
+
+@dataclass(frozen=True)
+class WalkerIdentification:
+    """A walker identified: the 1:N search and what the capture pipeline reported."""
+
+    path: str
+    search: _services.SearchResult
+    timings_s: dict
+    crop_method: str
+
+    def to_dict(self) -> dict:
+        return {
+            "frameset": self.path,
+            "decision": self.search.decision,
+            "threshold": self.search.threshold,
+            "candidates": [
+                {"subject": c.subject, "score": c.score} for c in self.search.candidates
+            ],
+            "event_id": self.search.event_id,
+            "timings_s": self.timings_s,
+            "crop_method": self.crop_method,
+        }
+
+
+class Booth:
+    """An open gallery with the booth's rig, its active calibration and the active models.
+
+    Parameters
+    ----------
+    db_url : str, optional
+        The gallery (see :func:`open_gallery`).
+    rig : str or capture.Rig
+        Rig name or rig file, or the rig itself.
+    booth_id : str, optional
+        Name of this booth, recorded in every event.
+    need_models : bool
+        Load the gallery's active descriptor, matcher and threshold (training does not
+        need them; enrolment and search do).
+    create : bool
+        Give a new database the current schema.
+    options : PipelineOptions, optional
+        Options of the capture pipeline (default: the booth's).
+    """
+
+    def __init__(
+        self,
+        db_url: str | None = None,
+        *,
+        rig: str | Rig = DEFAULT_RIG_NAME,
+        booth_id: str | None = None,
+        need_models: bool = True,
+        create: bool = False,
+        options: PipelineOptions | None = None,
+    ):
+        self.gallery = open_gallery(db_url, create=create)
+        try:
+            self.rig = rig if isinstance(rig, Rig) else load_rig(rig)
+            self.models = _services.load_models(self.gallery) if need_models else None
+        except BaseException:
+            self.gallery.close()
+            raise
+        self.booth_id = booth_id
+        self.options = options or PipelineOptions()
+        self._calibration = None
+
+    @property
+    def calibration(self) -> tuple[Calibration, int]:
+        """The rig's active calibration and its id (loaded once)."""
+        if self._calibration is None:
+            self._calibration = _services.load_calibration(self.gallery, self.rig.name)
+        return self._calibration
+
+    def close(self) -> None:
+        self.gallery.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- the capture pipeline ------------------------------------------------------------
+    def reconstruct(self, path, *, subject_id=None, align: bool = False) -> BoothCapture:
+        """Load and reconstruct one frame set; a refused capture is stored as an event.
+
+        Parameters
+        ----------
+        path : path-like
+            Frame-set folder.
+        subject_id : str, optional
+            The subject the capture is for (recorded with a failure when enrolled).
+        align : bool
+            Also return the aligned face (aligned once for it and the descriptor).
+
+        Raises
+        ------
+        CaptureRejected
+            After storing the failed-capture event.
+        """
+        path = Path(path)
+        frameset = load_frameset(path)
+        if frameset.rig != self.rig.name:
+            reason = (
+                f"frame set comes from rig {frameset.rig!r}, this booth's rig is "
+                f"{self.rig.name!r} (use --rig)"
+            )
+            self._failed(reason, "calibration", frameset, path, subject_id)
+            raise CaptureRejected(reason, "calibration")
+        calibration, _ = self.calibration
+        try:
+            recon, details = reconstruct_walker(frameset, calibration, self.rig, self.options)
+            aligned = _services.align(recon) if align else None
+            vector = (
+                _services.face_vector(recon, self.models, aligned=aligned)
+                if self.models is not None
+                else None
+            )
+        except CaptureRejected as exc:
+            self._failed(exc.reason, exc.stage, frameset, path, subject_id)
+            raise
+        except ValueError as exc:  # alignment: "no face found" and the like
+            self._failed(str(exc), "align", frameset, path, subject_id)
+            raise CaptureRejected(str(exc), "align") from None
+        return BoothCapture(frameset, recon, details, vector, aligned)
+
+    def _failed(self, reason, stage, frameset, path, subject_id) -> None:
+        self.gallery.record_failed_capture(
+            reason,
+            stage=stage,
+            capture_hash=_services.frameset_hash(frameset),
+            source_path=str(path),
+            booth_id=self.booth_id,
+            rig=frameset.rig,
+            subject_id=subject_id if subject_id and self.gallery.has_subject(subject_id) else None,
+        )
+
+    # -- the services ----------------------------------------------------------------------
+    def enrol(self, subject: str, paths, *, name=None, sessions=None, add=False) -> Enrolment:
+        """Enrol one subject from frame-set folders, in one transaction.
+
+        Each capture gets the active descriptor's template and a cone template (for
+        :meth:`identify_image`). A frame set the pipeline refuses refuses the whole
+        enrolment (its failure is stored as an event; nothing is enrolled).
+
+        Raises
+        ------
+        CaptureRejected
+            When a frame set cannot be reconstructed.
+        ValueError
+            When the subject is enrolled already and ``add`` is not set.
+        """
+        from facebooth.booth._cones import cone_template_data
+
+        _, calibration_id = self.calibration
+        if not add and self.gallery.has_subject(subject):
+            raise ValueError(f"subject {subject!r} is already enrolled (use --add to add captures)")
+        captures = []
+        for i, path in enumerate(paths):
+            capture = self.reconstruct(path, subject_id=subject, align=True)
+            captures.append(
+                _services.capture_data(
+                    capture.frameset,
+                    capture.reconstruction,
+                    capture.vector,
+                    self.models,
+                    calibration_id=calibration_id,
+                    session=sessions[i] if sessions else None,
+                    booth_id=self.booth_id,
+                    source_path=path,
+                    extra_templates=(cone_template_data(capture.aligned),),
+                )
+            )
+        if add:
+            result = self.gallery.add_captures(subject, captures)
+        else:
+            result = self.gallery.enroll(subject, captures, name=name)
+        return Enrolment(subject, tuple(result.capture_ids), len(result.template_ids))
+
+    def identify(self, path, *, top_k: int = 5) -> WalkerIdentification:
+        """1:N search of one walker's frame set; the identify event is stored."""
+        capture = self.reconstruct(path)
+        return WalkerIdentification(
+            str(path),
+            self.search(capture, top_k=top_k),
+            capture.reconstruction.timings,
+            capture.details.crop["method"],
+        )
+
+    def search(self, capture: BoothCapture, *, top_k: int = 5) -> _services.SearchResult:
+        """1:N search of a reconstructed capture; the identify event is stored."""
+        return _services.identify(
+            self.gallery,
+            capture.frameset,
+            capture.vector,
+            self.models,
+            top_k=top_k,
+            booth_id=self.booth_id,
+        )
+
+    def verify(self, subject: str, path) -> dict:
+        """1:1 check of a claimed identity with one frame set; the verify event is stored."""
+        self.gallery.subject(subject)  # unknown subject: a clear error before any work
+        capture = self.reconstruct(path, subject_id=subject)
+        return _services.verify(
+            self.gallery,
+            subject,
+            capture.frameset,
+            capture.vector,
+            self.models,
+            booth_id=self.booth_id,
+        )
+
+    def identify_image(self, image, *, top_k: int = 5, scale_from_rig=True, method="subspace"):
+        """Identify one grey photo by the gallery's cone templates (see
+        :func:`facebooth.booth._cones.identify_image`); the event is stored.
+
+        ``scale_from_rig`` starts the pose search at the rig's scale at its nominal
+        distance; otherwise at the size of the detected face box.
+        """
+        from facebooth.booth._cones import identify_image
+
+        return identify_image(
+            self.gallery,
+            image,
+            top_k=top_k,
+            px_per_mm=1.0 / self.rig.mm_per_pixel() if scale_from_rig else None,
+            method=method,
+            booth_id=self.booth_id,
+            rig=self.rig.name,
+        )
+
+    def train(
+        self,
+        entries,
+        *,
+        matcher="within_scatter",
+        target_fmr=1e-3,
+        holdout=0.3,
+        seed=0,
+        progress=None,
+    ):
+        """Train and store the descriptor, the matcher and the threshold.
+
+        Parameters
+        ----------
+        entries : sequence of capture.ManifestEntry
+            The training population (people captured at least twice).
+        progress : callable, optional
+            Wraps the entries' iteration (e.g. a progress bar).
+
+        Returns
+        -------
+        models : BoothModels
+            As stored, with their ids.
+        labels : list of str
+            The person of each capture trained on.
+        refused : list of dict
+            ``path`` and ``reason`` of each frame set the pipeline refused.
+        """
+        faces, labels, refused = [], [], []
+        for e in progress(entries) if progress is not None else entries:
+            try:
+                faces.append(_services.align(self.reconstruct(e.path).reconstruction))
+                labels.append(e.subject)
+            except CaptureRejected as exc:
+                refused.append({"path": str(e.path), "reason": str(exc)})
+        models = _services.train_models(
+            faces, labels, matcher=matcher, target_fmr=target_fmr, holdout=holdout, seed=seed
+        )
+        return _services.store_models(self.gallery, models), labels, refused
+
+    def store_calibration(self, calibration: Calibration) -> int:
+        """Store a calibration as its rig's active one; its id."""
+        return _services.store_calibration(self.gallery, calibration)
