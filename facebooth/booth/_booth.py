@@ -256,7 +256,7 @@ class Booth:
             str(path),
             self.search(capture, top_k=top_k),
             capture.reconstruction.timings,
-            capture.details.crop["method"],
+            capture.details.crop.method,
         )
 
     def search(self, capture: BoothCapture, *, top_k: int = 5) -> _services.SearchResult:

@@ -17,9 +17,8 @@ import numpy as np
 from facebooth._command import to_json
 from facebooth.booth._walker import PipelineOptions, WalkerDetails, reconstruct_walker
 from facebooth.outputs._images import false_colour, normals_to_rgb, scalar_to_gray, write_png
+from facebooth.outputs._overview import mosaic
 from reconstruct import Reconstruction
-
-STAGES = ("register", "ambient", "crop", "normals", "mask", "integrate")
 
 
 def run_pipeline(frameset, calibration, rig, options: PipelineOptions | None = None):
@@ -117,14 +116,7 @@ def overview_image(frames, recon: Reconstruction, light_ids=None) -> np.ndarray:
         _tile(false_colour(recon.height), "height"),
         _tile(shaded_relief(recon.height, mm_per_pixel=recon.mm_per_pixel), "relief"),
     ]
-    cols = -(-len(tiles) // 2) if len(tiles) <= 10 else 5
-    h, w, _ = tiles[0].shape
-    rows = -(-len(tiles) // cols)
-    mosaic = np.zeros((rows * h, cols * w, 3), dtype=np.uint8)
-    for i, tile in enumerate(tiles):
-        r, c = divmod(i, cols)
-        mosaic[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
-    return mosaic
+    return mosaic(tiles, -(-len(tiles) // 2) if len(tiles) <= 10 else 5)
 
 
 def write_reconstruction(

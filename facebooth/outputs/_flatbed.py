@@ -62,12 +62,6 @@ def signed_to_rgb(values: np.ndarray, *, scale: float | None = None) -> np.ndarr
     return out
 
 
-def _finite_mean(a):
-    a = np.asarray(a, dtype=np.float64)
-    f = np.isfinite(a)
-    return float(a[f].mean()) if f.any() else float("nan")
-
-
 def write_flatbed_outputs(out: Path, *, registered, fit, curvature, curl, height) -> dict:
     """Write the pictures and arrays of one flatbed capture into ``out``; return file names.
 

@@ -31,11 +31,15 @@ def frames_overview(
         tile = normals_to_rgb(normals)
         cv2.putText(tile, "normals", (8, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2)
         tiles.append(tile)
-    cols = 3 if len(tiles) > 4 else 2
+    return mosaic(tiles, 3 if len(tiles) > 4 else 2)
+
+
+def mosaic(tiles, cols: int) -> np.ndarray:
+    """Equal-sized RGB tiles (h, w, 3) row by row, ``cols`` to a row; black where none."""
     h, w, _ = tiles[0].shape
     rows = -(-len(tiles) // cols)
-    mosaic = np.zeros((rows * h, cols * w, 3), dtype=np.uint8)
+    out = np.zeros((rows * h, cols * w, 3), dtype=np.uint8)
     for i, tile in enumerate(tiles):
         r, c = divmod(i, cols)
-        mosaic[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
-    return mosaic
+        out[r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
+    return out

@@ -6,8 +6,8 @@ import json
 from types import SimpleNamespace
 
 import numpy as np
-from facebooth.bench import _integrate as bench_integrate
 
+from facebooth.bench import _integrate as bench_integrate
 from facebooth.cli._main import main
 
 

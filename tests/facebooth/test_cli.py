@@ -62,6 +62,30 @@ def test_failure_is_one_line_exit_1_traceback_with_debug(tmp_path, capsys):
     assert "Traceback" in capsys.readouterr().err
 
 
+def test_json_errors_are_one_json_object_on_stdout(tmp_path, capsys):
+    out = tmp_path / "full"
+    out.mkdir()
+    (out / "something").write_text("x")
+    args = ["synth", "--subjects", "1", "--sessions", "1", "--out", str(out)]
+    assert main([*args, "--json"]) == 1
+    captured = capsys.readouterr()
+    error = json.loads(captured.out)
+    assert error["exit_code"] == 1 and "is not empty" in error["error"]
+    assert captured.err == f"facebooth synth: error: {error['error']}\n"
+    # without --json nothing goes to stdout
+    assert main(args) == 1
+    assert capsys.readouterr().out == ""
+    # a usage error that argparse finds, with --json
+    with pytest.raises(SystemExit) as exc:
+        main(["synth", "--subjects", "0", "--out", str(out), "--json"])
+    assert exc.value.code == 2
+    captured = capsys.readouterr()
+    assert json.loads(captured.out) == {
+        "error": captured.err.strip(),
+        "exit_code": 2,
+    }
+
+
 def test_synth_json_summary_and_determinism(tmp_path, capsys):
     args = ["synth", "--subjects", "2", "--sessions", "1", "--seed", "4", "--json", "--no-motion"]
     assert main([*args, "--out", str(tmp_path / "a")]) == 0

@@ -7,8 +7,14 @@ from capture import SyntheticBooth, default_rig
 from capture._ambient import subtract_ambient
 from facebooth.booth._calibrate import calibrate_rig
 from facebooth.booth._pipeline import uncrop
-from facebooth.booth._walker import PipelineOptions, reconstruct_walker
-from reconstruct import NearLights, booth_normals, ebps_normals, height_error_stats
+from facebooth.booth._walker import PipelineOptions, StageTimer, reconstruct_walker
+from reconstruct import (
+    BoothNormalsError,
+    NearLights,
+    booth_normals,
+    ebps_normals,
+    height_error_stats,
+)
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +55,44 @@ def test_given_scale_is_kept_and_orthographic_still_runs(walker):
     assert "photometric_m" not in details["distance"]
     assert recon.mm_per_pixel == pytest.approx(truth.mm_per_pixel)
     assert _height_rmse(recon, details, truth) < 6.0
+
+
+def test_details_are_typed_and_their_dict_has_the_reported_keys(walker):
+    rig, cal, fs, truth = walker
+    recon, details = reconstruct_walker(fs, cal, rig, mm_per_pixel=truth.mm_per_pixel)
+    plain = details.to_dict()
+    assert list(plain) == ["registration", "crop", "distance", "scale", "frames"]
+    assert plain["scale"] == {
+        "mm_per_pixel": details.scale.mm_per_pixel,
+        "distance_m": details.scale.distance_m,
+        "source": "given",
+        "projection": "perspective",
+    }
+    assert plain["crop"] == details.crop.to_dict()
+    reg = plain["registration"]
+    assert reg["method"] == details.registration.method
+    assert len(reg["shift_px"]) == len(details.registration.warps)
+    assert plain["frames"] is details.frames
+    _, still = reconstruct_walker(fs, cal, rig, PipelineOptions(register=False))
+    assert still.registration is None and still.to_dict()["registration"] is None
+    assert set(still.to_dict()["distance"]) == {
+        "photometric_m",
+        "at_bound",
+        "pixels",
+        "face_width_m",
+    }
+
+
+def test_stage_timer_records_each_stage_once_in_order():
+    timer = StageTimer()
+    with timer.stage("first"):
+        pass
+    with timer.stage("second"):
+        pass
+    with pytest.raises(RuntimeError):
+        with timer.stage("failed"):
+            raise RuntimeError("boom")
+    assert list(timer.seconds) == ["first", "second"]  # a stage that raised is not timed
 
 
 def test_unknown_projection_is_refused():
@@ -101,5 +145,6 @@ def test_booth_normals_refuse_a_frame_without_a_face(walker):
         cal, rig.light_positions, sphere_radius_m=0.06, focal=rig.focal_px,
         principal_point=rig.principal_point,
     )  # fmt: skip
-    with pytest.raises(ValueError, match="no reliable face pixels"):
+    with pytest.raises(BoothNormalsError, match="no reliable face pixels") as exc:
         booth_normals(frames, cal, lights)
+    assert exc.value.step == "mask"
