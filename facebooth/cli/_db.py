@@ -14,6 +14,18 @@ def add_db_flag(parser) -> None:
     )
 
 
+def add_action(subparsers, name: str, *, help: str, func, db: bool = True):
+    """An action of a command group (``gallery``, ``db``) with ``--db`` and ``--json``."""
+    from facebooth._command import add_json_flag
+
+    p = subparsers.add_parser(name, help=help)
+    if db:
+        add_db_flag(p)
+    add_json_flag(p)
+    p.set_defaults(func=func)
+    return p
+
+
 def open_gallery(args, *, create: bool = False):
     """The gallery named by ``args.db`` (see :func:`facebooth.booth.open_gallery`)."""
     from facebooth.booth import open_gallery as open_url

@@ -7,30 +7,31 @@ revision a database is, without changing it.
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit
-from facebooth.cli._db import add_db_flag
+from facebooth._command import emit
+from facebooth.cli._db import add_action
 
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("db", help="gallery database schema (upgrade, current)")
     sub = parser.add_subparsers(dest="db_command", metavar="ACTION", required=True)
 
-    up = sub.add_parser("upgrade", help="create or migrate the schema to this version's revision")
-    add_db_flag(up)
+    up = add_action(
+        sub,
+        "upgrade",
+        help="create or migrate the schema to this version's revision",
+        func=run_upgrade,
+    )
     up.add_argument(
         "--revision", default="head", help="target revision (default: head, the newest)"
     )
-    add_json_flag(up)
-    up.set_defaults(func=run_upgrade)
-
-    cur = sub.add_parser("current", help="show the database's schema revision")
-    add_db_flag(cur)
-    add_json_flag(cur)
-    cur.set_defaults(func=run_current)
-
-    hist = sub.add_parser("history", help="list the schema revisions this version knows")
-    add_json_flag(hist)
-    hist.set_defaults(func=run_history)
+    add_action(sub, "current", help="show the database's schema revision", func=run_current)
+    add_action(
+        sub,
+        "history",
+        help="list the schema revisions this version knows",
+        func=run_history,
+        db=False,
+    )
 
 
 def run_upgrade(args):

@@ -14,25 +14,23 @@ from __future__ import annotations
 
 import sys
 
-from facebooth._command import add_json_flag, emit, int_in, jsonable
+from facebooth._command import emit, int_in, jsonable
 from facebooth._errors import UsageError
-from facebooth.cli._db import add_db_flag, open_gallery
+from facebooth.cli._db import add_action, open_gallery
 
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("gallery", help="list, show, delete enrolled subjects; stats")
     sub = parser.add_subparsers(dest="gallery_command", metavar="ACTION", required=True)
 
-    ls = sub.add_parser("list", help="list the enrolled subjects")
-    add_db_flag(ls)
+    ls = add_action(sub, "list", help="list the enrolled subjects", func=run_list)
     ls.add_argument("--limit", type=int_in(0), default=None, help="at most this many subjects")
     ls.add_argument("--offset", type=int_in(0), default=0, help="skip this many subjects first")
-    add_json_flag(ls)
-    ls.set_defaults(func=run_list)
 
-    show = sub.add_parser("show", help="show a subject's captures, templates and events")
+    show = add_action(
+        sub, "show", help="show a subject's captures, templates and events", func=run_show
+    )
     show.add_argument("subject", metavar="ID", help="the subject's external id")
-    add_db_flag(show)
     show.add_argument(
         "--events",
         type=int_in(0),
@@ -40,36 +38,27 @@ def register(subparsers) -> None:
         metavar="N",
         help="show the N newest events naming it",
     )
-    add_json_flag(show)
-    show.set_defaults(func=run_show)
 
-    delete = sub.add_parser("delete", help="erase a subject and everything stored of it")
+    delete = add_action(
+        sub, "delete", help="erase a subject and everything stored of it", func=run_delete
+    )
     delete.add_argument("subject", metavar="ID", help="the subject's external id")
-    add_db_flag(delete)
     delete.add_argument(
         "--yes", action="store_true", help="confirm the erasure (needed on an interactive terminal)"
     )
-    add_json_flag(delete)
-    delete.set_defaults(func=run_delete)
 
-    stats = sub.add_parser("stats", help="counts of subjects, captures, templates, events")
-    add_db_flag(stats)
-    add_json_flag(stats)
-    stats.set_defaults(func=run_stats)
+    add_action(sub, "stats", help="counts of subjects, captures, templates, events", func=run_stats)
 
-    models = sub.add_parser("models", help="list the stored recognition models")
+    models = add_action(sub, "models", help="list the stored recognition models", func=run_models)
     models.add_argument("--kind", default=None, help="only models of this kind (e.g. descriptor)")
-    add_db_flag(models)
-    add_json_flag(models)
-    models.set_defaults(func=run_models)
 
-    activate = sub.add_parser(
-        "activate-model", help="make a stored model the active one of its kind"
+    activate = add_action(
+        sub,
+        "activate-model",
+        help="make a stored model the active one of its kind",
+        func=run_activate_model,
     )
     activate.add_argument("model_id", metavar="ID", type=int, help="the model's id")
-    add_db_flag(activate)
-    add_json_flag(activate)
-    activate.set_defaults(func=run_activate_model)
 
 
 def _when(t) -> str:

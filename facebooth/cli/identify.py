@@ -6,27 +6,19 @@ gallery's stored threshold); the event is stored.
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit, int_in
-from facebooth.cli._context import add_booth_flags, booth_from_args
+from facebooth._command import emit, int_in
+from facebooth.cli._context import add_walker_command, run_on_walker
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("identify", help="identify a walker (1:N)", description=__doc__)
-    p.add_argument("frameset", metavar="FRAMESET", help="frame-set folder of the walker")
+    p = add_walker_command(
+        subparsers, "identify", help="identify a walker (1:N)", description=__doc__, func=run
+    )
     p.add_argument("--top", type=int_in(1), default=5, help="candidates to list (default 5)")
-    add_booth_flags(p)
-    add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from facebooth.booth import CaptureRejected
-
-    with booth_from_args(args) as booth:
-        try:
-            payload = booth.identify(args.frameset, top_k=args.top).to_dict()
-        except CaptureRejected as exc:
-            raise ValueError(f"capture refused: {exc}") from None
+    payload = run_on_walker(args, lambda b: b.identify(args.frameset, top_k=args.top).to_dict())
     best = payload["candidates"][0]
     lines = [f"{payload['decision']} (threshold {payload['threshold']:.4f}); candidates:"]
     lines += [

@@ -6,27 +6,19 @@ the gallery's stored threshold; the event is stored.
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit
-from facebooth.cli._context import add_booth_flags, booth_from_args
+from facebooth._command import emit
+from facebooth.cli._context import add_walker_command, run_on_walker
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("verify", help="verify a claimed identity (1:1)", description=__doc__)
-    p.add_argument("frameset", metavar="FRAMESET", help="frame-set folder of the walker")
+    p = add_walker_command(
+        subparsers, "verify", help="verify a claimed identity (1:1)", description=__doc__, func=run
+    )
     p.add_argument("--subject", required=True, help="the claimed subject's id")
-    add_booth_flags(p)
-    add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from facebooth.booth import CaptureRejected
-
-    with booth_from_args(args) as booth:
-        try:
-            result = booth.verify(args.subject, args.frameset)
-        except CaptureRejected as exc:
-            raise ValueError(f"capture refused: {exc}") from None
+    result = run_on_walker(args, lambda b: b.verify(args.subject, args.frameset))
     emit(
         args,
         result,
