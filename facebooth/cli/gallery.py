@@ -14,58 +14,51 @@ from __future__ import annotations
 
 import sys
 
-from facebooth._command import add_json_flag, emit
+from facebooth._command import emit, int_in, jsonable
 from facebooth._errors import UsageError
-from facebooth.cli._db import add_db_flag, open_gallery, plain
+from facebooth.cli._db import add_action, open_gallery
 
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser("gallery", help="list, show, delete enrolled subjects; stats")
     sub = parser.add_subparsers(dest="gallery_command", metavar="ACTION", required=True)
 
-    ls = sub.add_parser("list", help="list the enrolled subjects")
-    add_db_flag(ls)
-    ls.add_argument("--limit", type=int, default=None, help="at most this many subjects")
-    ls.add_argument("--offset", type=int, default=0, help="skip this many subjects first")
-    add_json_flag(ls)
-    ls.set_defaults(func=run_list)
+    ls = add_action(sub, "list", help="list the enrolled subjects", func=run_list)
+    ls.add_argument("--limit", type=int_in(0), default=None, help="at most this many subjects")
+    ls.add_argument("--offset", type=int_in(0), default=0, help="skip this many subjects first")
 
-    show = sub.add_parser("show", help="show a subject's captures, templates and events")
-    show.add_argument("subject", metavar="ID", help="the subject's external id")
-    add_db_flag(show)
-    show.add_argument(
-        "--events", type=int, default=10, metavar="N", help="show the N newest events naming it"
+    show = add_action(
+        sub, "show", help="show a subject's captures, templates and events", func=run_show
     )
-    add_json_flag(show)
-    show.set_defaults(func=run_show)
+    show.add_argument("subject", metavar="ID", help="the subject's external id")
+    show.add_argument(
+        "--events",
+        type=int_in(0),
+        default=10,
+        metavar="N",
+        help="show the N newest events naming it",
+    )
 
-    delete = sub.add_parser("delete", help="erase a subject and everything stored of it")
+    delete = add_action(
+        sub, "delete", help="erase a subject and everything stored of it", func=run_delete
+    )
     delete.add_argument("subject", metavar="ID", help="the subject's external id")
-    add_db_flag(delete)
     delete.add_argument(
         "--yes", action="store_true", help="confirm the erasure (needed on an interactive terminal)"
     )
-    add_json_flag(delete)
-    delete.set_defaults(func=run_delete)
 
-    stats = sub.add_parser("stats", help="counts of subjects, captures, templates, events")
-    add_db_flag(stats)
-    add_json_flag(stats)
-    stats.set_defaults(func=run_stats)
+    add_action(sub, "stats", help="counts of subjects, captures, templates, events", func=run_stats)
 
-    models = sub.add_parser("models", help="list the stored recognition models")
+    models = add_action(sub, "models", help="list the stored recognition models", func=run_models)
     models.add_argument("--kind", default=None, help="only models of this kind (e.g. descriptor)")
-    add_db_flag(models)
-    add_json_flag(models)
-    models.set_defaults(func=run_models)
 
-    activate = sub.add_parser(
-        "activate-model", help="make a stored model the active one of its kind"
+    activate = add_action(
+        sub,
+        "activate-model",
+        help="make a stored model the active one of its kind",
+        func=run_activate_model,
     )
     activate.add_argument("model_id", metavar="ID", type=int, help="the model's id")
-    add_db_flag(activate)
-    add_json_flag(activate)
-    activate.set_defaults(func=run_activate_model)
 
 
 def _when(t) -> str:
@@ -73,10 +66,6 @@ def _when(t) -> str:
 
 
 def run_list(args):
-    if args.limit is not None and args.limit < 0:
-        raise UsageError(f"--limit must be >= 0; got {args.limit}")
-    if args.offset < 0:
-        raise UsageError(f"--offset must be >= 0; got {args.offset}")
     with open_gallery(args) as g:
         subjects = g.subjects(limit=args.limit, offset=args.offset)
         total = g.count_subjects()
@@ -88,12 +77,10 @@ def run_list(args):
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.append(f"{len(subjects)} of {total} subjects")
-    emit(args, {"total": total, "subjects": plain(subjects)}, "\n".join(lines))
+    emit(args, {"total": total, "subjects": jsonable(subjects)}, "\n".join(lines))
 
 
 def run_show(args):
-    if args.events < 0:
-        raise UsageError(f"--events must be >= 0; got {args.events}")
     with open_gallery(args) as g:
         subject = g.subject(args.subject)
         captures = g.captures(args.subject)
@@ -126,8 +113,8 @@ def run_show(args):
             what = f"failed capture: {e.reason}"
         lines.append(f"  event {e.id} {_when(e.occurred_at)}: {what}")
     payload = {
-        "subject": plain(subject),
-        "captures": plain(captures),
+        "subject": jsonable(subject),
+        "captures": jsonable(captures),
         "events": [_event_json(e) for e in events],
     }
     emit(args, payload, "\n".join(lines))
@@ -135,7 +122,7 @@ def run_show(args):
 
 def _event_json(event) -> dict:
     """An event as JSON; its candidates (recognition.Candidate) keep the keys rank, subject_id, score."""
-    out = plain(event)
+    out = jsonable(event)
     out["candidates"] = [
         {"rank": c.rank, "subject_id": c.subject, "score": c.score} for c in event.candidates
     ]
@@ -157,7 +144,7 @@ def run_delete(args):
             else ""
         )
     )
-    emit(args, plain(report), summary)
+    emit(args, jsonable(report), summary)
 
 
 def run_stats(args):
@@ -175,7 +162,7 @@ def run_stats(args):
     lines.append(f"  models {stats.models}, active: {active}")
     events = ", ".join(f"{k} {n}" for k, n in stats.events.items()) or "none"
     lines.append(f"  events: {events}")
-    emit(args, plain(stats), "\n".join(lines))
+    emit(args, jsonable(stats), "\n".join(lines))
 
 
 def _size(nbytes: int) -> str:
@@ -204,7 +191,7 @@ def run_models(args):
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.append(f"{len(models)} models" + (f" of kind {args.kind}" if args.kind else ""))
-    emit(args, {"models": plain(models)}, "\n".join(lines))
+    emit(args, {"models": jsonable(models)}, "\n".join(lines))
 
 
 def run_activate_model(args):
@@ -213,6 +200,6 @@ def run_activate_model(args):
         model = next(m for m in g.models() if m.id == args.model_id)
     emit(
         args,
-        plain(model),
+        jsonable(model),
         f"model {model.id} ({model.name} {model.version}) is the active {model.kind} model",
     )

@@ -6,35 +6,19 @@ the gallery's stored threshold; the event is stored.
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit
-from facebooth.cli._context import add_booth_flags
+from facebooth._command import emit
+from facebooth.cli._context import add_walker_command, run_on_walker
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("verify", help="verify a claimed identity (1:1)", description=__doc__)
-    p.add_argument("frameset", metavar="FRAMESET", help="frame-set folder of the walker")
+    p = add_walker_command(
+        subparsers, "verify", help="verify a claimed identity (1:1)", description=__doc__, func=run
+    )
     p.add_argument("--subject", required=True, help="the claimed subject's id")
-    add_booth_flags(p)
-    add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from facebooth.booth import _services as _booth
-    from facebooth.booth._walker import CaptureRejected
-    from facebooth.cli._context import BoothContext
-
-    with BoothContext(args) as ctx:
-        ctx.gallery.subject(args.subject)  # unknown subject: a clear error before any work
-        try:
-            frameset, _recon, _details, vector = ctx.reconstruct(
-                args.frameset, subject_id=args.subject
-            )
-        except CaptureRejected as exc:
-            raise ValueError(f"capture refused: {exc}") from None
-        result = _booth.verify(
-            ctx.gallery, args.subject, frameset, vector, ctx.models, booth_id=ctx.booth_id
-        )
+    result = run_on_walker(args, lambda b: b.verify(args.subject, args.frameset))
     emit(
         args,
         result,
