@@ -54,7 +54,7 @@ def test_enrol_then_identify_and_verify(trained):
         assert [c.rank for c in found.search.candidates] == [1, 2]
         event = booth.gallery.events(kind="identify", limit=1)[0]
         assert event.id == found.search.event_id and event.booth_id == "api-booth"
-        assert [c.subject_id for c in event.candidates] == ["s0005", "s0006"]
+        assert [c.subject for c in event.candidates] == ["s0005", "s0006"]
         payload = found.to_dict()
         assert payload["candidates"][0] == {"subject": "s0005", "score": best.score}
         assert payload["crop_method"] in ("haar", "bright")
