@@ -69,6 +69,14 @@ from recognition._shape_prior import (
     model_height_basis,
     scale_tilt,
 )
+from recognition._yaleb_cones import (
+    build_cones,
+    lit_frames,
+    probe_translations,
+    shape_priors,
+    subject_surface,
+    yaleb_model_basis,
+)
 
 __all__: list[str] = [
     "AlignedFace",
@@ -89,6 +97,7 @@ __all__: list[str] = [
     "WithinScatterMatcher",
     "align_face",
     "bootstrap_ci",
+    "build_cones",
     "cast_shadows",
     "check_disjoint_subjects",
     "cmc",
@@ -111,11 +120,13 @@ __all__: list[str] = [
     "gbr",
     "height_normals",
     "integrability_transform",
+    "lit_frames",
     "make_matcher",
     "mated_ranks",
     "model_height_basis",
     "pair_scores",
     "photometric_stereo",
+    "probe_translations",
     "random_light_directions",
     "rank3_factorisation",
     "render_lamp_photos",
@@ -123,9 +134,12 @@ __all__: list[str] = [
     "robust_cone_distance",
     "roc",
     "scale_tilt",
+    "shape_priors",
     "sphere_directions",
+    "subject_surface",
     "subspace_distance",
     "threshold_at_fmr",
     "uncalibrated_photometric_stereo",
     "valid_pixels",
+    "yaleb_model_basis",
 ]

@@ -33,6 +33,7 @@ from reconstruct._integrate import frankot_chellappa, integrate
 from reconstruct._mask import WeightMask, weight_mask
 from reconstruct._mesh import Mesh, height_to_mesh
 from reconstruct._nearlight import NearLights
+from reconstruct._photoface2010 import photoface2010
 from reconstruct._reconstruction import Reconstruction
 from reconstruct._shading import (
     evaluate_shading,
@@ -78,6 +79,7 @@ __all__: list[str] = [
     "mean_curvature",
     "monomial_basis",
     "monomial_exponents",
+    "photoface2010",
     "photoface_normals",
     "render_virtual_sphere",
     "sphere_light_directions",

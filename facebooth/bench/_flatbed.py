@@ -18,23 +18,25 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, to_json
-from facebooth._errors import UsageError
+from facebooth._command import emit, float_in, int_in, to_json
+from facebooth.bench._args import add_parser, add_repeats, add_seed
 
 TARGETS = {"registration_error_px": 0.1, "mean_angular_error_deg": 2.0, "large_total_s": 10.0}
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "flatbed",
+        run,
         help="flatbed normals on simulated scans: registration, angular error, timings",
         description="Simulate four turned flatbed scans with ground truth and measure "
         "registration error, angular error and per-stage time (also on 9 megapixels).",
     )
-    p.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
+    add_seed(p, "simulation seed (default 0)")
     p.add_argument(
         "--size",
-        type=int,
+        type=int_in(256),
         nargs=2,
         default=(1024, 1024),
         metavar=("H", "W"),
@@ -42,7 +44,7 @@ def register(subparsers) -> None:
     )
     p.add_argument(
         "--large-megapixels",
-        type=float,
+        type=float_in(0),
         default=9.0,
         metavar="MP",
         help="size of the speed run in megapixels, square (default 9; 0 skips it)",
@@ -51,7 +53,7 @@ def register(subparsers) -> None:
     p.add_argument(
         "--noise", type=float, default=0.004, help="noise standard deviation (default 0.004)"
     )
-    p.add_argument("--repeats", type=int, default=3, help="timed repeats per stage (default 3)")
+    add_repeats(p, 3, "timed repeats per stage (default 3)")
     p.add_argument(
         "--write-scans",
         metavar="DIR",
@@ -59,8 +61,6 @@ def register(subparsers) -> None:
         help="also write the accuracy run's scans (16-bit PNG) and ground truth to DIR, "
         "ready for 'facebooth flatbed'",
     )
-    add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def _registration_error_px(estimated, true, roi) -> float:
@@ -208,12 +208,6 @@ def run(args) -> int:
     from facebooth.bench._environment import benchmark_environment, describe_environment
 
     H, W = args.size
-    if H < 256 or W < 256:
-        raise UsageError(f"--size must be at least 256 256; got {H} {W}")
-    if args.repeats < 1:
-        raise UsageError(f"--repeats must be at least 1; got {args.repeats}")
-    if args.large_megapixels < 0:
-        raise UsageError(f"--large-megapixels must be non-negative; got {args.large_megapixels}")
     with benchmark_environment(1):
         t0 = time.perf_counter()
         sim = simulate_flatbed((H, W), alpha_deg=args.alpha, noise=args.noise, seed=args.seed)

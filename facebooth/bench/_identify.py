@@ -15,46 +15,31 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit
-from facebooth._errors import UsageError
+from facebooth._command import emit
+from facebooth.bench._args import add_count, add_face_model, add_parser, add_seed, add_workers
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "identify", help="1:N identification through the gallery", description=__doc__
+    p = add_parser(
+        subparsers,
+        "identify",
+        run,
+        help="1:N identification through the gallery",
+        description=__doc__,
     )
-    p.add_argument("--subjects", type=int, default=100, help="enrolled people (default 100)")
-    p.add_argument("--strangers", type=int, default=50, help="never-enrolled walkers (default 50)")
-    p.add_argument(
-        "--train-people",
-        type=int,
-        default=80,
-        help="people of the training population (default 80)",
-    )
-    p.add_argument(
-        "--sessions",
-        type=int,
-        default=3,
-        help="sessions per person (default 3: enrol 0, probe 1..)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
-    p.add_argument(
-        "--face-model",
-        default=None,
-        metavar="PATH",
-        help="Surrey Face Model folder (PCA identities)",
-    )
+    add_count(p, "--subjects", 100, "enrolled people (default 100)", least=2)
+    add_count(p, "--strangers", 50, "never-enrolled walkers (default 50)", least=0)
+    add_count(p, "--train-people", 80, "people of the training population (default 80)", least=4)
+    add_count(p, "--sessions", 3, "sessions per person (default 3: enrol 0, probe 1..)", least=2)
+    add_seed(p)
+    add_face_model(p)
     p.add_argument(
         "--matcher", default="within_scatter", choices=["within_scatter", "cosine", "euclidean"]
     )
     p.add_argument(
         "--db", default=None, metavar="URL", help="gallery for the run (default: a new SQLite file)"
     )
-    p.add_argument(
-        "--workers", type=int, default=None, help="processes for rendering and reconstruction"
-    )
-    add_json_flag(p)
-    p.set_defaults(func=run)
+    add_workers(p)
 
 
 def run(args) -> int:
@@ -77,10 +62,6 @@ def _run(args) -> int:
     from gallery_db import CaptureData, Gallery, TemplateData
     from recognition import evaluate_scores
 
-    if args.subjects < 2 or args.sessions < 2 or args.train_people < 4 or args.strangers < 0:
-        raise UsageError(
-            "need --subjects >= 2, --sessions >= 2, --train-people >= 4, --strangers >= 0"
-        )
     t_start = time.perf_counter()
     booth, train, test = synthetic_train_test(
         seed=args.seed,

@@ -21,37 +21,36 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, progress
-from facebooth._errors import UsageError
+from facebooth._command import emit, float_in, progress
+from facebooth.bench._args import add_count, add_out, add_parser, add_seed, add_workers
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "identify-image",
+        run,
         help="single photos under random lamps vs cone templates",
         description=__doc__,
     )
-    p.add_argument("--subjects", type=int, default=20, help="enrolled people (default 20)")
-    p.add_argument("--photos", type=int, default=5, help="photos per person (default 5)")
-    p.add_argument("--strangers", type=int, default=10, help="never-enrolled people (default 10)")
+    add_count(p, "--subjects", 20, "enrolled people (default 20)", least=2)
+    add_count(p, "--photos", 5, "photos per person (default 5)")
+    add_count(p, "--strangers", 10, "never-enrolled people (default 10)", least=0)
     p.add_argument(
-        "--max-angle", type=float, default=60.0, help="largest lamp angle to the axis, degrees"
+        "--max-angle",
+        type=float_in(0, 90, lo_open=True),
+        default=60.0,
+        help="largest lamp angle to the axis, degrees",
     )
     p.add_argument("--method", choices=("subspace", "cone"), default="subspace")
-    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
-    p.add_argument("--workers", type=int, default=None, help="processes for the enrolment")
-    p.add_argument("--out", default=None, metavar="DIR", help="write example PNGs here")
-    add_json_flag(p)
-    p.set_defaults(func=run)
+    add_seed(p)
+    add_workers(p, "processes for the enrolment")
+    add_out(p, "write example PNGs here", metavar="DIR")
 
 
 def run(args) -> int:
     from facebooth.bench._environment import benchmark_environment
 
-    if args.subjects < 2 or args.photos < 1 or args.strangers < 0:
-        raise UsageError("need --subjects >= 2, --photos >= 1, --strangers >= 0")
-    if not 0 < args.max_angle <= 90:
-        raise UsageError(f"--max-angle must be in (0, 90] degrees; got {args.max_angle}")
     with benchmark_environment():
         return _run(args)
 

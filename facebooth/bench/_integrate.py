@@ -18,12 +18,11 @@ EBPS normals themselves.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, progress
-from facebooth._errors import UsageError
+from facebooth._command import emit, progress
+from facebooth.bench._args import add_out, add_parser, add_synthetic_walkers
 from facebooth.bench._environment import benchmark_environment, describe_environment, median_time
 
 TARGET_RMSE_FRACTION = 1.0 / 3.0
@@ -31,28 +30,21 @@ TARGET_RATIO = 10.0
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "integrate",
+        run,
         help="weighted Poisson vs Frankot-Chellappa on synthetic walkers (time, height RMSE)",
         description=__doc__,
     )
-    p.add_argument("--walkers", type=int, default=3, help="synthetic walkers (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
-    p.add_argument("--repeats", type=int, default=5, help="timed runs per method (median)")
+    add_synthetic_walkers(p, repeats=5, repeats_help="timed runs per method (median)")
     p.add_argument(
         "--implementation",
         choices=("auto", "numba", "numpy"),
         default="auto",
         help="multigrid kernels (default: numba when installed)",
     )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="write per-walker height-error PNGs and the Poisson height maps and meshes",
-    )
-    add_json_flag(p)
-    p.set_defaults(func=run)
+    add_out(p, "write per-walker height-error PNGs and the Poisson height maps and meshes")
 
 
 def height_rmse_mm(height_mm, truth_mm, mask):
@@ -160,10 +152,6 @@ def _scenes(seed, walkers):
 def run(args):
     from reconstruct import frankot_chellappa, integrate
 
-    if args.walkers < 1:
-        raise UsageError(f"--walkers must be at least 1; got {args.walkers}")
-    if args.repeats < 1:
-        raise UsageError(f"--repeats must be at least 1; got {args.repeats}")
     times = {"frankot_chellappa": 0.0, "poisson": 0.0}
     errors = {"frankot_chellappa": [], "poisson": []}
     errors_true = {"frankot_chellappa": [], "poisson": []}

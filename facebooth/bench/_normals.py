@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, progress
-from facebooth._errors import UsageError
+from facebooth._command import emit, progress
+from facebooth.bench._args import add_parser, add_synthetic_walkers, add_table_size
 from facebooth.bench._environment import (
     benchmark_environment,
     describe_environment,
@@ -68,17 +68,15 @@ def _meets(payload, name, ratio_key) -> dict:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "normals",
+        run,
         help="EBPS vs Woodham and PHOTOFACE on synthetic glossy skin (time, error)",
         description=__doc__,
     )
-    p.add_argument("--walkers", type=int, default=3, help="synthetic walkers (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
-    p.add_argument("--repeats", type=int, default=7, help="timed runs per method (median)")
-    p.add_argument("--table-size", type=int, default=10000, help="signature table size")
-    add_json_flag(p)
-    p.set_defaults(func=run)
+    add_synthetic_walkers(p, repeats=7, repeats_help="timed runs per method (median)")
+    add_table_size(p)
 
 
 def _angles(a, b):
@@ -100,10 +98,6 @@ def run(args):
         woodham_normals,
     )
 
-    if args.walkers < 1:
-        raise UsageError(f"--walkers must be >= 1; got {args.walkers}")
-    if args.repeats < 1:
-        raise UsageError(f"--repeats must be >= 1; got {args.repeats}")
     rig = default_rig()
     booth = SyntheticBooth(seed=args.seed, rig=rig)
     sphere, _ = booth.render_sphere()

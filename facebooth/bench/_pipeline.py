@@ -27,12 +27,12 @@ separate the shape from the scale estimate.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, progress
+from facebooth._command import emit, progress
 from facebooth._errors import UsageError
+from facebooth.bench._args import add_out, add_parser, add_synthetic_walkers, add_table_size
 from facebooth.bench._environment import benchmark_environment, describe_environment
 
 TARGET_RATIO = 3.0
@@ -41,57 +41,16 @@ STAGES = ("ambient", "register", "crop", "normals", "mask", "integrate")
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "pipeline",
+        run,
         help="the capture pipeline vs the 2010 PHOTOFACE pipeline (time, height RMSE)",
         description=__doc__,
     )
-    p.add_argument("--walkers", type=int, default=3, help="synthetic walkers (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
-    p.add_argument("--repeats", type=int, default=5, help="timed runs per pipeline (median)")
-    p.add_argument("--table-size", type=int, default=10000, help="EBPS signature table size")
-    p.add_argument(
-        "--out", type=Path, default=None, help="write per-walker height-error maps and overviews"
-    )
-    add_json_flag(p)
-    p.set_defaults(func=run)
-
-
-def photoface2010(frameset, rig, *, crop_detector="auto", crop_pad=0.25):
-    """The 2010 booth's Lambertian pipeline on one frame set.
-
-    Returns
-    -------
-    height_mm : ndarray of shape (h, w)
-        On the crop's grid; NaN where no height.
-    mask : ndarray of shape (h, w), bool
-        The pixels integrated.
-    crop : Crop
-    timings : dict
-        Seconds of ``ambient``, ``crop``, ``normals``, ``integrate``.
-    """
-    from capture import apply_crop, crop_face, subtract_ambient
-    from reconstruct import frankot_chellappa, photoface_normals
-
-    timings = {}
-    t0 = time.perf_counter()
-    ambient_free, _ = subtract_ambient(frameset)
-    timings["ambient"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    crop = crop_face(ambient_free, detector=crop_detector, pad=crop_pad)
-    frames = apply_crop(ambient_free, crop).frames
-    timings["crop"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    point = np.array([0.0, 0.0, -rig.subject_distance_m])
-    lights = rig.light_directions_at(point)
-    inten = rig.light_intensities / np.sum((rig.light_positions - point) ** 2, axis=1)
-    normals, _, _ = photoface_normals(frames, lights, inten / inten.mean())
-    timings["normals"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    mask = np.all(np.isfinite(normals), axis=2) & (np.nan_to_num(normals[..., 2]) > 0)
-    height_px = frankot_chellappa(normals, mask)
-    timings["integrate"] = time.perf_counter() - t0
-    return height_px * rig.mm_per_pixel(), mask, crop, timings
+    add_synthetic_walkers(p, repeats=5, repeats_help="timed runs per pipeline (median)")
+    add_table_size(p, "EBPS signature table size")
+    add_out(p, "write per-walker height-error maps and overviews")
 
 
 def _timed(func):
@@ -142,17 +101,113 @@ def _write_walker(out, subject, evals, recon, details, light_ids):
     )
 
 
+def _common_pixel_rmse(ev_ours, ev_pf):
+    """Both pipelines' offset-free height RMSE on the pixels both reconstructed."""
+    common = ev_ours["region"] & ev_pf["region"]
+    rmse = {}
+    for name, ev in (("facebooth", ev_ours), ("photoface2010", ev_pf)):
+        err = ev["error_map"][common]
+        rmse[name] = float(np.sqrt(np.mean((err - err.mean()) ** 2)))
+    return common, rmse
+
+
+def _walker_row(subject, fs, truth, rig, timed, ev_ours, ev_pf):
+    """The per-walker figures of one measured walker."""
+    t_ours, t_theirs, stages, recon, details = timed
+    common, common_rmse = _common_pixel_rmse(ev_ours, ev_pf)
+    return {
+        "subject": subject,
+        "size": list(fs.frames.shape[1:]),
+        "crop": {
+            "method": details["crop"]["method"],
+            "box": details["crop"]["box"],
+        },
+        "time_s": {
+            "photoface2010": float(np.median(t_theirs)),
+            "facebooth": float(np.median(t_ours)),
+            "stages": {s: float(np.median([st.get(s, 0.0) for st in stages])) for s in STAGES},
+        },
+        "height_rmse_mm": {
+            "photoface2010": ev_pf["rmse_mm"],
+            "facebooth": ev_ours["rmse_mm"],
+        },
+        "height_rmse_mm_true_scale": {
+            "photoface2010": ev_pf["rmse_mm_true_scale"],
+            "facebooth": ev_ours["rmse_mm_true_scale"],
+        },
+        "height_rmse_mm_common_pixels": common_rmse,
+        "evaluated_pixels": {
+            "photoface2010": ev_pf["pixels"],
+            "facebooth": ev_ours["pixels"],
+            "common": int(common.sum()),
+        },
+        "mask": {
+            "face_kept": ev_ours["face_kept"],
+            "non_face_fraction": ev_ours["non_face_fraction"],
+        },
+        "mm_per_pixel": {
+            "facebooth": recon.mm_per_pixel,
+            "photoface2010": rig.mm_per_pixel(),
+            "true": float(truth.mm_per_pixel),
+        },
+    }
+
+
+def _measure_walker(subject, booth, cal, rig, options, args):
+    """Time both pipelines on one walker and compare their heights with the truth.
+
+    Returns the walker's row, or raises :class:`CaptureRejected` when the booth's
+    pipeline rejects the walker.
+    """
+    from facebooth.booth._walker import reconstruct_walker
+    from reconstruct import photoface2010
+
+    fs, truth = booth.render_walker(subject, 0)
+
+    def ours():
+        return reconstruct_walker(fs, cal, rig, options)
+
+    def theirs():
+        return photoface2010(fs, rig, crop_detector=options.crop_detector)
+
+    ours()  # warm-up (numba compiles on the first call)
+    theirs()
+    t_ours, t_theirs, stages = [], [], []
+    for _ in range(args.repeats):  # alternating, so that a load on the machine hits both
+        t, (height_pf, mask_pf, crop_pf, _) = _timed(theirs)
+        t_theirs.append(t)
+        t, (recon, details) = _timed(ours)
+        t_ours.append(t)
+        stages.append(recon.timings)
+    ev_ours = _evaluate(recon.height, recon.mask, details["crop"]["box"], truth, recon.mm_per_pixel)
+    ev_pf = _evaluate(height_pf, mask_pf, crop_pf.box, truth, rig.mm_per_pixel())
+    if args.out is not None:
+        evals = {"facebooth": ev_ours, "photoface2010": ev_pf}
+        _write_walker(args.out, subject, evals, recon, details, fs.light_ids)
+    timed = (t_ours, t_theirs, stages, recon, details)
+    return _walker_row(subject, fs, truth, rig, timed, ev_ours, ev_pf)
+
+
+def _summary_text(payload) -> str:
+    t = payload["time_s"]
+    rm = payload["height_rmse_mm"]
+    dominant = payload["profile"]["dominant_stage"]
+    return (
+        f"{payload['walkers']} walkers {payload['size'][0]}x{payload['size'][1]}: facebooth "
+        f"{t['facebooth'] * 1e3:.0f} ms, "
+        f"PHOTOFACE 2010 {t['photoface2010'] * 1e3:.0f} ms (ratio "
+        f"{payload['ratio_to_photoface2010']:.2f}, target <= {TARGET_RATIO:g}); height RMSE "
+        f"facebooth {rm['facebooth']:.2f} mm, 2010 {rm['photoface2010']:.2f} mm (fraction "
+        f"{payload['rmse_fraction']:.2f}, target <= 1/3); slowest stage {dominant} "
+        f"({t['stages'][dominant] * 1e3:.0f} ms)"
+    )
+
+
 def run(args):
     from capture import SyntheticBooth, default_rig
     from facebooth.booth._calibrate import calibrate_rig
-    from facebooth.booth._walker import CaptureRejected, PipelineOptions, reconstruct_walker
+    from facebooth.booth._walker import CaptureRejected, PipelineOptions
 
-    if args.walkers < 1:
-        raise UsageError(f"--walkers must be at least 1; got {args.walkers}")
-    if args.repeats < 1:
-        raise UsageError(f"--repeats must be at least 1; got {args.repeats}")
-    if args.table_size < 100:
-        raise UsageError(f"--table-size must be at least 100; got {args.table_size}")
     rig = default_rig()
     booth = SyntheticBooth(seed=args.seed, rig=rig)
     sphere, _ = booth.render_sphere()
@@ -161,102 +216,15 @@ def run(args):
     per_walker, rejected = [], []
     with benchmark_environment():
         for subject in progress(range(args.walkers), desc="walkers"):
-            fs, truth = booth.render_walker(subject, 0)
-
-            def ours(fs=fs):
-                return reconstruct_walker(fs, cal, rig, options)
-
-            def theirs(fs=fs):
-                return photoface2010(fs, rig, crop_detector=options.crop_detector)
-
             try:
-                ours()  # warm-up (numba compiles on the first call)
+                per_walker.append(_measure_walker(subject, booth, cal, rig, options, args))
             except CaptureRejected as exc:
                 rejected.append({"subject": subject, "stage": exc.stage, "reason": exc.reason})
-                continue
-            theirs()
-            t_ours, t_theirs, stages = [], [], []
-            for _ in range(args.repeats):
-                t, (height_pf, mask_pf, crop_pf, _) = _timed(theirs)
-                t_theirs.append(t)
-                t, (recon, details) = _timed(ours)
-                t_ours.append(t)
-                stages.append(recon.timings)
-            ev_ours = _evaluate(
-                recon.height, recon.mask, details["crop"]["box"], truth, recon.mm_per_pixel
-            )
-            ev_pf = _evaluate(height_pf, mask_pf, crop_pf.box, truth, rig.mm_per_pixel())
-            if args.out is not None:
-                _write_walker(
-                    args.out,
-                    subject,
-                    {"facebooth": ev_ours, "photoface2010": ev_pf},
-                    recon,
-                    details,
-                    fs.light_ids,
-                )
-            # both pipelines on the pixels both reconstructed
-            common = ev_ours["region"] & ev_pf["region"]
-            common_rmse = {}
-            for name, ev in (("facebooth", ev_ours), ("photoface2010", ev_pf)):
-                err = ev["error_map"][common]
-                common_rmse[name] = float(np.sqrt(np.mean((err - err.mean()) ** 2)))
-            per_walker.append(
-                {
-                    "subject": subject,
-                    "size": list(fs.frames.shape[1:]),
-                    "crop": {
-                        "method": details["crop"]["method"],
-                        "box": details["crop"]["box"],
-                    },
-                    "time_s": {
-                        "photoface2010": float(np.median(t_theirs)),
-                        "facebooth": float(np.median(t_ours)),
-                        "stages": {
-                            s: float(np.median([st.get(s, 0.0) for st in stages])) for s in STAGES
-                        },
-                    },
-                    "height_rmse_mm": {
-                        "photoface2010": ev_pf["rmse_mm"],
-                        "facebooth": ev_ours["rmse_mm"],
-                    },
-                    "height_rmse_mm_true_scale": {
-                        "photoface2010": ev_pf["rmse_mm_true_scale"],
-                        "facebooth": ev_ours["rmse_mm_true_scale"],
-                    },
-                    "height_rmse_mm_common_pixels": common_rmse,
-                    "evaluated_pixels": {
-                        "photoface2010": ev_pf["pixels"],
-                        "facebooth": ev_ours["pixels"],
-                        "common": int(common.sum()),
-                    },
-                    "mask": {
-                        "face_kept": ev_ours["face_kept"],
-                        "non_face_fraction": ev_ours["non_face_fraction"],
-                    },
-                    "mm_per_pixel": {
-                        "facebooth": recon.mm_per_pixel,
-                        "photoface2010": rig.mm_per_pixel(),
-                        "true": float(truth.mm_per_pixel),
-                    },
-                }
-            )
     if not per_walker:
         detail = "; ".join(f"{r['subject']}: {r['stage']}: {r['reason']}" for r in rejected)
         raise UsageError(f"every walker was rejected by the pipeline ({detail})")
     payload = _summary(args, per_walker, rejected, options)
-    t = payload["time_s"]
-    rm = payload["height_rmse_mm"]
-    dominant = payload["profile"]["dominant_stage"]
-    text = (
-        f"{len(per_walker)} walkers {payload['size'][0]}x{payload['size'][1]}: facebooth {t['facebooth'] * 1e3:.0f} ms, "
-        f"PHOTOFACE 2010 {t['photoface2010'] * 1e3:.0f} ms (ratio "
-        f"{payload['ratio_to_photoface2010']:.2f}, target <= {TARGET_RATIO:g}); height RMSE "
-        f"facebooth {rm['facebooth']:.2f} mm, 2010 {rm['photoface2010']:.2f} mm (fraction "
-        f"{payload['rmse_fraction']:.2f}, target <= 1/3); slowest stage {dominant} "
-        f"({t['stages'][dominant] * 1e3:.0f} ms)"
-    )
-    emit(args, payload, text)
+    emit(args, payload, _summary_text(payload))
 
 
 def _summary(args, per_walker, rejected, options):

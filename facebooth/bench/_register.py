@@ -33,41 +33,39 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, progress
-from facebooth._errors import UsageError
+from facebooth._command import emit, float_in, progress
+from facebooth.bench._args import add_count, add_out, add_parser, add_repeats, add_seed
 
 TARGET_RATIO = 1.15
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "register",
+        run,
         help="motion registration of synthetic walkers: EBPS error against motion-free renders",
         description="Render synthetic walkers with and without motion, register the moving "
         "frames and compare the EBPS angular error with the motion-free walker's.",
     )
-    p.add_argument("--walkers", type=int, default=4, help="number of walkers (default 4)")
-    p.add_argument("--seed", type=int, default=0, help="booth and motion seed (default 0)")
+    add_count(p, "--walkers", 4, "number of walkers (default 4)")
+    add_seed(p, "booth and motion seed (default 0)")
     p.add_argument(
         "--max-shift",
-        type=float,
+        type=float_in(0, 20),
         default=3.0,
         metavar="PX",
         help="largest translation per frame in pixels (default 3)",
     )
     p.add_argument(
         "--max-scale",
-        type=float,
+        type=float_in(0, 0.05),
         default=0.01,
         metavar="FRACTION",
         help="largest scale change per frame (default 0.01: 1 %%)",
     )
-    p.add_argument("--repeats", type=int, default=3, help="timed repeats (default 3)")
-    p.add_argument(
-        "--out", metavar="DIR", default=None, help="also write angular-error PNGs to DIR"
-    )
-    add_json_flag(p)
-    p.set_defaults(func=run)
+    add_repeats(p, 3, "timed repeats (default 3)")
+    add_out(p, "also write angular-error PNGs to DIR", metavar="DIR")
 
 
 def _true_warps(rig, params, n):
@@ -118,15 +116,6 @@ def run(args):
         median_time,
     )
     from reconstruct import calibrate_sphere, ebps_normals, photoface_normals
-
-    if args.walkers < 1:
-        raise UsageError(f"--walkers must be at least 1; got {args.walkers}")
-    if not 0 <= args.max_shift <= 20:
-        raise UsageError(f"--max-shift must be in [0, 20] pixels; got {args.max_shift}")
-    if not 0 <= args.max_scale <= 0.05:
-        raise UsageError(f"--max-scale must be in [0, 0.05]; got {args.max_scale}")
-    if args.repeats < 1:
-        raise UsageError(f"--repeats must be at least 1; got {args.repeats}")
 
     booth = SyntheticBooth(seed=args.seed)
     rig = booth.rig

@@ -13,27 +13,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, progress
-from facebooth._errors import UsageError
+from facebooth._command import emit, progress
+from facebooth.bench._args import add_face_model, add_parser, add_synthetic_walkers
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "render",
+        run,
         help="time the synthetic booth's renders (moving and still walkers, the sphere)",
         description=__doc__,
     )
-    p.add_argument("--walkers", type=int, default=3, help="synthetic walkers (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
-    p.add_argument("--repeats", type=int, default=3, help="timed renders per case (median)")
-    p.add_argument(
-        "--face-model",
-        metavar="PATH",
-        default=None,
-        help="Surrey Face Model folder: PCA identities instead of the procedural ones",
-    )
-    add_json_flag(p)
-    p.set_defaults(func=run)
+    add_synthetic_walkers(p, repeats=3, repeats_help="timed renders per case (median)")
+    add_face_model(p, "Surrey Face Model folder: PCA identities instead of the procedural ones")
 
 
 def run(args):
@@ -43,11 +36,6 @@ def run(args):
         describe_environment,
         median_time,
     )
-
-    if args.walkers < 1:
-        raise UsageError(f"--walkers must be at least 1; got {args.walkers}")
-    if args.repeats < 1:
-        raise UsageError(f"--repeats must be at least 1; got {args.repeats}")
 
     booth = SyntheticBooth(seed=args.seed, face_model=args.face_model)
     moving, still = [], []

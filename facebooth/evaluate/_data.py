@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from facebooth._errors import UsageError
+
 
 def datasets_root() -> Path | None:
     """The folder holding the research data sets, or None when there is none.
@@ -24,3 +26,13 @@ def datasets_root() -> Path | None:
         if candidate.is_dir():
             return candidate
     return None
+
+
+def dataset_dir(arg, name: str) -> Path:
+    """The ``--data`` folder if given, else the data set ``name`` in :func:`datasets_root`."""
+    if arg is not None:
+        return Path(arg)
+    root = datasets_root()
+    if root is None:
+        raise UsageError("no --data given and no research data folder found (set FACEBOOTH_DATA)")
+    return root / name

@@ -21,32 +21,28 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from facebooth._command import add_json_flag, emit, progress
+from facebooth._command import emit, progress
 from facebooth._errors import UsageError
+from facebooth.bench._args import add_count, add_face_model, add_parser, add_seed, add_workers
 
 MATCHER_NAMES = ("euclidean", "cosine", "within_scatter")
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "identify", help="identification/verification metrics with plots", description=__doc__
+    p = add_parser(
+        subparsers,
+        "identify",
+        run,
+        help="identification/verification metrics with plots",
+        description=__doc__,
     )
-    p.add_argument("--synthetic", type=int, default=None, metavar="N", help="N synthetic subjects")
-    p.add_argument(
-        "--sessions", type=int, default=3, help="sessions per synthetic subject (default 3)"
-    )
+    add_count(p, "--synthetic", None, "N synthetic subjects", least=2, metavar="N")
+    add_count(p, "--sessions", 3, "sessions per synthetic subject (default 3)", least=2)
     p.add_argument(
         "--strangers", type=int, default=None, help="non-mated synthetic walkers (default N/2)"
     )
-    p.add_argument(
-        "--train-people", type=int, default=80, help="synthetic training people (default 80)"
-    )
-    p.add_argument(
-        "--face-model",
-        default=None,
-        metavar="PATH",
-        help="Surrey Face Model folder (PCA identities)",
-    )
+    add_count(p, "--train-people", 80, "synthetic training people (default 80)", least=4)
+    add_face_model(p)
     p.add_argument("--manifest", default=None, help="labelled test manifest (CSV or JSON)")
     p.add_argument(
         "--train-manifest", default=None, help="labelled training manifest (disjoint subjects)"
@@ -59,16 +55,12 @@ def register(subparsers) -> None:
     p.add_argument(
         "--probe-sessions", default=None, help="sessions that form the probes (default: the others)"
     )
-    p.add_argument("--seed", type=int, default=0, help="booth seed and bootstrap seed (default 0)")
+    add_seed(p, "booth seed and bootstrap seed (default 0)")
     p.add_argument(
         "--bootstrap", type=int, default=200, help="bootstrap replicates (default 200; 0: none)"
     )
-    p.add_argument(
-        "--workers", type=int, default=None, help="processes for rendering and reconstruction"
-    )
+    add_workers(p)
     p.add_argument("--out", default="eval-identify", help="output folder (default ./eval-identify)")
-    add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def _manifest_captures(entries, calibration, rig, desc):
@@ -111,8 +103,6 @@ def _run(args) -> int:
     gallery_sessions = set(args.gallery_sessions.split(","))
     probe_sessions = set(args.probe_sessions.split(",")) if args.probe_sessions else None
     if synthetic:
-        if args.synthetic < 2 or args.sessions < 2 or args.train_people < 4:
-            raise UsageError("need --synthetic >= 2, --sessions >= 2 and --train-people >= 4")
         strangers = args.synthetic // 2 if args.strangers is None else args.strangers
         _booth_obj, train, test = synthetic_train_test(
             seed=args.seed,

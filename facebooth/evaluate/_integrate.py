@@ -13,14 +13,14 @@ the plain (unweighted) Poisson solve and Frankot-Chellappa as baselines.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, progress, to_json
+from facebooth._command import emit, progress, to_json
 from facebooth._errors import CommandError, UsageError
+from facebooth.bench._args import add_data, add_out, add_parser, add_repeats
 from facebooth.bench._environment import benchmark_environment, describe_environment, median_time
-from facebooth.evaluate._data import datasets_root
+from facebooth.evaluate._data import dataset_dir
 from facebooth.outputs._images import false_colour, scalar_to_gray, write_png
 
 # BiNI: MADE (mm) as published; seconds as measured on this machine (issue 4)
@@ -31,20 +31,18 @@ TARGET_TIME_RATIO = 0.2
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "integrate",
+        run,
         help="DiLiGenT normal integration: depth error after median scaling, and time",
         description=__doc__,
     )
-    p.add_argument(
-        "--data", type=Path, default=None, help="folder of object folders (diligent_normals)"
-    )
+    add_data(p, "folder of object folders (diligent_normals)")
     p.add_argument("--objects", nargs="+", default=None, help="object names (default: all)")
-    p.add_argument("--out", type=Path, default=None, help="write error and weight maps, JSON")
-    p.add_argument("--repeats", type=int, default=3, help="timed runs per object (median)")
+    add_out(p, "write error and weight maps, JSON")
+    add_repeats(p, 3, "timed runs per object (median)")
     p.add_argument("--tol", type=float, default=1e-4, help="relative residual of the solver (1e-4)")
-    add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def made_mm(depth, truth):
@@ -58,15 +56,6 @@ def made_mm(depth, truth):
     if not compared.any():
         raise CommandError("the estimate and the ground truth share no pixel")
     return float(np.mean(np.abs(scaled[compared] - truth[compared]))), scaled
-
-
-def _data_dir(arg):
-    if arg is not None:
-        return Path(arg)
-    root = datasets_root()
-    if root is None:
-        raise UsageError("no --data given and no research data folder found (set FACEBOOTH_DATA)")
-    return root / "diligent_normals"
 
 
 def _edge_factor_map(shape, factors):
@@ -84,11 +73,9 @@ def run(args):
     from capture import diligent_normal_objects, load_diligent_normals
     from reconstruct import frankot_chellappa, integrate
 
-    data = _data_dir(args.data)
+    data = dataset_dir(args.data, "diligent_normals")
     if not data.is_dir():
         raise UsageError(f"--data {data} is not a folder")
-    if args.repeats < 1:
-        raise UsageError(f"--repeats must be at least 1; got {args.repeats}")
     names = diligent_normal_objects(data)
     if args.objects:
         unknown = sorted(set(args.objects) - set(names))

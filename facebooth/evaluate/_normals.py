@@ -20,22 +20,23 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit
+from facebooth._command import emit
+from facebooth.bench._args import add_data, add_out, add_parser
 
 TARGETS_DEG = {"diligent_ball": 2.0, "seitz_gray": 1.5}
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "normals",
+        run,
         help="EBPS normal accuracy on DiLiGenT ball and Seitz's gray sphere",
         description=__doc__,
     )
-    p.add_argument("--data", default=None, help="folder holding the data sets (default: shared)")
-    p.add_argument("--out", default=None, help="folder for normal maps (npz + PNG)")
+    add_data(p, "folder holding the data sets (default: shared)", type=None)
+    add_out(p, "folder for normal maps (npz + PNG)", type=None)
     p.add_argument("--block", type=int, default=8, help="checkerboard block in pixels")
-    add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def checkerboard(shape, block: int = 8) -> np.ndarray:

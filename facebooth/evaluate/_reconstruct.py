@@ -31,8 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, progress, to_json
+from facebooth._command import emit, progress, to_json
 from facebooth._errors import UsageError
+from facebooth.bench._args import add_count, add_data, add_out, add_parser, add_seed, add_table_size
 
 ANGLE_RANGE_DEG = 20.0  # colour range of the angular-error maps
 HEIGHT_RANGE_MM = 10.0  # symmetric colour range of the synthetic height-error maps
@@ -40,25 +41,23 @@ DEPTH_RANGE_MM = 1.0  # colour range of the DiLiGenT depth-error maps
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_parser(
+        subparsers,
         "reconstruct",
+        run,
         help="normal and height accuracy: synthetic walkers, DiLiGenT ball and normal maps",
         description=__doc__,
     )
-    p.add_argument("--data", type=Path, default=None, help="research data folder (default: shared)")
-    p.add_argument(
-        "--synthetic", type=int, default=3, help="synthetic walkers (default 3; 0 skips them)"
-    )
-    p.add_argument("--seed", type=int, default=0, help="synthetic booth seed (default 0)")
-    p.add_argument("--table-size", type=int, default=10000, help="EBPS signature table size")
-    p.add_argument("--block", type=int, default=8, help="checkerboard block of the ball split")
+    add_data(p)
+    add_count(p, "--synthetic", 3, "synthetic walkers (default 3; 0 skips them)", least=0)
+    add_seed(p, "synthetic booth seed (default 0)")
+    add_table_size(p, "EBPS signature table size")
+    add_count(p, "--block", 8, "checkerboard block of the ball split")
     p.add_argument(
         "--objects", nargs="+", default=None, help="DiLiGenT normal-map objects (default: all)"
     )
     p.add_argument("--no-real", action="store_true", help="skip the DiLiGenT data sets")
-    p.add_argument("--out", type=Path, default=None, help="folder for error maps and tables")
-    add_json_flag(p)
-    p.set_defaults(func=run)
+    add_out(p, "folder for error maps and tables")
 
 
 def _angle_png(out, name, normals, truth, region):
@@ -255,12 +254,6 @@ def run(args):
     from facebooth.bench._environment import describe_environment
     from facebooth.evaluate._data import datasets_root
 
-    if args.synthetic < 0:
-        raise UsageError(f"--synthetic must be at least 0; got {args.synthetic}")
-    if args.table_size < 100:
-        raise UsageError(f"--table-size must be at least 100; got {args.table_size}")
-    if args.block < 1:
-        raise UsageError(f"--block must be at least 1; got {args.block}")
     root = args.data if args.data is not None else datasets_root()
     if args.data is not None and not args.data.is_dir():
         raise UsageError(f"--data {args.data} is not a folder")

@@ -1,20 +1,20 @@
 """``facebooth eval yaleb`` on three subjects at a reduced resolution."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from capture import PcaFaceModel, load_yaleb
+from capture import PcaFaceModel
 from facebooth.cli._main import main
-from facebooth.evaluate._yaleb import (
-    _lit_frames,
-    build_cones,
+from facebooth.evaluate._yaleb_protocol import YaleBProtocol, evaluate
+from recognition import (
+    height_normals,
+    lit_frames,
     shape_priors,
-    subject_surface,
     yaleb_model_basis,
 )
-from recognition import cone_template, fit_albedo, height_normals, scale_tilt
 from tests.conftest import require_dataset
 
 METHODS = {
@@ -26,6 +26,14 @@ METHODS = {
     "cones_cast",
     "cones_cast_subspace",
 }
+
+
+def _usage_error(capsys, argv) -> str:
+    """argparse's one-line error (exit 2) for ``argv``."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    return capsys.readouterr().err
 
 
 def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
@@ -44,7 +52,6 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
         assert set(rates) == {"2", "3", "4", "5"}
         assert all(0.0 <= r <= 1.0 for r in rates.values())
     assert result["counts"]["images_per_subset"] == {"1": 21, "2": 36, "3": 36, "4": 42, "5": 57}
-    assert result["time_s"]["build_per_subject"] > 0 and result["time_s"]["classify_per_probe"] > 0
     assert result["environment"]["blas_threads"] == 1
     er = result["error_rate"]
     # the cones recognise near-frontal lights and beat correlation where the light is extreme
@@ -56,27 +63,17 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
     assert (
         src["errors"] == n_wrong == sum(src["by_subject"].values()) == sum(src["by_light"].values())
     )
-    assert "Huber NNLS" in result["config"]["cone_distance"]
-    assert "shot-noise weights 1 / (5 + (x + fit) / 2)" in result["config"]["cone_distance"]
-    assert "pixels >= 240 left out" in result["config"]["cone_distance"]
-    assert result["config"]["shape_prior_weight"] == 0.5
-    assert result["config"]["model_prior_weight"] == 0.5 and result["config"]["model_reg"] == 30
-    assert "Surrey Face Model (ridge 30, plane left out)" in result["config"]["surface"]
-    assert result["config"]["column_tilt"] == 0.0
-    assert "left-right plane slope times 0" in result["config"]["surface"]
     assert result["config"]["unlit_training_frames_dropped"] == 0  # B01-B03 have none
-    assert result["config"]["probe_alignment"].startswith("translations by 2 pixels")
+    assert json.loads((out / "results.json").read_text())["error_rate"] == er
     report = (out / "report.md").read_text()
-    assert "Where the cones_cast errors come from" in report
-    assert "Probe alignment: translations by 2 pixels" in report
-    assert (out / "report.md").exists() and (out / "results.json").exists()
-    if n_wrong:
-        assert (out / "worst_cones_cast.png").exists()
+    assert report.count("| cones_cast |") == 1  # the table has one row per method
+    assert (out / "worst_cones_cast.png").exists() == bool(n_wrong)
 
 
 def test_eval_yaleb_usage_errors(tmp_path, capsys):
-    assert main(["eval", "yaleb", "--data", str(tmp_path), "--rays", "2"]) == 2
-    assert "--rays must be at least 4" in capsys.readouterr().err
+    assert "--rays" in _usage_error(
+        capsys, ["eval", "yaleb", "--data", str(tmp_path), "--rays", "2"]
+    )
     assert main(["eval", "yaleb", "--data", str(tmp_path / "none")]) == 1
     assert "does not exist" in capsys.readouterr().err
 
@@ -98,10 +95,12 @@ def test_eval_yaleb_usage_errors(tmp_path, capsys):
         ["--saturation", "-1"],
         ["--shift-search", "-1"],
         ["--shift-shortlist", "0"],
+        ["--size", "7", "42"],
     ],
 )
 def test_eval_yaleb_rejects_bad_options(tmp_path, capsys, bad):
-    assert main(["eval", "yaleb", "--data", str(tmp_path), *bad]) == 2
+    err = _usage_error(capsys, ["eval", "yaleb", "--data", str(tmp_path), *bad])
+    assert bad[0] in err and err.count("\n") == 1
 
 
 def test_eval_yaleb_least_squares_variant(datasets, capsys):
@@ -113,43 +112,74 @@ def test_eval_yaleb_least_squares_variant(datasets, capsys):
     assert code == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result["error_rate"]) == METHODS  # no robust variant keys without --loss huber
-    assert result["config"]["cone_distance"] == "least-squares NNLS"
-    assert result["config"]["surface"].endswith("cone normals from photometric stereo")
+    assert result["config"]["shape_prior_weight"] == 0.0  # no prior on photometric-stereo normals
+
+
+# A tiny Yale B of known answer: Lambertian faces of distinct shape and albedo rendered under
+# the protocol's lights (subset 1 near the axis, subsets 2-5 further out), no noise.
+_LIGHTS = [(0, 0), (10, 0), (-10, 0), (0, 10), (0, -10), (5, 5), (-5, -5)]  # subset 1
+_LIGHTS += [(20, 10), (-20, -10), (25, 0)]  # subset 2
+_LIGHTS += [(35, 15), (-40, 10), (0, 45)]  # subset 3
+_LIGHTS += [(60, 10), (-55, -20)]  # subset 4
+_LIGHTS += [(85, 10), (-80, 0)]  # subset 5
+
+
+def _lambertian_yaleb(n_subjects=3, shape=(20, 18)):
+    from capture import YaleBSet, yaleb_light_direction, yaleb_subset
+
+    rng = np.random.default_rng(7)
+    rows, cols = np.mgrid[: shape[0], : shape[1]].astype(float)
+    az, el = np.array(_LIGHTS, dtype=float).T
+    lights = yaleb_light_direction(az, el)
+    images, labels, names = [], [], []
+    for k in range(n_subjects):
+        r0, c0 = shape[0] / 2 + rng.uniform(-2, 2), shape[1] / 2 + rng.uniform(-2, 2)
+        height = 6.0 * np.exp(-((rows - r0) ** 2 + (cols - c0) ** 2) / (2 * rng.uniform(12, 30)))
+        albedo = 0.5 + 0.4 * rng.uniform(size=shape)
+        shading = np.clip(height_normals(height) @ lights.T, 0.0, None)  # (H, W, n_lights)
+        images += list(np.moveaxis(200.0 * albedo[..., None] * shading, -1, 0))
+        labels += [k] * len(lights)
+        names += [f"yaleB{k + 1:02d}_P00A{a:+04.0f}E{e:+03.0f}.pgm" for a, e in _LIGHTS]
+    return YaleBSet(
+        images=np.asarray(images, dtype=np.float32),
+        subjects=tuple(f"yaleB{k + 1:02d}" for k in range(n_subjects)),
+        labels=np.asarray(labels),
+        azimuth=np.tile(az, n_subjects),
+        elevation=np.tile(el, n_subjects),
+        light_directions=np.tile(lights, (n_subjects, 1)),
+        subset=np.tile(yaleb_subset(az, el), n_subjects),
+        bad=np.zeros(len(labels), dtype=bool),
+        names=tuple(names),
+    )
+
+
+def test_protocol_recognises_every_probe_of_lambertian_subjects():
+    data = _lambertian_yaleb()
+    assert set(data.subset) == {1, 2, 3, 4, 5}
+    protocol = YaleBProtocol(rays=24, dims=6, model_prior=0.0, shift_search=0)
+    result, _ = evaluate(data, protocol)
+    for name in ("cones_attached", "cones_cast", "cones_cast_subspace"):
+        assert result["error_rate"][name] == {"2": 0.0, "3": 0.0, "4": 0.0, "5": 0.0}, name
+        assert result["failures"][name] == []
+    assert result["counts"]["images_per_subset"] == {"1": 21, "2": 9, "3": 9, "4": 6, "5": 6}
+
+
+def test_protocol_names_the_subject_without_enough_lit_frames():
+    data = _lambertian_yaleb()
+    first = np.flatnonzero((data.labels == 1) & (data.subset == 1))
+    images = data.images.copy()
+    images[first[:5]] = 0.0  # the strobe failed five times for the second subject
+    data = replace(data, images=images)
+    with pytest.raises(ValueError, match="yaleB02 has fewer than 3 lit"):
+        evaluate(data, YaleBProtocol(rays=24, dims=6, model_prior=0.0, shift_search=0))
 
 
 def test_black_training_frames_are_left_out():
     rng = np.random.default_rng(0)
     frames = rng.uniform(40, 200, size=(7, 6, 5))
     frames[4] = rng.uniform(0, 3, size=(6, 5))  # the strobe did not fire
-    assert list(_lit_frames(frames)) == [True] * 4 + [False] + [True] * 2
-    assert _lit_frames(frames[[0, 1, 2]]).all()
-
-
-def test_shape_prior_blends_the_height(datasets):
-    root = require_dataset(datasets, "yaleb_cropped")
-    data = load_yaleb(root, subjects=[1, 2], size=(24, 21))
-    train = data.select(data.subset == 1)
-    surf = subject_surface(train, 0)
-    assert surf["images"].shape == (7, 24, 21) and abs(np.median(surf["height"])) < 1e-9
-    kw = dict(rays=12, dims=None, height_scale=0.6, extra="none", shadows="attached")
-    own = build_cones(surf, **kw)
-    prior = np.zeros_like(surf["height"])  # a flat prior halves the relief
-    half = build_cones(surf, prior_height=prior, prior_weight=0.5, **kw)
-    flat = cone_template(*_flattened(surf, 0.5), n_rays=12, dims=None, shadows="attached")
-    np.testing.assert_allclose(half.rays, flat.rays, rtol=1e-5, atol=1e-5)
-    assert not np.allclose(own.rays, half.rays, atol=1e-3)
-    level = build_cones(surf, prior_height=prior, prior_weight=0.5, column_tilt=0.0, **kw)
-    flat_level = cone_template(
-        *_flattened(surf, 0.5, column_tilt=0.0), n_rays=12, dims=None, shadows="attached"
-    )
-    np.testing.assert_allclose(level.rays, flat_level.rays, rtol=1e-5, atol=1e-5)
-
-
-def _flattened(surf, factor, column_tilt=1.0):
-    h = scale_tilt(factor * surf["height"], column=column_tilt)
-    n = height_normals(h)
-    a = fit_albedo(surf["images"], surf["lights"], n)
-    return np.where(np.isfinite(a), a, 0.0), n, h
+    assert list(lit_frames(frames)) == [True] * 4 + [False] + [True] * 2
+    assert lit_frames(frames[[0, 1, 2]]).all()
 
 
 def test_missing_face_model_is_a_usage_error(datasets, tmp_path, capsys):

@@ -1,0 +1,70 @@
+"""The options the research commands (``facebooth bench ...``, ``facebooth eval ...``) share.
+
+Each helper adds one option with its range checked by argparse (``type=int_in(...)``), so
+a bad value is a one-line usage error naming the option, the same in every command.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from facebooth._command import add_json_flag, int_in
+
+
+def add_parser(subparsers, name: str, run, **kwargs):
+    """A research command's parser with ``--json``, calling ``run(args)``.
+
+    ``kwargs`` go to ``add_parser`` (``help``, ``description``). The caller adds its own
+    options to the returned parser.
+    """
+    p = subparsers.add_parser(name, **kwargs)
+    add_json_flag(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def add_seed(p, help: str = "booth seed (default 0)") -> None:
+    p.add_argument("--seed", type=int, default=0, help=help)
+
+
+def add_count(p, flag: str, default: int | None, help: str, *, least: int = 1, **kwargs) -> None:
+    """A whole number of at least ``least`` (walkers, repeats, subjects, ...)."""
+    p.add_argument(flag, type=int_in(least), default=default, help=help, **kwargs)
+
+
+def add_walkers(p, default: int = 3) -> None:
+    add_count(p, "--walkers", default, f"synthetic walkers (default {default})")
+
+
+def add_repeats(p, default: int, help: str) -> None:
+    add_count(p, "--repeats", default, help)
+
+
+def add_table_size(p, help: str = "signature table size") -> None:
+    add_count(p, "--table-size", 10000, help, least=100)
+
+
+def add_synthetic_walkers(p, *, walkers: int = 3, repeats: int, repeats_help: str) -> None:
+    """``--walkers``, ``--seed`` and ``--repeats`` of the benchmarks on synthetic walkers."""
+    add_walkers(p, walkers)
+    add_seed(p)
+    add_repeats(p, repeats, repeats_help)
+
+
+def add_workers(p, help: str = "processes for rendering and reconstruction") -> None:
+    p.add_argument("--workers", type=int, default=None, help=help)
+
+
+def add_face_model(p, help: str = "Surrey Face Model folder (PCA identities)", **kwargs) -> None:
+    kwargs.setdefault("metavar", "PATH")
+    p.add_argument("--face-model", default=None, help=help, **kwargs)
+
+
+def add_out(p, help: str, **kwargs) -> None:
+    kwargs.setdefault("type", Path)
+    p.add_argument("--out", default=None, help=help, **kwargs)
+
+
+def add_data(p, help: str = "research data folder (default: shared)", **kwargs) -> None:
+    kwargs.setdefault("type", Path)
+    p.add_argument("--data", default=None, help=help, **kwargs)
