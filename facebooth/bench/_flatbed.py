@@ -20,6 +20,7 @@ import numpy as np
 
 from facebooth._command import emit, float_in, int_in, to_json
 from facebooth.bench._args import add_parser, add_repeats, add_seed
+from reconstruct import angular_error
 
 TARGETS = {"registration_error_px": 0.1, "mean_angular_error_deg": 2.0, "large_total_s": 10.0}
 
@@ -81,8 +82,7 @@ def _registration_error_px(estimated, true, roi) -> float:
 
 
 def _angular_error(fit_normals, truth, mask):
-    dot = np.clip(np.sum(fit_normals * truth, axis=-1), -1.0, 1.0)
-    ang = np.degrees(np.arccos(dot))
+    ang = angular_error(fit_normals, truth)
     a = ang[mask & np.isfinite(ang)]
     return {
         "mean": float(a.mean()),

@@ -40,6 +40,7 @@ from facebooth.bench._environment import (
     interleaved_times,
     median_time,
 )
+from reconstruct import angular_error
 
 TARGET_ERROR_RATIO = 0.5  # mean angular error, to Woodham's and to PHOTOFACE's
 TARGET_TIME_RATIO = 5.0  # time, to Woodham's
@@ -77,11 +78,6 @@ def register(subparsers) -> None:
     )
     add_synthetic_walkers(p, repeats=7, repeats_help="timed runs per method (median)")
     add_table_size(p)
-
-
-def _angles(a, b):
-    cross = np.linalg.norm(np.cross(a.astype(np.float64), b.astype(np.float64)), axis=-1)
-    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1, dtype=np.float64)))
 
 
 def run(args):
@@ -161,7 +157,7 @@ def run(args):
                 )
                 times[name] += t
                 ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
-                errors[name].append(_angles(normals[ok], truth.normals[ok]))
+                errors[name].append(angular_error(normals[ok], truth.normals[ok]))
             # the same methods timed in turns (see interleaved_times): cold caches
             walker_times, _ = interleaved_times(
                 {name: (lambda fn=fn, frames=frames: fn(frames)) for name, fn in methods.items()},
@@ -175,16 +171,16 @@ def run(args):
             true_distances.append(true_depth)
             res = ebps_normals(frames, cal, near_lights=near, depth=true_depth)
             ok = truth.face_mask & res.valid
-            oracle.append(_angles(res.normals[ok], truth.normals[ok]))
+            oracle.append(angular_error(res.normals[ok], truth.normals[ok]))
             gt = truth.normals[truth.face_mask].astype(np.float64)
             s = evaluate_shading(cal.coefficients, gt, cal.degree)
             lit = (s > 1e-3 * s.max()).sum(axis=1) >= 3
             n, _, _, _ = cal.table.lookup(s[lit], method="grid", refine="affine")
-            lookup.append(_angles(n, gt[lit]))
+            lookup.append(angular_error(n, gt[lit]))
             n32, _, _, _ = cal.table.lookup(
                 s[lit].astype(np.float32), method="grid", refine="affine"
             )
-            lookup32.append(_angles(n32, gt[lit]))
+            lookup32.append(angular_error(n32, gt[lit]))
     err = {k: np.concatenate(v) for k, v in errors.items()}
     lk = np.concatenate(lookup)
     lk32 = np.concatenate(lookup32)

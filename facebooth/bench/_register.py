@@ -35,6 +35,7 @@ import numpy as np
 
 from facebooth._command import emit, float_in, progress
 from facebooth.bench._args import add_count, add_out, add_parser, add_repeats, add_seed
+from reconstruct import angular_error
 
 TARGET_RATIO = 1.15
 
@@ -96,145 +97,157 @@ def _warp_error_px(est, true, mask):
 
 def _angular_error(normals, truth, valid):
     ok = truth.face_mask & valid & np.all(np.isfinite(normals), axis=2)
-    c = np.clip(np.sum(normals[ok] * truth.normals[ok], axis=1), -1.0, 1.0)
     err = np.full(truth.face_mask.shape, np.nan)
-    err[ok] = np.degrees(np.arccos(c))
+    err[ok] = angular_error(normals[ok], truth.normals[ok])
     return float(np.nanmean(err)), err, float(ok.sum() / max(int(truth.face_mask.sum()), 1))
 
 
-def run(args):
-    from capture import (
-        SyntheticBooth,
-        apply_registration,
-        register_frames,
-        subtract_ambient,
-    )
-    from capture._register import Registration
-    from facebooth.bench._environment import (
-        benchmark_environment,
-        describe_environment,
-        median_time,
-    )
-    from reconstruct import calibrate_sphere, ebps_normals, photoface_normals
+def _calibration(booth):
+    """EBPS calibrated on the booth's reference sphere, ambient subtracted."""
+    from capture import subtract_ambient
+    from reconstruct import calibrate_sphere
 
-    booth = SyntheticBooth(seed=args.seed)
     rig = booth.rig
-    rng = np.random.default_rng(np.random.SeedSequence([args.seed, 4, 2]))
-    with benchmark_environment():
-        sphere, sphere_truth = booth.render_sphere()
-        sphere_free, _ = subtract_ambient(sphere)
-        cal = calibrate_sphere(
-            sphere_free.frames,
-            center=sphere_truth.extra["centre_px"],
-            radius=sphere_truth.extra["radius_px"],
-            focal=rig.focal_px,
-            principal_point=rig.principal_point,
-            rig=rig.name,
-            light_ids=rig.light_ids,
-        )
+    sphere, sphere_truth = booth.render_sphere()
+    sphere_free, _ = subtract_ambient(sphere)
+    return calibrate_sphere(
+        sphere_free.frames,
+        center=sphere_truth.extra["centre_px"],
+        radius=sphere_truth.extra["radius_px"],
+        focal=rig.focal_px,
+        principal_point=rig.principal_point,
+        rig=rig.name,
+        light_ids=rig.light_ids,
+    )
 
-        def normals_of(frames, truth):
-            res = ebps_normals(frames, cal, mask=truth.face_mask)
-            return _angular_error(res.normals, truth, res.valid)
 
-        walkers = []
-        timing = None
-        for i in progress(range(args.walkers), total=args.walkers, desc="walkers"):
-            subject, session = i, 1
-            p0 = booth.session_parameters(subject, session, motion=False)
-            d = p0["distance_m"]
-            shift = args.max_shift * np.sqrt(rng.uniform())
-            angle = rng.uniform(0, 2 * np.pi)
-            scale = rng.uniform(0.0, args.max_scale)
-            px = shift * np.array([np.cos(angle), np.sin(angle)])
-            pm = dict(p0)
-            # 1 px = d / f metres; coming closer by d * s per frame scales by ~(1 + s).
-            pm["velocity_m_per_frame"] = [
-                float(px[0] * d / rig.focal_px),
-                float(-px[1] * d / rig.focal_px),
-                float(d * scale),
-            ]
-            still, truth = booth.render_walker(subject, session, params=p0)
-            moving, _ = booth.render_walker(subject, session, params=pm)
-            n = moving.n_lights
+def _motion(booth, rng, args, subject, session):
+    """The still session's parameters and a moving copy: a random constant velocity."""
+    rig = booth.rig
+    p0 = booth.session_parameters(subject, session, motion=False)
+    d = p0["distance_m"]
+    shift = args.max_shift * np.sqrt(rng.uniform())
+    angle = rng.uniform(0, 2 * np.pi)
+    scale = rng.uniform(0.0, args.max_scale)
+    px = shift * np.array([np.cos(angle), np.sin(angle)])
+    pm = dict(p0)
+    # 1 px = d / f metres; coming closer by d * s per frame scales by ~(1 + s).
+    pm["velocity_m_per_frame"] = [
+        float(px[0] * d / rig.focal_px),
+        float(-px[1] * d / rig.focal_px),
+        float(d * scale),
+    ]
+    return p0, pm, px, scale
 
-            t0 = time.perf_counter()
-            reg = register_frames(moving)
-            t_reg = time.perf_counter() - t0
-            method, model = reg.method, reg.meta["model"]
-            aligned = apply_registration(moving, reg)
-            plain = register_frames(moving, method="intensity")
-            true = _true_warps(rig, pm, n)
-            oracle = Registration(
-                warps=true[:n],
-                reference=0,
-                shape=moving.shape,
-                method="truth",
-                residual_before=np.zeros(n),
-                residual_after=np.zeros(n),
-                iterations=np.zeros(n, dtype=int),
-                converged=np.ones(n, dtype=bool),
-                overlap=np.ones(n),
-                dark_warp=true[n],
-            )
-            cases = {
-                "static": subtract_ambient(still)[0].frames,
-                "unregistered": subtract_ambient(moving)[0].frames,
-                "registered": subtract_ambient(aligned)[0].frames,
-                "registered_no_irradiance": subtract_ambient(
-                    apply_registration(moving, reg, irradiance="none")
-                )[0].frames,
-                "true_warps": subtract_ambient(apply_registration(moving, oracle))[0].frames,
-                "intensity": subtract_ambient(apply_registration(moving, plain))[0].frames,
-            }
-            errors, maps, coverage = {}, {}, {}
-            for name, frames in cases.items():
-                errors[name], maps[name], coverage[name] = normals_of(frames, truth)
-            est = list(reg.warps) + [reg.dark_warp]
-            warp_err = _warp_error_px(est[1:], list(true[1:]), truth.face_mask)
-            walkers.append(
-                {
-                    "subject": subject,
-                    "session": session,
-                    "shift_px_per_frame": [float(px[0]), float(px[1])],
-                    "scale_per_frame": float(scale),
-                    "mean_angular_error_deg": errors,
-                    "face_coverage": coverage,
-                    "ratio_registered_to_static": errors["registered"] / errors["static"],
-                    "ratio_true_warps_to_static": errors["true_warps"] / errors["static"],
-                    "registration_error_px": {
-                        "frames": warp_err[: n - 1],
-                        "dark": warp_err[n - 1],
-                    },
-                    "frames_in_fit": reg.meta.get("frames_in_fit"),
-                    "register_time_s_first_call": t_reg,
-                }
-            )
-            if args.out:
-                _write_maps(Path(args.out), i, maps, truth.face_mask)
-            if timing is None:
-                t_ours, _ = median_time(lambda fs=moving: register_frames(fs), repeats=args.repeats)
-                t_plain, _ = median_time(
-                    lambda fs=moving: register_frames(fs, method="intensity"),
-                    repeats=args.repeats,
-                )
-                free = subtract_ambient(moving)[0].frames
-                dirs = rig.nominal_light_directions()
-                t_pf, _ = median_time(
-                    lambda f=free, dd=dirs: photoface_normals(f, dd, rig.light_intensities),
-                    repeats=args.repeats,
-                )
-                per = max(n - 1, 1)
-                timing = {
-                    "register_per_frame": t_ours / per,
-                    "intensity_per_frame": t_plain / per,
-                    "photoface2010_normals": t_pf,
-                }
+
+def _oracle(true, n, moving):
+    """A registration holding the true warps (the best any registration could do)."""
+    from capture._register import Registration
+
+    return Registration(
+        warps=true[:n],
+        reference=0,
+        shape=moving.shape,
+        method="truth",
+        residual_before=np.zeros(n),
+        residual_after=np.zeros(n),
+        iterations=np.zeros(n, dtype=int),
+        converged=np.ones(n, dtype=bool),
+        overlap=np.ones(n),
+        dark_warp=true[n],
+    )
+
+
+def _cases(still, moving, reg, plain, oracle):
+    """The ambient-free frames of every case of the module's docstring."""
+    from capture import apply_registration, subtract_ambient
+
+    def free(fs):
+        return subtract_ambient(fs)[0].frames
+
+    return {
+        "static": free(still),
+        "unregistered": free(moving),
+        "registered": free(apply_registration(moving, reg)),
+        "registered_no_irradiance": free(apply_registration(moving, reg, irradiance="none")),
+        "true_warps": free(apply_registration(moving, oracle)),
+        "intensity": free(apply_registration(moving, plain)),
+    }
+
+
+def _walker(booth, cal, rng, args, subject, session):
+    """Render, register and measure one walker: its row, error maps and moving frames."""
+    from capture import register_frames
+    from reconstruct import ebps_normals
+
+    p0, pm, px, scale = _motion(booth, rng, args, subject, session)
+    still, truth = booth.render_walker(subject, session, params=p0)
+    moving, _ = booth.render_walker(subject, session, params=pm)
+    n = moving.n_lights
+    t0 = time.perf_counter()
+    reg = register_frames(moving)
+    t_reg = time.perf_counter() - t0
+    plain = register_frames(moving, method="intensity")
+    true = _true_warps(booth.rig, pm, n)
+    errors, maps, coverage = {}, {}, {}
+    for name, frames in _cases(still, moving, reg, plain, _oracle(true, n, moving)).items():
+        res = ebps_normals(frames, cal, mask=truth.face_mask)
+        errors[name], maps[name], coverage[name] = _angular_error(res.normals, truth, res.valid)
+    est = list(reg.warps) + [reg.dark_warp]
+    warp_err = _warp_error_px(est[1:], list(true[1:]), truth.face_mask)
+    row = {
+        "subject": subject,
+        "session": session,
+        "shift_px_per_frame": [float(px[0]), float(px[1])],
+        "scale_per_frame": float(scale),
+        "mean_angular_error_deg": errors,
+        "face_coverage": coverage,
+        "ratio_registered_to_static": errors["registered"] / errors["static"],
+        "ratio_true_warps_to_static": errors["true_warps"] / errors["static"],
+        "registration_error_px": {
+            "frames": warp_err[: n - 1],
+            "dark": warp_err[n - 1],
+        },
+        "frames_in_fit": reg.meta.get("frames_in_fit"),
+        "register_time_s_first_call": t_reg,
+    }
+    return row, maps, truth, moving, (reg.method, reg.meta["model"])
+
+
+def _timing(moving, rig, repeats):
+    """Registration time per frame (feature and intensity), and PHOTOFACE normals' time."""
+    from capture import register_frames, subtract_ambient
+    from facebooth.bench._environment import median_time
+    from reconstruct import photoface_normals
+
+    n = moving.n_lights
+    t_ours, _ = median_time(lambda fs=moving: register_frames(fs), repeats=repeats)
+    t_plain, _ = median_time(
+        lambda fs=moving: register_frames(fs, method="intensity"),
+        repeats=repeats,
+    )
+    free = subtract_ambient(moving)[0].frames
+    dirs = rig.nominal_light_directions()
+    t_pf, _ = median_time(
+        lambda f=free, dd=dirs: photoface_normals(f, dd, rig.light_intensities),
+        repeats=repeats,
+    )
+    per = max(n - 1, 1)
+    return {
+        "register_per_frame": t_ours / per,
+        "intensity_per_frame": t_plain / per,
+        "photoface2010_normals": t_pf,
+    }
+
+
+def _payload(args, booth, walkers, timing, method_model):
+    from facebooth.bench._environment import describe_environment
 
     ratios = np.array([w["ratio_registered_to_static"] for w in walkers])
     oracle_ratios = np.array([w["ratio_true_warps_to_static"] for w in walkers])
     frame_errs = np.concatenate([w["registration_error_px"]["frames"] for w in walkers])
-    payload = {
+    method, model = method_model
+    return {
         "size": list(booth.rig.image_size[::-1]),
         "walkers": len(walkers),
         "seed": args.seed,
@@ -268,18 +281,43 @@ def run(args):
         "per_walker": walkers,
         "environment": describe_environment(),
     }
-    summary = (
-        f"{len(walkers)} walkers, up to {args.max_shift:g} px and {100 * args.max_scale:g} % "
-        f"per frame\n"
+
+
+def _summary_text(args, payload) -> str:
+    ratio = payload["ratio_registered_to_static"]
+    warp = payload["registration_error_px"]
+    return (
+        f"{payload['walkers']} walkers, up to {args.max_shift:g} px and "
+        f"{100 * args.max_scale:g} % per frame\n"
         + "  mean angular error (deg): "
         + ", ".join(f"{k} {v:.2f}" for k, v in payload["mean_angular_error_deg"].items())
-        + f"\n  registered / static: mean {ratios.mean():.3f}, max {ratios.max():.3f} "
-        f"(target <= {TARGET_RATIO}); true warps / static: mean {oracle_ratios.mean():.3f}\n"
-        f"  registration error: mean {frame_errs.mean():.3f} px, max {frame_errs.max():.3f} px\n"
-        f"  register {1000 * timing['register_per_frame']:.1f} ms/frame "
+        + f"\n  registered / static: mean {ratio['mean']:.3f}, max {ratio['max']:.3f} "
+        f"(target <= {TARGET_RATIO}); true warps / static: mean "
+        f"{payload['ratio_true_warps_to_static']['mean']:.3f}\n"
+        f"  registration error: mean {warp['mean']:.3f} px, max {warp['max']:.3f} px\n"
+        f"  register {1000 * payload['time_s']['register_per_frame']:.1f} ms/frame "
         f"({payload['ratio_register_per_frame_to_photoface2010']:.2f}x PHOTOFACE normals)"
     )
-    emit(args, payload, summary)
+
+
+def run(args):
+    from capture import SyntheticBooth
+    from facebooth.bench._environment import benchmark_environment
+
+    booth = SyntheticBooth(seed=args.seed)
+    rng = np.random.default_rng(np.random.SeedSequence([args.seed, 4, 2]))
+    walkers, timing = [], None
+    with benchmark_environment():
+        cal = _calibration(booth)
+        for i in progress(range(args.walkers), total=args.walkers, desc="walkers"):
+            row, maps, truth, moving, method_model = _walker(booth, cal, rng, args, i, 1)
+            walkers.append(row)
+            if args.out:
+                _write_maps(Path(args.out), i, maps, truth.face_mask)
+            if timing is None:
+                timing = _timing(moving, booth.rig, args.repeats)
+    payload = _payload(args, booth, walkers, timing, method_model)
+    emit(args, payload, _summary_text(args, payload))
     return 0
 
 

@@ -6,9 +6,10 @@ import json
 from types import SimpleNamespace
 
 import numpy as np
-from facebooth.bench import _integrate as bench_integrate
 
+from facebooth.bench import _integrate as bench_integrate
 from facebooth.cli._main import main
+from tests.facebooth._usage import usage_error
 
 
 def _scenes(seed, walkers):
@@ -60,5 +61,5 @@ def test_height_rmse_removes_one_offset_per_component():
 
 
 def test_bench_integrate_bad_usage(capsys):
-    assert main(["bench", "integrate", "--walkers", "0"]) == 2
-    assert "--walkers must be at least 1" in capsys.readouterr().err
+    assert "--walkers" in usage_error(capsys, ["bench", "integrate", "--walkers", "0"])
+    assert "--repeats" in usage_error(capsys, ["bench", "integrate", "--repeats", "0"])

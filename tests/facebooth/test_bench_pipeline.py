@@ -9,6 +9,7 @@ import pytest
 
 from facebooth.bench._pipeline import STAGES
 from facebooth.cli._main import main
+from tests.facebooth._usage import usage_error
 
 
 def test_bench_pipeline_report(capsys, tmp_path):
@@ -40,10 +41,7 @@ def test_bench_pipeline_report(capsys, tmp_path):
 
 @pytest.mark.parametrize("bad", [["--walkers", "0"], ["--repeats", "0"], ["--table-size", "99"]])
 def test_bench_pipeline_refuses_bad_counts(capsys, bad):
-    with pytest.raises(SystemExit) as exc:
-        main(["bench", "pipeline", *bad])
-    assert exc.value.code == 2
-    assert bad[0] in capsys.readouterr().err
+    assert bad[0] in usage_error(capsys, ["bench", "pipeline", *bad])
 
 
 def test_photoface2010_heights_follow_the_face():

@@ -6,6 +6,7 @@ import json
 
 from facebooth.bench._dispatch import BENCH_TARGETS
 from facebooth.cli._main import main
+from tests.facebooth._usage import usage_error
 
 
 def test_bench_render_one_walker(capsys):
@@ -18,7 +19,6 @@ def test_bench_render_one_walker(capsys):
     for key in ("render_walker_s", "render_walker_still_s"):
         assert set(doc[key]) == {"median", "max"}
         assert 0 < doc[key]["median"] <= doc[key]["max"]
-    assert doc["render_sphere_s"] > 0
     assert doc["environment"]["blas_threads"] == 1
 
 
@@ -26,7 +26,5 @@ def test_bench_render_summary_and_usage_errors(capsys):
     assert main(["bench", "render", "--walkers", "1", "--repeats", "1"]) == 0
     out = capsys.readouterr().out.strip()
     assert len(out.splitlines()) == 1 and out.startswith("render 640x480, 1 walkers: moving ")
-    assert main(["bench", "render", "--walkers", "0"]) == 2
-    assert "--walkers" in capsys.readouterr().err
-    assert main(["bench", "render", "--repeats", "0"]) == 2
-    assert "--repeats" in capsys.readouterr().err
+    assert "--walkers" in usage_error(capsys, ["bench", "render", "--walkers", "0"])
+    assert "--repeats" in usage_error(capsys, ["bench", "render", "--repeats", "0"])

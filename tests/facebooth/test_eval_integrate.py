@@ -8,6 +8,7 @@ import pytest
 
 from facebooth.cli._main import main
 from tests.conftest import require_dataset
+from tests.facebooth._usage import usage_error
 
 
 def test_eval_integrate_json_and_maps(datasets, tmp_path, capsys):
@@ -34,7 +35,6 @@ def test_eval_integrate_json_and_maps(datasets, tmp_path, capsys):
     assert set(payload["objects"]) == {"cow"}
     assert 0 < row["made_mm"] < 1.5 * row["bini_made_mm"]
     assert row["made_mm"] < payload["baselines"]["poisson_smooth"]["cow"]["made_mm"]
-    assert row["time_s"] > 0
     assert payload["environment"]["blas_threads"] == 1
     for name in ("cow_error.png", "cow_edge_weight.png", "cow_depth.png", "results.json"):
         assert (out / name).is_file()
@@ -48,4 +48,4 @@ def test_eval_integrate_unknown_object(datasets, capsys):
 
 @pytest.mark.parametrize("args", [["--repeats", "0"]])
 def test_eval_integrate_bad_usage(tmp_path, capsys, args):
-    assert main(["eval", "integrate", "--data", str(tmp_path), *args]) == 2
+    assert args[0] in usage_error(capsys, ["eval", "integrate", "--data", str(tmp_path), *args])

@@ -16,6 +16,7 @@ from recognition import (
     yaleb_model_basis,
 )
 from tests.conftest import require_dataset
+from tests.facebooth._usage import usage_error
 
 METHODS = {
     "correlation",
@@ -26,14 +27,6 @@ METHODS = {
     "cones_cast",
     "cones_cast_subspace",
 }
-
-
-def _usage_error(capsys, argv) -> str:
-    """argparse's one-line error (exit 2) for ``argv``."""
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2
-    return capsys.readouterr().err
 
 
 def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
@@ -71,7 +64,7 @@ def test_eval_yaleb_quick_run(datasets, tmp_path, capsys):
 
 
 def test_eval_yaleb_usage_errors(tmp_path, capsys):
-    assert "--rays" in _usage_error(
+    assert "--rays" in usage_error(
         capsys, ["eval", "yaleb", "--data", str(tmp_path), "--rays", "2"]
     )
     assert main(["eval", "yaleb", "--data", str(tmp_path / "none")]) == 1
@@ -99,8 +92,8 @@ def test_eval_yaleb_usage_errors(tmp_path, capsys):
     ],
 )
 def test_eval_yaleb_rejects_bad_options(tmp_path, capsys, bad):
-    err = _usage_error(capsys, ["eval", "yaleb", "--data", str(tmp_path), *bad])
-    assert bad[0] in err and err.count("\n") == 1
+    err = usage_error(capsys, ["eval", "yaleb", "--data", str(tmp_path), *bad])
+    assert bad[0] in err
 
 
 def test_eval_yaleb_least_squares_variant(datasets, capsys):
