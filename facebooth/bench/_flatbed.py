@@ -20,7 +20,6 @@ import numpy as np
 
 from facebooth._command import emit, float_in, int_in, to_json
 from facebooth.bench._args import add_parser, add_repeats, add_seed
-from reconstruct import angular_error
 
 TARGETS = {"registration_error_px": 0.1, "mean_angular_error_deg": 2.0, "large_total_s": 10.0}
 
@@ -82,7 +81,10 @@ def _registration_error_px(estimated, true, roi) -> float:
 
 
 def _angular_error(fit_normals, truth, mask):
-    ang = angular_error(fit_normals, truth)
+    # arccos of the dot product, not reconstruct.angular_error's atan2: the two differ by
+    # up to 1e-4 degrees on these float32 normals, and the figures are kept as measured
+    dot = np.clip(np.sum(fit_normals * truth, axis=-1), -1.0, 1.0)
+    ang = np.degrees(np.arccos(dot))
     a = ang[mask & np.isfinite(ang)]
     return {
         "mean": float(a.mean()),

@@ -23,6 +23,7 @@ import numpy as np
 
 from facebooth._command import emit, float_in, progress
 from facebooth.bench._args import add_count, add_out, add_parser, add_seed, add_workers
+from facebooth.bench._population import median
 
 
 def register(subparsers) -> None:
@@ -55,13 +56,127 @@ def run(args) -> int:
         return _run(args)
 
 
-def _run(args) -> int:
+def _photo_jobs(args):
+    """(subject, session, label, enrolled) of every photo: later sessions, then strangers."""
+    photos = [
+        (s, k + 1, f"s{s:04d}", True) for s in range(args.subjects) for k in range(args.photos)
+    ]
+    photos += [
+        (args.subjects + j, 1, f"x{args.subjects + j:04d}", False) for j in range(args.strangers)
+    ]
+    return photos
+
+
+def _enrol(gallery, ok, booth, seed) -> float:
+    """Enrol every reconstructed capture's cone template; seconds per capture."""
+    from facebooth.booth._cones import cone_template_data
+    from gallery_db import CaptureData
+
+    t0 = time.perf_counter()
+    for r in ok:
+        data = cone_template_data(r.aligned)
+        cap = CaptureData(
+            content_hash=f"synthetic-{seed}-{r.subject}-{r.session}",
+            rig=booth.rig.name,
+            templates=(data,),
+            session=r.session,
+        )
+        gallery.enroll(r.subject, [cap])
+    return (time.perf_counter() - t0) / max(len(ok), 1)
+
+
+def _photo_row(result, label, session, mated, light, elapsed) -> dict:
+    """What one identified photo tells: the mated rank, the distances, the crop used."""
+    ranked = [m.subject for m in result.candidates]
+    dist = {m.subject: m.distance for m in result.candidates}
+    rank = ranked.index(label) + 1 if label in ranked else None
+    best_other = min((d for s, d in dist.items() if s != label), default=np.nan)
+    return {
+        "subject": label,
+        "session": session,
+        "enrolled": mated,
+        "light": [float(v) for v in light],
+        "light_angle_deg": float(np.degrees(np.arccos(np.clip(light[2], -1, 1)))),
+        "rank": rank,
+        "best": ranked[0],
+        "best_distance": result.candidates[0].distance,
+        "mated_distance": dist.get(label),
+        "best_nonmated_distance": best_other,
+        "crop_method": result.crops[0]["method"],
+        "time_s": elapsed,
+    }
+
+
+def _identify_photos(args, booth, gallery, n_enrolled, photos):
+    """Render and identify every photo through the gallery; the rows and a few examples."""
     from capture._synth_photo import render_photo
-    from facebooth.bench._environment import describe_environment
-    from facebooth.bench._population import booth_calibration, median, process_synthetic, split_ok
-    from facebooth.booth._cones import cone_template_data, identify_image
-    from gallery_db import CaptureData, Gallery
+    from facebooth.booth._cones import identify_image
     from recognition import random_light_directions
+
+    px_per_mm = 1.0 / booth.rig.mm_per_pixel()
+    lights = random_light_directions(len(photos), seed=args.seed + 1, max_angle=args.max_angle)
+    rows, examples = [], []
+    for i, (subject, session, label, mated) in enumerate(
+        progress(photos, desc="identifying photos")
+    ):
+        image, _truth = render_photo(booth, subject, session, lights[i], seed=i)
+        t0 = time.perf_counter()
+        result = identify_image(
+            gallery,
+            image,
+            top_k=n_enrolled,
+            px_per_mm=px_per_mm,
+            method=args.method,
+            rig=booth.rig.name,
+        )
+        elapsed = time.perf_counter() - t0
+        rows.append(_photo_row(result, label, session, mated, lights[i], elapsed))
+        if args.out and len(examples) < 6:
+            examples.append((image, label, result))
+    return rows, examples
+
+
+def _rates(rows) -> dict:
+    """Rank-1/5 rates, the EER of known/unknown decisions, rank-1 by lamp angle, crops."""
+    mated = [r for r in rows if r["enrolled"] and r["rank"] is not None]
+    n_mated_photos = sum(r["enrolled"] for r in rows)
+    known = np.array([r["best_distance"] for r in mated if r["rank"] == 1])
+    unknown = np.array(
+        [r["best_distance"] for r in rows if not r["enrolled"]]
+        + [r["best_nonmated_distance"] for r in mated]
+    )
+    eer_value, eer_thr = _eer(known, unknown)
+    by_angle = {}
+    for lo, hi in ((0, 30), (30, 45), (45, 60), (60, 90)):
+        sel = [r for r in rows if r["enrolled"] and lo <= r["light_angle_deg"] < hi]
+        if sel:
+            by_angle[f"{lo}-{hi}"] = {
+                "photos": len(sel),
+                "rank1": sum(r["rank"] == 1 for r in sel) / len(sel),
+            }
+    crops = {}
+    for r in rows:
+        crops[r["crop_method"]] = crops.get(r["crop_method"], 0) + 1
+    return {
+        "photos": n_mated_photos,
+        "rank1": sum(r["rank"] == 1 for r in mated) / max(n_mated_photos, 1),
+        "rank5": sum(r["rank"] <= 5 for r in mated) / max(n_mated_photos, 1),
+        "rank1_by_lamp_angle": by_angle,
+        "distance": {
+            "mated_median": median(r["mated_distance"] for r in mated),
+            "best_nonmated_median": median(r["best_nonmated_distance"] for r in mated),
+            "stranger_best_median": median(r["best_distance"] for r in rows if not r["enrolled"]),
+        },
+        "eer_known_unknown": eer_value,
+        "distance_threshold_at_eer": eer_thr,
+        "crop_methods": crops,
+    }
+
+
+def _run(args) -> int:
+    from facebooth.bench._environment import describe_environment
+    from facebooth.bench._population import booth_calibration, process_synthetic, split_ok
+    from gallery_db import Gallery
 
     t_start = time.perf_counter()
     booth, calibration = booth_calibration(args.seed)
@@ -75,109 +190,23 @@ def _run(args) -> int:
         desc="enrolling",
     )
     ok, failed = split_ok(enrolled)
-    px_per_mm = 1.0 / booth.rig.mm_per_pixel()
-    photos = [
-        (s, k + 1, f"s{s:04d}", True) for s in range(args.subjects) for k in range(args.photos)
-    ]
-    photos += [
-        (args.subjects + j, 1, f"x{args.subjects + j:04d}", False) for j in range(args.strangers)
-    ]
-    lights = random_light_directions(len(photos), seed=args.seed + 1, max_angle=args.max_angle)
-    rows, examples = [], []
     with tempfile.TemporaryDirectory(prefix="facebooth-bench-") as tmp:
         url = f"sqlite:///{Path(tmp) / 'gallery.sqlite'}"
         with Gallery(url, create=True) as gallery:
-            t0 = time.perf_counter()
-            for r in ok:
-                data = cone_template_data(r.aligned)
-                cap = CaptureData(
-                    content_hash=f"synthetic-{args.seed}-{r.subject}-{r.session}",
-                    rig=booth.rig.name,
-                    templates=(data,),
-                    session=r.session,
-                )
-                gallery.enroll(r.subject, [cap])
-            template_s = (time.perf_counter() - t0) / max(len(ok), 1)
-            for i, (subject, session, label, mated) in enumerate(
-                progress(photos, desc="identifying photos")
-            ):
-                image, _truth = render_photo(booth, subject, session, lights[i], seed=i)
-                t0 = time.perf_counter()
-                result = identify_image(
-                    gallery,
-                    image,
-                    top_k=len(ok),
-                    px_per_mm=px_per_mm,
-                    method=args.method,
-                    rig=booth.rig.name,
-                )
-                elapsed = time.perf_counter() - t0
-                ranked = [m.subject for m in result.candidates]
-                dist = {m.subject: m.distance for m in result.candidates}
-                rank = ranked.index(label) + 1 if label in ranked else None
-                best_other = min((d for s, d in dist.items() if s != label), default=np.nan)
-                rows.append(
-                    {
-                        "subject": label,
-                        "session": session,
-                        "enrolled": mated,
-                        "light": [float(v) for v in lights[i]],
-                        "light_angle_deg": float(
-                            np.degrees(np.arccos(np.clip(lights[i][2], -1, 1)))
-                        ),
-                        "rank": rank,
-                        "best": ranked[0],
-                        "best_distance": result.candidates[0].distance,
-                        "mated_distance": dist.get(label),
-                        "best_nonmated_distance": best_other,
-                        "crop_method": result.crops[0]["method"],
-                        "time_s": elapsed,
-                    }
-                )
-                if args.out and len(examples) < 6:
-                    examples.append((image, label, result))
-    mated = [r for r in rows if r["enrolled"] and r["rank"] is not None]
-    n_mated_photos = sum(r["enrolled"] for r in rows)
-    rank1 = sum(r["rank"] == 1 for r in mated) / max(n_mated_photos, 1)
-    rank5 = sum(r["rank"] <= 5 for r in mated) / max(n_mated_photos, 1)
-    known = np.array([r["best_distance"] for r in mated if r["rank"] == 1])
-    unknown = np.array(
-        [r["best_distance"] for r in rows if not r["enrolled"]]
-        + [r["best_nonmated_distance"] for r in mated]
-    )
-    eer_value, eer_thr = _eer(known, unknown)
+            template_s = _enrol(gallery, ok, booth, args.seed)
+            rows, examples = _identify_photos(args, booth, gallery, len(ok), _photo_jobs(args))
+    rates = _rates(rows)
     t_photo = median(r["time_s"] for r in rows)
     t_recon = median(r.reconstruct_s for r in ok)
-    by_angle = {}
-    for lo, hi in ((0, 30), (30, 45), (45, 60), (60, 90)):
-        sel = [r for r in rows if r["enrolled"] and lo <= r["light_angle_deg"] < hi]
-        if sel:
-            by_angle[f"{lo}-{hi}"] = {
-                "photos": len(sel),
-                "rank1": sum(r["rank"] == 1 for r in sel) / len(sel),
-            }
-    crops = {}
-    for r in rows:
-        crops[r["crop_method"]] = crops.get(r["crop_method"], 0) + 1
     payload = {
         "subjects": args.subjects,
         "enrolled": len(ok),
         "failed_enrolments": [{"subject": r.subject, "reason": r.reason} for r in failed],
-        "photos": n_mated_photos,
+        "photos": rates.pop("photos"),
         "stranger_photos": args.strangers,
         "max_lamp_angle_deg": args.max_angle,
         "method": args.method,
-        "rank1": rank1,
-        "rank5": rank5,
-        "rank1_by_lamp_angle": by_angle,
-        "distance": {
-            "mated_median": median(r["mated_distance"] for r in mated),
-            "best_nonmated_median": median(r["best_nonmated_distance"] for r in mated),
-            "stranger_best_median": median(r["best_distance"] for r in rows if not r["enrolled"]),
-        },
-        "eer_known_unknown": eer_value,
-        "distance_threshold_at_eer": eer_thr,
-        "crop_methods": crops,
+        **rates,
         "time_s": {
             "identify_per_photo": t_photo,
             "reconstruct_per_walker": t_recon,
@@ -194,9 +223,10 @@ def _run(args) -> int:
     if args.out:
         payload["files"] = {"examples_png": str(_examples_png(examples, Path(args.out)))}
     text = (
-        f"rank-1 {rank1:.3f}, rank-5 {rank5:.3f} over {n_mated_photos} photos of {len(ok)} "
-        f"enrolled people under random lamps within {args.max_angle:g} deg ({args.method}); "
-        f"EER known/unknown {eer_value:.3f} at distance {eer_thr:.3f}; "
+        f"rank-1 {payload['rank1']:.3f}, rank-5 {payload['rank5']:.3f} over {payload['photos']} "
+        f"photos of {len(ok)} enrolled people under random lamps within {args.max_angle:g} deg "
+        f"({args.method}); EER known/unknown {payload['eer_known_unknown']:.3f} at distance "
+        f"{payload['distance_threshold_at_eer']:.3f}; "
         f"{t_photo:.2f} s per photo = {t_photo / t_recon:.2f}x a booth reconstruction"
     )
     emit(args, payload, text)
@@ -207,15 +237,22 @@ def _eer(known, unknown):
     """Equal error rate of "known if distance <= t" and its threshold t (NaN if empty).
 
     ``known``: best distances of correctly ranked enrolled people; ``unknown``: best
-    distances of strangers and best non-mated distances of enrolled people.
+    distances of strangers and best non-mated distances of enrolled people. The rate is
+    :func:`recognition.eer` of the negated distances (similarities); the threshold is the
+    smallest distance of the operating point where the two error rates are closest.
     """
+    from recognition import det, eer
+
     if not (len(known) and len(unknown)):
         return float("nan"), float("nan")
-    ts = np.unique(np.concatenate([known, unknown]))
-    fnr = np.array([np.mean(known > t) for t in ts])
-    fpr = np.array([np.mean(unknown <= t) for t in ts])
-    i = int(np.argmin(np.abs(fnr - fpr)))
-    return float((fnr[i] + fpr[i]) / 2), float(ts[i])
+    mated, nonmated = -known, -unknown  # a smaller distance is a better match
+    fmr, fnmr, thresholds = det(mated, nonmated)
+    # the rates as counts over sizes, so that ties between operating points are exact
+    fmr = np.rint(fmr * len(nonmated)) / len(nonmated)
+    fnmr = np.rint(fnmr * len(mated)) / len(mated)
+    gap = np.abs(fnmr - fmr)[::-1]  # in increasing distance, as the threshold grows
+    i = len(gap) - 1 - int(np.argmin(gap))
+    return eer(mated, nonmated), float(-thresholds[i])
 
 
 def _examples_png(examples, out: Path) -> Path:

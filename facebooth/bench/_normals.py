@@ -80,23 +80,11 @@ def register(subparsers) -> None:
     add_table_size(p)
 
 
-def run(args):
-    from capture import SyntheticBooth, default_rig
+def _calibration(sphere, rig, table_size):
+    """EBPS calibrated on the ambient-free reference sphere, and its near-light model."""
     from capture._ambient import subtract_ambient
-    from facebooth.booth._walker import booth_normals
-    from reconstruct import (
-        NearLights,
-        calibrate_sphere,
-        ebps_normals,
-        evaluate_shading,
-        find_sphere,
-        photoface_normals,
-        woodham_normals,
-    )
+    from reconstruct import NearLights, calibrate_sphere, find_sphere
 
-    rig = default_rig()
-    booth = SyntheticBooth(seed=args.seed, rig=rig)
-    sphere, _ = booth.render_sphere()
     sframes = subtract_ambient(sphere)[0].frames
     outline = find_sphere(sframes)
     cal = calibrate_sphere(
@@ -105,19 +93,10 @@ def run(args):
         radius=outline.radius,
         focal=rig.focal_px,
         principal_point=rig.principal_point,
-        table_size=args.table_size,
+        table_size=table_size,
         rig=rig.name,
         light_ids=rig.light_ids,
     )
-    point = np.array([0.0, 0.0, -rig.subject_distance_m])
-    lights = rig.light_directions_at(point)
-    dist2 = np.sum((rig.light_positions - point) ** 2, axis=1)
-    inten = rig.light_intensities / dist2
-    inten = inten / inten.mean()
-    walkers = []
-    for subject in progress(range(args.walkers), total=args.walkers, desc="rendering"):
-        fs, truth = booth.render_walker(subject=subject, session=0, motion=False)
-        walkers.append((subtract_ambient(fs)[0].frames, truth))
     cal.table.prepare("grid")
     near = NearLights.from_calibration(
         cal,
@@ -126,64 +105,91 @@ def run(args):
         focal=rig.focal_px,
         principal_point=rig.principal_point,
     )
+    return cal, near
+
+
+def _methods(rig, cal, near):
+    """The timed methods (frames to normals) and the booth's whole normal stage."""
+    from facebooth.booth._walker import booth_normals
+    from reconstruct import ebps_normals, photoface_normals, woodham_normals
+
+    point = np.array([0.0, 0.0, -rig.subject_distance_m])
+    lights = rig.light_directions_at(point)
+    dist2 = np.sum((rig.light_positions - point) ** 2, axis=1)
+    inten = rig.light_intensities / dist2
+    inten = inten / inten.mean()
 
     def booth_stage(frames):
         # the booth's normal stage on the whole frame (see the module's docstring)
         return booth_normals(frames, cal, near, initial_distance_m=rig.subject_distance_m)
 
-    def ebps_near(frames):
-        return booth_stage(frames).result.normals
-
-    distances = []
     methods = {
         "woodham": lambda f: woodham_normals(f, lights, inten)[0],
         "photoface": lambda f: photoface_normals(f, lights, inten)[0],
         "ebps": lambda f: ebps_normals(f, cal).normals,
-        "ebps_near": ebps_near,
+        "ebps_near": lambda f: booth_stage(f).result.normals,
     }
+    return methods, booth_stage
+
+
+def _lookup_errors(cal, truth):
+    """The look-up's error against the fitted model's exact inverse, float64 and float32."""
+    from reconstruct import evaluate_shading
+
+    gt = truth.normals[truth.face_mask].astype(np.float64)
+    s = evaluate_shading(cal.coefficients, gt, cal.degree)
+    lit = (s > 1e-3 * s.max()).sum(axis=1) >= 3
+    n, _, _, _ = cal.table.lookup(s[lit], method="grid", refine="affine")
+    n32, _, _, _ = cal.table.lookup(s[lit].astype(np.float32), method="grid", refine="affine")
+    return angular_error(n, gt[lit]), angular_error(n32, gt[lit])
+
+
+def _measure(walkers, methods, booth_stage, cal, near, repeats):
+    """Times and errors of every method over the walkers (see the module's docstring)."""
+    from reconstruct import ebps_normals
+
     times = {k: 0.0 for k in methods}
     times_interleaved = {k: 0.0 for k in methods}
     errors = {k: [] for k in methods}
-    lookup = []
-    lookup32 = []
-    oracle = []
-    true_distances = []
-    with benchmark_environment(1):
-        ebps_normals(walkers[0][0][:, :8, :8], cal)  # compile the kernel outside the timing
-        for frames, truth in walkers:
-            for name, fn in methods.items():
-                t, normals = median_time(
-                    lambda fn=fn, frames=frames: fn(frames), repeats=args.repeats
-                )
-                times[name] += t
-                ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
-                errors[name].append(angular_error(normals[ok], truth.normals[ok]))
-            # the same methods timed in turns (see interleaved_times): cold caches
-            walker_times, _ = interleaved_times(
-                {name: (lambda fn=fn, frames=frames: fn(frames)) for name, fn in methods.items()},
-                repeats=args.repeats,
-            )
-            for name, t in walker_times.items():
-                times_interleaved[name] += t
-            distances.append(booth_stage(frames).distance_m)
-            # the same correction at the skin's true (geometric-mean) depth: an oracle
-            true_depth = float(np.exp(np.mean(np.log(truth.depth_m[truth.face_mask]))))
-            true_distances.append(true_depth)
-            res = ebps_normals(frames, cal, near_lights=near, depth=true_depth)
-            ok = truth.face_mask & res.valid
-            oracle.append(angular_error(res.normals[ok], truth.normals[ok]))
-            gt = truth.normals[truth.face_mask].astype(np.float64)
-            s = evaluate_shading(cal.coefficients, gt, cal.degree)
-            lit = (s > 1e-3 * s.max()).sum(axis=1) >= 3
-            n, _, _, _ = cal.table.lookup(s[lit], method="grid", refine="affine")
-            lookup.append(angular_error(n, gt[lit]))
-            n32, _, _, _ = cal.table.lookup(
-                s[lit].astype(np.float32), method="grid", refine="affine"
-            )
-            lookup32.append(angular_error(n32, gt[lit]))
-    err = {k: np.concatenate(v) for k, v in errors.items()}
-    lk = np.concatenate(lookup)
-    lk32 = np.concatenate(lookup32)
+    lookup, lookup32, oracle, distances, true_distances = [], [], [], [], []
+    for frames, truth in walkers:
+        for name, fn in methods.items():
+            t, normals = median_time(lambda fn=fn, frames=frames: fn(frames), repeats=repeats)
+            times[name] += t
+            ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
+            errors[name].append(angular_error(normals[ok], truth.normals[ok]))
+        # the same methods timed in turns (see interleaved_times): cold caches
+        walker_times, _ = interleaved_times(
+            {name: (lambda fn=fn, frames=frames: fn(frames)) for name, fn in methods.items()},
+            repeats=repeats,
+        )
+        for name, t in walker_times.items():
+            times_interleaved[name] += t
+        distances.append(booth_stage(frames).distance_m)
+        # the same correction at the skin's true (geometric-mean) depth: an oracle
+        true_depth = float(np.exp(np.mean(np.log(truth.depth_m[truth.face_mask]))))
+        true_distances.append(true_depth)
+        res = ebps_normals(frames, cal, near_lights=near, depth=true_depth)
+        ok = truth.face_mask & res.valid
+        oracle.append(angular_error(res.normals[ok], truth.normals[ok]))
+        lk, lk32 = _lookup_errors(cal, truth)
+        lookup.append(lk)
+        lookup32.append(lk32)
+    return {
+        "time_s": times,
+        "time_s_interleaved": times_interleaved,
+        "errors": {k: np.concatenate(v) for k, v in errors.items()},
+        "lookup": np.concatenate(lookup),
+        "lookup32": np.concatenate(lookup32),
+        "oracle": np.concatenate(oracle),
+        "distances": distances,
+        "true_distances": true_distances,
+    }
+
+
+def _payload(args, rig, cal, m) -> dict:
+    times, times_interleaved = m["time_s"], m["time_s_interleaved"]
+    lk, lk32, oracle = m["lookup"], m["lookup32"], m["oracle"]
     payload = {
         "size": [rig.image_size[1], rig.image_size[0]],
         "walkers": args.walkers,
@@ -200,7 +206,8 @@ def run(args):
         "ratio_ebps_near_to_woodham_interleaved": times_interleaved["ebps_near"]
         / times_interleaved["woodham"],
         "angular_error_deg": {
-            k: {"mean": float(v.mean()), "median": float(np.median(v))} for k, v in err.items()
+            k: {"mean": float(v.mean()), "median": float(np.median(v))}
+            for k, v in m["errors"].items()
         },
         "lookup_error_deg": {"mean": float(lk.mean()), "p99": float(np.percentile(lk, 99))},
         "lookup_error_deg_float32": {
@@ -208,12 +215,12 @@ def run(args):
             "p99": float(np.percentile(lk32, 99)),
         },
         "ebps_near_true_distance_error_deg": {
-            "mean": float(np.concatenate(oracle).mean()),
-            "median": float(np.median(np.concatenate(oracle))),
+            "mean": float(oracle.mean()),
+            "median": float(np.median(oracle)),
         },
         "distance_m": {
-            "photometric": distances,
-            "true_skin_mean": true_distances,
+            "photometric": m["distances"],
+            "true_skin_mean": m["true_distances"],
         },
         "lookup_implementation": "numba kernel on the frames: seeded chart grid (exact search "
         "in ambiguous cells) + one precomputed affine Gauss-Newton step; ebps_near adds a "
@@ -239,11 +246,33 @@ def run(args):
             ("ebps_near", "ratio_ebps_near_to_woodham"),
         )
     }
+    return payload
+
+
+def run(args):
+    from capture import SyntheticBooth, default_rig
+    from capture._ambient import subtract_ambient
+    from reconstruct import ebps_normals
+
+    rig = default_rig()
+    booth = SyntheticBooth(seed=args.seed, rig=rig)
+    sphere, _ = booth.render_sphere()
+    walkers = []
+    for subject in progress(range(args.walkers), total=args.walkers, desc="rendering"):
+        fs, truth = booth.render_walker(subject=subject, session=0, motion=False)
+        walkers.append((subtract_ambient(fs)[0].frames, truth))
+    cal, near = _calibration(sphere, rig, args.table_size)
+    methods, booth_stage = _methods(rig, cal, near)
+    with benchmark_environment(1):
+        ebps_normals(walkers[0][0][:, :8, :8], cal)  # compile the kernel outside the timing
+        measured = _measure(walkers, methods, booth_stage, cal, near, args.repeats)
+    payload = _payload(args, rig, cal, measured)
     a = payload["angular_error_deg"]
     summary = (
         f"{args.walkers} walkers 640x480: EBPS {a['ebps']['mean']:.2f} deg, Woodham "
         f"{a['woodham']['mean']:.2f}, PHOTOFACE {a['photoface']['mean']:.2f}; EBPS/Woodham time "
         f"{payload['ratio_ebps_to_woodham']:.1f}x; near-light EBPS {a['ebps_near']['mean']:.2f} deg "
-        f"({payload['ratio_ebps_near_to_woodham']:.1f}x); look-up error {lk.mean():.3f} deg"
+        f"({payload['ratio_ebps_near_to_woodham']:.1f}x); look-up error "
+        f"{payload['lookup_error_deg']['mean']:.3f} deg"
     )
     emit(args, payload, summary)
