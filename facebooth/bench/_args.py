@@ -11,13 +11,13 @@ from pathlib import Path
 from facebooth._command import add_json_flag, int_in
 
 
-def add_parser(subparsers, name: str, run, **kwargs):
+def add_parser(subparsers, name: str, run, help: str, description: str):
     """A research command's parser with ``--json``, calling ``run(args)``.
 
-    ``kwargs`` go to ``add_parser`` (``help``, ``description``). The caller adds its own
-    options to the returned parser.
+    ``help`` is its line in the list of commands, ``description`` its ``--help`` text (the
+    module's docstring, usually). The caller adds its own options to the returned parser.
     """
-    p = subparsers.add_parser(name, **kwargs)
+    p = subparsers.add_parser(name, help=help, description=description)
     add_json_flag(p)
     p.set_defaults(func=run)
     return p

@@ -29,8 +29,8 @@ def register(subparsers) -> None:
         subparsers,
         "flatbed",
         run,
-        help="flatbed normals on simulated scans: registration, angular error, timings",
-        description="Simulate four turned flatbed scans with ground truth and measure "
+        "flatbed normals on simulated scans: registration, angular error, timings",
+        "Simulate four turned flatbed scans with ground truth and measure "
         "registration error, angular error and per-stage time (also on 9 megapixels).",
     )
     add_seed(p, "simulation seed (default 0)")

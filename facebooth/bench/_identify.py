@@ -20,13 +20,7 @@ from facebooth.bench._args import add_count, add_face_model, add_parser, add_see
 
 
 def register(subparsers) -> None:
-    p = add_parser(
-        subparsers,
-        "identify",
-        run,
-        help="1:N identification through the gallery",
-        description=__doc__,
-    )
+    p = add_parser(subparsers, "identify", run, "1:N identification through the gallery", __doc__)
     add_count(p, "--subjects", 100, "enrolled people (default 100)", least=2)
     add_count(p, "--strangers", 50, "never-enrolled walkers (default 50)", least=0)
     add_count(p, "--train-people", 80, "people of the training population (default 80)", least=4)
@@ -49,17 +43,53 @@ def run(args) -> int:
         return _run(args)
 
 
+def _gallery_run(gallery, args, booth, models, test):
+    """Enrol session 0 of the enrolled people, search every other capture; time each search.
+
+    Returns the probes, their descriptor vectors, the search times, the gallery's template
+    matrix and backend, and the captures that failed.
+    """
+    from facebooth.bench._population import describable, split_ok
+    from facebooth.booth import _services as _booth
+    from gallery_db import CaptureData, TemplateData
+
+    if gallery.count_subjects():
+        raise ValueError(
+            f"bench identify needs an empty gallery; {gallery.describe()} has subjects"
+        )
+    _booth.store_models(gallery, models)
+    test = describable(test, models.descriptor)
+    ok, failed = split_ok(test)
+    gallery_caps = [r for r in ok if r.session == "0" and r.subject.startswith("s")]
+    probes = [r for r in ok if not (r.session == "0" and r.subject.startswith("s"))]
+    vectors_g = models.descriptor.transform([r.aligned for r in gallery_caps]).astype(np.float32)
+    for r, v in zip(gallery_caps, vectors_g, strict=True):
+        cap = CaptureData(
+            content_hash=f"synthetic-{args.seed}-{r.subject}-{r.session}",
+            rig=booth.rig.name,
+            templates=(TemplateData(_booth.TEMPLATE_KIND, models.template_version, v),),
+            session=r.session,
+        )
+        gallery.enroll(r.subject, [cap])
+    vectors_p = models.descriptor.transform([r.aligned for r in probes]).astype(np.float32)
+    times = []
+    for v in vectors_p:
+        t0 = time.perf_counter()
+        _booth.search(gallery, v, models, top_k=5)
+        times.append(time.perf_counter() - t0)
+    tm = gallery.template_matrix(_booth.TEMPLATE_KIND, models.template_version)
+    return probes, vectors_p, times, tm, gallery.backend, ok, failed, test
+
+
+def _failed(captures) -> list[dict]:
+    return [{"subject": r.subject, "session": r.session, "reason": r.reason} for r in captures]
+
+
 def _run(args) -> int:
     from facebooth.bench._environment import describe_environment
-    from facebooth.bench._population import (
-        describable,
-        median,
-        split_ok,
-        synthetic_train_test,
-        trainable,
-    )
+    from facebooth.bench._population import median, split_ok, synthetic_train_test, trainable
     from facebooth.booth import _services as _booth
-    from gallery_db import CaptureData, Gallery, TemplateData
+    from gallery_db import Gallery
     from recognition import evaluate_scores
 
     t_start = time.perf_counter()
@@ -88,34 +118,9 @@ def _run(args) -> int:
         url = f"sqlite:///{Path(tmp.name) / 'gallery.sqlite'}"
     try:
         with Gallery(url, create=True) as gallery:
-            if gallery.count_subjects():
-                raise ValueError(
-                    f"bench identify needs an empty gallery; {gallery.describe()} has subjects"
-                )
-            _booth.store_models(gallery, models)
-            test = describable(test, models.descriptor)
-            ok, failed = split_ok(test)
-            gallery_caps = [r for r in ok if r.session == "0" and r.subject.startswith("s")]
-            probes = [r for r in ok if not (r.session == "0" and r.subject.startswith("s"))]
-            vectors_g = models.descriptor.transform([r.aligned for r in gallery_caps]).astype(
-                np.float32
+            probes, vectors_p, times, tm, backend, ok, failed, test = _gallery_run(
+                gallery, args, booth, models, test
             )
-            for r, v in zip(gallery_caps, vectors_g, strict=True):
-                cap = CaptureData(
-                    content_hash=f"synthetic-{args.seed}-{r.subject}-{r.session}",
-                    rig=booth.rig.name,
-                    templates=(TemplateData(_booth.TEMPLATE_KIND, models.template_version, v),),
-                    session=r.session,
-                )
-                gallery.enroll(r.subject, [cap])
-            vectors_p = models.descriptor.transform([r.aligned for r in probes]).astype(np.float32)
-            times = []
-            for v in vectors_p:
-                t0 = time.perf_counter()
-                _booth.search(gallery, v, models, top_k=5)
-                times.append(time.perf_counter() - t0)
-            tm = gallery.template_matrix(_booth.TEMPLATE_KIND, models.template_version)
-            backend = gallery.backend
         scores = models.matcher.score(vectors_p, tm.matrix)
         figures = evaluate_scores(
             scores, [r.subject for r in probes], list(tm.subject_ids), fpir=(0.1, 0.01, 0.003)
@@ -134,9 +139,7 @@ def _run(args) -> int:
         "fnir_at_fpir": figures["fnir_at_fpir"],
         "eer": figures["eer"],
         "fta": (len(failed) + len(train_failed)) / max(len(test) + len(train), 1),
-        "failed_captures": [
-            {"subject": r.subject, "session": r.session, "reason": r.reason} for r in failed
-        ],
+        "failed_captures": _failed(failed),
         "time_s": {
             "reconstruct_per_walker": median(r.reconstruct_s for r in ok),
             "identify_per_probe": median(times),
@@ -147,9 +150,7 @@ def _run(args) -> int:
         "threshold": models.threshold,
         "train_people": args.train_people,
         "train_people_used": len({r.subject for r in train_ok}),
-        "train_failed_captures": [
-            {"subject": r.subject, "session": r.session, "reason": r.reason} for r in train_failed
-        ],
+        "train_failed_captures": _failed(train_failed),
         "face_model": args.face_model or "procedural",
         "seed": args.seed,
         "environment": describe_environment(),

@@ -31,8 +31,8 @@ def register(subparsers) -> None:
         subparsers,
         "identify-image",
         run,
-        help="single photos under random lamps vs cone templates",
-        description=__doc__,
+        "single photos under random lamps vs cone templates",
+        __doc__,
     )
     add_count(p, "--subjects", 20, "enrolled people (default 20)", least=2)
     add_count(p, "--photos", 5, "photos per person (default 5)")

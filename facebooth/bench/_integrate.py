@@ -34,8 +34,8 @@ def register(subparsers) -> None:
         subparsers,
         "integrate",
         run,
-        help="weighted Poisson vs Frankot-Chellappa on synthetic walkers (time, height RMSE)",
-        description=__doc__,
+        "weighted Poisson vs Frankot-Chellappa on synthetic walkers (time, height RMSE)",
+        __doc__,
     )
     add_synthetic_walkers(p, repeats=5, repeats_help="timed runs per method (median)")
     p.add_argument(
@@ -149,76 +149,68 @@ def _scenes(seed, walkers):
         yield _walker(booth, cal, rig, subject)
 
 
-def run(args):
+def _walker_figures(scene, args):
+    """Time both integrators on one walker; their height errors on its EBPS and true normals.
+
+    Returns the walker's row (without its number), the two heights in mm and the solver's
+    information.
+    """
     from reconstruct import frankot_chellappa, integrate
 
-    times = {"frankot_chellappa": 0.0, "poisson": 0.0}
-    errors = {"frankot_chellappa": [], "poisson": []}
-    errors_true = {"frankot_chellappa": [], "poisson": []}
-    per_walker, size, info = [], None, {}
-    scenes = _scenes(args.seed, args.walkers)
-    with benchmark_environment():
-        for subject in progress(range(args.walkers), desc="walkers"):
-            scene = next(scenes)
-            normals, mask, weight, truth = scene.normals, scene.mask, scene.weight, scene.truth
-            k = scene.intrinsics
-            size = list(mask.shape)
-            t_fc, h_fc = median_time(
-                lambda n=normals, m=mask, k=k: frankot_chellappa(n, m, intrinsics=k),
-                repeats=args.repeats,
-            )
-            t_p, (h_p, info) = median_time(
-                lambda n=normals, m=mask, w=weight, k=k: integrate(
-                    n,
-                    m,
-                    weight=w,
-                    intrinsics=k,
-                    implementation=args.implementation,
-                    return_info=True,
-                ),
-                repeats=args.repeats,
-            )
-            h_fc = _height_mm(h_fc, scene)
-            h_p = _height_mm(h_p, scene)
-            e_fc = height_rmse_mm(h_fc, truth.height_mm, mask)
-            e_p = height_rmse_mm(h_p, truth.height_mm, mask)
-            # the same integrators on the true normals over the same mask: what the
-            # integration itself loses, apart from the errors of the EBPS normals
-            mt = mask & np.all(np.isfinite(truth.normals), axis=2)
-            tn = truth.normals
-            fc_true = _height_mm(frankot_chellappa(tn, mt, intrinsics=k), scene, true_scale=True)
-            p_true = _height_mm(
-                integrate(tn, mt, weight=weight, intrinsics=k), scene, true_scale=True
-            )
-            e_fc_true = height_rmse_mm(fc_true, truth.height_mm, mt)
-            e_p_true = height_rmse_mm(p_true, truth.height_mm, mt)
-            if args.out is not None:
-                _write_walker(args.out, subject, h_fc, h_p, truth, mask, normals)
-            errors_true["frankot_chellappa"].append(e_fc_true)
-            errors_true["poisson"].append(e_p_true)
-            times["frankot_chellappa"] += t_fc
-            times["poisson"] += t_p
-            errors["frankot_chellappa"].append(e_fc)
-            errors["poisson"].append(e_p)
-            per_walker.append(
-                {
-                    "subject": subject,
-                    "pixels": int(mask.sum()),
-                    "components": info["components"],
-                    "cg_iterations": info["iterations"],
-                    "time_s": {"frankot_chellappa": t_fc, "poisson": t_p},
-                    "height_rmse_mm": {"frankot_chellappa": e_fc, "poisson": e_p},
-                    "height_rmse_mm_true_normals": {
-                        "frankot_chellappa": e_fc_true,
-                        "poisson": e_p_true,
-                    },
-                    "ebps_mean_angular_error_deg": _mean_angle_deg(normals, tn, mt),
-                }
-            )
-    rmse = {k: float(np.mean(v)) for k, v in errors.items()}
-    rmse_true = {k: float(np.mean(v)) for k, v in errors_true.items()}
+    normals, mask, weight, truth = scene.normals, scene.mask, scene.weight, scene.truth
+    k = scene.intrinsics
+    t_fc, h_fc = median_time(
+        lambda n=normals, m=mask, k=k: frankot_chellappa(n, m, intrinsics=k),
+        repeats=args.repeats,
+    )
+    t_p, (h_p, info) = median_time(
+        lambda n=normals, m=mask, w=weight, k=k: integrate(
+            n,
+            m,
+            weight=w,
+            intrinsics=k,
+            implementation=args.implementation,
+            return_info=True,
+        ),
+        repeats=args.repeats,
+    )
+    h_fc = _height_mm(h_fc, scene)
+    h_p = _height_mm(h_p, scene)
+    # the same integrators on the true normals over the same mask: what the
+    # integration itself loses, apart from the errors of the EBPS normals
+    mt = mask & np.all(np.isfinite(truth.normals), axis=2)
+    tn = truth.normals
+    fc_true = _height_mm(frankot_chellappa(tn, mt, intrinsics=k), scene, true_scale=True)
+    p_true = _height_mm(integrate(tn, mt, weight=weight, intrinsics=k), scene, true_scale=True)
+    row = {
+        "pixels": int(mask.sum()),
+        "components": info["components"],
+        "cg_iterations": info["iterations"],
+        "time_s": {"frankot_chellappa": t_fc, "poisson": t_p},
+        "height_rmse_mm": {
+            "frankot_chellappa": height_rmse_mm(h_fc, truth.height_mm, mask),
+            "poisson": height_rmse_mm(h_p, truth.height_mm, mask),
+        },
+        "height_rmse_mm_true_normals": {
+            "frankot_chellappa": height_rmse_mm(fc_true, truth.height_mm, mt),
+            "poisson": height_rmse_mm(p_true, truth.height_mm, mt),
+        },
+        "ebps_mean_angular_error_deg": _mean_angle_deg(normals, tn, mt),
+    }
+    return row, h_fc, h_p, info
+
+
+def _payload(args, size, per_walker, info) -> dict:
+    methods = ("frankot_chellappa", "poisson")
+
+    def mean_of(key):
+        return {m: float(np.mean([w[key][m] for w in per_walker])) for m in methods}
+
+    times = {m: sum(w["time_s"][m] for w in per_walker) for m in methods}
+    rmse = mean_of("height_rmse_mm")
+    rmse_true = mean_of("height_rmse_mm_true_normals")
     ratio = times["poisson"] / times["frankot_chellappa"]
-    payload = {
+    return {
         "size": size,
         "walkers": args.walkers,
         "seed": args.seed,
@@ -244,10 +236,26 @@ def run(args):
         "per_walker": per_walker,
         "environment": describe_environment(),
     }
+
+
+def run(args):
+    per_walker, size, info = [], None, {}
+    scenes = _scenes(args.seed, args.walkers)
+    with benchmark_environment():
+        for subject in progress(range(args.walkers), desc="walkers"):
+            scene = next(scenes)
+            size = list(scene.mask.shape)
+            row, h_fc, h_p, info = _walker_figures(scene, args)
+            if args.out is not None:
+                _write_walker(args.out, subject, h_fc, h_p, scene.truth, scene.mask, scene.normals)
+            per_walker.append({"subject": subject, **row})
+    payload = _payload(args, size, per_walker, info)
+    rmse, rmse_true = payload["height_rmse_mm"], payload["height_rmse_mm_true_normals"]
     text = (
         f"{args.walkers} walkers {size[0]}x{size[1]}: "
         f"FC {payload['time_s']['frankot_chellappa'] * 1e3:.1f} ms, "
-        f"Poisson {payload['time_s']['poisson'] * 1e3:.1f} ms (ratio {ratio:.2f}); "
+        f"Poisson {payload['time_s']['poisson'] * 1e3:.1f} ms "
+        f"(ratio {payload['ratio_poisson_to_fc']:.2f}); "
         f"height RMSE FC {rmse['frankot_chellappa']:.2f} mm, Poisson {rmse['poisson']:.2f} mm "
         f"(true normals: FC {rmse_true['frankot_chellappa']:.2f}, "
         f"Poisson {rmse_true['poisson']:.2f} mm)"

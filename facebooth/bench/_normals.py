@@ -40,7 +40,6 @@ from facebooth.bench._environment import (
     interleaved_times,
     median_time,
 )
-from reconstruct import angular_error
 
 TARGET_ERROR_RATIO = 0.5  # mean angular error, to Woodham's and to PHOTOFACE's
 TARGET_TIME_RATIO = 5.0  # time, to Woodham's
@@ -73,11 +72,22 @@ def register(subparsers) -> None:
         subparsers,
         "normals",
         run,
-        help="EBPS vs Woodham and PHOTOFACE on synthetic glossy skin (time, error)",
-        description=__doc__,
+        "EBPS vs Woodham and PHOTOFACE on synthetic glossy skin (time, error)",
+        __doc__,
     )
     add_synthetic_walkers(p, repeats=7, repeats_help="timed runs per method (median)")
     add_table_size(p)
+
+
+def _angles(a, b):
+    """Angles in degrees between normals: reconstruct.angular_error's atan2, except that the
+    dot product multiplies in the normals' own precision (float32) and sums in float64.
+
+    Kept so that the figures stay as measured: reconstruct.angular_error (float64
+    throughout) moves the mean errors by up to 5e-10 degrees and the medians by up to 2e-8.
+    """
+    cross = np.linalg.norm(np.cross(a.astype(np.float64), b.astype(np.float64)), axis=-1)
+    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1, dtype=np.float64)))
 
 
 def _calibration(sphere, rig, table_size):
@@ -141,7 +151,7 @@ def _lookup_errors(cal, truth):
     lit = (s > 1e-3 * s.max()).sum(axis=1) >= 3
     n, _, _, _ = cal.table.lookup(s[lit], method="grid", refine="affine")
     n32, _, _, _ = cal.table.lookup(s[lit].astype(np.float32), method="grid", refine="affine")
-    return angular_error(n, gt[lit]), angular_error(n32, gt[lit])
+    return _angles(n, gt[lit]), _angles(n32, gt[lit])
 
 
 def _measure(walkers, methods, booth_stage, cal, near, repeats):
@@ -157,7 +167,7 @@ def _measure(walkers, methods, booth_stage, cal, near, repeats):
             t, normals = median_time(lambda fn=fn, frames=frames: fn(frames), repeats=repeats)
             times[name] += t
             ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
-            errors[name].append(angular_error(normals[ok], truth.normals[ok]))
+            errors[name].append(_angles(normals[ok], truth.normals[ok]))
         # the same methods timed in turns (see interleaved_times): cold caches
         walker_times, _ = interleaved_times(
             {name: (lambda fn=fn, frames=frames: fn(frames)) for name, fn in methods.items()},
@@ -171,7 +181,7 @@ def _measure(walkers, methods, booth_stage, cal, near, repeats):
         true_distances.append(true_depth)
         res = ebps_normals(frames, cal, near_lights=near, depth=true_depth)
         ok = truth.face_mask & res.valid
-        oracle.append(angular_error(res.normals[ok], truth.normals[ok]))
+        oracle.append(_angles(res.normals[ok], truth.normals[ok]))
         lk, lk32 = _lookup_errors(cal, truth)
         lookup.append(lk)
         lookup32.append(lk32)

@@ -45,8 +45,8 @@ def register(subparsers) -> None:
         subparsers,
         "pipeline",
         run,
-        help="the capture pipeline vs the 2010 PHOTOFACE pipeline (time, height RMSE)",
-        description=__doc__,
+        "the capture pipeline vs the 2010 PHOTOFACE pipeline (time, height RMSE)",
+        __doc__,
     )
     add_synthetic_walkers(p, repeats=5, repeats_help="timed runs per pipeline (median)")
     add_table_size(p, "EBPS signature table size")

@@ -44,8 +44,8 @@ def register(subparsers) -> None:
         subparsers,
         "register",
         run,
-        help="motion registration of synthetic walkers: EBPS error against motion-free renders",
-        description="Render synthetic walkers with and without motion, register the moving "
+        "motion registration of synthetic walkers: EBPS error against motion-free renders",
+        "Render synthetic walkers with and without motion, register the moving "
         "frames and compare the EBPS angular error with the motion-free walker's.",
     )
     add_count(p, "--walkers", 4, "number of walkers (default 4)")

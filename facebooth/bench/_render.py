@@ -22,8 +22,8 @@ def register(subparsers) -> None:
         subparsers,
         "render",
         run,
-        help="time the synthetic booth's renders (moving and still walkers, the sphere)",
-        description=__doc__,
+        "time the synthetic booth's renders (moving and still walkers, the sphere)",
+        __doc__,
     )
     add_synthetic_walkers(p, repeats=3, repeats_help="timed renders per case (median)")
     add_face_model(p, "Surrey Face Model folder: PCA identities instead of the procedural ones")

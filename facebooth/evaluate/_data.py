@@ -36,3 +36,16 @@ def dataset_dir(arg, name: str) -> Path:
     if root is None:
         raise UsageError("no --data given and no research data folder found (set FACEBOOTH_DATA)")
     return root / name
+
+
+def diligent_objects(root, names=None) -> list[str]:
+    """The DiLiGenT normal-map objects under ``root``: all, or ``names`` (all of them known)."""
+    from capture import diligent_normal_objects
+
+    available = diligent_normal_objects(root)
+    if names:
+        unknown = sorted(set(names) - set(available))
+        if unknown:
+            raise UsageError(f"no such object under {root}: {', '.join(unknown)}")
+        available = [n for n in available if n in names]
+    return available

@@ -30,11 +30,7 @@ MATCHER_NAMES = ("euclidean", "cosine", "within_scatter")
 
 def register(subparsers) -> None:
     p = add_parser(
-        subparsers,
-        "identify",
-        run,
-        help="identification/verification metrics with plots",
-        description=__doc__,
+        subparsers, "identify", run, "identification/verification metrics with plots", __doc__
     )
     add_count(p, "--synthetic", None, "N synthetic subjects", least=2, metavar="N")
     add_count(p, "--sessions", 3, "sessions per synthetic subject (default 3)", least=2)
@@ -90,8 +86,61 @@ def run(args) -> int:
         return _run(args)
 
 
+def _synthetic_captures(args):
+    """Training and test captures of the synthetic booth, and their description."""
+    from facebooth.bench._population import synthetic_train_test
+
+    strangers = args.synthetic // 2 if args.strangers is None else args.strangers
+    _booth_obj, train, test = synthetic_train_test(
+        seed=args.seed,
+        face_model=args.face_model,
+        subjects=args.synthetic,
+        sessions=args.sessions,
+        strangers=strangers,
+        train_people=args.train_people,
+        workers=args.workers,
+    )
+    data = (
+        f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}): {args.synthetic} subjects x "
+        f"{args.sessions} sessions + {strangers} non-mated walkers; training population {args.train_people} "
+        f"other people x {args.sessions} sessions"
+    )
+    return train, test, data
+
+
+def _manifest_captures_of(args):
+    """Training and test captures of the labelled manifests, and their description."""
+    from capture import load_rig, read_manifest
+    from facebooth.booth._calibration_io import load_calibration
+
+    if not args.train_manifest or not args.calibration:
+        raise UsageError("--manifest needs --train-manifest and --calibration")
+    test_entries = read_manifest(args.manifest)
+    train_entries = read_manifest(args.train_manifest)
+    shared = sorted({e.subject for e in test_entries} & {e.subject for e in train_entries})
+    if shared:
+        raise ValueError(
+            f"training and test subjects must be disjoint; {len(shared)} appear in both "
+            f"(e.g. {', '.join(shared[:5])})"
+        )
+    rig = load_rig(args.rig)
+    calibration = load_calibration(args.calibration, rig=rig.name, n_lights=rig.n_lights)
+    train = _manifest_captures(train_entries, calibration, rig, "training")
+    test = _manifest_captures(test_entries, calibration, rig, "test")
+    data = f"manifest {args.manifest} ({len(test_entries)} captures); training manifest {args.train_manifest}"
+    return train, test, data
+
+
+def _failed(captures) -> list[dict]:
+    return [
+        {"subject": r.subject, "session": r.session, "reason": r.reason}
+        for r in captures
+        if r.aligned is None
+    ]
+
+
 def _run(args) -> int:
-    from facebooth.bench._population import describable, synthetic_train_test, trainable
+    from facebooth.bench._population import describable, trainable
     from facebooth.booth import _services as _booth
     from facebooth.outputs._report import write_identification_evaluation
 
@@ -102,41 +151,7 @@ def _run(args) -> int:
         )
     gallery_sessions = set(args.gallery_sessions.split(","))
     probe_sessions = set(args.probe_sessions.split(",")) if args.probe_sessions else None
-    if synthetic:
-        strangers = args.synthetic // 2 if args.strangers is None else args.strangers
-        _booth_obj, train, test = synthetic_train_test(
-            seed=args.seed,
-            face_model=args.face_model,
-            subjects=args.synthetic,
-            sessions=args.sessions,
-            strangers=strangers,
-            train_people=args.train_people,
-            workers=args.workers,
-        )
-        data = (
-            f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}): {args.synthetic} subjects x "
-            f"{args.sessions} sessions + {strangers} non-mated walkers; training population {args.train_people} "
-            f"other people x {args.sessions} sessions"
-        )
-    else:
-        if not args.train_manifest or not args.calibration:
-            raise UsageError("--manifest needs --train-manifest and --calibration")
-        from capture import load_rig, read_manifest
-        from facebooth.booth._calibration_io import load_calibration
-
-        test_entries = read_manifest(args.manifest)
-        train_entries = read_manifest(args.train_manifest)
-        shared = sorted({e.subject for e in test_entries} & {e.subject for e in train_entries})
-        if shared:
-            raise ValueError(
-                f"training and test subjects must be disjoint; {len(shared)} appear in both "
-                f"(e.g. {', '.join(shared[:5])})"
-            )
-        rig = load_rig(args.rig)
-        calibration = load_calibration(args.calibration, rig=rig.name, n_lights=rig.n_lights)
-        train = _manifest_captures(train_entries, calibration, rig, "training")
-        test = _manifest_captures(test_entries, calibration, rig, "test")
-        data = f"manifest {args.manifest} ({len(test_entries)} captures); training manifest {args.train_manifest}"
+    train, test, data = _synthetic_captures(args) if synthetic else _manifest_captures_of(args)
     train_ok, train_dropped = trainable(train)
     models = _booth.train_models(
         [r.aligned for r in train_ok], [r.subject for r in train_ok], seed=args.seed
@@ -186,20 +201,12 @@ def _run(args) -> int:
         "subjects": args.synthetic if synthetic else len({r.subject for r in gallery}),
         **result,
     }
-    payload["failed_captures"] = [
-        {"subject": r.subject, "session": r.session, "reason": r.reason}
-        for r in test
-        if r.aligned is None
-    ]
+    payload["failed_captures"] = _failed(test)
     payload["training"] = {
         "people_used": len(set(yt)),
         "captures_used": len(yt),
         "people_dropped": train_dropped,
-        "failed_captures": [
-            {"subject": r.subject, "session": r.session, "reason": r.reason}
-            for r in train
-            if r.aligned is None
-        ],
+        "failed_captures": _failed(train),
     }
     best = payload.get("best_matcher")
     text = (

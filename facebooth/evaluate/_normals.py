@@ -31,8 +31,8 @@ def register(subparsers) -> None:
         subparsers,
         "normals",
         run,
-        help="EBPS normal accuracy on DiLiGenT ball and Seitz's gray sphere",
-        description=__doc__,
+        "EBPS normal accuracy on DiLiGenT ball and Seitz's gray sphere",
+        __doc__,
     )
     add_data(p, "folder holding the data sets (default: shared)", type=None)
     add_out(p, "folder for normal maps (npz + PNG)", type=None)

@@ -34,6 +34,7 @@ import numpy as np
 from facebooth._command import emit, progress, to_json
 from facebooth._errors import UsageError
 from facebooth.bench._args import add_count, add_data, add_out, add_parser, add_seed, add_table_size
+from facebooth.evaluate._data import diligent_objects
 
 ANGLE_RANGE_DEG = 20.0  # colour range of the angular-error maps
 HEIGHT_RANGE_MM = 10.0  # symmetric colour range of the synthetic height-error maps
@@ -45,8 +46,8 @@ def register(subparsers) -> None:
         subparsers,
         "reconstruct",
         run,
-        help="normal and height accuracy: synthetic walkers, DiLiGenT ball and normal maps",
-        description=__doc__,
+        "normal and height accuracy: synthetic walkers, DiLiGenT ball and normal maps",
+        __doc__,
     )
     add_data(p)
     add_count(p, "--synthetic", 3, "synthetic walkers (default 3; 0 skips them)", least=0)
@@ -166,25 +167,13 @@ def eval_ball(folder, *, block=8, out=None) -> dict:
     }
 
 
-def _object_names(root, names):
-    from capture import diligent_normal_objects
-
-    available = diligent_normal_objects(root)
-    if names:
-        unknown = sorted(set(names) - set(available))
-        if unknown:
-            raise UsageError(f"no such object under {root}: {', '.join(unknown)}")
-        available = [n for n in available if n in names]
-    return available
-
-
 def eval_normal_maps(root, *, names=None, out=None) -> dict:
     """Perspective integration of DiLiGenT's ground-truth normal maps against their depth."""
     from capture import load_diligent_normals
     from facebooth.outputs._images import false_colour, write_png
     from reconstruct import height_error_map, height_error_stats, integrate
 
-    available = _object_names(root, names)
+    available = diligent_objects(root, names)
     objects = {}
     for name in progress(available, desc="objects"):
         obj = load_diligent_normals(Path(root) / name)
@@ -207,6 +196,15 @@ def eval_normal_maps(root, *, names=None, out=None) -> dict:
     }
 
 
+def _angle_cells(a) -> str:
+    """Mean, median and the shares under 5, 10 and 20 degrees of an angular-error summary."""
+    u = a["under_deg"]
+    return (
+        f"{a['mean_deg']:.2f} | {a['median_deg']:.2f} | {u['5']:.2f} | "
+        f"{u['10']:.2f} | {u['20']:.2f}"
+    )
+
+
 def _tables(payload) -> list[str]:
     lines = []
     syn = payload.get("synthetic")
@@ -217,11 +215,9 @@ def _tables(payload) -> list[str]:
         )
         lines.append("|---|---|---|---|---|---|---|---|---|")
         for name, row in syn["objects"].items():
-            a = row["angular_error"]
-            u = a["under_deg"]
             lines.append(
-                f"| {name} | {a['mean_deg']:.2f} | {a['median_deg']:.2f} | {u['5']:.2f} | "
-                f"{u['10']:.2f} | {u['20']:.2f} | {row['height_error_mm']['rmse']:.2f} | "
+                f"| {name} | {_angle_cells(row['angular_error'])} | "
+                f"{row['height_error_mm']['rmse']:.2f} | "
                 f"{row['mask']['face_kept']:.2f} | {row['mask']['non_face_fraction']:.3f} |"
             )
         lines.append("")
@@ -230,12 +226,7 @@ def _tables(payload) -> list[str]:
         lines.append("| DiLiGenT ball | mean deg | median deg | <5 | <10 | <20 |")
         lines.append("|---|---|---|---|---|---|")
         for name in ("ebps", "woodham"):
-            a = ball[name]
-            u = a["under_deg"]
-            lines.append(
-                f"| {name} | {a['mean_deg']:.2f} | {a['median_deg']:.2f} | {u['5']:.2f} | "
-                f"{u['10']:.2f} | {u['20']:.2f} |"
-            )
+            lines.append(f"| {name} | {_angle_cells(ball[name])} |")
         lines.append("")
     maps = payload.get("diligent_normals")
     if maps:
@@ -260,7 +251,7 @@ def run(args):
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
     if args.objects and root is not None and not args.no_real:
-        _object_names(Path(root) / "diligent_normals", args.objects)  # refuse before the work
+        diligent_objects(Path(root) / "diligent_normals", args.objects)  # refuse before the work
     payload: dict = {"notes": []}
     if args.synthetic:
         payload["synthetic"] = eval_synthetic(

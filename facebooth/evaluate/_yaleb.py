@@ -46,50 +46,8 @@ from facebooth.evaluate._yaleb_report import write_yaleb_report
 _DEFAULTS = YaleBProtocol()
 
 
-def register(subparsers) -> None:
-    p = add_parser(
-        subparsers,
-        "yaleb",
-        run,
-        help="Yale B protocol: train on subset 1, error rates on subsets 2-5",
-        description=__doc__,
-    )
-    add_data(p, "the cropped Yale B folder")
-    add_out(p, "write report.md, results.json, PNGs")
-    p.add_argument("--subjects", nargs="+", default=None, help="subject names or numbers")
-    p.add_argument(
-        "--rays", type=int_in(4), default=_DEFAULTS.rays, help="extreme rays per cone (default 80)"
-    )
-    p.add_argument(
-        "--dims",
-        type=int_in(1),
-        default=_DEFAULTS.dims,
-        help="dimension of the cone subspace (default 11)",
-    )
-    p.add_argument(
-        "--size", type=int_in(8), nargs=2, default=(48, 42), metavar=("H", "W"), help="image grid"
-    )
-    p.add_argument(
-        "--height-scale",
-        type=float_in(0, lo_open=True),
-        default=_DEFAULTS.height_scale,
-        help="height factor for the cast-shadow test (default 1.0: the blended height as it "
-        "is; 0.6, which flattened the photometric-stereo height before the shape prior, "
-        "lost to 1.0 in both folds of a subject-disjoint cross-validation)",
-    )
-    p.add_argument(
-        "--extra",
-        choices=("none", "train"),
-        default="train",
-        help="extra cone generators: the subject's real training images (default) or none",
-    )
-    p.add_argument(
-        "--normals",
-        choices=("integrated", "ps"),
-        default="integrated",
-        help="cone normals: of the integrated height, albedo refitted (default), or the raw "
-        "photometric-stereo normals",
-    )
+def _add_shape_options(p) -> None:
+    """The shape prior blended into each subject's height, and its face model."""
     p.add_argument(
         "--shape-prior",
         type=float_in(0, 1, hi_open=True),
@@ -127,6 +85,10 @@ def register(subparsers) -> None:
         help="the Surrey Face Model folder or sfm_shape_3448.npz (default: sfm_face_model in "
         "the research data folder)",
     )
+
+
+def _add_distance_options(p) -> None:
+    """The cone distance (robust or least squares) and the probes' translation search."""
     p.add_argument(
         "--loss",
         choices=("huber", "l2"),
@@ -182,6 +144,54 @@ def register(subparsers) -> None:
         default=_DEFAULTS.shift_shortlist,
         help="cones searched over the translations: the probe's nearest untranslated (default 3)",
     )
+
+
+def register(subparsers) -> None:
+    p = add_parser(
+        subparsers,
+        "yaleb",
+        run,
+        "Yale B protocol: train on subset 1, error rates on subsets 2-5",
+        __doc__,
+    )
+    add_data(p, "the cropped Yale B folder")
+    add_out(p, "write report.md, results.json, PNGs")
+    p.add_argument("--subjects", nargs="+", default=None, help="subject names or numbers")
+    p.add_argument(
+        "--rays", type=int_in(4), default=_DEFAULTS.rays, help="extreme rays per cone (default 80)"
+    )
+    p.add_argument(
+        "--dims",
+        type=int_in(1),
+        default=_DEFAULTS.dims,
+        help="dimension of the cone subspace (default 11)",
+    )
+    p.add_argument(
+        "--size", type=int_in(8), nargs=2, default=(48, 42), metavar=("H", "W"), help="image grid"
+    )
+    p.add_argument(
+        "--height-scale",
+        type=float_in(0, lo_open=True),
+        default=_DEFAULTS.height_scale,
+        help="height factor for the cast-shadow test (default 1.0: the blended height as it "
+        "is; 0.6, which flattened the photometric-stereo height before the shape prior, "
+        "lost to 1.0 in both folds of a subject-disjoint cross-validation)",
+    )
+    p.add_argument(
+        "--extra",
+        choices=("none", "train"),
+        default="train",
+        help="extra cone generators: the subject's real training images (default) or none",
+    )
+    p.add_argument(
+        "--normals",
+        choices=("integrated", "ps"),
+        default="integrated",
+        help="cone normals: of the integrated height, albedo refitted (default), or the raw "
+        "photometric-stereo normals",
+    )
+    _add_shape_options(p)
+    _add_distance_options(p)
     p.add_argument(
         "--eigenfaces", type=int, default=_DEFAULTS.eigenfaces, help="Eigenface components (20)"
     )

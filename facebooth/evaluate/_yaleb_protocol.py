@@ -14,15 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-METHODS = (
-    "correlation",
-    "eigenfaces",
-    "eigenfaces_wo3",
-    "linear_subspace",
-    "cones_attached",
-    "cones_cast",
-    "cones_cast_subspace",
-)
 TEST_SUBSETS = (2, 3, 4, 5)
 SHIFT_DEFAULT = 2
 

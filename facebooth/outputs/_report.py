@@ -77,6 +77,82 @@ def _figure_cell(res, value, ci_name):
     return text
 
 
+def _fta_lines(fta) -> list[str]:
+    if fta is None:
+        return []
+    if isinstance(fta, dict):
+        lines = [f"- FTA ({k}): {_fmt(v)}" for k, v in fta.items()]
+    else:
+        lines = [f"- FTA (frame sets that could not be reconstructed or aligned): {_fmt(fta)}"]
+    return lines + [""]
+
+
+def _results_table(results) -> list[str]:
+    """One row per matcher: rank-1, rank-5, EER and the rates at each operating point."""
+    first = next(iter(results.values()))
+    fpirs = list(first.get("fnir_at_fpir", {}))
+    fmrs = list(first.get("fnmr_at_fmr", {}))
+    head = ["matcher", "rank-1", "rank-5", "EER"]
+    head += [f"FNMR @ FMR {k}" for k in fmrs] + [f"FNIR @ FPIR {k}" for k in fpirs]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, res in results.items():
+        row = [
+            name,
+            _figure_cell(res, res["rank1"], "rank1"),
+            _figure_cell(res, res["rank5"], "rank5"),
+            _figure_cell(res, res["eer"], "eer"),
+        ]
+        row += [_figure_cell(res, res["fnmr_at_fmr"][k], f"fnmr_at_fmr_{k}") for k in fmrs]
+        row += [
+            _figure_cell(res, res.get("fnir_at_fpir", {}).get(k), f"fnir_at_fpir_{k}")
+            for k in fpirs
+        ]
+        lines.append("| " + " | ".join(row) + " |")
+    return lines + [""]
+
+
+def _results_lines(results) -> list[str]:
+    if not results:
+        return []
+    first = next(iter(results.values()))
+    lines = _results_table(results)
+    lines += [
+        f"Probes: {first['n_mated_probes']} mated, {first['n_nonmated_probes']} non-mated; "
+        f"gallery: {first['n_gallery']} templates of {first['n_gallery_subjects']} subjects.",
+        "",
+    ]
+    unresolved = [
+        f"{name} {label} {k}"
+        for label, key in (("FPIR", "fpir_operating_points"), ("FMR", "fmr_operating_points"))
+        for name, res in results.items()
+        for k, op in res.get(key, {}).items()
+        if not op["resolved"]
+    ]
+    if unresolved:
+        lines += [
+            "Too few non-mated comparisons to measure: "
+            + ", ".join(unresolved)
+            + " (the threshold is then above every non-mated score).",
+            "",
+        ]
+    return lines
+
+
+def _figure_lines(figures, folder) -> list[str]:
+    """Markdown image links, relative to ``folder`` when inside it."""
+    if not figures:
+        return []
+    lines = ["## Figures", ""]
+    for f in figures:
+        f = Path(f)
+        try:
+            rel = f.relative_to(folder)
+        except ValueError:
+            rel = f
+        lines += [f"![{f.stem}]({rel.as_posix()})", ""]
+    return lines
+
+
 def write_report(
     path, *, title, data, protocol, seed, results: dict, fta=None, figures=(), notes=()
 ) -> Path:
@@ -113,67 +189,10 @@ def write_report(
         "## Results",
         "",
     ]
-    if fta is not None:
-        if isinstance(fta, dict):
-            lines += [f"- FTA ({k}): {_fmt(v)}" for k, v in fta.items()]
-        else:
-            lines += [f"- FTA (frame sets that could not be reconstructed or aligned): {_fmt(fta)}"]
-        lines += [""]
-    if results:
-        first = next(iter(results.values()))
-        fpirs = list(first.get("fnir_at_fpir", {}))
-        fmrs = list(first.get("fnmr_at_fmr", {}))
-        head = ["matcher", "rank-1", "rank-5", "EER"]
-        head += [f"FNMR @ FMR {k}" for k in fmrs] + [f"FNIR @ FPIR {k}" for k in fpirs]
-        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-        for name, res in results.items():
-            row = [
-                name,
-                _figure_cell(res, res["rank1"], "rank1"),
-                _figure_cell(res, res["rank5"], "rank5"),
-                _figure_cell(res, res["eer"], "eer"),
-            ]
-            row += [_figure_cell(res, res["fnmr_at_fmr"][k], f"fnmr_at_fmr_{k}") for k in fmrs]
-            row += [
-                _figure_cell(res, res.get("fnir_at_fpir", {}).get(k), f"fnir_at_fpir_{k}")
-                for k in fpirs
-            ]
-            lines.append("| " + " | ".join(row) + " |")
-        lines += [""]
-        lines += [
-            f"Probes: {first['n_mated_probes']} mated, {first['n_nonmated_probes']} non-mated; "
-            f"gallery: {first['n_gallery']} templates of {first['n_gallery_subjects']} subjects.",
-            "",
-        ]
-        unresolved = [
-            f"{name} FPIR {k}"
-            for name, res in results.items()
-            for k, op in res.get("fpir_operating_points", {}).items()
-            if not op["resolved"]
-        ] + [
-            f"{name} FMR {k}"
-            for name, res in results.items()
-            for k, op in res.get("fmr_operating_points", {}).items()
-            if not op["resolved"]
-        ]
-        if unresolved:
-            lines += [
-                "Too few non-mated comparisons to measure: "
-                + ", ".join(unresolved)
-                + " (the threshold is then above every non-mated score).",
-                "",
-            ]
+    lines += _fta_lines(fta) + _results_lines(results)
     if notes:
         lines += ["## Notes", "", *[f"- {n}" for n in notes], ""]
-    if figures:
-        lines += ["## Figures", ""]
-        for f in figures:
-            f = Path(f)
-            try:
-                rel = f.relative_to(path.parent)
-            except ValueError:
-                rel = f
-            lines += [f"![{f.stem}]({rel.as_posix()})", ""]
+    lines += _figure_lines(figures, path.parent)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
     tmp.write_text("\n".join(lines) + "\n")
@@ -193,6 +212,32 @@ def _describe(item):
 def _best(results):
     """The matcher with the highest rank-1 rate, then the lowest EER."""
     return min(results, key=lambda k: (-results[k]["rank1"], results[k]["eer"]))
+
+
+def _plots(out, scores, results, probe_ids, gallery_ids, fmr, files) -> list:
+    """CMC, DET and per-matcher score histograms into ``out``; added to ``files``.
+
+    Returns the figures in the order the report links them.
+    """
+    from recognition import det, pair_scores
+
+    files["cmc_png"] = plot_cmc({k: r["cmc"] for k, r in results.items()}, out / "cmc.png")
+    dets, figs = {}, [files["cmc_png"]]
+    for name, s in scores.items():
+        m, n = pair_scores(s, probe_ids, gallery_ids)
+        fm, fn, _ = det(m, n)
+        dets[name] = (fm, fn)
+        thr = results[name]["fmr_operating_points"][repr(float(min(fmr)))]["threshold"]
+        files[f"hist_{name}_png"] = plot_score_histograms(
+            m,
+            n,
+            out / f"scores_{name}.png",
+            threshold=thr,
+            title=f"Score distributions: {name} (threshold at FMR {min(fmr):g})",
+        )
+    files["det_png"] = plot_det(dets, out / "det.png")
+    figs += [files["det_png"]] + [v for k, v in files.items() if k.startswith("hist_")]
+    return figs
 
 
 def write_identification_evaluation(
@@ -239,7 +284,7 @@ def write_identification_evaluation(
         ``fnir_at_fpir`` at the top level, ``best_matcher``, ``fta``, ``matchers`` (the
         full figures per matcher) and ``files``.
     """
-    from recognition import det, evaluate_scores, pair_scores
+    from recognition import evaluate_scores
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -266,22 +311,7 @@ def write_identification_evaluation(
             gallery_labels=gallery_labels,
         )
     }
-    files["cmc_png"] = plot_cmc({k: r["cmc"] for k, r in results.items()}, out / "cmc.png")
-    dets, figs = {}, [files["cmc_png"]]
-    for name, s in scores.items():
-        m, n = pair_scores(s, probe_ids, gallery_ids)
-        fm, fn, _ = det(m, n)
-        dets[name] = (fm, fn)
-        thr = results[name]["fmr_operating_points"][repr(float(min(fmr)))]["threshold"]
-        files[f"hist_{name}_png"] = plot_score_histograms(
-            m,
-            n,
-            out / f"scores_{name}.png",
-            threshold=thr,
-            title=f"Score distributions: {name} (threshold at FMR {min(fmr):g})",
-        )
-    files["det_png"] = plot_det(dets, out / "det.png")
-    figs += [files["det_png"]] + [v for k, v in files.items() if k.startswith("hist_")]
+    figs = _plots(out, scores, results, probe_ids, gallery_ids, fmr, files)
     files["report_md"] = write_report(
         out / "report.md",
         title="Identification and verification evaluation",
