@@ -6,6 +6,7 @@ a bad value is a one-line usage error naming the option, the same in every comma
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
 from facebooth._command import add_json_flag, int_in
@@ -68,3 +69,12 @@ def add_out(p, help: str, **kwargs) -> None:
 def add_data(p, help: str = "research data folder (default: shared)", **kwargs) -> None:
     kwargs.setdefault("type", Path)
     p.add_argument("--data", default=None, help=help, **kwargs)
+
+
+def add_targets(subparsers, command: str, help: str, package: str, targets) -> None:
+    """``facebooth COMMAND TARGET``: one sub-command per target, each registered by the module
+    ``PACKAGE._<target>`` (dashes as underscores) with its ``register(subparsers)``."""
+    parser = subparsers.add_parser(command, help=help)
+    sub = parser.add_subparsers(dest="target", metavar="TARGET", required=True)
+    for name in targets:
+        importlib.import_module(f"{package}._{name.replace('-', '_')}").register(sub)

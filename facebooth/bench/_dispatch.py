@@ -5,7 +5,7 @@ Each target is a module ``facebooth.bench._<target>`` with ``register(subparsers
 
 from __future__ import annotations
 
-import importlib
+from facebooth.bench._args import add_targets
 
 BENCH_TARGETS: tuple[str, ...] = (
     "flatbed",
@@ -20,9 +20,10 @@ BENCH_TARGETS: tuple[str, ...] = (
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "bench", help="benchmarks (speed as ratios to a baseline measured in the same run)"
+    add_targets(
+        subparsers,
+        "bench",
+        "benchmarks (speed as ratios to a baseline measured in the same run)",
+        "facebooth.bench",
+        BENCH_TARGETS,
     )
-    sub = parser.add_subparsers(dest="target", metavar="TARGET", required=True)
-    for name in BENCH_TARGETS:
-        importlib.import_module(f"facebooth.bench._{name.replace('-', '_')}").register(sub)

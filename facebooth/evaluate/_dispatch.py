@@ -5,15 +5,16 @@ Each target is a module ``facebooth.evaluate._<target>`` with ``register(subpars
 
 from __future__ import annotations
 
-import importlib
+from facebooth.bench._args import add_targets
 
 EVAL_TARGETS: tuple[str, ...] = ("identify", "integrate", "normals", "reconstruct", "yaleb")
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser(
-        "eval", help="evaluations on ground truth and labelled galleries"
+    add_targets(
+        subparsers,
+        "eval",
+        "evaluations on ground truth and labelled galleries",
+        "facebooth.evaluate",
+        EVAL_TARGETS,
     )
-    sub = parser.add_subparsers(dest="target", metavar="TARGET", required=True)
-    for name in EVAL_TARGETS:
-        importlib.import_module(f"facebooth.evaluate._{name}").register(sub)

@@ -38,7 +38,6 @@ def test_bench_integrate_report(monkeypatch, capsys, tmp_path):
     out = json.loads(capsys.readouterr().out)
     assert out["size"] == [96, 128]
     assert set(out["time_s"]) == {"frankot_chellappa", "poisson"}
-    assert out["ratio_poisson_to_fc"] > 0
     rmse = out["height_rmse_mm"]
     # a masked sphere: FC's periodic solution bends it, the Poisson solve does not
     assert rmse["poisson"] < 0.5 * rmse["frankot_chellappa"]

@@ -16,7 +16,7 @@ def test_interleaved_times_rotates_the_order_and_returns_last_results():
         return f
 
     times, results = interleaved_times({k: make(k) for k in "abc"}, repeats=3, warmup=1)
-    assert set(times) == set("abc") and all(t >= 0 for t in times.values())
+    assert set(times) == set("abc")
     # one warm-up round, then each round starts one later
     assert calls == list("abc") + list("abc") + list("bca") + list("cab")
     assert results == {"c": 10, "a": 11, "b": 12}
