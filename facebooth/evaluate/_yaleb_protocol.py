@@ -2,7 +2,7 @@
 
 :class:`YaleBProtocol` holds the settings with the defaults of ``facebooth eval yaleb``;
 :func:`evaluate` runs it on a loaded :class:`capture.YaleBSet` and returns the result
-dict that the command prints and :func:`facebooth.outputs._report.write_yaleb_report`
+dict that the command prints and :func:`facebooth.evaluate._yaleb_report.write_yaleb_report`
 writes.
 """
 
