@@ -21,32 +21,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from facebooth._command import add_json_flag, emit, progress
+from facebooth._command import emit, progress
 from facebooth._errors import UsageError
+from facebooth.bench._args import add_count, add_face_model, add_parser, add_seed, add_workers
 
 MATCHER_NAMES = ("euclidean", "cosine", "within_scatter")
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "identify", help="identification/verification metrics with plots", description=__doc__
+    p = add_parser(
+        subparsers, "identify", run, "identification/verification metrics with plots", __doc__
     )
-    p.add_argument("--synthetic", type=int, default=None, metavar="N", help="N synthetic subjects")
-    p.add_argument(
-        "--sessions", type=int, default=3, help="sessions per synthetic subject (default 3)"
-    )
+    add_count(p, "--synthetic", None, "N synthetic subjects", least=2, metavar="N")
+    add_count(p, "--sessions", 3, "sessions per synthetic subject (default 3)", least=2)
     p.add_argument(
         "--strangers", type=int, default=None, help="non-mated synthetic walkers (default N/2)"
     )
-    p.add_argument(
-        "--train-people", type=int, default=80, help="synthetic training people (default 80)"
-    )
-    p.add_argument(
-        "--face-model",
-        default=None,
-        metavar="PATH",
-        help="Surrey Face Model folder (PCA identities)",
-    )
+    add_count(p, "--train-people", 80, "synthetic training people (default 80)", least=4)
+    add_face_model(p)
     p.add_argument("--manifest", default=None, help="labelled test manifest (CSV or JSON)")
     p.add_argument(
         "--train-manifest", default=None, help="labelled training manifest (disjoint subjects)"
@@ -59,16 +51,12 @@ def register(subparsers) -> None:
     p.add_argument(
         "--probe-sessions", default=None, help="sessions that form the probes (default: the others)"
     )
-    p.add_argument("--seed", type=int, default=0, help="booth seed and bootstrap seed (default 0)")
+    add_seed(p, "booth seed and bootstrap seed (default 0)")
     p.add_argument(
         "--bootstrap", type=int, default=200, help="bootstrap replicates (default 200; 0: none)"
     )
-    p.add_argument(
-        "--workers", type=int, default=None, help="processes for rendering and reconstruction"
-    )
+    add_workers(p)
     p.add_argument("--out", default="eval-identify", help="output folder (default ./eval-identify)")
-    add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def _manifest_captures(entries, calibration, rig, desc):
@@ -98,8 +86,61 @@ def run(args) -> int:
         return _run(args)
 
 
+def _synthetic_captures(args):
+    """Training and test captures of the synthetic booth, and their description."""
+    from facebooth.bench._population import synthetic_train_test
+
+    strangers = args.synthetic // 2 if args.strangers is None else args.strangers
+    _booth_obj, train, test = synthetic_train_test(
+        seed=args.seed,
+        face_model=args.face_model,
+        subjects=args.synthetic,
+        sessions=args.sessions,
+        strangers=strangers,
+        train_people=args.train_people,
+        workers=args.workers,
+    )
+    data = (
+        f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}): {args.synthetic} subjects x "
+        f"{args.sessions} sessions + {strangers} non-mated walkers; training population {args.train_people} "
+        f"other people x {args.sessions} sessions"
+    )
+    return train, test, data
+
+
+def _manifest_captures_of(args):
+    """Training and test captures of the labelled manifests, and their description."""
+    from capture import load_rig, read_manifest
+    from facebooth.booth._calibration_io import load_calibration
+
+    if not args.train_manifest or not args.calibration:
+        raise UsageError("--manifest needs --train-manifest and --calibration")
+    test_entries = read_manifest(args.manifest)
+    train_entries = read_manifest(args.train_manifest)
+    shared = sorted({e.subject for e in test_entries} & {e.subject for e in train_entries})
+    if shared:
+        raise ValueError(
+            f"training and test subjects must be disjoint; {len(shared)} appear in both "
+            f"(e.g. {', '.join(shared[:5])})"
+        )
+    rig = load_rig(args.rig)
+    calibration = load_calibration(args.calibration, rig=rig.name, n_lights=rig.n_lights)
+    train = _manifest_captures(train_entries, calibration, rig, "training")
+    test = _manifest_captures(test_entries, calibration, rig, "test")
+    data = f"manifest {args.manifest} ({len(test_entries)} captures); training manifest {args.train_manifest}"
+    return train, test, data
+
+
+def _failed(captures) -> list[dict]:
+    return [
+        {"subject": r.subject, "session": r.session, "reason": r.reason}
+        for r in captures
+        if r.aligned is None
+    ]
+
+
 def _run(args) -> int:
-    from facebooth.bench._population import describable, synthetic_train_test, trainable
+    from facebooth.bench._population import describable, trainable
     from facebooth.booth import _services as _booth
     from facebooth.outputs._report import write_identification_evaluation
 
@@ -110,43 +151,7 @@ def _run(args) -> int:
         )
     gallery_sessions = set(args.gallery_sessions.split(","))
     probe_sessions = set(args.probe_sessions.split(",")) if args.probe_sessions else None
-    if synthetic:
-        if args.synthetic < 2 or args.sessions < 2 or args.train_people < 4:
-            raise UsageError("need --synthetic >= 2, --sessions >= 2 and --train-people >= 4")
-        strangers = args.synthetic // 2 if args.strangers is None else args.strangers
-        _booth_obj, train, test = synthetic_train_test(
-            seed=args.seed,
-            face_model=args.face_model,
-            subjects=args.synthetic,
-            sessions=args.sessions,
-            strangers=strangers,
-            train_people=args.train_people,
-            workers=args.workers,
-        )
-        data = (
-            f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}): {args.synthetic} subjects x "
-            f"{args.sessions} sessions + {strangers} non-mated walkers; training population {args.train_people} "
-            f"other people x {args.sessions} sessions"
-        )
-    else:
-        if not args.train_manifest or not args.calibration:
-            raise UsageError("--manifest needs --train-manifest and --calibration")
-        from capture import load_rig, read_manifest
-        from facebooth.booth._calibration_io import load_calibration
-
-        test_entries = read_manifest(args.manifest)
-        train_entries = read_manifest(args.train_manifest)
-        shared = sorted({e.subject for e in test_entries} & {e.subject for e in train_entries})
-        if shared:
-            raise ValueError(
-                f"training and test subjects must be disjoint; {len(shared)} appear in both "
-                f"(e.g. {', '.join(shared[:5])})"
-            )
-        rig = load_rig(args.rig)
-        calibration = load_calibration(args.calibration, rig=rig.name, n_lights=rig.n_lights)
-        train = _manifest_captures(train_entries, calibration, rig, "training")
-        test = _manifest_captures(test_entries, calibration, rig, "test")
-        data = f"manifest {args.manifest} ({len(test_entries)} captures); training manifest {args.train_manifest}"
+    train, test, data = _synthetic_captures(args) if synthetic else _manifest_captures_of(args)
     train_ok, train_dropped = trainable(train)
     models = _booth.train_models(
         [r.aligned for r in train_ok], [r.subject for r in train_ok], seed=args.seed
@@ -196,20 +201,12 @@ def _run(args) -> int:
         "subjects": args.synthetic if synthetic else len({r.subject for r in gallery}),
         **result,
     }
-    payload["failed_captures"] = [
-        {"subject": r.subject, "session": r.session, "reason": r.reason}
-        for r in test
-        if r.aligned is None
-    ]
+    payload["failed_captures"] = _failed(test)
     payload["training"] = {
         "people_used": len(set(yt)),
         "captures_used": len(yt),
         "people_dropped": train_dropped,
-        "failed_captures": [
-            {"subject": r.subject, "session": r.session, "reason": r.reason}
-            for r in train
-            if r.aligned is None
-        ],
+        "failed_captures": _failed(train),
     }
     best = payload.get("best_matcher")
     text = (

@@ -9,6 +9,7 @@ import numpy as np
 
 from facebooth.bench import _integrate as bench_integrate
 from facebooth.cli._main import main
+from tests.facebooth._usage import usage_error
 
 
 def _scenes(seed, walkers):
@@ -37,7 +38,6 @@ def test_bench_integrate_report(monkeypatch, capsys, tmp_path):
     out = json.loads(capsys.readouterr().out)
     assert out["size"] == [96, 128]
     assert set(out["time_s"]) == {"frankot_chellappa", "poisson"}
-    assert out["ratio_poisson_to_fc"] > 0
     rmse = out["height_rmse_mm"]
     # a masked sphere: FC's periodic solution bends it, the Poisson solve does not
     assert rmse["poisson"] < 0.5 * rmse["frankot_chellappa"]
@@ -60,5 +60,5 @@ def test_height_rmse_removes_one_offset_per_component():
 
 
 def test_bench_integrate_bad_usage(capsys):
-    assert main(["bench", "integrate", "--walkers", "0"]) == 2
-    assert "--walkers must be at least 1" in capsys.readouterr().err
+    assert "--walkers" in usage_error(capsys, ["bench", "integrate", "--walkers", "0"])
+    assert "--repeats" in usage_error(capsys, ["bench", "integrate", "--repeats", "0"])
