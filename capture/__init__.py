@@ -22,6 +22,7 @@ from capture._flatbed import (
 )
 from capture._flatbed_sim import SimulatedFlatbed, simulate_flatbed
 from capture._frameset import FrameSet
+from capture._imageheader import MAX_IMAGE_PIXELS
 from capture._io import load_frameset, read_image, save_frameset
 from capture._manifest import ManifestEntry, read_manifest, write_manifest
 from capture._register import (
@@ -51,6 +52,7 @@ __all__ = [
     "DiligentNormals",
     "FrameSet",
     "GroundTruth",
+    "MAX_IMAGE_PIXELS",
     "ManifestEntry",
     "PcaFaceModel",
     "PhotometricSet",

@@ -15,7 +15,9 @@ so a load/save round trip is exact.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -23,33 +25,139 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from capture._frameset import FrameSet, full_scale
+from capture._frameset import SUPPORTED_BIT_DEPTHS, FrameSet, full_scale
+from capture._imageheader import MAX_IMAGE_BYTES, ImageHeader, read_header
+from capture._untrusted import (
+    check_text,
+    inside,
+    open_regular,
+    parse_json,
+    read_bounded,
+    read_fd,
+)
 
 FORMAT = "facebooth-frameset"
 VERSION = 1
 MANIFEST = "frameset.json"
 
+MAX_MANIFEST_BYTES = 1024 * 1024
+"""Largest ``frameset.json`` read: 1 MiB."""
+
+MAX_FRAMES = 256
+"""Most lit frames in one frame set."""
+
+MAX_FRAMESET_PIXELS = 100_000_000
+"""Most pixels of one frame set, all frames and the dark frame together (they load as
+float32: 400 MB)."""
+
+_TOP_KEYS = ("format", "version", "rig", "bit_depth", "exposure_s", "frames", "dark", "meta")
+_FRAME_KEYS = ("light", "file", "timestamp", "position_m", "direction")
+_DARK_KEYS = ("file", "timestamp")
+
 
 def read_image(path, *, bit_depth: int | None = None) -> np.ndarray:
     """Read one single-channel frame as float32 linear values (full scale 1.0).
 
+    The header is read first: a file that is not a grey PNG, PGM or TIFF, or larger than
+    :data:`MAX_IMAGE_PIXELS`, is refused before any pixel is decoded.
+
     Parameters
     ----------
     path : path-like
-        PNG (8/16-bit), PGM/PPM or TIFF (8/16-bit or float32).
+        PNG (8/16-bit), PGM or TIFF (8/16-bit or float32).
     bit_depth : int, optional
-        Bit depth of the codes; default: the container's (8 or 16). Float images are
-        returned as they are.
+        Bit depth of the codes; the file must then be an 8-bit image (``bit_depth`` up to
+        8) or a 16-bit one (above 8), and hold no code above ``2**bit_depth - 1``.
+        Default: the container's (8 or 16). Float images are returned as they are.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``path`` does not exist.
+    ValueError
+        The file is not a grey image of a supported kind, too large, truncated, or holds
+        codes above its bit depth.
     """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"frame image not found: {path}")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise ValueError(f"frame image is unreadable (not a PNG, PGM or TIFF?): {path}")
-    if image.ndim != 2:
+    with _opened(path, path, follow=True) as (fd, header):
+        _check_samples(header, path, bit_depth, float_when_undeclared=False)
+        return _decode(fd, path, header, bit_depth)
+
+
+@contextlib.contextmanager
+def _opened(path: Path, shown: Path, *, follow: bool):
+    """The open descriptor of the image ``path`` and its header, closed on exit; ``shown``
+    names the image in messages."""
+    fd = open_regular(path, "frame image", follow=follow)
+    try:
+        size = os.fstat(fd).st_size
+        if size > MAX_IMAGE_BYTES:
+            raise ValueError(
+                f"frame image {shown} is {size} bytes; at most {MAX_IMAGE_BYTES} bytes are read"
+            )
+        header = read_header(lambda offset, n: os.pread(fd, n, offset), size, shown)
+        yield fd, header
+    finally:
+        os.close(fd)
+
+
+def _check_samples(header: ImageHeader, path, bit_depth, *, float_when_undeclared) -> None:
+    """Refuse a header whose samples do not match ``bit_depth`` (None: float frames when
+    ``float_when_undeclared``, else any supported type)."""
+    if header.channels != 1:
         raise ValueError(
-            f"frame image must be single-channel (grey); {path} has shape {image.shape}"
+            f"frame image must be single-channel (grey); {path} is {header.describe()}"
+        )
+    dtype = header.dtype
+    if dtype is None:
+        raise ValueError(
+            f"frame image {path} is {header.describe()}; frames must be 8- or 16-bit "
+            "integer images, or 32-bit float TIFFs"
+        )
+    if bit_depth is None:
+        if float_when_undeclared and dtype.kind != "f":
+            raise ValueError(
+                f"frame image {path} is {header.describe()}, but the frame set declares float "
+                "frames (bit_depth null, stored as float TIFFs); declare its bit_depth"
+            )
+        return
+    container = 8 if bit_depth <= 8 else 16
+    if dtype != np.dtype(np.uint8 if container == 8 else np.uint16):
+        raise ValueError(
+            f"frame image {path} is {header.describe()}; {bit_depth}-bit frames must be "
+            f"stored as {container}-bit integer images"
+        )
+    top = 2**bit_depth - 1
+    if header.maxval is not None and header.maxval not in (255, 65535, top):
+        raise ValueError(
+            f"frame image {path} declares a maximum value of {header.maxval}; "
+            f"{bit_depth}-bit frames hold codes up to {top}"
+        )
+
+
+def _reader(data: bytes):
+    return lambda offset, n: data[offset : offset + n]
+
+
+def _decode(fd: int, path: Path, header: ImageHeader, bit_depth, out=None) -> np.ndarray:
+    """Decode the open image whose header was checked, as float32 (into ``out`` if given)."""
+    raw = read_fd(fd, MAX_IMAGE_BYTES, path, "frame image")
+    if read_header(_reader(raw), len(raw), path) != header:
+        raise ValueError(f"frame image {path} changed while it was read")
+    try:
+        image = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:
+        reason = str(exc).strip().splitlines()[-1].strip()
+        raise ValueError(f"frame image is unreadable: {path} ({reason})") from None
+    del raw
+    if image is None:
+        raise ValueError(f"frame image is unreadable (truncated or corrupt?): {path}")
+    if image.shape != (header.height, header.width) or image.dtype != header.dtype:
+        raise ValueError(
+            f"frame image {path} decodes to {image.dtype} of shape {image.shape}, "
+            f"not the {header.describe()} its header says"
         )
     if image.dtype == np.uint8 or image.dtype == np.uint16:
         depth = bit_depth if bit_depth is not None else (8 if image.dtype == np.uint8 else 16)
@@ -58,10 +166,13 @@ def read_image(path, *, bit_depth: int | None = None) -> np.ndarray:
             raise ValueError(
                 f"frame image {path} holds codes above {int(top)}, the maximum of {depth}-bit data"
             )
-        return (image.astype(np.float32) / np.float32(top)).astype(np.float32)
-    if image.dtype == np.float32 or image.dtype == np.float64:
-        return image.astype(np.float32)
-    raise ValueError(f"frame image {path} has unsupported dtype {image.dtype}")
+        values = (image.astype(np.float32) / np.float32(top)).astype(np.float32)
+    else:
+        values = image.astype(np.float32)
+    if out is None:
+        return values
+    out[...] = values
+    return out
 
 
 def _encode(frame: np.ndarray, bit_depth: int | None) -> np.ndarray:
@@ -142,7 +253,7 @@ def _require(doc: dict, key: str, types, where: str):
     if key not in doc:
         raise ValueError(f"{where}: missing key {key!r}")
     value = doc[key]
-    if not isinstance(value, types):
+    if not isinstance(value, types) or isinstance(value, bool):
         names = (
             types.__name__ if isinstance(types, type) else " or ".join(t.__name__ for t in types)
         )
@@ -150,8 +261,126 @@ def _require(doc: dict, key: str, types, where: str):
     return value
 
 
-def load_frameset(path) -> FrameSet:
+def _known_keys(doc: dict, allowed, where: str) -> None:
+    unknown = sorted(set(doc) - set(allowed))
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown} (expected some of {list(allowed)})")
+
+
+def _number(value, where: str) -> float | None:
+    """A finite JSON number, or None for null/absent."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{where} must be a number; got {type(value).__name__}")
+    return float(value)
+
+
+def _vector(value, where: str) -> list[float] | None:
+    if value is None:
+        return None
+    if not isinstance(value, list) or len(value) != 3:
+        raise ValueError(f"{where} must be a list of 3 numbers; got {value!r:.60}")
+    return [_number(v, f"{where}[{k}]") for k, v in enumerate(value)]
+
+
+def _parse_document(doc, where: str) -> dict:
+    """Check ``frameset.json``'s keys and types; the frame records as tuples."""
+    if not isinstance(doc, dict):
+        raise ValueError(f"{where}: must hold a JSON object; got a JSON {type(doc).__name__}")
+    if doc.get("format") != FORMAT:
+        raise ValueError(f"{where}: 'format' must be {FORMAT!r}; got {doc.get('format')!r:.60}")
+    version = doc.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version != VERSION:
+        raise ValueError(
+            f"{where}: unsupported version {version!r:.60} (this facebooth reads version {VERSION})"
+        )
+    _known_keys(doc, _TOP_KEYS, where)
+    bit_depth = doc.get("bit_depth")
+    if bit_depth is not None and (
+        isinstance(bit_depth, bool) or bit_depth not in SUPPORTED_BIT_DEPTHS
+    ):
+        raise ValueError(
+            f"{where}: 'bit_depth' must be one of {SUPPORTED_BIT_DEPTHS} or null; "
+            f"got {bit_depth!r:.60}"
+        )
+    exposure = _number(doc.get("exposure_s"), f"{where}: 'exposure_s'")
+    if exposure is not None and not exposure > 0:
+        raise ValueError(f"{where}: 'exposure_s' must be positive; got {exposure!r}")
+    records = _require(doc, "frames", list, where)
+    if not records:
+        raise ValueError(f"{where}: 'frames' is empty")
+    if len(records) > MAX_FRAMES:
+        raise ValueError(f"{where}: 'frames' lists {len(records)} frames; at most {MAX_FRAMES}")
+    frames = []
+    for i, rec in enumerate(records):
+        w = f"{where}: frames[{i}]"
+        if not isinstance(rec, dict):
+            raise ValueError(f"{w} must be an object; got {type(rec).__name__}")
+        _known_keys(rec, _FRAME_KEYS, w)
+        light = check_text(_require(rec, "light", str, w), f"{w} 'light'", max_length=64)
+        frames.append(
+            (
+                light,
+                _require(rec, "file", str, w),
+                _number(rec.get("timestamp"), f"{w} 'timestamp'"),
+                _vector(rec.get("position_m"), f"{w} 'position_m'"),
+                _vector(rec.get("direction"), f"{w} 'direction'"),
+            )
+        )
+    if len(frames) < 3:
+        raise ValueError(
+            f"{where}: 'frames' must hold at least 3 lit frames for photometric stereo; "
+            f"got {len(frames)}"
+        )
+    ids = [f[0] for f in frames]
+    if len(set(ids)) != len(ids):
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        raise ValueError(f"{where}: light ids must be unique; {dup} appear more than once")
+    dark = doc.get("dark")
+    if dark is not None:
+        if not isinstance(dark, dict):
+            raise ValueError(f"{where}: 'dark' must be an object or null")
+        _known_keys(dark, _DARK_KEYS, f"{where}: dark")
+        dark = (
+            _require(dark, "file", str, f"{where}: dark"),
+            _number(dark.get("timestamp"), f"{where}: dark 'timestamp'"),
+        )
+    meta = doc.get("meta", {})
+    if not isinstance(meta, dict):
+        raise ValueError(f"{where}: 'meta' must be an object")
+    rig = doc.get("rig", "unknown")
+    if not isinstance(rig, str):
+        raise ValueError(f"{where}: 'rig' must be a string")
+    check_text(rig, f"{where}: 'rig'")
+    return {
+        "bit_depth": bit_depth,
+        "exposure_s": doc.get("exposure_s"),
+        "frames": frames,
+        "dark": dark,
+        "meta": meta,
+        "rig": rig,
+    }
+
+
+def load_frameset(path, *, rig=None) -> FrameSet:
     """Read a frame set folder written by :func:`save_frameset` (or by a booth).
+
+    Nothing is decoded before ``frameset.json`` has been checked (at most
+    :data:`MAX_MANIFEST_BYTES`, a JSON object with the expected keys and types) and every
+    image's header read: each must be a grey image inside the folder (no absolute path, no
+    ``..``, no symbolic link leading out), of the declared bit depth (a 12-bit set is
+    stored as 16-bit images, an 8-bit set as 8-bit ones, a set without a bit depth as float
+    TIFFs), all of one size, that of ``rig`` when given, within :data:`MAX_IMAGE_PIXELS`
+    each and :data:`MAX_FRAMESET_PIXELS` together.
+
+    Parameters
+    ----------
+    path : path-like
+        The frame set folder.
+    rig : Rig, optional
+        The rig that took the frames; when given, every image must be of its
+        ``image_size``.
 
     Raises
     ------
@@ -164,59 +393,50 @@ def load_frameset(path) -> FrameSet:
     manifest = path / MANIFEST
     if not path.is_dir():
         raise FileNotFoundError(f"frame set folder not found: {path}")
-    if not manifest.is_file():
+    if not (manifest.exists() or manifest.is_symlink()):
         raise FileNotFoundError(f"frame set folder {path} has no {MANIFEST}")
-    try:
-        doc = json.loads(manifest.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{manifest}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
     where = str(manifest)
-    if not isinstance(doc, dict):
-        raise ValueError(f"{where}: must hold a JSON object")
-    if doc.get("format") != FORMAT:
-        raise ValueError(f"{where}: 'format' must be {FORMAT!r}; got {doc.get('format')!r}")
-    version = doc.get("version")
-    if version != VERSION:
-        raise ValueError(
-            f"{where}: unsupported version {version!r} (this facebooth reads version {VERSION})"
-        )
-    bit_depth = doc.get("bit_depth")
-    if bit_depth is not None and not isinstance(bit_depth, int):
-        raise ValueError(f"{where}: 'bit_depth' must be an integer or null; got {bit_depth!r}")
-    records = _require(doc, "frames", list, where)
-    if not records:
-        raise ValueError(f"{where}: 'frames' is empty")
-    frames, ids, stamps, positions, directions = [], [], [], [], []
-    for i, rec in enumerate(records):
-        w = f"{where}: frames[{i}]"
-        if not isinstance(rec, dict):
-            raise ValueError(f"{w} must be an object")
-        ids.append(_require(rec, "light", str, w))
-        fname = _require(rec, "file", str, w)
-        image = read_image(path / fname, bit_depth=bit_depth)
-        if frames and image.shape != frames[0].shape:
+    folder = path.resolve()
+    real = inside(folder, MANIFEST, "frame set manifest", where)
+    doc = _parse_document(
+        parse_json(
+            read_bounded(real, MAX_MANIFEST_BYTES, "frame set manifest", follow=False), where
+        ),
+        where,
+    )
+    bit_depth = doc["bit_depth"]
+    files = [(f"frames[{i}]", rec[1]) for i, rec in enumerate(doc["frames"])]
+    if doc["dark"] is not None:
+        files.append(("dark", doc["dark"][0]))
+    with contextlib.ExitStack() as stack:
+        opened, seen = [], {}
+        for label, fname in files:
+            image_path = inside(folder, fname, "frame image", f"{where}: {label} 'file'")
+            if image_path in seen:
+                raise ValueError(
+                    f"{where}: {label} names {fname!r}, the image of {seen[image_path]} already"
+                )
+            seen[image_path] = label
+            shown = path / fname
+            fd, header = stack.enter_context(_opened(image_path, shown, follow=False))
+            _check_samples(header, shown, bit_depth, float_when_undeclared=True)
+            _check_size(header, shown, label, opened, files, rig)
+            opened.append((fd, shown, header))
+        height, width = opened[0][2].height, opened[0][2].width
+        if len(opened) * height * width > MAX_FRAMESET_PIXELS:
             raise ValueError(
-                f"frames differ in size: {fname} is {image.shape[1]}x{image.shape[0]}, "
-                f"{records[0]['file']} is {frames[0].shape[1]}x{frames[0].shape[0]}"
+                f"{where}: {len(opened)} images of {width}x{height} pixels exceed the limit of "
+                f"{MAX_FRAMESET_PIXELS / 1e6:g} megapixels per frame set"
             )
-        frames.append(image)
-        stamps.append(rec.get("timestamp"))
-        positions.append(rec.get("position_m"))
-        directions.append(rec.get("direction"))
-    dark = None
-    dark_ts = None
-    dark_rec = doc.get("dark")
-    if dark_rec is not None:
-        if not isinstance(dark_rec, dict):
-            raise ValueError(f"{where}: 'dark' must be an object or null")
-        fname = _require(dark_rec, "file", str, f"{where}: dark")
-        dark = read_image(path / fname, bit_depth=bit_depth)
-        if dark.shape != frames[0].shape:
-            raise ValueError(
-                f"dark frame {fname} is {dark.shape[1]}x{dark.shape[0]}; the frames are "
-                f"{frames[0].shape[1]}x{frames[0].shape[0]}"
-            )
-        dark_ts = dark_rec.get("timestamp")
+        n = len(doc["frames"])
+        frames = np.empty((n, height, width), dtype=np.float32)
+        for i, (fd, shown, header) in enumerate(opened[:n]):
+            _decode(fd, shown, header, bit_depth, out=frames[i])
+        dark = None
+        if doc["dark"] is not None:
+            fd, shown, header = opened[n]
+            dark = _decode(fd, shown, header, bit_depth)
+    dark_ts = doc["dark"][1] if doc["dark"] is not None else None
 
     def _all_or_none(values, name):
         if all(v is None for v in values):
@@ -225,22 +445,40 @@ def load_frameset(path) -> FrameSet:
             raise ValueError(f"{where}: '{name}' is given for some frames but not all")
         return np.asarray(values, dtype=np.float64)
 
-    meta = doc.get("meta", {})
-    if not isinstance(meta, dict):
-        raise ValueError(f"{where}: 'meta' must be an object")
-    rig = doc.get("rig", "unknown")
-    if not isinstance(rig, str):
-        raise ValueError(f"{where}: 'rig' must be a string")
+    records = doc["frames"]
     return FrameSet(
-        frames=np.stack(frames),
-        light_ids=tuple(ids),
-        rig=rig,
+        frames=frames,
+        light_ids=tuple(r[0] for r in records),
+        rig=doc["rig"],
         dark=dark,
-        light_positions=_all_or_none(positions, "position_m"),
-        light_directions=_all_or_none(directions, "direction"),
-        timestamps=_all_or_none(stamps, "timestamp"),
+        light_positions=_all_or_none([r[3] for r in records], "position_m"),
+        light_directions=_all_or_none([r[4] for r in records], "direction"),
+        timestamps=_all_or_none([r[2] for r in records], "timestamp"),
         dark_timestamp=dark_ts,
-        exposure_s=doc.get("exposure_s"),
+        exposure_s=doc["exposure_s"],
         bit_depth=bit_depth,
-        meta=meta,
+        meta=doc["meta"],
     )
+
+
+def _check_size(header: ImageHeader, shown: Path, label: str, opened, files, rig) -> None:
+    """Refuse an image of another size than the rig's or the first frame's."""
+    size = (header.width, header.height)
+    if rig is not None and size != tuple(rig.image_size):
+        raise ValueError(
+            f"frame image {shown} is {size[0]}x{size[1]} pixels; rig {rig.name!r} takes "
+            f"{rig.image_size[0]}x{rig.image_size[1]}"
+        )
+    if not opened:
+        return
+    first = opened[0][2]
+    if size != (first.width, first.height):
+        if label == "dark":
+            raise ValueError(
+                f"dark frame {files[-1][1]} is {size[0]}x{size[1]}; the frames are "
+                f"{first.width}x{first.height}"
+            )
+        raise ValueError(
+            f"frames differ in size: {files[len(opened)][1]} is {size[0]}x{size[1]}, "
+            f"{files[0][1]} is {first.width}x{first.height}"
+        )

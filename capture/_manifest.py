@@ -13,6 +13,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from capture._untrusted import check_text, parse_json, read_bounded
+
 
 @dataclass(frozen=True)
 class ManifestEntry:
@@ -24,31 +26,67 @@ class ManifestEntry:
     truth: Path | None = None
 
 
-def read_manifest(path) -> list[ManifestEntry]:
-    """Read a CSV or JSON manifest; paths come back absolute."""
+MAX_MANIFEST_BYTES = 16 * 1024 * 1024
+"""Largest manifest read: 16 MiB (some 100,000 rows)."""
+
+
+def read_manifest(path, *, allow_outside=None) -> list[ManifestEntry]:
+    """Read a CSV or JSON manifest; paths come back absolute.
+
+    Every row's path (and truth) must lie inside the manifest's folder once resolved
+    (symbolic links followed), or inside ``allow_outside`` when it is given.
+
+    Parameters
+    ----------
+    path : path-like
+        The manifest: ``.json`` for JSON, anything else for CSV (UTF-8).
+    allow_outside : path-like, optional
+        An existing folder outside the manifest's where rows may point too (e.g. a
+        shared data set). Default: none.
+
+    Raises
+    ------
+    FileNotFoundError
+        The manifest is missing.
+    ValueError
+        The manifest is malformed, larger than :data:`MAX_MANIFEST_BYTES`, or a row lacks
+        a field or points outside the allowed folders.
+    """
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"manifest not found: {path}")
     base = path.parent
-    text = path.read_text()
+    roots = [base.resolve()]
+    if allow_outside is not None:
+        extra = Path(allow_outside)
+        if not extra.is_dir():
+            raise ValueError(f"allow_outside must be an existing folder; got {allow_outside!r}")
+        roots.append(extra.resolve())
+    where = f"manifest {path}"
+    raw = read_bounded(path, MAX_MANIFEST_BYTES, "manifest")
     if path.suffix.lower() == ".json":
-        try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ValueError(
-                f"manifest {path}: not valid JSON ({exc.msg} at line {exc.lineno})"
-            ) from None
+        doc = parse_json(raw, where)
         rows = doc.get("entries") if isinstance(doc, dict) else None
         if not isinstance(rows, list):
             raise ValueError(f"manifest {path}: expected an object with an 'entries' list")
     else:
-        reader = csv.DictReader(io.StringIO(text))
-        needed = {"subject", "session", "path"}
-        if reader.fieldnames is None or not needed <= set(reader.fieldnames):
+        try:
+            text = raw.decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
             raise ValueError(
-                f"manifest {path}: header must name subject, session and path; got {reader.fieldnames}"
-            )
-        rows = list(reader)
+                f"{where}: not UTF-8 text (invalid byte at offset {exc.start})"
+            ) from None
+        try:
+            reader = csv.DictReader(io.StringIO(text))
+            needed = {"subject", "session", "path"}
+            if reader.fieldnames is None or not needed <= set(reader.fieldnames):
+                raise ValueError(
+                    f"manifest {path}: header must name subject, session and path; "
+                    f"got {reader.fieldnames}"
+                )
+            rows = list(reader)
+        except csv.Error as exc:
+            raise ValueError(f"{where}: not valid CSV ({exc})") from None
     entries = []
     for i, row in enumerate(rows):
         if not isinstance(row, dict) or not all(
@@ -58,13 +96,38 @@ def read_manifest(path) -> list[ManifestEntry]:
         truth = row.get("truth") or None
         entries.append(
             ManifestEntry(
-                subject=str(row["subject"]),
-                session=str(row["session"]),
-                path=(base / row["path"]).resolve(),
-                truth=(base / truth).resolve() if truth else None,
+                subject=_label(row["subject"], f"{where}: entry {i} subject"),
+                session=_label(row["session"], f"{where}: entry {i} session"),
+                path=_allowed(base, row["path"], roots, f"{where}: entry {i} path"),
+                truth=_allowed(base, truth, roots, f"{where}: entry {i} truth") if truth else None,
             )
         )
     return entries
+
+
+def _label(value, where: str) -> str:
+    if isinstance(value, int) and not isinstance(value, bool):
+        value = str(value)
+    return check_text(value, where)
+
+
+def _allowed(base: Path, value, roots, where: str) -> Path:
+    """``value`` (relative to ``base`` or absolute) resolved; refused outside ``roots``."""
+    if not isinstance(value, str):
+        raise ValueError(f"{where} must be a string; got {type(value).__name__}")
+    if "\x00" in value:
+        raise ValueError(f"{where} holds a NUL character: {value!r:.80}")
+    try:
+        resolved = (base / value).resolve()
+    except (OSError, RuntimeError, ValueError) as exc:  # a link loop, an unencodable name
+        raise ValueError(f"{where} {value!r:.80} cannot be resolved ({exc})") from None
+    if not any(resolved.is_relative_to(root) for root in roots):
+        allowed = " or ".join(str(r) for r in roots)
+        raise ValueError(
+            f"{where} {value!r:.80} resolves to {resolved}, outside {allowed} "
+            "(pass allow_outside=DIR to read rows from DIR)"
+        )
+    return resolved
 
 
 def write_manifest(entries, path) -> Path:

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from capture._untrusted import parse_json, read_bounded
+
 
 @dataclass(frozen=True, eq=False)
 class Rig:
@@ -65,11 +67,11 @@ class Rig:
                 f"image_size must be (width, height) of at least 8 pixels; got {self.image_size!r}"
             )
         object.__setattr__(self, "image_size", size)
-        if not (float(self.focal_px) > 0):
+        if not (0 < float(self.focal_px) < np.inf):
             raise ValueError(f"focal_px must be positive; got {self.focal_px!r}")
         object.__setattr__(self, "focal_px", float(self.focal_px))
         pp = tuple(float(v) for v in self.principal_point)
-        if len(pp) != 2:
+        if len(pp) != 2 or not np.all(np.isfinite(pp)):
             raise ValueError(f"principal_point must be (cx, cy); got {self.principal_point!r}")
         object.__setattr__(self, "principal_point", pp)
         pos = np.asarray(self.light_positions, dtype=np.float64)
@@ -84,22 +86,26 @@ class Rig:
             raise ValueError(f"light_ids must be {n} unique names; got {list(ids)}")
         object.__setattr__(self, "light_ids", ids)
         inten = np.asarray(self.light_intensities, dtype=np.float64)
-        if inten.shape != (n,) or not np.all(inten > 0):
+        if inten.shape != (n,) or not np.all((inten > 0) & np.isfinite(inten)):
             raise ValueError(
                 f"light_intensities must be {n} positive numbers; got {inten.tolist()}"
             )
         object.__setattr__(self, "light_intensities", inten)
-        if not (float(self.subject_distance_m) > 0):
+        if not (0 < float(self.subject_distance_m) < np.inf):
             raise ValueError(
                 f"subject_distance_m must be positive; got {self.subject_distance_m!r}"
             )
         object.__setattr__(self, "subject_distance_m", float(self.subject_distance_m))
         rot = np.asarray(self.camera_rotation, dtype=np.float64)
-        if rot.shape != (3, 3) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6):
+        if (
+            rot.shape != (3, 3)
+            or not np.all(np.isfinite(rot))
+            or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6)
+        ):
             raise ValueError("camera_rotation must be a 3x3 rotation matrix")
         object.__setattr__(self, "camera_rotation", rot)
         cpos = np.asarray(self.camera_position_m, dtype=np.float64)
-        if cpos.shape != (3,):
+        if cpos.shape != (3,) or not np.all(np.isfinite(cpos)):
             raise ValueError(f"camera_position_m must have 3 coordinates; got shape {cpos.shape}")
         object.__setattr__(self, "camera_position_m", cpos)
 
@@ -171,11 +177,14 @@ class Rig:
             )
         except KeyError as exc:
             raise ValueError(f"{where}: missing key {exc.args[0]!r}") from None
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise ValueError(f"{where}: {exc}") from None
 
 
 DEFAULT_RIG_NAME = "photoface-default"
+
+MAX_RIG_BYTES = 1024 * 1024
+"""Largest rig file read: 1 MiB."""
 
 
 def load_rig(path_or_name) -> Rig:
@@ -192,16 +201,20 @@ def load_rig(path_or_name) -> Rig:
         raise FileNotFoundError(
             f"rig file not found: {path} (or use the built-in rig {DEFAULT_RIG_NAME!r})"
         )
-    raw = path.read_text()
-    try:
-        if path.suffix.lower() == ".toml":
-            doc = tomllib.loads(raw)
-        else:
-            doc = json.loads(raw)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(
-            f"rig file {path} is not valid {path.suffix.lstrip('.').upper() or 'JSON'}: {exc}"
-        ) from None
+    raw = read_bounded(path, MAX_RIG_BYTES, "rig file")
+    if path.suffix.lower() == ".toml":
+        try:
+            doc = tomllib.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            raise ValueError(
+                f"rig file {path} is not UTF-8 text (invalid byte at offset {exc.start})"
+            ) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ValueError(f"rig file {path} is not valid TOML: {exc}") from None
+        except RecursionError:
+            raise ValueError(f"rig file {path}: TOML nested too deeply") from None
+    else:
+        doc = parse_json(raw, f"rig file {path}")
     if not isinstance(doc, dict):
         raise ValueError(f"rig file {path} must hold an object")
     return Rig.from_dict(doc, where=str(path))
