@@ -27,7 +27,10 @@ class ManifestEntry:
 
 
 MAX_MANIFEST_BYTES = 16 * 1024 * 1024
-"""Largest manifest read: 16 MiB (some 100,000 rows)."""
+"""Largest manifest read: 16 MiB."""
+
+MAX_MANIFEST_ROWS = 100_000
+"""Most rows of one manifest (each path is resolved: some 25 µs a row)."""
 
 
 def read_manifest(path, *, allow_outside=None) -> list[ManifestEntry]:
@@ -49,7 +52,8 @@ def read_manifest(path, *, allow_outside=None) -> list[ManifestEntry]:
     FileNotFoundError
         The manifest is missing.
     ValueError
-        The manifest is malformed, larger than :data:`MAX_MANIFEST_BYTES`, or a row lacks
+        The manifest is malformed, larger than :data:`MAX_MANIFEST_BYTES` or
+        :data:`MAX_MANIFEST_ROWS`, or a row lacks
         a field or points outside the allowed folders.
     """
     path = Path(path)
@@ -69,6 +73,8 @@ def read_manifest(path, *, allow_outside=None) -> list[ManifestEntry]:
         rows = doc.get("entries") if isinstance(doc, dict) else None
         if not isinstance(rows, list):
             raise ValueError(f"manifest {path}: expected an object with an 'entries' list")
+        if len(rows) > MAX_MANIFEST_ROWS:
+            raise ValueError(f"{where}: {len(rows)} entries; at most {MAX_MANIFEST_ROWS}")
     else:
         try:
             text = raw.decode("utf-8-sig")
@@ -84,7 +90,11 @@ def read_manifest(path, *, allow_outside=None) -> list[ManifestEntry]:
                     f"manifest {path}: header must name subject, session and path; "
                     f"got {reader.fieldnames}"
                 )
-            rows = list(reader)
+            rows = []
+            for row in reader:
+                if len(rows) == MAX_MANIFEST_ROWS:
+                    raise ValueError(f"{where}: more than {MAX_MANIFEST_ROWS} rows")
+                rows.append(row)
         except csv.Error as exc:
             raise ValueError(f"{where}: not valid CSV ({exc})") from None
     entries = []

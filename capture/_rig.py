@@ -61,7 +61,10 @@ class Rig:
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"rig name must be a non-empty string; got {self.name!r}")
-        size = tuple(int(v) for v in self.image_size)
+        try:
+            size = tuple(int(v) for v in self.image_size)
+        except (TypeError, ValueError, OverflowError):
+            size = ()
         if len(size) != 2 or min(size) < 8:
             raise ValueError(
                 f"image_size must be (width, height) of at least 8 pixels; got {self.image_size!r}"

@@ -38,7 +38,15 @@ def open_regular(path: Path, what: str, *, follow: bool = True) -> int:
     try:
         mode = os.fstat(fd).st_mode
         if not stat.S_ISREG(mode):
-            kind = "a folder" if stat.S_ISDIR(mode) else "not a regular file"
+            kind = (
+                "a folder"
+                if stat.S_ISDIR(mode)
+                else "a FIFO"
+                if stat.S_ISFIFO(mode)
+                else "a device"
+                if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+                else "a socket"
+            )
             raise ValueError(f"{what} {path} must be a regular file; it is {kind}")
         os.set_blocking(fd, True)
     except BaseException:

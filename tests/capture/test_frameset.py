@@ -1,6 +1,10 @@
 """Frame sets: validation, quality figures, and the on-disk round trip."""
 
 import json
+import struct
+import time
+import tracemalloc
+import zlib
 
 import cv2
 import numpy as np
@@ -192,3 +196,149 @@ def test_validation_messages_name_the_field():
         FrameSet(frames=frames, light_ids=("a", "b", "c"), dark=np.zeros((3, 3)))
     with pytest.raises(ValueError, match=r"frames must have shape \(n_lights, H, W\)"):
         FrameSet(frames=np.ones((4, 4)), light_ids=("a",))
+
+
+# Bounded input (issue 17): each of these failed on the code before it.
+
+
+def test_json_that_is_not_an_object_or_too_deep_gives_one_line_value_error(tmp_path):
+    folder = _write_set(tmp_path, _imgs())
+    for text in ("[]", "[" * 100_000, "[" * 100_000 + "]" * 100_000, b"\xff\xfe{"):
+        raw = text if isinstance(text, bytes) else text.encode()
+        (folder / "frameset.json").write_bytes(raw)
+        with pytest.raises(ValueError, match="JSON object|nested too deeply|UTF-8") as info:
+            load_frameset(folder)
+        assert "\n" not in str(info.value)
+
+
+def _zero_png(width, height):
+    z = zlib.compressobj(9)
+    row = bytes(width + 1)
+    idat = b"".join(z.compress(row) for _ in range(height)) + z.flush()
+
+    def chunk(kind, data):
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
+def test_image_size_is_read_from_the_header_before_decoding(tmp_path):
+    folder = _write_set(tmp_path, _imgs())
+    bomb = _zero_png(20000, 20000)  # 389 KB for 400 megapixels
+    assert len(bomb) < 500_000
+    (folder / "f1.png").write_bytes(bomb)
+    tracemalloc.start()
+    start = time.perf_counter()
+    try:
+        with pytest.raises(
+            ValueError, match=r"f1.png: 20000x20000 pixels .* limit of 50 megapixels"
+        ):
+            load_frameset(folder)
+        with pytest.raises(ValueError, match="limit of 50 megapixels"):
+            read_image(folder / "f1.png")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert time.perf_counter() - start < 1.0
+    assert peak < 20_000_000
+
+
+def test_frames_are_checked_against_the_rig_size(tmp_path):
+    from capture import default_rig
+
+    rig = default_rig()
+    folder = _write_set(tmp_path, _imgs())
+    with pytest.raises(ValueError, match=r"f0.png is 10x8 pixels; rig 'photoface-default' takes"):
+        load_frameset(folder, rig=rig)
+    w, h = rig.image_size
+    (tmp_path / "ok").mkdir()
+    big = _write_set(tmp_path / "ok", _imgs(shape=(h, w)))
+    assert load_frameset(big, rig=rig).shape == (h, w)
+
+
+@pytest.mark.parametrize(
+    ("name", "message"),
+    [
+        ("../other/set/f0.png", r"must stay inside .* \(with '\.\.'\)"),
+        ("{other}/f0.png", "got absolute"),
+        ("link.png", "symbolic link leading outside"),
+    ],
+)
+def test_frame_paths_stay_inside_the_folder(tmp_path, name, message):
+    (tmp_path / "other").mkdir()
+    other = _write_set(tmp_path / "other", _imgs())  # another walker's valid images
+    folder = _write_set(tmp_path, _imgs())
+    (folder / "link.png").symlink_to(other / "f0.png")
+    doc = json.loads((folder / "frameset.json").read_text())
+    doc["frames"][0]["file"] = name.format(other=other)
+    (folder / "frameset.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=message):
+        load_frameset(folder)
+
+
+def test_symlink_inside_the_folder_is_followed(tmp_path):
+    folder = _write_set(tmp_path, _imgs())
+    (folder / "sub").mkdir()
+    (folder / "f0.png").rename(folder / "sub" / "f0.png")
+    (folder / "f0.png").symlink_to(folder / "sub" / "f0.png")
+    assert load_frameset(folder).frames[0, 0, 0] == pytest.approx(100 / 255)
+
+
+@pytest.mark.parametrize(
+    ("bit_depth", "image", "message"),
+    [
+        (12, np.full((8, 10), 100, np.uint8), "12-bit frames must be stored as 16-bit"),
+        (8, np.full((8, 10), 100, np.uint16), "8-bit frames must be stored as 8-bit"),
+        (None, np.full((8, 10), 100, np.uint16), "declares float frames"),
+        (12, np.full((8, 10), 0.5, np.float32), "12-bit frames must be stored as 16-bit"),
+    ],
+)
+def test_declared_bit_depth_must_match_the_file(tmp_path, bit_depth, image, message):
+    ext = "tif" if image.dtype == np.float32 else "png"
+    folder = tmp_path / "set"
+    folder.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(folder / f"f{i}.{ext}"), image)
+    doc = {
+        "format": "facebooth-frameset",
+        "version": 1,
+        "bit_depth": bit_depth,
+        "frames": [{"light": f"L{i}", "file": f"f{i}.{ext}"} for i in range(3)],
+    }
+    (folder / "frameset.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=message):
+        load_frameset(folder)
+
+
+@pytest.mark.parametrize("bit_depth", [10, 14])
+def test_round_trip_of_other_depths(tmp_path, bit_depth):
+    fs = _frameset(bit_depth)
+    back = load_frameset(save_frameset(fs, tmp_path / "fs"))
+    np.testing.assert_array_equal(back.frames, fs.frames)
+    assert back.bit_depth == bit_depth
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"exposure_s": "fast"}, "'exposure_s' must be a number"),
+        ({"version": True}, "unsupported version True"),
+        ({"extra": 1}, r"unknown keys \['extra'\]"),
+        ({"frames": [{"light": "L", "file": f"f{i}.png"} for i in range(3)]}, "unique"),
+        (
+            {
+                "frames": [
+                    {"light": f"L{i}", "file": "f0.png", "position_m": [{}, 0, 0]} for i in range(3)
+                ]
+            },
+            "must be a number",
+        ),
+    ],
+)
+def test_wrong_types_are_refused_before_any_image_is_read(tmp_path, change, message):
+    folder = _write_set(tmp_path, _imgs(), change)
+    with pytest.raises(ValueError, match=message):
+        load_frameset(folder)
