@@ -11,6 +11,12 @@ Integer frames of bit depth ``b`` hold codes ``0 .. 2**b - 1`` (a 12-bit frame i
 16-bit PNG holds codes up to 4095) and load as ``code / (2**b - 1)``; float frames are
 32-bit float TIFFs and load unchanged. Saving a loaded frame set writes the same codes,
 so a load/save round trip is exact.
+
+A frame set may come from anywhere (an inbox, another machine), so loading trusts nothing
+in it: ``frameset.json`` is read only up to :data:`MAX_MANIFEST_BYTES` and must be a JSON
+object of the keys above; every image path stays inside the folder; every image's header
+(size, channels, sample type) is read and checked before any image is decoded. Each
+refusal is a one-line ``ValueError`` (or ``FileNotFoundError``) naming the file.
 """
 
 from __future__ import annotations
