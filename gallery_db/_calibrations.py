@@ -114,13 +114,13 @@ class Calibrations(Store):
 
     def calibration(self, calibration_id: int) -> StoredCalibration:
         """A stored calibration with its arrays; :class:`NotFoundError` when there is none."""
-        with self._session() as s:
+        with self._read("reading a calibration") as s:
             return _stored_calibration(CALIBRATIONS.get(s, calibration_id))
 
     def active_calibration(self, rig: str) -> StoredCalibration:
         """The active calibration of ``rig``; :class:`NotFoundError` when it has none."""
         check_name("rig", rig)
-        with self._session() as s:
+        with self._read("reading the active calibration") as s:
             cal = CALIBRATIONS.active(s, rig)
             if cal is None:
                 raise NotFoundError(
@@ -133,7 +133,7 @@ class Calibrations(Store):
         """Stored calibrations (newest first), optionally of one rig, without their arrays."""
         if rig is not None:
             check_name("rig", rig)
-        with self._session() as s:
+        with self._read("listing calibrations") as s:
             return [
                 CalibrationInfo(
                     **_calibration_fields(c),

@@ -9,14 +9,16 @@ not the revision it was written for, and says to run ``facebooth db upgrade``.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
+import re
 from pathlib import Path
 
 import sqlalchemy as sa
 from sqlalchemy.engine import URL, Engine, make_url
 from sqlalchemy.pool import StaticPool
 
-from gallery_db._errors import GalleryError, SchemaVersionError
+from gallery_db._errors import GalleryError, GalleryUnavailableError, SchemaVersionError
 
 DEFAULT_DB = "facebooth.sqlite"
 """The SQLite file used when neither ``--db`` nor ``FACEBOOTH_DB`` names a database."""
@@ -43,10 +45,15 @@ def resolve_url(url: str | os.PathLike | URL | None = None) -> URL:
     else:
         try:
             parsed = make_url(url)
-        except sa.exc.ArgumentError as exc:
+        except (sa.exc.ArgumentError, ValueError):  # ValueError: a port that is no number
             raise ValueError(
-                f"db must be a database URL or a SQLite file path; got {url!r}"
-            ) from exc
+                f"db must be a database URL or a SQLite file path; got {redact(url)!r}"
+            ) from None  # the parser's message repeats the URL with its password
+        if parsed.host is not None and "@" in parsed.host:
+            raise ValueError(
+                "db: a '@' in the password must be written %40 (percent-encoded); "
+                f"got {describe_url(parsed)!r}"
+            )
     if parsed.drivername in ("postgresql", "postgres"):
         parsed = parsed.set(drivername="postgresql+psycopg")
     backend = parsed.get_backend_name()
@@ -58,13 +65,52 @@ def resolve_url(url: str | os.PathLike | URL | None = None) -> URL:
     return parsed
 
 
+# ``user:password@`` wherever it stands in a text (a URL, a mistyped URL taken as a SQLite
+# path, a driver's message): the password runs to the last ``@`` before a ``/``, a quote or
+# a space, so an unescaped ``@`` inside it is hidden too.
+_USER_PASSWORD = re.compile(
+    r"(?P<user>(?:^|(?<=[/\s'\"(]))[^/\s:@'\"(]*):(?P<password>[^\s/'\"]*)@"
+)
+# ``password=...`` in a query string or a libpq connection string.
+_PASSWORD_PARAMETER = re.compile(r"(?i)(?P<key>\b(?:ssl)?password\s*=\s*)(?P<value>[^&\s'\"]*)")
+_SECRET_QUERY_KEYS = ("password", "sslpassword")
+
+
+def redact(text: str, url: URL | None = None) -> str:
+    """``text`` with every password it may hold replaced by ``***``, for messages.
+
+    Hides ``user:password@`` and ``password=...`` wherever they stand (also in a mistyped
+    URL that was taken as a file path, or in a driver's message), and every occurrence of
+    the password and secret query values of ``url``.
+    """
+    text = _USER_PASSWORD.sub(lambda m: f"{m['user']}:***@", str(text))
+    text = _PASSWORD_PARAMETER.sub(lambda m: f"{m['key']}***", text)
+    if url is not None:
+        secrets = [url.password] if url.password else []
+        for key in _SECRET_QUERY_KEYS:
+            value = url.query.get(key)
+            secrets += [value] if isinstance(value, str) else list(value or ())
+        for secret in sorted({str(s) for s in secrets if s}, key=len, reverse=True):
+            text = text.replace(secret, "***")
+    return text
+
+
 def describe_url(url: str | URL) -> str:
-    """The URL as text with any password hidden, for messages."""
-    return (
-        make_url(url).render_as_string(hide_password=True)
-        if isinstance(url, str)
-        else (url.render_as_string(hide_password=True))
-    )
+    """The URL as text with any password hidden (also in its query), for messages.
+
+    A SQLite URL is shown with its path as it is (not percent-encoded), so that the text
+    can be passed back as ``--db``.
+    """
+    if isinstance(url, str):
+        try:
+            url = make_url(url)
+        except (sa.exc.ArgumentError, ValueError):
+            return redact(url)
+    if url.get_backend_name() == "sqlite":
+        return redact(f"{url.drivername}:///{url.database or ''}", url)
+    query = {k: ("***" if k in _SECRET_QUERY_KEYS else v) for k, v in url.query.items()}
+    shown = url.set(query=query).render_as_string(hide_password=True)
+    return redact(shown.replace("%2A%2A%2A", "***"), url)
 
 
 def sqlite_path(url: URL) -> Path | None:
@@ -74,11 +120,18 @@ def sqlite_path(url: URL) -> Path | None:
     return Path(url.database)
 
 
-def make_engine(url: str | URL | None = None, *, must_exist: bool = False) -> Engine:
+BUSY_TIMEOUT_S = 30.0
+"""How long a SQLite write waits for another connection's write lock, per try."""
+
+
+def make_engine(
+    url: str | URL | None = None, *, must_exist: bool = False, busy_timeout: float = BUSY_TIMEOUT_S
+) -> Engine:
     """Create an engine for ``url`` (see :func:`resolve_url`).
 
     SQLite engines switch foreign keys on for every connection and let SQLAlchemy emit
-    ``BEGIN`` itself, so that schema changes and enrolments are real transactions.
+    ``BEGIN`` itself, so that schema changes and enrolments are real transactions; a
+    connection with the execution option ``sqlite_immediate`` begins as a writer.
 
     Parameters
     ----------
@@ -86,21 +139,33 @@ def make_engine(url: str | URL | None = None, *, must_exist: bool = False) -> En
         The database; default ``FACEBOOTH_DB`` or ``./facebooth.sqlite``.
     must_exist : bool
         Refuse a SQLite URL whose file does not exist (instead of creating an empty one).
+    busy_timeout : float
+        SQLite: seconds a transaction waits for the database lock held by another
+        connection before it fails as busy (default 30).
     """
+    if (
+        isinstance(busy_timeout, bool)
+        or not isinstance(busy_timeout, int | float)
+        or not math.isfinite(busy_timeout)
+        or busy_timeout <= 0
+    ):
+        raise ValueError(f"busy_timeout must be a positive number of seconds; got {busy_timeout!r}")
     url = resolve_url(url)
     if url.get_backend_name() == "sqlite":
         path = sqlite_path(url)
         if path is not None:
+            shown = redact(str(path))
             if must_exist and not path.exists():
                 raise SchemaVersionError(
-                    f"no gallery database at {path}; create it with "
+                    f"no gallery database at {shown}; create it with "
                     f"`facebooth db upgrade --db {describe_url(url)}`"
                 )
             if not path.parent.exists():
                 raise GalleryError(
-                    f"cannot create the gallery database {path}: no folder {path.parent}"
+                    f"cannot create the gallery database {shown}: no folder "
+                    f"{redact(str(path.parent))}"
                 )
-            engine = sa.create_engine(url, connect_args={"timeout": 30})
+            engine = sa.create_engine(url, connect_args={"timeout": float(busy_timeout)})
         else:
             engine = sa.create_engine(url, poolclass=StaticPool)
         sa.event.listen(engine, "connect", _sqlite_on_connect)
@@ -109,16 +174,31 @@ def make_engine(url: str | URL | None = None, *, must_exist: bool = False) -> En
     return sa.create_engine(url, pool_pre_ping=True)
 
 
+def driver_message(exc: BaseException, url: URL | None = None) -> str:
+    """The first line of the database driver's message in ``exc``, passwords hidden.
+
+    The driver's own text (``database is locked``, ``connection refused``) without the
+    SQL statement and parameters that SQLAlchemy appends to its exceptions.
+    """
+    orig = getattr(exc, "orig", None) or exc
+    lines = str(orig).strip().splitlines()
+    return redact(lines[0], url) if lines else type(orig).__name__
+
+
 @contextlib.contextmanager
 def connection_errors(url):
-    """Turn a failure to reach the database into a one-line :class:`GalleryError`."""
+    """Turn a failure to reach or read the database into a one-line :class:`GalleryError`.
+
+    Any driver error (cannot connect, not a database file, a bad connection option) gives
+    :class:`GalleryUnavailableError` naming the database (password hidden) and the
+    driver's first line, never the SQL.
+    """
     try:
         yield
-    except (sa.exc.OperationalError, sa.exc.InterfaceError) as exc:
-        detail = str(getattr(exc, "orig", exc) or exc).strip().splitlines()
-        raise GalleryError(
-            f"cannot use the gallery database at {describe_url(url)}: "
-            f"{detail[0] if detail else type(exc).__name__}"
+    except sa.exc.DBAPIError as exc:
+        parsed = url if isinstance(url, URL) else None
+        raise GalleryUnavailableError(
+            f"cannot use the gallery database at {describe_url(url)}: {driver_message(exc, parsed)}"
         ) from exc
 
 
@@ -141,6 +221,26 @@ def _sqlite_on_begin(connection):
     # fail with "database is locked" when another writer commits in between.
     immediate = connection.get_execution_options().get("sqlite_immediate", False)
     connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+
+
+@contextlib.contextmanager
+def _migration(engine: Engine):
+    """A transaction for a schema change, begun as the only writer.
+
+    SQLite: ``BEGIN IMMEDIATE`` (two booths creating one gallery at once take turns, the
+    second finds the schema done). PostgreSQL: a transaction-level advisory lock, so two
+    concurrent upgrades do not both create the tables.
+    """
+    with engine.connect().execution_options(sqlite_immediate=True) as connection:
+        with connection.begin():
+            if connection.dialect.name == "postgresql":
+                connection.execute(
+                    sa.text("SELECT pg_advisory_xact_lock(:key)"), {"key": _MIGRATION_LOCK}
+                )
+            yield connection
+
+
+_MIGRATION_LOCK = int.from_bytes(b"fbschema", "big", signed=True)
 
 
 def _alembic_config(connection=None):
@@ -200,7 +300,7 @@ def upgrade(engine: Engine, revision: str = "head") -> tuple[str | None, str | N
             f"revision must be 'head' or one of {', '.join(repr(r) for r in sorted(known))}; "
             f"got {revision!r}"
         )
-    with connection_errors(engine.url), engine.begin() as connection:
+    with connection_errors(engine.url), _migration(engine) as connection:
         try:
             command.upgrade(_alembic_config(connection), revision)
         except CommandError as exc:  # e.g. a target below the current revision
@@ -213,7 +313,7 @@ def downgrade(engine: Engine, revision: str) -> tuple[str | None, str | None]:
     from alembic import command
 
     before = current_revision(engine)
-    with engine.begin() as connection:
+    with connection_errors(engine.url), _migration(engine) as connection:
         command.downgrade(_alembic_config(connection), revision)
     return before, current_revision(engine)
 

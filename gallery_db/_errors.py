@@ -38,3 +38,19 @@ class TemplateShapeError(GalleryError):
 
 class StoredFileError(GalleryError):
     """Stored files of an erased subject could not be deleted (the database is erased)."""
+
+
+class GalleryUnavailableError(GalleryError):
+    """The database could not be reached or used (no server, not a database file, read-only).
+
+    The message names the gallery (password hidden) and what failed; the driver's
+    exception is its ``__cause__`` (``--debug`` shows it).
+    """
+
+
+class GalleryBusyError(GalleryUnavailableError):
+    """A write stayed blocked by other booths through every try (lock, deadlock, serialization).
+
+    The whole transaction was retried with backoff and nothing of it is stored; the
+    message names the gallery and the operation, not the SQL or its parameters.
+    """

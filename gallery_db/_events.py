@@ -68,12 +68,14 @@ class Events(Store):
         threshold = check_score("threshold", threshold, optional=True)
         pairs = _candidate_pairs(candidates)
         common = self._event_common(capture_hash, booth_id, rig, template_kind, template_version)
-        with self._session() as s, s.begin():
-            ids = self._subject_ids(s, [sid for sid, _ in pairs])
+        occurred_at = check_time("occurred_at", occurred_at) or now()
+
+        def work(s: Session) -> int:
+            ids = self._subject_ids(s, [sid for sid, _ in pairs], lock=True)
             event = self._add_event(
                 s,
                 kind="identify",
-                occurred_at=check_time("occurred_at", occurred_at) or now(),
+                occurred_at=occurred_at,
                 decision=decision,
                 threshold=threshold,
                 **common,
@@ -83,6 +85,8 @@ class Events(Store):
                     EventCandidate(event_id=event.id, rank=rank, subject_id=ids[sid], score=score)
                 )
             return event.id
+
+        return self._write("recording an identification", work)
 
     def record_verification(
         self,
@@ -107,18 +111,22 @@ class Events(Store):
         check_option("decision", decision, VERIFY_DECISIONS)
         threshold = check_score("threshold", threshold, optional=True)
         common = self._event_common(capture_hash, booth_id, rig, template_kind, template_version)
-        with self._session() as s, s.begin():
-            subj = self._subject_row(s, subject_id)
+        occurred_at = check_time("occurred_at", occurred_at) or now()
+
+        def work(s: Session) -> int:
+            subj = self._subject_row(s, subject_id, lock=True)
             return self._add_event(
                 s,
                 kind="verify",
-                occurred_at=check_time("occurred_at", occurred_at) or now(),
+                occurred_at=occurred_at,
                 decision=decision,
                 threshold=threshold,
                 score=score,
                 subject_id=subj.id,
                 **common,
             ).id
+
+        return self._write("recording a verification", work)
 
     def record_failed_capture(
         self,
@@ -147,15 +155,22 @@ class Events(Store):
         check_text("reason", reason, max_len=4000)
         check_name("stage", stage, max_len=32) if stage is not None else None
         common = self._event_common(capture_hash, booth_id, rig, None, None)
-        with self._session() as s, s.begin():
+        if subject_id is not None:
+            check_subject_id(subject_id)
+        occurred_at = check_time("occurred_at", occurred_at) or now()
+
+        def work(s: Session) -> int:
             link = None
             if subject_id is not None:
-                check_subject_id(subject_id)
-                link = s.scalar(select(Subject.id).where(Subject.external_id == subject_id))
+                link = s.scalar(
+                    select(Subject.id)
+                    .where(Subject.external_id == subject_id)
+                    .with_for_update(read=True)
+                )
             return self._add_event(
                 s,
                 kind="failed_capture",
-                occurred_at=check_time("occurred_at", occurred_at) or now(),
+                occurred_at=occurred_at,
                 decision="refused",
                 stage=stage,
                 reason=reason,
@@ -163,6 +178,8 @@ class Events(Store):
                 subject_id=link,
                 **common,
             ).id
+
+        return self._write("recording a failed capture", work)
 
     @staticmethod
     def _event_common(capture_hash, booth_id, rig, template_kind, template_version) -> dict:
@@ -222,7 +239,7 @@ class Events(Store):
 
     def event(self, event_id: int) -> EventRecord:
         """One stored event; :class:`NotFoundError` when there is none."""
-        with self._session() as s:
+        with self._read("reading an event") as s:
             e = s.get(Event, event_id)
             if e is None:
                 raise NotFoundError(f"no event {event_id} in the gallery")
@@ -252,7 +269,7 @@ class Events(Store):
             query = query.where(Event.kind == kind)
         if limit is not None:
             query = query.limit(int(limit))
-        with self._session() as s:
+        with self._read("listing events") as s:
             if subject_id is not None:
                 check_subject_id(subject_id)
                 subj = self._subject_row(s, subject_id)

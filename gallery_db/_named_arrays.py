@@ -104,8 +104,11 @@ class NamedArrays:
             raise ValueError(f"meta must be a mapping; got {type(meta).__name__}")
         meta = dict(check_json("meta", dict(meta or {})))
         created_at = check_time("created_at", created_at) or now()
-        with store._session() as s, s.begin():
-            store._begin_write(s)
+
+        def work(s: Session) -> int:
+            row_arrays = [
+                self.array(name=r.name, dtype=r.dtype, shape=r.shape, data=r.data) for r in rows
+            ]  # fresh rows each try: a rolled-back try leaves its objects in its session
             if activate:
                 self._deactivate(s, key_value)
             row = self.owner(
@@ -115,7 +118,7 @@ class NamedArrays:
                 created_at=created_at,
                 **columns,
             )
-            row.arrays = rows
+            row.arrays = row_arrays
             s.add(row)
             try:
                 s.flush()
@@ -123,10 +126,12 @@ class NamedArrays:
                 raise GalleryError(self.busy.format(key=key_value)) from exc
             return row.id
 
+        return store._write(f"storing a {self.noun}", work)
+
     def activate(self, store: Store, row_id: int) -> None:
         """Make the stored row ``row_id`` the active one of its key, in one transaction."""
-        with store._session() as s, s.begin():
-            store._begin_write(s)
+
+        def work(s: Session) -> None:
             row = self.get(s, row_id)
             key_value = getattr(row, self.key)
             self._deactivate(s, key_value, but=row.id)
@@ -134,6 +139,8 @@ class NamedArrays:
                 s.execute(update(self.owner).where(self.owner.id == row.id).values(active=True))
             except IntegrityError as exc:
                 raise GalleryError(self.busy.format(key=key_value)) from exc
+
+        store._write(f"activating a {self.noun}", work)
 
     def _deactivate(self, s: Session, key_value: str, *, but: int | None = None) -> None:
         """Lock ``key_value`` for the transaction and deactivate its active row (except ``but``)."""
@@ -206,7 +213,7 @@ class NamedArrays:
         On PostgreSQL a transaction-level advisory lock keyed by the noun and the key's
         value: a second booth activating a row of the same key waits instead of failing
         on the unique index. SQLite needs none: its writers are serialised by the
-        database lock (taken at the transaction's start by :meth:`Store._begin_write`).
+        database lock (taken at the transaction's start by :meth:`Store._write`).
         """
         if s.get_bind().dialect.name != "postgresql":
             return

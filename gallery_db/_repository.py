@@ -61,7 +61,7 @@ class Gallery(Subjects, Calibrations, Models, Events, Settings):
 
     def stats(self) -> GalleryStats:
         """Counts of subjects, captures, templates (by kind/version), calibrations, models, events."""
-        with self._session() as s:
+        with self._read("reading the gallery's counts") as s:
             subjects = s.scalar(select(func.count(Subject.id)))
             captures = s.scalar(select(func.count(Capture.id)))
             calibrations = s.scalar(select(func.count(Calibration.id)))

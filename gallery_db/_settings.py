@@ -6,6 +6,7 @@ Part of :class:`gallery_db.Gallery` (see :mod:`gallery_db._repository`).
 from __future__ import annotations
 
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from gallery_db._errors import NotFoundError
 from gallery_db._models import Setting
@@ -22,18 +23,27 @@ class Settings(Store):
         """Store a JSON-serialisable setting under ``key`` (replacing any previous value)."""
         check_name("key", key, max_len=128)
         check_json(f"setting {key!r}", value)
-        with self._session() as s, s.begin():
-            row = s.get(Setting, key)
-            if row is None:
-                s.add(Setting(key=key, value=value, updated_at=now()))
+
+        def work(s: Session) -> None:
+            # One upsert: two booths storing a new key at once do not collide on it.
+            if s.get_bind().dialect.name == "postgresql":
+                from sqlalchemy.dialects.postgresql import insert
             else:
-                row.value = value
-                row.updated_at = now()
+                from sqlalchemy.dialects.sqlite import insert
+            stmt = insert(Setting).values(key=key, value=value, updated_at=now())
+            s.execute(
+                stmt.on_conflict_do_update(
+                    index_elements=[Setting.key],
+                    set_={"value": stmt.excluded.value, "updated_at": stmt.excluded.updated_at},
+                )
+            )
+
+        self._write("storing a setting", work)
 
     def setting(self, key: str, default=_NO_DEFAULT):
         """The setting stored under ``key``; ``default`` (or :class:`NotFoundError`) if none."""
         check_name("key", key, max_len=128)
-        with self._session() as s:
+        with self._read("reading a setting") as s:
             row = s.get(Setting, key)
         if row is None:
             if default is _NO_DEFAULT:
@@ -43,7 +53,7 @@ class Settings(Store):
 
     def settings(self) -> dict:
         """Every stored setting, by key."""
-        with self._session() as s:
+        with self._read("listing settings") as s:
             return {r.key: r.value for r in s.scalars(select(Setting).order_by(Setting.key))}
 
     def set_threshold(
@@ -67,7 +77,7 @@ class Settings(Store):
         check_name("kind", kind, max_len=32)
         check_name("version", version)
         key = f"threshold:{kind}:{version}"
-        with self._session() as s:
+        with self._read("reading a threshold") as s:
             row = s.get(Setting, key)
         if row is None:
             raise NotFoundError(

@@ -7,27 +7,49 @@ derive from it and :class:`gallery_db.Gallery` combines them.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import json
 import os
+import random
+import sqlite3
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Self
+from typing import Self, TypeVar
 
-from sqlalchemy import select
+import sqlalchemy as sa
+from sqlalchemy import event, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from gallery_db._engine import (
+    BUSY_TIMEOUT_S,
     check_schema,
     describe_url,
+    driver_message,
     is_empty,
     make_engine,
     resolve_url,
     sqlite_path,
     upgrade,
 )
-from gallery_db._errors import UnknownSubjectError
+from gallery_db._errors import GalleryBusyError, GalleryUnavailableError, UnknownSubjectError
 from gallery_db._models import Subject
 from gallery_db._records import check_text
+
+T = TypeVar("T")
+
+WRITE_TRIES = 5
+"""How many times a write transaction is tried when the database stays busy."""
+
+_FIRST_BACKOFF_S = 0.05
+_MAX_BACKOFF_S = 2.0
+
+# PostgreSQL SQLSTATEs of a transaction that lost a race and may simply be run again:
+# serialization failure, deadlock detected, lock not available.
+_PG_RETRY_STATES = frozenset({"40001", "40P01", "55P03"})
+# SQLite result codes (low byte of the extended code): SQLITE_BUSY, SQLITE_LOCKED.
+_SQLITE_BUSY_CODES = frozenset({5, 6})
 
 
 def now() -> dt.datetime:
@@ -49,12 +71,76 @@ def check_json(name: str, value):
     return value
 
 
-class Store:
-    """An open gallery database: engine, sessions, data folder (see :class:`gallery_db.Gallery`)."""
+def _transient(exc: sa.exc.DBAPIError) -> str | None:
+    """``"busy"``, ``"unreachable"`` or None: may the transaction that raised ``exc`` be rerun?
 
-    def __init__(self, url=None, *, create: bool = False, data_dir=None):
+    Busy: SQLite's ``database is locked`` (another connection holds the lock past the busy
+    timeout) and PostgreSQL's serialization failures, deadlocks and lock timeouts; the
+    database rolled the transaction back. Unreachable: the connection was lost or refused.
+    """
+    orig = getattr(exc, "orig", None)
+    if isinstance(orig, sqlite3.OperationalError):
+        code = getattr(orig, "sqlite_errorcode", None)
+        if code is not None and code & 0xFF in _SQLITE_BUSY_CODES:
+            return "busy"
+        text = str(orig).lower()
+        return (
+            "busy" if "database is locked" in text or "database table is locked" in text else None
+        )
+    state = getattr(orig, "sqlstate", None) or ""
+    if state in _PG_RETRY_STATES:
+        return "busy"
+    if exc.connection_invalidated or state.startswith("08") or state in ("57P01", "57P03"):
+        return "unreachable"
+    return None
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+class _ReadSession(Session):
+    """A session that refuses to write: reads go through :meth:`Store._read`.
+
+    Every write must go through :meth:`Store._write` (which begins as a writer and
+    retries); a method that forgot would write in a read session, and this raises.
+    """
+
+
+@event.listens_for(_ReadSession, "before_flush")
+def _refuse_flush(session, flush_context, instances):
+    if session.new or session.dirty or session.deleted:
+        raise RuntimeError("gallery_db bug: a write in a read session (use Store._write)")
+
+
+@event.listens_for(_ReadSession, "do_orm_execute")
+def _refuse_dml(state):
+    if state.is_insert or state.is_update or state.is_delete:
+        raise RuntimeError("gallery_db bug: a write in a read session (use Store._write)")
+
+
+class Store:
+    """An open gallery database: engine, sessions, data folder (see :class:`gallery_db.Gallery`).
+
+    Every read runs in :meth:`_read`, every write transaction in :meth:`_write`: the one
+    place that begins writes as writers, retries them and turns database failures into
+    one-line errors.
+    """
+
+    def __init__(
+        self,
+        url=None,
+        *,
+        create: bool = False,
+        data_dir=None,
+        busy_timeout: float = BUSY_TIMEOUT_S,
+        write_tries: int = WRITE_TRIES,
+    ):
+        if isinstance(write_tries, bool) or not isinstance(write_tries, int) or write_tries < 1:
+            raise ValueError(f"write_tries must be an int >= 1; got {write_tries!r}")
         self.url = resolve_url(url)
-        self.engine = make_engine(self.url, must_exist=not create)
+        self.write_tries = write_tries
+        self.engine = make_engine(self.url, must_exist=not create, busy_timeout=busy_timeout)
         try:
             if create and is_empty(self.engine):
                 upgrade(self.engine)
@@ -62,7 +148,8 @@ class Store:
         except BaseException:
             self.engine.dispose()
             raise
-        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+        self._read_sessions = sessionmaker(self.engine, class_=_ReadSession, expire_on_commit=False)
+        self._write_sessions = sessionmaker(self.engine, expire_on_commit=False)
         if data_dir is None:
             env = os.environ.get("FACEBOOTH_GALLERY_DIR")
             path = sqlite_path(self.url)
@@ -94,33 +181,117 @@ class Store:
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.describe()!r})"
 
-    def _session(self) -> Session:
-        return self._sessions()
+    # -- transactions --------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def _read(self, operation: str) -> Iterator[Session]:
+        """A session for reads only; a database failure becomes one line naming ``operation``.
+
+        Writes in it raise (see :class:`_ReadSession`): they belong in :meth:`_write`.
+        """
+        try:
+            with self._read_sessions() as s:
+                yield s
+        except sa.exc.DBAPIError as exc:
+            raise self._failure(operation, exc, tries=1, seconds=None) from exc
+
+    def _write(self, operation: str, work: Callable[[Session], T]) -> T:
+        """Run ``work(session)`` as one write transaction; return what it returns.
+
+        The transaction begins as a writer (SQLite: ``BEGIN IMMEDIATE``, waiting up to the
+        busy timeout for another booth's lock). When the database stays busy or the
+        connection is lost before the commit, the whole transaction (``work`` included,
+        from its first read) is rolled back and run again, up to :attr:`write_tries`
+        times with exponential backoff; it is atomic, so a rerun cannot store anything
+        twice. A connection lost during the commit itself is not retried (the commit may
+        have happened). The final failure is :class:`GalleryBusyError` or
+        :class:`GalleryUnavailableError`: one line naming the gallery and ``operation``,
+        without SQL or parameters; the driver's exception is its ``__cause__``.
+
+        Errors that ``work`` raises itself (unknown subject, duplicate) pass unchanged.
+        """
+        started = time.monotonic()
+        delay = _FIRST_BACKOFF_S
+        for attempt in range(1, self.write_tries + 1):
+            committing = False
+            try:
+                with self._write_sessions() as s:
+                    s.begin()
+                    s.connection(execution_options={"sqlite_immediate": True})
+                    result = work(s)
+                    committing = True
+                    s.commit()
+                    return result
+            except sa.exc.DBAPIError as exc:
+                kind = _transient(exc)
+                ambiguous = committing and kind == "unreachable"
+                if kind is None or ambiguous or attempt == self.write_tries:
+                    seconds = time.monotonic() - started
+                    error = self._failure(
+                        operation, exc, tries=attempt, seconds=seconds, ambiguous=ambiguous
+                    )
+                    raise error from exc
+            time.sleep(delay * random.uniform(0.5, 1.5))
+            delay = min(2 * delay, _MAX_BACKOFF_S)
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def _failure(
+        self, operation: str, exc, *, tries: int, seconds: float | None, ambiguous: bool = False
+    ) -> GalleryUnavailableError:
+        """The one-line error of a failed ``operation``: the gallery, what failed, no SQL."""
+        where = f"gallery {self.describe()}"
+        kind = _transient(exc)
+        driver = driver_message(exc, self.url)
+        if ambiguous:
+            text = (
+                f"{where}: the connection was lost while committing {operation}; it may or "
+                f"may not be stored ({driver})"
+            )
+            return GalleryUnavailableError(_one_line(text))
+        after = "" if seconds is None else f" after {tries} {'try' if tries == 1 else 'tries'}"
+        after += "" if seconds is None else f" over {seconds:.0f} s"
+        if kind == "busy":
+            text = (
+                f"{where} is busy: {operation} failed{after} (other booths held the database; "
+                "nothing of it is stored, try again)"
+            )
+            return GalleryBusyError(_one_line(text))
+        if kind == "unreachable":
+            text = f"{where} cannot be reached: {operation} failed{after}: {driver}"
+            return GalleryUnavailableError(_one_line(text))
+        return GalleryUnavailableError(_one_line(f"{where}: {operation} failed: {driver}"))
+
+    # -- shared reads -----------------------------------------------------------------------------
 
     @staticmethod
-    def _begin_write(s: Session) -> None:
-        """Start ``s``'s transaction as a writer (SQLite: ``BEGIN IMMEDIATE``, see _engine)."""
-        s.connection(execution_options={"sqlite_immediate": True})
+    def _subject_row(s: Session, subject_id: str, *, lock: bool = False) -> Subject:
+        """The subject's row; ``lock`` (in a write) keeps it from being erased meanwhile.
 
-    @staticmethod
-    def _subject_row(s: Session, subject_id: str) -> Subject:
-        row = s.scalars(select(Subject).where(Subject.external_id == subject_id)).one_or_none()
+        On PostgreSQL ``lock`` reads it ``FOR SHARE``, so a concurrent erasure waits for
+        this transaction (SQLite's writers are serialised already).
+        """
+        query = select(Subject).where(Subject.external_id == subject_id)
+        if lock:
+            query = query.with_for_update(read=True)
+        row = s.scalars(query).one_or_none()
         if row is None:
             raise UnknownSubjectError(f"no subject {subject_id!r} in the gallery")
         return row
 
     @staticmethod
-    def _subject_ids(s: Session, subject_ids) -> dict[str, int]:
-        """Row id of each external id; :class:`UnknownSubjectError` names the first unknown."""
+    def _subject_ids(s: Session, subject_ids, *, lock: bool = False) -> dict[str, int]:
+        """Row id of each external id; :class:`UnknownSubjectError` names the first unknown.
+
+        ``lock`` as in :meth:`_subject_row`.
+        """
         if not subject_ids:
             return {}
-        ids = dict(
-            s.execute(
-                select(Subject.external_id, Subject.id).where(
-                    Subject.external_id.in_(set(subject_ids))
-                )
-            ).all()
+        query = select(Subject.external_id, Subject.id).where(
+            Subject.external_id.in_(set(subject_ids))
         )
+        if lock:
+            query = query.with_for_update(read=True)
+        ids = dict(s.execute(query).all())
         missing = [i for i in subject_ids if i not in ids]
         if missing:
             raise UnknownSubjectError(f"no subject {missing[0]!r} in the gallery")

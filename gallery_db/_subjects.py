@@ -24,6 +24,7 @@ from gallery_db._errors import (
     NotFoundError,
     StoredFileError,
     TemplateShapeError,
+    UnknownSubjectError,
 )
 from gallery_db._models import (
     Calibration,
@@ -130,7 +131,8 @@ class Subjects(Store):
         check_text("name", name, max_len=256, optional=True)
         consent_at = check_time("consent_at", consent_at)
         captures = self._check_captures(captures)
-        with self._session() as s, s.begin():
+
+        def work(s: Session) -> Enrolment:
             exists = s.scalar(select(Subject.id).where(Subject.external_id == subject_id))
             if exists is not None:
                 raise DuplicateSubjectError(
@@ -150,16 +152,21 @@ class Subjects(Store):
             except IntegrityError as exc:  # enrolled meanwhile by another booth
                 raise DuplicateSubjectError(f"subject {subject_id!r} is already enrolled") from exc
             capture_ids, template_ids = self._insert_captures(s, subject, captures)
-        return Enrolment(subject_id, capture_ids, template_ids)
+            return Enrolment(subject_id, capture_ids, template_ids)
+
+        return self._write("enrolling a subject", work)
 
     def add_captures(self, subject_id: str, captures: Iterable[CaptureData]) -> Enrolment:
         """Add captures (e.g. a later session) to an enrolled subject, in one transaction."""
         check_subject_id(subject_id)
         captures = self._check_captures(captures)
-        with self._session() as s, s.begin():
-            subject = self._subject_row(s, subject_id)
+
+        def work(s: Session) -> Enrolment:
+            subject = self._subject_row(s, subject_id, lock=True)
             capture_ids, template_ids = self._insert_captures(s, subject, captures)
-        return Enrolment(subject_id, capture_ids, template_ids)
+            return Enrolment(subject_id, capture_ids, template_ids)
+
+        return self._write("adding captures to a subject", work)
 
     def add_templates(self, capture_id: int, templates: Iterable[TemplateData]) -> tuple[int, ...]:
         """Add templates (e.g. of a new descriptor version) to a stored capture."""
@@ -167,22 +174,27 @@ class Subjects(Store):
         for t in templates:
             if not isinstance(t, TemplateData):
                 raise ValueError(f"templates must hold TemplateData; got {type(t).__name__}")
-        with self._session() as s, s.begin():
-            capture = s.get(Capture, capture_id)
+
+        def work(s: Session) -> tuple[int, ...]:
+            capture = s.get(Capture, capture_id, with_for_update={"read": True})
             if capture is None:
                 raise NotFoundError(f"no capture {capture_id} in the gallery")
-            ids = tuple(self._insert_templates(s, capture, templates))
-        return ids
+            return tuple(self._insert_templates(s, capture, templates))
+
+        return self._write("adding templates to a capture", work)
 
     def delete_templates(self, kind: str, version: str) -> int:
         """Delete every template of ``kind`` and ``version``; return how many there were."""
         check_name("kind", kind, max_len=32)
         check_name("version", version)
-        with self._session() as s, s.begin():
+
+        def work(s: Session) -> int:
             result = s.execute(
                 delete(Template).where(Template.kind == kind, Template.version == version)
             )
-        return int(result.rowcount)
+            return int(result.rowcount)
+
+        return self._write("deleting templates", work)
 
     @staticmethod
     def _check_captures(captures) -> tuple[CaptureData, ...]:
@@ -276,7 +288,7 @@ class Subjects(Store):
     def has_subject(self, subject_id: str) -> bool:
         """True when ``subject_id`` is enrolled."""
         check_subject_id(subject_id)
-        with self._session() as s:
+        with self._read("looking up a subject") as s:
             return s.scalar(select(Subject.id).where(Subject.external_id == subject_id)) is not None
 
     def subjects(self, *, limit: int | None = None, offset: int = 0) -> list[SubjectInfo]:
@@ -305,13 +317,13 @@ class Subjects(Store):
         )
         if limit is not None:
             query = query.limit(limit)
-        with self._session() as s:
+        with self._read("listing subjects") as s:
             return [_subject_info(subj, nc, nt) for subj, nc, nt in s.execute(query)]
 
     def subject(self, subject_id: str) -> SubjectInfo:
         """One enrolled subject; :class:`UnknownSubjectError` when there is none."""
         check_subject_id(subject_id)
-        with self._session() as s:
+        with self._read("reading a subject") as s:
             subj = self._subject_row(s, subject_id)
             nc = s.scalar(select(func.count(Capture.id)).where(Capture.subject_id == subj.id))
             nt = s.scalar(
@@ -323,7 +335,7 @@ class Subjects(Store):
 
     def count_subjects(self) -> int:
         """How many subjects are enrolled."""
-        with self._session() as s:
+        with self._read("counting subjects") as s:
             return int(s.scalar(select(func.count(Subject.id))))
 
     @staticmethod
@@ -349,7 +361,7 @@ class Subjects(Store):
     def captures(self, subject_id: str) -> list[CaptureInfo]:
         """A subject's captures, oldest first, with template summaries and files."""
         check_subject_id(subject_id)
-        with self._session() as s:
+        with self._read("reading captures") as s:
             subj = self._subject_row(s, subject_id)
             rows = s.scalars(
                 select(Capture)
@@ -360,7 +372,7 @@ class Subjects(Store):
 
     def capture(self, capture_id: int) -> CaptureInfo:
         """One stored capture; :class:`NotFoundError` when there is none."""
-        with self._session() as s:
+        with self._read("reading a capture") as s:
             c = s.get(Capture, capture_id)
             if c is None:
                 raise NotFoundError(f"no capture {capture_id} in the gallery")
@@ -369,7 +381,7 @@ class Subjects(Store):
     def find_capture(self, content_hash: str) -> CaptureInfo | None:
         """The stored capture with ``content_hash``, or None."""
         check_text("content_hash", content_hash, max_len=128)
-        with self._session() as s:
+        with self._read("looking up a capture") as s:
             c = s.scalars(select(Capture).where(Capture.content_hash == content_hash)).one_or_none()
             return None if c is None else self._capture_info(c, c.subject.external_id)
 
@@ -402,7 +414,7 @@ class Subjects(Store):
             .where(Template.kind == kind, Template.version == version)
             .order_by(Template.id)
         )
-        with self._session() as s:
+        with self._read("reading templates") as s:
             if subject_ids is not None:
                 wanted = [check_subject_id(i) for i in subject_ids]
                 query = query.where(Subject.id.in_(self._subject_ids(s, wanted).values()))
@@ -452,7 +464,7 @@ class Subjects(Store):
             .where(Template.kind == kind, Template.version == version)
             .order_by(Template.id)
         )
-        with self._session() as s:
+        with self._read("reading templates") as s:
             if subject_id is not None:
                 check_subject_id(subject_id)
                 subj = self._subject_row(s, subject_id)
@@ -466,7 +478,7 @@ class Subjects(Store):
 
     def template_kinds(self) -> list[tuple[str, str, tuple[int, ...], int]]:
         """``(kind, version, shape, count)`` of every stored kind and version of template."""
-        with self._session() as s:
+        with self._read("listing template kinds") as s:
             rows = s.execute(
                 select(
                     Template.kind, Template.version, func.count(Template.id), func.min(Template.id)
@@ -500,8 +512,15 @@ class Subjects(Store):
             The database is erased but some stored files could not be deleted (named).
         """
         check_subject_id(subject_id)
-        with self._session() as s, s.begin():
-            subj = self._subject_row(s, subject_id)
+
+        def work(s: Session):
+            # FOR UPDATE on PostgreSQL: a booth adding captures or naming the subject in
+            # an event (FOR SHARE) waits for the erasure, or the erasure for it.
+            subj = s.scalars(
+                select(Subject).where(Subject.external_id == subject_id).with_for_update()
+            ).one_or_none()
+            if subj is None:
+                raise UnknownSubjectError(f"no subject {subject_id!r} in the gallery")
             capture_ids = select(Capture.id).where(Capture.subject_id == subj.id)
             hashes = list(
                 s.scalars(select(Capture.content_hash).where(Capture.subject_id == subj.id))
@@ -528,11 +547,16 @@ class Subjects(Store):
             s.execute(delete(CaptureFile).where(CaptureFile.capture_id.in_(capture_ids)))
             s.execute(delete(Capture).where(Capture.subject_id == subj.id))
             s.execute(delete(Subject).where(Subject.id == subj.id))
+            return n_captures, n_templates, paths, n_candidates, unlinked
+
+        n_captures, n_templates, paths, n_candidates, unlinked = self._write(
+            "deleting a subject", work
+        )
         if self.backend == "sqlite":
             # Move the log into the (securely deleted) file and empty it: no old page of
             # the subject stays in the write-ahead log.
-            with self.engine.connect() as connection:
-                connection.exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
+            with self._read("checkpointing after an erasure") as s:
+                s.connection().exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
         deleted, missing, failed = [], [], []
         for path in paths:
             try:

@@ -125,8 +125,8 @@ class Models(Store):
         GalleryError
             It is the active model of its kind (activate another one first).
         """
-        with self._session() as s, s.begin():
-            self._begin_write(s)
+
+        def work(s) -> None:
             model = MODELS.get(s, model_id)
             if model.active:
                 raise GalleryError(
@@ -135,9 +135,11 @@ class Models(Store):
                 )
             MODELS.delete(s, model)
 
+        self._write("deleting a model", work)
+
     def model(self, model_id: int) -> StoredModel:
         """A stored model with its arrays; :class:`NotFoundError` when there is none."""
-        with self._session() as s:
+        with self._read("reading a model") as s:
             return _stored_model(MODELS.get(s, model_id))
 
     def active_model(self, kind: str) -> StoredModel:
@@ -149,7 +151,7 @@ class Models(Store):
             The gallery has no active model of ``kind`` (the message says what to do).
         """
         check_name("kind", kind, max_len=32)
-        with self._session() as s:
+        with self._read("reading the active model") as s:
             model = MODELS.active(s, kind)
             if model is None:
                 stored = MODELS.count(s, kind)
@@ -166,7 +168,7 @@ class Models(Store):
         """Stored models (newest first), optionally of one kind, without loading their arrays."""
         if kind is not None:
             check_name("kind", kind, max_len=32)
-        with self._session() as s:
+        with self._read("listing models") as s:
             return [
                 ModelInfo(
                     **_model_fields(m),
