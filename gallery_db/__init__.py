@@ -9,7 +9,10 @@ SQLite by default, PostgreSQL for several booths.
   dataclasses are what the repository returns.
 - :func:`resolve_url`, :func:`make_engine`, :func:`upgrade`, :func:`current_revision`,
   :func:`head_revision`, :func:`check_schema`: databases and schema revisions.
-- Errors: :class:`GalleryError` and its subclasses.
+- :func:`describe_url`, :func:`redact`: URLs and texts for messages, passwords hidden.
+- Errors: :class:`GalleryError` and its subclasses; :class:`GalleryBusyError` (a write
+  still blocked after its retries) and :class:`GalleryUnavailableError` (the database
+  cannot be reached or written) carry one-line messages without SQL.
 """
 
 from gallery_db._engine import (
@@ -20,6 +23,7 @@ from gallery_db._engine import (
     downgrade,
     head_revision,
     make_engine,
+    redact,
     resolve_url,
     revision_history,
     upgrade,
@@ -27,7 +31,9 @@ from gallery_db._engine import (
 from gallery_db._errors import (
     DuplicateCaptureError,
     DuplicateSubjectError,
+    GalleryBusyError,
     GalleryError,
+    GalleryUnavailableError,
     NotFoundError,
     SchemaVersionError,
     StoredFileError,
@@ -67,8 +73,10 @@ __all__ = [
     "Erasure",
     "EventRecord",
     "Gallery",
+    "GalleryBusyError",
     "GalleryError",
     "GalleryStats",
+    "GalleryUnavailableError",
     "IDENTIFY_DECISIONS",
     "ModelInfo",
     "NotFoundError",
@@ -91,6 +99,7 @@ __all__ = [
     "downgrade",
     "head_revision",
     "make_engine",
+    "redact",
     "resolve_url",
     "revision_history",
     "upgrade",

@@ -81,7 +81,8 @@ def redact(text: str, url: URL | None = None) -> str:
 
     Hides ``user:password@`` and ``password=...`` wherever they stand (also in a mistyped
     URL that was taken as a file path, or in a driver's message), and every occurrence of
-    the password and secret query values of ``url``.
+    the password and secret query values of ``url`` (of three characters or more: a
+    shorter one would blank out letters of the text, and is no secret anyway).
     """
     text = _USER_PASSWORD.sub(lambda m: f"{m['user']}:***@", str(text))
     text = _PASSWORD_PARAMETER.sub(lambda m: f"{m['key']}***", text)
@@ -90,7 +91,7 @@ def redact(text: str, url: URL | None = None) -> str:
         for key in _SECRET_QUERY_KEYS:
             value = url.query.get(key)
             secrets += [value] if isinstance(value, str) else list(value or ())
-        for secret in sorted({str(s) for s in secrets if s}, key=len, reverse=True):
+        for secret in sorted({str(s) for s in secrets if len(str(s)) >= 3}, key=len, reverse=True):
             text = text.replace(secret, "***")
     return text
 
@@ -107,10 +108,10 @@ def describe_url(url: str | URL) -> str:
         except (sa.exc.ArgumentError, ValueError):
             return redact(url)
     if url.get_backend_name() == "sqlite":
-        return redact(f"{url.drivername}:///{url.database or ''}", url)
+        return redact(f"{url.drivername}:///{url.database or ''}")
     query = {k: ("***" if k in _SECRET_QUERY_KEYS else v) for k, v in url.query.items()}
     shown = url.set(query=query).render_as_string(hide_password=True)
-    return redact(shown.replace("%2A%2A%2A", "***"), url)
+    return redact(shown.replace("%2A%2A%2A", "***"))
 
 
 def sqlite_path(url: URL) -> Path | None:
