@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 
 BENCH_TARGETS: tuple[str, ...] = (
+    "concurrency",
     "flatbed",
     "identify",
     "identify-image",
