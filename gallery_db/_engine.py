@@ -9,6 +9,7 @@ not the revision it was written for, and says to run ``facebooth db upgrade``.
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import re
@@ -142,7 +143,8 @@ def make_engine(
         Refuse a SQLite URL whose file does not exist (instead of creating an empty one).
     busy_timeout : float
         SQLite: seconds a transaction waits for the database lock held by another
-        connection before it fails as busy (default 30).
+        connection before it fails as busy (default 30). :class:`gallery_db.Gallery`
+        retries a busy write within this time, not beyond it.
     """
     if (
         isinstance(busy_timeout, bool)
@@ -170,7 +172,7 @@ def make_engine(
         else:
             engine = sa.create_engine(url, poolclass=StaticPool)
         sa.event.listen(engine, "connect", _sqlite_on_connect)
-        sa.event.listen(engine, "begin", _sqlite_on_begin)
+        sa.event.listen(engine, "begin", functools.partial(_sqlite_on_begin, busy_timeout))
         return engine
     return sa.create_engine(url, pool_pre_ping=True)
 
@@ -216,12 +218,16 @@ def _sqlite_on_connect(dbapi_connection, connection_record):
     cursor.close()
 
 
-def _sqlite_on_begin(connection):
+def _sqlite_on_begin(busy_timeout, connection):
     # With the execution option ``sqlite_immediate`` the transaction takes the write lock
     # at once (waiting up to the busy timeout), so one that reads before it writes cannot
-    # fail with "database is locked" when another writer commits in between.
-    immediate = connection.get_execution_options().get("sqlite_immediate", False)
-    connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+    # fail with "database is locked" when another writer commits in between. The option
+    # ``sqlite_busy_timeout`` (seconds) shortens the wait of this transaction: a retried
+    # write waits only for what remains of its time (see Store._write).
+    options = connection.get_execution_options()
+    timeout = options.get("sqlite_busy_timeout", busy_timeout)
+    connection.exec_driver_sql(f"PRAGMA busy_timeout = {max(1, round(1000 * timeout))}")
+    connection.exec_driver_sql("BEGIN IMMEDIATE" if options.get("sqlite_immediate") else "BEGIN")
 
 
 @contextlib.contextmanager

@@ -45,16 +45,28 @@ class Gallery(Subjects, Calibrations, Models, Events, Settings):
         Folder for files the gallery keeps (reconstructions, images). Default
         ``FACEBOOTH_GALLERY_DIR``, else, for a SQLite file ``X.sqlite``, the folder
         ``X_files`` beside it; for PostgreSQL there is no default.
+    busy_timeout : float
+        Seconds a write may wait for other booths in all (default 30): on SQLite for the
+        database's write lock, on PostgreSQL for row and advisory locks (``lock_timeout``);
+        a write that lost a race (busy, deadlock, serialization failure, connection lost
+        before its commit) is run again within this time.
+    write_tries : int
+        At most this many tries of one write (default 5).
 
     Raises
     ------
     SchemaVersionError
         The database has no facebooth schema (and ``create`` is false) or is at another
         revision than this code's.
+    GalleryUnavailableError
+        The database cannot be reached or is not a database (one line, password hidden).
 
     Notes
     -----
-    Every method is one transaction. Enrolment stores a subject with all of its captures
+    Every method is one transaction; a write that still fails after its tries raises
+    :class:`GalleryBusyError` (other booths held the database) or
+    :class:`GalleryUnavailableError`, one line naming the gallery and the operation,
+    without SQL or parameters (the driver's exception is the ``__cause__``). Enrolment stores a subject with all of its captures
     and templates or nothing; erasure removes a subject's captures, templates, stored
     files and every candidate entry naming it, and unlinks the events that claimed it.
     """

@@ -140,6 +140,7 @@ class Store:
             raise ValueError(f"write_tries must be an int >= 1; got {write_tries!r}")
         self.url = resolve_url(url)
         self.write_tries = write_tries
+        self.busy_timeout = busy_timeout
         self.engine = make_engine(self.url, must_exist=not create, busy_timeout=busy_timeout)
         try:
             if create and is_empty(self.engine):
@@ -198,12 +199,12 @@ class Store:
     def _write(self, operation: str, work: Callable[[Session], T]) -> T:
         """Run ``work(session)`` as one write transaction; return what it returns.
 
-        The transaction begins as a writer (SQLite: ``BEGIN IMMEDIATE``, waiting up to the
-        busy timeout for another booth's lock). When the database stays busy or the
-        connection is lost before the commit, the whole transaction (``work`` included,
-        from its first read) is rolled back and run again, up to :attr:`write_tries`
-        times with exponential backoff; it is atomic, so a rerun cannot store anything
-        twice. A connection lost during the commit itself is not retried (the commit may
+        The transaction begins as a writer (SQLite: ``BEGIN IMMEDIATE``, waiting for
+        another booth's lock). When the database stays busy or the connection is lost
+        before the commit, the whole transaction (``work`` included, from its first read)
+        is rolled back and run again with exponential backoff, up to :attr:`write_tries`
+        times and within :attr:`busy_timeout` seconds in all (each SQLite try waits only
+        for what remains of it); it is atomic, so a rerun cannot store anything twice. A connection lost during the commit itself is not retried (the commit may
         have happened). The final failure is :class:`GalleryBusyError` or
         :class:`GalleryUnavailableError`: one line naming the gallery and ``operation``,
         without SQL or parameters; the driver's exception is its ``__cause__``.
@@ -214,10 +215,17 @@ class Store:
         delay = _FIRST_BACKOFF_S
         for attempt in range(1, self.write_tries + 1):
             committing = False
+            remaining = max(0.001, self.busy_timeout - (time.monotonic() - started))
+            options = {"sqlite_immediate": True, "sqlite_busy_timeout": remaining}
             try:
                 with self._write_sessions() as s:
                     s.begin()
-                    s.connection(execution_options={"sqlite_immediate": True})
+                    connection = s.connection(execution_options=options)
+                    if connection.dialect.name == "postgresql":  # the same bound on lock waits
+                        connection.execute(
+                            sa.text("SELECT set_config('lock_timeout', :ms, true)"),
+                            {"ms": f"{max(1, round(1000 * remaining))}ms"},
+                        )
                     result = work(s)
                     committing = True
                     s.commit()
@@ -225,7 +233,8 @@ class Store:
             except sa.exc.DBAPIError as exc:
                 kind = _transient(exc)
                 ambiguous = committing and kind == "unreachable"
-                if kind is None or ambiguous or attempt == self.write_tries:
+                late = time.monotonic() - started + delay > self.busy_timeout
+                if kind is None or ambiguous or late or attempt == self.write_tries:
                     seconds = time.monotonic() - started
                     error = self._failure(
                         operation, exc, tries=attempt, seconds=seconds, ambiguous=ambiguous

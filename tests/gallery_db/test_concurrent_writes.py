@@ -12,6 +12,7 @@ import concurrent.futures
 import hashlib
 import multiprocessing
 import os
+import re
 import sqlite3
 import tempfile
 import threading
@@ -88,7 +89,7 @@ def busy_gallery(tmp_path):
     with Gallery(path, create=True, data_dir=tmp_path / "files") as g:
         g.enroll("alice-1970", [capture(np.random.default_rng(0), "alice")])
         g.store_calibration("rig-a", 2, {"coefficients": np.ones((4, 6))})
-    g = Gallery(path, data_dir=tmp_path / "files", busy_timeout=0.05, write_tries=3)
+    g = Gallery(path, data_dir=tmp_path / "files", busy_timeout=0.2, write_tries=3)
     holder = _hold_write_lock(path)
     yield g, path
     holder.close()
@@ -134,10 +135,12 @@ def test_busy_write_fails_in_one_line_naming_the_operation(busy_gallery, operati
         WRITES[operation](g)
     assert time.monotonic() - t0 < 10
     message = str(info.value)
-    assert message == (
-        f"gallery sqlite:///{path} is busy: {operation} failed after 3 tries over 0 s "
-        "(other booths held the database; nothing of it is stored, try again)"
-    )
+    assert re.fullmatch(
+        re.escape(f"gallery sqlite:///{path} is busy: {operation} failed after ")
+        + r"(1 try|[23] tries) over 0 s"
+        + re.escape(" (other booths held the database; nothing of it is stored, try again)"),
+        message,
+    ), message
     for leak in ("SQL", "INSERT", "SELECT", "UPDATE", "DELETE", "parameters", "alice", "bob"):
         assert leak not in message
     assert SECRET_HASH not in message
@@ -151,9 +154,9 @@ def test_write_waits_for_a_lock_released_meanwhile(tmp_path):
     releaser = threading.Timer(0.5, holder.rollback)
     releaser.start()
     try:
-        with Gallery(path, busy_timeout=0.05, write_tries=8) as g:
+        with Gallery(path, busy_timeout=5.0) as g:
             t0 = time.monotonic()
-            g.set_setting("k", 1)  # waits for the lock, retried past the busy timeout
+            g.set_setting("k", 1)  # waits for the lock
             assert time.monotonic() - t0 >= 0.4
             assert g.setting("k") == 1
     finally:
@@ -190,6 +193,42 @@ def test_retried_enrolment_is_stored_once(gallery, monkeypatch):
     assert [s.subject_id for s in gallery.subjects()] == ["carol-1990"]
     assert gallery.stats().captures == 2 and len(enrolment.capture_ids) == 2
     assert len(gallery.templates("normals", "pca-lda-1")) == 2
+
+
+def test_a_race_lost_every_time_fails_after_every_try_in_one_line(gallery, monkeypatch):
+    def always_lose(self, s, subject, captures):
+        raise _lost_race(gallery)
+
+    monkeypatch.setattr(type(gallery), "_insert_captures", always_lose)
+    with pytest.raises(GalleryBusyError) as info:
+        gallery.enroll("carol-1990", [capture(np.random.default_rng(1), "c1")])
+    assert re.fullmatch(
+        re.escape(f"gallery {gallery.describe()} is busy: enrolling a subject failed after 5 ")
+        + r"tries over \d+ s \(other booths held the database; nothing of it is stored, try again\)",
+        str(info.value),
+    ), str(info.value)
+    assert "INSERT" not in str(info.value) and "carol" not in str(info.value)
+    assert gallery.count_subjects() == 0
+
+
+def test_a_held_lock_fails_within_the_busy_timeout(db_url):
+    """Another booth holds the subject (SQLite: the database lock; PostgreSQL: its row)."""
+    with Gallery(db_url, create=True) as g:
+        g.enroll("alice-1970", [capture(np.random.default_rng(0), "alice")])
+    holder = sa.create_engine(db_url)
+    with holder.connect() as connection, Gallery(db_url, busy_timeout=0.5) as g:
+        if g.backend == "sqlite":
+            connection.exec_driver_sql("BEGIN IMMEDIATE")
+        else:
+            connection.execute(sa.text("SELECT id FROM subject FOR UPDATE"))
+        t0 = time.monotonic()
+        with pytest.raises(GalleryBusyError, match="is busy: adding captures to a subject"):
+            g.add_captures("alice-1970", [capture(np.random.default_rng(1), "alice-2")])
+        assert 0.4 < time.monotonic() - t0 < 5
+        connection.rollback()
+        g.add_captures("alice-1970", [capture(np.random.default_rng(1), "alice-2")])
+        assert len(g.captures("alice-1970")) == 2
+    holder.dispose()
 
 
 def test_a_write_in_a_read_session_is_refused(gallery):
