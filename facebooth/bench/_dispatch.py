@@ -8,6 +8,7 @@ from __future__ import annotations
 from facebooth.bench._args import add_targets
 
 BENCH_TARGETS: tuple[str, ...] = (
+    "concurrency",
     "flatbed",
     "identify",
     "identify-image",
