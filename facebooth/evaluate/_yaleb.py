@@ -46,104 +46,97 @@ from facebooth.evaluate._yaleb_report import write_yaleb_report
 _DEFAULTS = YaleBProtocol()
 
 
-def _add_shape_options(p) -> None:
-    """The shape prior blended into each subject's height, and its face model."""
-    p.add_argument(
-        "--shape-prior",
-        type=float_in(0, 1, hi_open=True),
-        default=_DEFAULTS.shape_prior,
-        help="weight of the gallery's median face height blended into each subject's "
+# The options that set a field of YaleBProtocol: field -> (type or choices, help). The flag
+# is the field's name with dashes, the default the protocol's own.
+_PROTOCOL_OPTIONS = {
+    "rays": (int_in(4), "extreme rays per cone (default 80)"),
+    "dims": (int_in(1), "dimension of the cone subspace (default 11)"),
+    "height_scale": (
+        float_in(0, lo_open=True),
+        "height factor for the cast-shadow test (default 1.0: the blended height as it "
+        "is; 0.6, which flattened the photometric-stereo height before the shape prior, "
+        "lost to 1.0 in both folds of a subject-disjoint cross-validation)",
+    ),
+    "extra": (
+        ("none", "train"),
+        "extra cone generators: the subject's real training images (default) or none",
+    ),
+    "normals": (
+        ("integrated", "ps"),
+        "cone normals: of the integrated height, albedo refitted (default), or the raw "
+        "photometric-stereo normals",
+    ),
+    # the shape prior blended into each subject's height
+    "shape_prior": (
+        float_in(0, 1, hi_open=True),
+        "weight of the gallery's median face height blended into each subject's "
         "integrated height (default 0.5; 0 for the subject's own height alone)",
-    )
-    p.add_argument(
-        "--model-prior",
-        type=float_in(0, 1),
-        default=_DEFAULTS.model_prior,
-        help="weight of the subject's height fitted by the PCA face model in the shape prior, "
+    ),
+    "model_prior": (
+        float_in(0, 1),
+        "weight of the subject's height fitted by the PCA face model in the shape prior, "
         "the rest being the gallery's median height (default 0.5, chosen by a subject-disjoint "
         "2-fold cross-validation; 0 for the median alone, without a face model)",
-    )
-    p.add_argument(
-        "--model-reg",
-        type=float_in(0),
-        default=_DEFAULTS.model_reg,
-        help="ridge weight of the face model fit: the height's noise variance in squared "
+    ),
+    "model_reg": (
+        float_in(0),
+        "ridge weight of the face model fit: the height's noise variance in squared "
         "pixels, coefficients in standard deviations (default 30)",
-    )
-    p.add_argument(
-        "--column-tilt",
-        type=float_in(0, 1),
-        default=_DEFAULTS.column_tilt,
-        help="factor on the left-right (column) slope of the blended height's plane (default "
+    ),
+    "column_tilt": (
+        float_in(0, 1),
+        "factor on the left-right (column) slope of the blended height's plane (default "
         "0: levelled, chosen over 0.5 and 1, which keeps the slope, by a subject-disjoint "
         "2-fold cross-validation)",
-    )
-    p.add_argument(
-        "--face-model",
-        type=Path,
-        default=None,
-        help="the Surrey Face Model folder or sfm_shape_3448.npz (default: sfm_face_model in "
-        "the research data folder)",
-    )
-
-
-def _add_distance_options(p) -> None:
-    """The cone distance (robust or least squares) and the probes' translation search."""
-    p.add_argument(
-        "--loss",
-        choices=("huber", "l2"),
-        default="huber",
-        help="cone distance: robust Huber NNLS (default) or least-squares NNLS",
-    )
-    p.add_argument(
-        "--huber-threshold",
-        type=float_in(0, lo_open=True),
-        default=_DEFAULTS.huber_threshold,
-        help="Huber threshold in units of the robust spread (1.4826 MAD) of the least-squares "
+    ),
+    # the cone distance (robust or least squares) and the probes' translation search
+    "loss": (("huber", "l2"), "cone distance: robust Huber NNLS (default) or least-squares NNLS"),
+    "huber_threshold": (
+        float_in(0, lo_open=True),
+        "Huber threshold in units of the robust spread (1.4826 MAD) of the least-squares "
         "residuals (default 0.5)",
-    )
-    p.add_argument(
-        "--huber-iter",
-        type=int_in(0),
-        default=_DEFAULTS.huber_iter,
-        help="Huber reweighting iterations (default 2)",
-    )
-    p.add_argument(
-        "--noise-floor",
-        type=float_in(0),
-        default=_DEFAULTS.noise_floor,
-        help="robust distance: weight residuals by shot noise, variance NOISE_FLOOR + signal "
+    ),
+    "huber_iter": (int_in(0), "Huber reweighting iterations (default 2)"),
+    "noise_floor": (
+        float_in(0),
+        "robust distance: weight residuals by shot noise, variance NOISE_FLOOR + signal "
         "in grey levels (default 5; 0 for unweighted)",
-    )
-    p.add_argument(
-        "--saturation",
-        type=float_in(0),
-        default=_DEFAULTS.saturation,
-        help="robust distance: leave out probe pixels at or above this grey level "
+    ),
+    "saturation": (
+        float_in(0),
+        "robust distance: leave out probe pixels at or above this grey level "
         "(default 240; 0 keeps every pixel)",
-    )
-    p.add_argument(
-        "--shortlist",
-        type=int_in(1),
-        default=_DEFAULTS.shortlist,
-        help="robust distances only to the SHORTLIST cones nearest by least squares "
+    ),
+    "shortlist": (
+        int_in(1),
+        "robust distances only to the SHORTLIST cones nearest by least squares "
         "(default: to every cone; a shortlist of 5 loses a third of the gain)",
-    )
-    p.add_argument(
-        "--shift-search",
-        type=int_in(0),
-        default=_DEFAULTS.shift_search,
-        help="align each probe to its nearest cones: search translations by this many pixels "
+    ),
+    "shift_search": (
+        int_in(0),
+        "align each probe to its nearest cones: search translations by this many pixels "
         "of the source images (168 x 192 crops) along rows and columns, a 3 x 3 grid made at "
         "that resolution before resizing, keeping the smallest distance (default "
         f"{SHIFT_DEFAULT}, chosen by subject-disjoint cross-validation; 0 for none)",
-    )
-    p.add_argument(
-        "--shift-shortlist",
-        type=int_in(1),
-        default=_DEFAULTS.shift_shortlist,
-        help="cones searched over the translations: the probe's nearest untranslated (default 3)",
-    )
+    ),
+    "shift_shortlist": (
+        int_in(1),
+        "cones searched over the translations: the probe's nearest untranslated (default 3)",
+    ),
+    "eigenfaces": (int, "Eigenface components (20)"),
+}
+
+
+def _add_protocol_options(p, *names: str) -> None:
+    """Add the options of these :class:`YaleBProtocol` fields, in this order."""
+    for name in names:
+        kind, help = _PROTOCOL_OPTIONS[name]
+        flag = "--" + name.replace("_", "-")
+        default = getattr(_DEFAULTS, name)
+        if isinstance(kind, tuple):
+            p.add_argument(flag, choices=kind, default=default, help=help)
+        else:
+            p.add_argument(flag, type=kind, default=default, help=help)
 
 
 def register(subparsers) -> None:
@@ -157,43 +150,38 @@ def register(subparsers) -> None:
     add_data(p, "the cropped Yale B folder")
     add_out(p, "write report.md, results.json, PNGs")
     p.add_argument("--subjects", nargs="+", default=None, help="subject names or numbers")
-    p.add_argument(
-        "--rays", type=int_in(4), default=_DEFAULTS.rays, help="extreme rays per cone (default 80)"
-    )
-    p.add_argument(
-        "--dims",
-        type=int_in(1),
-        default=_DEFAULTS.dims,
-        help="dimension of the cone subspace (default 11)",
-    )
+    _add_protocol_options(p, "rays", "dims")
     p.add_argument(
         "--size", type=int_in(8), nargs=2, default=(48, 42), metavar=("H", "W"), help="image grid"
     )
-    p.add_argument(
-        "--height-scale",
-        type=float_in(0, lo_open=True),
-        default=_DEFAULTS.height_scale,
-        help="height factor for the cast-shadow test (default 1.0: the blended height as it "
-        "is; 0.6, which flattened the photometric-stereo height before the shape prior, "
-        "lost to 1.0 in both folds of a subject-disjoint cross-validation)",
+    _add_protocol_options(
+        p,
+        "height_scale",
+        "extra",
+        "normals",
+        "shape_prior",
+        "model_prior",
+        "model_reg",
+        "column_tilt",
     )
     p.add_argument(
-        "--extra",
-        choices=("none", "train"),
-        default="train",
-        help="extra cone generators: the subject's real training images (default) or none",
+        "--face-model",
+        type=Path,
+        default=None,
+        help="the Surrey Face Model folder or sfm_shape_3448.npz (default: sfm_face_model in "
+        "the research data folder)",
     )
-    p.add_argument(
-        "--normals",
-        choices=("integrated", "ps"),
-        default="integrated",
-        help="cone normals: of the integrated height, albedo refitted (default), or the raw "
-        "photometric-stereo normals",
-    )
-    _add_shape_options(p)
-    _add_distance_options(p)
-    p.add_argument(
-        "--eigenfaces", type=int, default=_DEFAULTS.eigenfaces, help="Eigenface components (20)"
+    _add_protocol_options(
+        p,
+        "loss",
+        "huber_threshold",
+        "huber_iter",
+        "noise_floor",
+        "saturation",
+        "shortlist",
+        "shift_search",
+        "shift_shortlist",
+        "eigenfaces",
     )
     p.add_argument("--worst", type=int, default=12, help="worst probes to show (12)")
 
