@@ -1,6 +1,6 @@
-"""What every command shares (the booth's, the benchmarks' and the evaluations'): argument
-types that check ranges, printing results (JSON with ``--json``, a short human summary
-otherwise), progress bars.
+"""What every command shares (the booth's, the benchmarks' and the evaluations'): the
+command's parser and the common kinds of option, argument types that check ranges, printing
+results (JSON with ``--json``, a short human summary otherwise), progress bars.
 
 The argument types are ``type=`` factories: argparse calls them on the option's text and
 turns their :class:`argparse.ArgumentTypeError` into a one-line usage error (exit 2) that
@@ -96,6 +96,27 @@ _jsonable = jsonable  # the research commands' name for it
 def to_json(payload) -> str:
     """Serialise ``payload`` (numpy scalars and arrays allowed; NaN becomes null)."""
     return json.dumps(jsonable(payload), indent=2)
+
+
+def add_command(subparsers, name: str, run, help: str, description: str | None = None):
+    """A command's parser, calling ``run(args)``.
+
+    ``help`` is its line in the list of commands, ``description`` its ``--help`` text. The
+    caller adds the command's options to the returned parser.
+    """
+    p = subparsers.add_parser(name, help=help, description=description)
+    p.set_defaults(func=run)
+    return p
+
+
+def add_count(p, flag: str, default: int | None, help: str, *, least: int = 1, **kwargs) -> None:
+    """A whole number of at least ``least`` (people, sessions, walkers, repeats, ...)."""
+    p.add_argument(flag, type=int_in(least), default=default, help=help, **kwargs)
+
+
+def add_choice(p, flag: str, choices: tuple, help: str) -> None:
+    """One of ``choices``, the first being the default."""
+    p.add_argument(flag, choices=choices, default=choices[0], help=help)
 
 
 def add_json_flag(parser) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import importlib
 from pathlib import Path
 
-from facebooth._command import add_json_flag, int_in
+from facebooth._command import add_command, add_count, add_json_flag
 
 
 def add_parser(subparsers, name: str, run, help: str, description: str):
@@ -18,19 +18,13 @@ def add_parser(subparsers, name: str, run, help: str, description: str):
     ``help`` is its line in the list of commands, ``description`` its ``--help`` text (the
     module's docstring, usually). The caller adds its own options to the returned parser.
     """
-    p = subparsers.add_parser(name, help=help, description=description)
+    p = add_command(subparsers, name, run, help, description)
     add_json_flag(p)
-    p.set_defaults(func=run)
     return p
 
 
 def add_seed(p, help: str = "booth seed (default 0)") -> None:
     p.add_argument("--seed", type=int, default=0, help=help)
-
-
-def add_count(p, flag: str, default: int | None, help: str, *, least: int = 1, **kwargs) -> None:
-    """A whole number of at least ``least`` (walkers, repeats, subjects, ...)."""
-    p.add_argument(flag, type=int_in(least), default=default, help=help, **kwargs)
 
 
 def add_walkers(p, default: int = 3) -> None:

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import emit
-from facebooth.bench._args import add_count, add_face_model, add_parser, add_seed, add_workers
+from facebooth._command import add_count, emit
+from facebooth.bench._args import add_face_model, add_parser, add_seed, add_workers
 
 
 def register(subparsers) -> None:

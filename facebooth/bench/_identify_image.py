@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import emit, float_in, progress
-from facebooth.bench._args import add_count, add_out, add_parser, add_seed, add_workers
+from facebooth._command import add_count, emit, float_in, progress
+from facebooth.bench._args import add_out, add_parser, add_seed, add_workers
 from facebooth.bench._population import median
 
 

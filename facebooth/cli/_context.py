@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from capture import DEFAULT_RIG_NAME
-from facebooth._command import add_json_flag
+from facebooth._command import add_command, add_json_flag
 from facebooth.booth._booth import Booth
 from facebooth.booth._walker import CaptureRejected
 from facebooth.cli._db import add_db_flag
@@ -34,11 +34,10 @@ def booth_from_args(args, *, need_models: bool = True, create: bool = False) -> 
 
 def add_walker_command(subparsers, name: str, *, help: str, description: str, func):
     """A command on one walker's frame set (``FRAMESET``) with the booth's options and ``--json``."""
-    p = subparsers.add_parser(name, help=help, description=description)
+    p = add_command(subparsers, name, func, help, description)
     p.add_argument("frameset", metavar="FRAMESET", help="frame-set folder of the walker")
     add_booth_flags(p)
     add_json_flag(p)
-    p.set_defaults(func=func)
     return p
 
 

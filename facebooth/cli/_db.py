@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from facebooth._command import add_command, add_json_flag
+
 
 def add_db_flag(parser) -> None:
     """Add ``--db URL`` (default: ``FACEBOOTH_DB``, else ``./facebooth.sqlite``)."""
@@ -16,13 +18,10 @@ def add_db_flag(parser) -> None:
 
 def add_action(subparsers, name: str, *, help: str, func, db: bool = True):
     """An action of a command group (``gallery``, ``db``) with ``--db`` and ``--json``."""
-    from facebooth._command import add_json_flag
-
-    p = subparsers.add_parser(name, help=help)
+    p = add_command(subparsers, name, func, help)
     if db:
         add_db_flag(p)
     add_json_flag(p)
-    p.set_defaults(func=func)
     return p
 
 

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, int_in
+from facebooth._command import add_command, add_count, add_json_flag, emit
 from facebooth._errors import UsageError
 from facebooth.cli._db import add_db_flag
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "calibrate", help="calibrate EBPS from frames of the reference sphere", description=__doc__
+    p = add_command(
+        subparsers, "calibrate", run, "calibrate EBPS from frames of the reference sphere", __doc__
     )
     p.add_argument("frameset", help="frame-set folder of the reference sphere")
     p.add_argument("--rig", required=True, help="rig name (built-in) or rig file")
@@ -28,13 +28,12 @@ def register(subparsers) -> None:
         action="store_true",
         help="store the calibration in the gallery (--db) as the rig's active one",
     )
-    p.add_argument("--degree", type=int_in(1), default=6, help="monomial basis degree (default 6)")
-    p.add_argument("--table-size", type=int_in(100), default=10000, help="signature table size")
+    add_count(p, "--degree", 6, "monomial basis degree (default 6)")
+    add_count(p, "--table-size", 10000, "signature table size", least=100)
     p.add_argument("--albedo", type=float, default=1.0, help="albedo of the sphere (default 1)")
     p.add_argument("--rim", type=float, default=0.04, help="excluded rim band (fraction of r)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing calibration")
     add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args):

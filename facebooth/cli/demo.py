@@ -4,30 +4,26 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from facebooth._command import add_json_flag, emit, int_in
+from facebooth._command import add_command, add_count, add_json_flag, emit
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "demo",
-        help="run the main job end to end on the synthetic booth",
-        description="Render a synthetic booth session (reference sphere, a training population, "
+        run,
+        "run the main job end to end on the synthetic booth",
+        "Render a synthetic booth session (reference sphere, a training population, "
         "people to enrol, later walkers and strangers), calibrate, train, enrol and identify; "
         "writes everything under --out.",
     )
     p.add_argument(
         "--out", default="facebooth-demo", help="output folder (default ./facebooth-demo)"
     )
-    p.add_argument("--subjects", type=int_in(2), default=6, help="people to enrol (default 6)")
-    p.add_argument(
-        "--train-people",
-        type=int_in(4),
-        default=10,
-        help="people of the training population (default 10)",
-    )
+    add_count(p, "--subjects", 6, "people to enrol (default 6)", least=2)
+    add_count(p, "--train-people", 10, "people of the training population (default 10)", least=4)
     p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
     add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:

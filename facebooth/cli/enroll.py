@@ -13,13 +13,13 @@ from __future__ import annotations
 
 from collections import defaultdict
 
-from facebooth._command import add_json_flag, emit, progress
+from facebooth._command import add_command, add_json_flag, emit, progress
 from facebooth._errors import UsageError
 from facebooth.cli._context import add_booth_flags, booth_from_args
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("enroll", help="enrol a subject from frame sets", description=__doc__)
+    p = add_command(subparsers, "enroll", run, "enrol a subject from frame sets", __doc__)
     p.add_argument(
         "framesets", nargs="*", metavar="FRAMESET", help="frame-set folders of the subject"
     )
@@ -36,7 +36,6 @@ def register(subparsers) -> None:
     p.add_argument("--add", action="store_true", help="add captures to an already enrolled subject")
     add_booth_flags(p)
     add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import add_json_flag, emit, float_in, to_json
+from facebooth._command import add_choice, add_command, add_json_flag, emit, float_in, to_json
 from facebooth._errors import UsageError
 
 
@@ -43,10 +43,12 @@ def _parse_roi(text: str):
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "flatbed",
-        help="normal map, curvature and height of a nearly flat object from four flatbed scans",
-        description="Register four scans turned by about 0, 90, 180 and 270 degrees on the "
+        run,
+        "normal map, curvature and height of a nearly flat object from four flatbed scans",
+        "Register four scans turned by about 0, 90, 180 and 270 degrees on the "
         "clamp's checkerboard, solve the normals for the scanner's linear lamp, and write the "
         "normal, curvature, integrability, residual and height maps, a mesh and report.json.",
     )
@@ -86,11 +88,11 @@ def register(subparsers) -> None:
         default=1.0,
         help="make tone-curved scans linear: value ** GAMMA (about 2.2 for sRGB; default 1)",
     )
-    p.add_argument(
+    add_choice(
+        p,
         "--shadows",
-        choices=("drop", "none"),
-        default="drop",
-        help="'drop' (default): leave out a scan whose lamp is behind the surface at a pixel; "
+        ("drop", "none"),
+        "'drop' (default): leave out a scan whose lamp is behind the surface at a pixel; "
         "'none': plain least squares over all four",
     )
     p.add_argument(
@@ -102,7 +104,6 @@ def register(subparsers) -> None:
     p.add_argument("--no-mesh", action="store_true", help="skip the mesh")
     p.add_argument("--no-height", action="store_true", help="skip the integration (height, mesh)")
     add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import sys
 
-from facebooth._command import emit, int_in, jsonable
+from facebooth._command import add_count, emit, jsonable
 from facebooth._errors import UsageError
 from facebooth.cli._db import add_action, open_gallery
 
@@ -24,20 +24,14 @@ def register(subparsers) -> None:
     sub = parser.add_subparsers(dest="gallery_command", metavar="ACTION", required=True)
 
     ls = add_action(sub, "list", help="list the enrolled subjects", func=run_list)
-    ls.add_argument("--limit", type=int_in(0), default=None, help="at most this many subjects")
-    ls.add_argument("--offset", type=int_in(0), default=0, help="skip this many subjects first")
+    add_count(ls, "--limit", None, "at most this many subjects", least=0)
+    add_count(ls, "--offset", 0, "skip this many subjects first", least=0)
 
     show = add_action(
         sub, "show", help="show a subject's captures, templates and events", func=run_show
     )
     show.add_argument("subject", metavar="ID", help="the subject's external id")
-    show.add_argument(
-        "--events",
-        type=int_in(0),
-        default=10,
-        metavar="N",
-        help="show the N newest events naming it",
-    )
+    add_count(show, "--events", 10, "show the N newest events naming it", least=0, metavar="N")
 
     delete = add_action(
         sub, "delete", help="erase a subject and everything stored of it", func=run_delete

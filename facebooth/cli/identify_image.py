@@ -11,43 +11,44 @@ default measured on synthetic walkers (``facebooth bench identify-image``).
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit, int_in
+from facebooth._command import add_choice, add_command, add_count, add_json_flag, emit
 from facebooth.cli._context import add_booth_flags, booth_from_args
 
 ENCODINGS = ("linear", "srgb")
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "identify-image",
-        help="identify one grey photo by illumination cones (1:N)",
-        description=__doc__,
+        run,
+        "identify one grey photo by illumination cones (1:N)",
+        __doc__,
     )
     p.add_argument("image", metavar="IMAGE", help="grey image (PNG, PGM or TIFF)")
-    p.add_argument("--top", type=int_in(1), default=5, help="candidates to list (default 5)")
-    p.add_argument(
+    add_count(p, "--top", 5, "candidates to list (default 5)")
+    add_choice(
+        p,
         "--encoding",
-        choices=ENCODINGS,
-        default="linear",
-        help="pixel encoding: linear (booth frames, raw sensor data; default) or srgb "
+        ENCODINGS,
+        "pixel encoding: linear (booth frames, raw sensor data; default) or srgb "
         "(ordinary 8-bit camera images)",
     )
-    p.add_argument(
+    add_choice(
+        p,
         "--scale-from",
-        choices=("rig", "box"),
-        default="rig",
-        help="starting face scale: the rig's camera at its nominal distance (default) or "
+        ("rig", "box"),
+        "starting face scale: the rig's camera at its nominal distance (default) or "
         "the size of the detected face box (photos from another camera)",
     )
-    p.add_argument(
+    add_choice(
+        p,
         "--method",
-        choices=("subspace", "cone"),
-        default="subspace",
-        help="final distance: to the cone's subspace (default) or to the cone by NNLS",
+        ("subspace", "cone"),
+        "final distance: to the cone's subspace (default) or to the cone by NNLS",
     )
     add_booth_flags(p)
     add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def srgb_to_linear(values):

@@ -21,15 +21,17 @@ exits 1 with the stage and the reason.
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit
+from facebooth._command import add_choice, add_command, add_json_flag, emit
 from facebooth._errors import CommandError, UsageError
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "reconstruct",
-        help="the capture pipeline: normals, weight mask, height map and mesh of a frame set",
-        description=__doc__,
+        run,
+        "the capture pipeline: normals, weight mask, height map and mesh of a frame set",
+        __doc__,
     )
     p.add_argument("frameset", help="frame-set folder")
     p.add_argument("--calibration", required=True, help="calibration folder (facebooth calibrate)")
@@ -40,20 +42,19 @@ def register(subparsers) -> None:
         action="store_true",
         help="skip the motion registration (the subject stood still)",
     )
-    p.add_argument(
+    add_choice(
+        p,
         "--crop",
-        choices=("auto", "haar", "bright"),
-        default="auto",
-        help="face crop: Haar cascade with the bright-head fallback (auto), or one of them",
+        ("auto", "haar", "bright"),
+        "face crop: Haar cascade with the bright-head fallback (auto), or one of them",
     )
-    p.add_argument(
+    add_choice(
+        p,
         "--integration",
-        choices=("poisson", "frankot_chellappa"),
-        default="poisson",
-        help="weighted multigrid Poisson (default) or the Frankot-Chellappa FFT baseline",
+        ("poisson", "frankot_chellappa"),
+        "weighted multigrid Poisson (default) or the Frankot-Chellappa FFT baseline",
     )
     add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args):

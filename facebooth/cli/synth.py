@@ -2,24 +2,21 @@
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit, int_in
+from facebooth._command import add_command, add_count, add_json_flag, emit
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "synth",
-        help="render synthetic walkers, the reference sphere and a labelled manifest",
-        description="Render N subjects x K sessions of synthetic walkers with ground truth "
+        run,
+        "render synthetic walkers, the reference sphere and a labelled manifest",
+        "Render N subjects x K sessions of synthetic walkers with ground truth "
         "(normals, height, albedo, masks, pose), the reference sphere, and manifest.csv.",
     )
-    p.add_argument("--subjects", type=int_in(1), default=5, help="number of subjects (default 5)")
-    p.add_argument("--sessions", type=int_in(1), default=2, help="sessions per subject (default 2)")
-    p.add_argument(
-        "--strangers",
-        type=int_in(0),
-        default=0,
-        help="extra never-enrolled walkers, one session each",
-    )
+    add_count(p, "--subjects", 5, "number of subjects (default 5)")
+    add_count(p, "--sessions", 2, "sessions per subject (default 2)")
+    add_count(p, "--strangers", 0, "extra never-enrolled walkers, one session each", least=0)
     p.add_argument(
         "--seed", type=int, default=0, help="booth seed; same seed, same bytes (default 0)"
     )
@@ -35,7 +32,6 @@ def register(subparsers) -> None:
     )
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output folder")
     add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:

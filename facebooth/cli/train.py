@@ -8,13 +8,13 @@ gallery's active ones. Templates made with an earlier descriptor no longer match
 
 from __future__ import annotations
 
-from facebooth._command import add_json_flag, emit, float_in, progress
+from facebooth._command import add_command, add_json_flag, emit, float_in, progress
 from facebooth.cli._context import add_booth_flags, booth_from_args
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "train", help="train the recognition models from a labelled population", description=__doc__
+    p = add_command(
+        subparsers, "train", run, "train the recognition models from a labelled population", __doc__
     )
     p.add_argument("--manifest", required=True, help="training manifest (CSV or JSON)")
     p.add_argument(
@@ -35,7 +35,6 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the hold-out split")
     add_booth_flags(p)
     add_json_flag(p)
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:

@@ -19,7 +19,7 @@ import signal
 import time
 from pathlib import Path
 
-from facebooth._command import float_in
+from facebooth._command import add_command, float_in
 from facebooth._errors import UsageError
 from facebooth.cli._context import add_booth_flags, booth_from_args
 
@@ -27,9 +27,7 @@ STATE_DIRS = ("processing", "done", "failed")
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "watch", help="identify frame sets dropped into a folder", description=__doc__
-    )
+    p = add_command(subparsers, "watch", run, "identify frame sets dropped into a folder", __doc__)
     p.add_argument("inbox", metavar="INBOX_DIR", help="folder the booth drops frame sets into")
     p.add_argument("--top", type=int, default=5, help="candidates per walker (default 5)")
     p.add_argument(
@@ -40,7 +38,6 @@ def register(subparsers) -> None:
     )
     p.add_argument("--once", action="store_true", help="process what is there, then exit")
     add_booth_flags(p)
-    p.set_defaults(func=run)
 
 
 def _ready(folder: Path) -> bool:

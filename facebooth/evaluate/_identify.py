@@ -21,9 +21,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from facebooth._command import emit, progress
+from facebooth._command import add_count, emit, progress
 from facebooth._errors import UsageError
-from facebooth.bench._args import add_count, add_face_model, add_parser, add_seed, add_workers
+from facebooth.bench._args import add_face_model, add_parser, add_seed, add_workers
 
 MATCHER_NAMES = ("euclidean", "cosine", "within_scatter")
 

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from facebooth._command import emit, progress, to_json
+from facebooth._command import add_count, emit, progress, to_json
 from facebooth._errors import UsageError
-from facebooth.bench._args import add_count, add_data, add_out, add_parser, add_seed, add_table_size
+from facebooth.bench._args import add_data, add_out, add_parser, add_seed, add_table_size
 from facebooth.evaluate._data import diligent_objects
 
 ANGLE_RANGE_DEG = 20.0  # colour range of the angular-error maps
