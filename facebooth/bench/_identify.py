@@ -94,13 +94,7 @@ def _run(args) -> int:
 
     t_start = time.perf_counter()
     booth, train, test = synthetic_train_test(
-        seed=args.seed,
-        face_model=args.face_model,
-        subjects=args.subjects,
-        sessions=args.sessions,
-        strangers=args.strangers,
-        train_people=args.train_people,
-        workers=args.workers,
+        args, subjects=args.subjects, strangers=args.strangers
     )
     _, train_failed = split_ok(train)
     train_ok, train_dropped = trainable(train)

@@ -165,25 +165,25 @@ def median(values) -> float:
     return float(np.median(values)) if values else float("nan")
 
 
-def synthetic_train_test(
-    *, seed, face_model, subjects, sessions, strangers, train_people, workers=None
-):
+def synthetic_train_test(args, *, subjects: int, strangers: int):
     """A disjoint synthetic training population and a test population, through the pipeline.
 
-    Returns ``(booth, train, test)``: the booth, and the processed captures of
+    ``args`` are the parsed options ``--seed``, ``--face-model``, ``--sessions``,
+    ``--train-people`` and ``--workers`` that the identification benchmark and evaluation
+    share. Returns ``(booth, train, test)``: the booth, and the processed captures of
     ``train_people`` x ``sessions`` training people and of ``subjects`` x ``sessions``
     test people plus ``strangers`` never-enrolled walkers.
     """
-    booth, calibration = booth_calibration(seed, face_model)
+    booth, calibration = booth_calibration(args.seed, args.face_model)
     common = {
-        "seed": seed,
-        "face_model": face_model,
+        "seed": args.seed,
+        "face_model": args.face_model,
         "calibration": calibration,
-        "workers": workers,
+        "workers": args.workers,
     }
-    train_jobs = population_jobs(train_people, sessions, 0, first=TRAIN_SUBJECT_OFFSET)
+    train_jobs = population_jobs(args.train_people, args.sessions, 0, first=TRAIN_SUBJECT_OFFSET)
     train = process_synthetic(train_jobs, desc="training people", **common)
     test = process_synthetic(
-        population_jobs(subjects, sessions, strangers), desc="test walkers", **common
+        population_jobs(subjects, args.sessions, strangers), desc="test walkers", **common
     )
     return booth, train, test

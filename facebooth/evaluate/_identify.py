@@ -92,13 +92,7 @@ def _synthetic_captures(args):
 
     strangers = args.synthetic // 2 if args.strangers is None else args.strangers
     _booth_obj, train, test = synthetic_train_test(
-        seed=args.seed,
-        face_model=args.face_model,
-        subjects=args.synthetic,
-        sessions=args.sessions,
-        strangers=strangers,
-        train_people=args.train_people,
-        workers=args.workers,
+        args, subjects=args.synthetic, strangers=strangers
     )
     data = (
         f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}): {args.synthetic} subjects x "
