@@ -39,23 +39,18 @@ def walker_truth(sphere_sets):
     return truth
 
 
+def calibrate_sphere(root, cal_dir, table_size, *options):
+    """``facebooth calibrate`` on the reference sphere; its exit code."""
+    return main(
+        ["calibrate", str(root / "sphere"), "--rig", "photoface-default", "--out", str(cal_dir),
+         "--table-size", str(table_size), *options]
+    )  # fmt: skip
+
+
 def test_calibrate(sphere_sets, capsys):
     root, truth, small_truth = sphere_sets
     cal_dir = root / "cal"
-    code = main(
-        [
-            "calibrate",
-            str(root / "sphere"),
-            "--rig",
-            "photoface-default",
-            "--out",
-            str(cal_dir),
-            "--table-size",
-            "4000",
-            "--json",
-        ]
-    )
-    assert code == 0
+    assert calibrate_sphere(root, cal_dir, 4000, "--json") == 0
     out = json.loads(capsys.readouterr().out)
     assert abs(out["sphere"]["center"][0] - truth.extra["centre_px"][0]) < 0.5
     assert abs(out["sphere"]["radius_px"] - truth.extra["radius_px"]) < 1.0
@@ -89,8 +84,7 @@ def test_reconstruct_walker_runs_the_whole_pipeline(sphere_sets, walker_truth, c
 
     root, _, _ = sphere_sets
     cal_dir = root / "cal_walker"
-    assert main(["calibrate", str(root / "sphere"), "--rig", "photoface-default",
-                 "--out", str(cal_dir), "--table-size", "3000"]) == 0  # fmt: skip
+    assert calibrate_sphere(root, cal_dir, 3000) == 0
     capsys.readouterr()
     rec = root / "rec"
     code = main(
@@ -151,21 +145,7 @@ def z_height(rec):
 def test_mismatched_frames_and_calibration_fail_clearly(sphere_sets, capsys):
     root, _, _ = sphere_sets
     cal_dir = root / "cal2"
-    assert (
-        main(
-            [
-                "calibrate",
-                str(root / "sphere"),
-                "--rig",
-                "photoface-default",
-                "--out",
-                str(cal_dir),
-                "--table-size",
-                "1000",
-            ]
-        )
-        == 0
-    )
+    assert calibrate_sphere(root, cal_dir, 1000) == 0
     capsys.readouterr()
     code = main(
         [
