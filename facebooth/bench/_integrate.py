@@ -88,7 +88,7 @@ def _walker(booth, cal, rig, subject):
 
     fs, truth = booth.render_walker(subject, 0, motion=False)
     recon, details = reconstruct_walker(fs, cal, rig, PipelineOptions(register=False))
-    box, size = details["crop"]["box"], details["crop"]["image_size"]
+    box, size = details.crop.box, details.crop.image_size
     normals = uncrop(recon.normals, box, size)
     mask = uncrop(recon.mask, box, size, fill=False) & np.all(np.isfinite(normals), axis=2)
     weight = uncrop(recon.weight, box, size, fill=0.0)
@@ -99,7 +99,7 @@ def _walker(booth, cal, rig, subject):
         weight=weight,
         truth=truth,
         intrinsics=rig.intrinsics,
-        distance_m=float(details["scale"]["distance_m"]),
+        distance_m=float(details.scale.distance_m),
         true_distance_m=float(np.exp(np.mean(np.log(depth)))),
     )
 

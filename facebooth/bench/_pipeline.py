@@ -97,7 +97,7 @@ def _write_walker(out, subject, evals, recon, details, light_ids):
         )
     write_png(
         out / f"walker{subject}_overview.png",
-        overview_image(details["frames"], recon, light_ids),
+        overview_image(details.frames, recon, light_ids),
     )
 
 
@@ -119,8 +119,8 @@ def _walker_row(subject, fs, truth, rig, timed, ev_ours, ev_pf):
         "subject": subject,
         "size": list(fs.frames.shape[1:]),
         "crop": {
-            "method": details["crop"]["method"],
-            "box": details["crop"]["box"],
+            "method": details.crop.method,
+            "box": list(details.crop.box),
         },
         "time_s": {
             "photoface2010": float(np.median(t_theirs)),
@@ -179,7 +179,7 @@ def _measure_walker(subject, booth, cal, rig, options, args):
         t, (recon, details) = _timed(ours)
         t_ours.append(t)
         stages.append(recon.timings)
-    ev_ours = _evaluate(recon.height, recon.mask, details["crop"]["box"], truth, recon.mm_per_pixel)
+    ev_ours = _evaluate(recon.height, recon.mask, details.crop.box, truth, recon.mm_per_pixel)
     ev_pf = _evaluate(height_pf, mask_pf, crop_pf.box, truth, rig.mm_per_pixel())
     if args.out is not None:
         evals = {"facebooth": ev_ours, "photoface2010": ev_pf}

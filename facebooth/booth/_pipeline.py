@@ -136,8 +136,8 @@ def write_reconstruction(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    details = details.to_dict()
-    crop = details["crop"]
+    plain = details.to_dict()
+    crop = plain["crop"]
     np.savez_compressed(
         out / "normals.npz",
         normals=recon.normals.astype(np.float32),
@@ -174,7 +174,7 @@ def write_reconstruction(
     names = {"npz": "height_npz", "png16": "height_16bit_png", "false_colour": "height_png"}
     names.update(relief="height_relief_png", ply="mesh_ply", obj="mesh_obj")
     files.update({names[k]: v for k, v in surface.items()})
-    frames = details["frames"]
+    frames = details.frames
     if frames is not None:
         files["overview_png"] = write_png(
             out / "overview.png", overview_image(frames, recon, light_ids)
@@ -186,8 +186,8 @@ def write_reconstruction(
         "crop": {k: v for k, v in crop.items()},
         "mask_fraction": float(recon.quality.get("mask_fraction", recon.mask.mean())),
         "quality": dict(recon.quality),
-        "registration": details["registration"],
-        "scale": details["scale"],
+        "registration": plain["registration"],
+        "scale": plain["scale"],
         "height_mm": {
             "pixels": int(height.size),
             "range": float(np.ptp(height)) if height.size else float("nan"),

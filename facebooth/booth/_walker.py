@@ -224,10 +224,6 @@ class WalkerDetails:
             "frames": self.frames,
         }
 
-    def __getitem__(self, key: str):
-        # callers that still index the details by key get the plain values
-        return self.to_dict()[key]
-
 
 def reconstruct_walker(
     frameset: FrameSet,

@@ -100,9 +100,9 @@ def run(args):
         },
     )
     t = recon.timings
-    crop = details["crop"]
+    crop = details.crop
     summary = (
-        f"{crop['method']} crop {crop['box']}, mask {100 * report['mask_fraction']:.1f} % of the "
+        f"{crop.method} crop {list(crop.box)}, mask {100 * report['mask_fraction']:.1f} % of the "
         f"box, {recon.mm_per_pixel:.3f} mm/px; "
         + ", ".join(f"{k} {1000 * v:.0f} ms" for k, v in t.items())
         + f"; outputs in {args.out}"

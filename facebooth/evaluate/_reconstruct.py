@@ -91,7 +91,7 @@ def eval_synthetic(n, seed, *, table_size=10000, out=None) -> dict:
             rejected.append({"subject": subject, "stage": exc.stage, "reason": exc.reason})
             continue
         shape = truth.height_mm.shape
-        box = details["crop"]["box"]
+        box = details.crop.box
         normals = uncrop(recon.normals, box, shape)
         height = uncrop(recon.height.astype(np.float64), box, shape)
         mask = uncrop(recon.mask, box, shape)
@@ -107,7 +107,7 @@ def eval_synthetic(n, seed, *, table_size=10000, out=None) -> dict:
                 "face_kept": float(region.sum() / max(truth.face_mask.sum(), 1)),
                 "non_face_fraction": float((mask & ~truth.face_mask).sum() / max(mask.sum(), 1)),
             },
-            "crop_method": details["crop"]["method"],
+            "crop_method": details.crop.method,
             "mm_per_pixel": {"estimated": recon.mm_per_pixel, "true": float(truth.mm_per_pixel)},
         }
         if out is not None:

@@ -27,7 +27,7 @@ def walker():
 
 
 def _height_rmse(recon, details, truth):
-    box, size = details["crop"]["box"], truth.height_mm.shape
+    box, size = details.crop.box, truth.height_mm.shape
     mask = uncrop(recon.mask, box, size, fill=False) & truth.face_mask
     return height_error_stats(uncrop(recon.height, box, size), truth.height_mm, mask)["rmse"]
 
@@ -35,14 +35,14 @@ def _height_rmse(recon, details, truth):
 def test_distance_comes_from_the_shading(walker):
     rig, cal, fs, truth = walker
     recon, details = reconstruct_walker(fs, cal, rig)
-    box, size = details["crop"]["box"], truth.depth_m.shape
+    box, size = details.crop.box, truth.depth_m.shape
     mask = uncrop(recon.mask, box, size, fill=False) & np.isfinite(truth.depth_m)
     true_depth = float(np.exp(np.mean(np.log(truth.depth_m[mask]))))
-    assert details["scale"]["source"] == "photometric"
-    assert details["scale"]["projection"] == "perspective"
-    assert abs(details["scale"]["distance_m"] / true_depth - 1) < 0.05
-    assert details["distance"]["face_width_m"] > 0 and not details["distance"]["at_bound"]
-    assert recon.mm_per_pixel == pytest.approx(1000 * details["scale"]["distance_m"] / rig.focal_px)
+    assert details.scale.source == "photometric"
+    assert details.scale.projection == "perspective"
+    assert abs(details.scale.distance_m / true_depth - 1) < 0.05
+    assert details.distance.face_width_m > 0 and not details.distance.at_bound
+    assert recon.mm_per_pixel == pytest.approx(1000 * details.scale.distance_m / rig.focal_px)
     assert _height_rmse(recon, details, truth) < 2.5
 
 
@@ -51,8 +51,8 @@ def test_given_scale_is_kept_and_orthographic_still_runs(walker):
     recon, details = reconstruct_walker(
         fs, cal, rig, PipelineOptions(projection="orthographic"), mm_per_pixel=truth.mm_per_pixel
     )
-    assert details["scale"]["source"] == "given"
-    assert "photometric_m" not in details["distance"]
+    assert details.scale.source == "given"
+    assert details.distance.photometric_m is None
     assert recon.mm_per_pixel == pytest.approx(truth.mm_per_pixel)
     assert _height_rmse(recon, details, truth) < 6.0
 
