@@ -81,10 +81,10 @@ def _registration_error_px(estimated, true, roi) -> float:
 
 
 def _angular_error(fit_normals, truth, mask):
-    # arccos of the dot product, not reconstruct.angular_error's atan2: the two differ by
-    # up to 1e-4 degrees on these float32 normals, and the figures are kept as measured
-    dot = np.clip(np.sum(fit_normals * truth, axis=-1), -1.0, 1.0)
-    ang = np.degrees(np.arccos(dot))
+    """Mean, median and 95th percentile of the angular error (degrees) on the mask."""
+    from reconstruct import angular_error
+
+    ang = angular_error(fit_normals, truth)
     a = ang[mask & np.isfinite(ang)]
     return {
         "mean": float(a.mean()),

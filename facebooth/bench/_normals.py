@@ -79,17 +79,6 @@ def register(subparsers) -> None:
     add_table_size(p)
 
 
-def _angles(a, b):
-    """Angles in degrees between normals: reconstruct.angular_error's atan2, except that the
-    dot product multiplies in the normals' own precision (float32) and sums in float64.
-
-    Kept so that the figures stay as measured: reconstruct.angular_error (float64
-    throughout) moves the mean errors by up to 5e-10 degrees and the medians by up to 2e-8.
-    """
-    cross = np.linalg.norm(np.cross(a.astype(np.float64), b.astype(np.float64)), axis=-1)
-    return np.degrees(np.arctan2(cross, np.sum(a * b, axis=-1, dtype=np.float64)))
-
-
 def _calibration(sphere, rig, table_size):
     """EBPS calibrated on the ambient-free reference sphere, and its near-light model."""
     from capture._ambient import subtract_ambient
@@ -144,19 +133,19 @@ def _methods(rig, cal, near):
 
 def _lookup_errors(cal, truth):
     """The look-up's error against the fitted model's exact inverse, float64 and float32."""
-    from reconstruct import evaluate_shading
+    from reconstruct import angular_error, evaluate_shading
 
     gt = truth.normals[truth.face_mask].astype(np.float64)
     s = evaluate_shading(cal.coefficients, gt, cal.degree)
     lit = (s > 1e-3 * s.max()).sum(axis=1) >= 3
     n, _, _, _ = cal.table.lookup(s[lit], method="grid", refine="affine")
     n32, _, _, _ = cal.table.lookup(s[lit].astype(np.float32), method="grid", refine="affine")
-    return _angles(n, gt[lit]), _angles(n32, gt[lit])
+    return angular_error(n, gt[lit]), angular_error(n32, gt[lit])
 
 
 def _measure(walkers, methods, booth_stage, cal, near, repeats):
     """Times and errors of every method over the walkers (see the module's docstring)."""
-    from reconstruct import ebps_normals
+    from reconstruct import angular_error, ebps_normals
 
     times = {k: 0.0 for k in methods}
     times_interleaved = {k: 0.0 for k in methods}
@@ -167,7 +156,7 @@ def _measure(walkers, methods, booth_stage, cal, near, repeats):
             t, normals = median_time(lambda fn=fn, frames=frames: fn(frames), repeats=repeats)
             times[name] += t
             ok = truth.face_mask & np.all(np.isfinite(normals), axis=2)
-            errors[name].append(_angles(normals[ok], truth.normals[ok]))
+            errors[name].append(angular_error(normals[ok], truth.normals[ok]))
         # the same methods timed in turns (see interleaved_times): cold caches
         walker_times, _ = interleaved_times(
             {name: (lambda fn=fn, frames=frames: fn(frames)) for name, fn in methods.items()},
@@ -181,7 +170,7 @@ def _measure(walkers, methods, booth_stage, cal, near, repeats):
         true_distances.append(true_depth)
         res = ebps_normals(frames, cal, near_lights=near, depth=true_depth)
         ok = truth.face_mask & res.valid
-        oracle.append(_angles(res.normals[ok], truth.normals[ok]))
+        oracle.append(angular_error(res.normals[ok], truth.normals[ok]))
         lk, lk32 = _lookup_errors(cal, truth)
         lookup.append(lk)
         lookup32.append(lk32)

@@ -95,13 +95,12 @@ def _warp_error_px(est, true, mask):
 
 
 def _angular_error(normals, truth, valid):
+    """Mean angular error (degrees) on the face, the error map and the face's coverage."""
+    from reconstruct import angular_error
+
     ok = truth.face_mask & valid & np.all(np.isfinite(normals), axis=2)
-    # arccos of the dot product, not reconstruct.angular_error's atan2: the two differ by
-    # up to 5e-5 degrees on the EBPS normals (float32, not exactly unit length), and this
-    # benchmark's figures are kept as they were measured
-    c = np.clip(np.sum(normals[ok] * truth.normals[ok], axis=1), -1.0, 1.0)
     err = np.full(truth.face_mask.shape, np.nan)
-    err[ok] = np.degrees(np.arccos(c))
+    err[ok] = angular_error(normals[ok], truth.normals[ok])
     return float(np.nanmean(err)), err, float(ok.sum() / max(int(truth.face_mask.sum()), 1))
 
 
