@@ -19,8 +19,9 @@ the pixels instead of many passes over full-frame temporaries:
   and :func:`shadow_step` replace numpy expressions element for element.
 
 Importing this module imports numba but compiles nothing: each kernel compiles on its
-first call and numba caches the machine code on disk. The renderer imports it on first
-use, so that ``import capture`` does not import numba.
+first call and numba caches the machine code on disk. numba is a hard dependency; the
+renderer imports this module on first use only because importing numba takes most of a
+second, which ``import capture`` (for reading frame sets, say) need not pay.
 """
 
 from __future__ import annotations

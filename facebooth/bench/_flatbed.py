@@ -11,7 +11,6 @@ measured in the same run (a machine-load-independent unit). BLAS runs single-thr
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import time
 from pathlib import Path
@@ -221,7 +220,8 @@ def run(args) -> int:
             **_accuracy(sim, reg, fit),
             "time_s": times,
             "height": _height_error(sim, reg, fit),
-            "implementation": "numba" if importlib.util.find_spec("numba") else "numpy",
+            # flatbed_normals' and mean_curvature's default kernels
+            "implementation": "numba",
             "baseline": {"name": "cv2.warpAffine bilinear of one scan", "time_s": baseline},
             "ratio_to_baseline": {k: v / baseline for k, v in times.items()},
             "simulation": {

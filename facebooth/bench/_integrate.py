@@ -42,7 +42,7 @@ def register(subparsers) -> None:
         "--implementation",
         choices=("auto", "numba", "numpy"),
         default="auto",
-        help="multigrid kernels (default: numba when installed)",
+        help="multigrid kernels: numba (also 'auto', the default) or the numpy reference",
     )
     add_out(p, "write per-walker height-error PNGs and the Poisson height maps and meshes")
 
