@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -172,12 +172,7 @@ class PixelScale:
     projection: str
 
     def to_dict(self) -> dict:
-        return {
-            "mm_per_pixel": self.mm_per_pixel,
-            "distance_m": self.distance_m,
-            "source": self.source,
-            "projection": self.projection,
-        }
+        return asdict(self)
 
 
 @dataclass(frozen=True)
