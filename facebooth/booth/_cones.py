@@ -60,9 +60,9 @@ DIMS = 11
 HEIGHT_SCALE = 0.7
 _HEADER = 4
 METHODS = ("subspace", "cone")
-# Decision threshold on the distance when the gallery stores none: the equal-error point
-# of known/unknown measured by ``facebooth bench identify-image`` (20 people, 100 photos,
-# 10 strangers, seed 0: EER 0.10 at distance 0.104).
+# Decision threshold on the distance when the gallery stores none: near the equal-error
+# point of known/unknown measured by ``facebooth bench identify-image`` (20 people, 100
+# photos, 10 stranger photos, seed 0, subspace distance: EER 0.126 at distance 0.112).
 DEFAULT_DISTANCE_THRESHOLD = 0.10
 
 
