@@ -11,7 +11,6 @@ measured in the same run (a machine-load-independent unit). BLAS runs single-thr
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import time
 from pathlib import Path
@@ -81,10 +80,10 @@ def _registration_error_px(estimated, true, roi) -> float:
 
 
 def _angular_error(fit_normals, truth, mask):
-    # arccos of the dot product, not reconstruct.angular_error's atan2: the two differ by
-    # up to 1e-4 degrees on these float32 normals, and the figures are kept as measured
-    dot = np.clip(np.sum(fit_normals * truth, axis=-1), -1.0, 1.0)
-    ang = np.degrees(np.arccos(dot))
+    """Mean, median and 95th percentile of the angular error (degrees) on the mask."""
+    from reconstruct import angular_error
+
+    ang = angular_error(fit_normals, truth)
     a = ang[mask & np.isfinite(ang)]
     return {
         "mean": float(a.mean()),
@@ -221,7 +220,8 @@ def run(args) -> int:
             **_accuracy(sim, reg, fit),
             "time_s": times,
             "height": _height_error(sim, reg, fit),
-            "implementation": "numba" if importlib.util.find_spec("numba") else "numpy",
+            # flatbed_normals' and mean_curvature's default kernels
+            "implementation": "numba",
             "baseline": {"name": "cv2.warpAffine bilinear of one scan", "time_s": baseline},
             "ratio_to_baseline": {k: v / baseline for k, v in times.items()},
             "simulation": {

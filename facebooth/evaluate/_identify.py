@@ -21,9 +21,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from facebooth._command import emit, progress
+from facebooth._command import add_count, emit, progress
 from facebooth._errors import UsageError
-from facebooth.bench._args import add_count, add_face_model, add_parser, add_seed, add_workers
+from facebooth.bench._args import add_face_model, add_parser, add_seed, add_workers
 
 MATCHER_NAMES = ("euclidean", "cosine", "within_scatter")
 
@@ -92,13 +92,7 @@ def _synthetic_captures(args):
 
     strangers = args.synthetic // 2 if args.strangers is None else args.strangers
     _booth_obj, train, test = synthetic_train_test(
-        seed=args.seed,
-        face_model=args.face_model,
-        subjects=args.synthetic,
-        sessions=args.sessions,
-        strangers=strangers,
-        train_people=args.train_people,
-        workers=args.workers,
+        args, subjects=args.synthetic, strangers=strangers
     )
     data = (
         f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}): {args.synthetic} subjects x "
