@@ -209,6 +209,12 @@ def _frameset_json_cases():
         json_case(
             "json lone surrogate light id", ok.replace('"L0"', '"\\ud800"'), "Unicode|printable"
         ),
+    ]
+
+
+def _frameset_document_cases():
+    """Well-formed JSON whose document is wrong: keys, types, counts."""
+    return [
         doc_case("version true", "unsupported version", version=True),
         doc_case("version '1'", "unsupported version", version="1"),
         doc_case("version 1.0", "unsupported version", version=1.0),
@@ -438,7 +444,6 @@ def _images_cases():
     u8 = np.full((8, 10), 100, np.uint8)
     u16 = np.full((8, 10), 100, np.uint16)
     rgb = np.full((8, 10, 3), 100, np.uint8)
-    pgm = b"P5\n10 8\n255\n" + u8.tobytes()
     return [
         image_case("PNG 20000x20000 of zeros (389 KB)", zero_png(20000, 20000), "megapixels"),
         image_case(
@@ -489,6 +494,16 @@ def _images_cases():
             "16-bit integer",
             bit_depth=12,
         ),
+    ]
+
+
+def _pgm_cases():
+    """PGM and other Netpbm files: headers, sample counts, maximum values, bit depths."""
+    u8 = np.full((8, 10), 100, np.uint8)
+    u16 = np.full((8, 10), 100, np.uint16)
+    rgb = np.full((8, 10, 3), 100, np.uint8)
+    pgm = b"P5\n10 8\n255\n" + u8.tobytes()
+    return [
         image_case(
             "PGM header 60000x60000, tiny data",
             b"P5\n60000 60000\n255\n" + bytes(10),
@@ -551,6 +566,13 @@ def _images_cases():
             bit_depth=None,
             ext="tif",
         ),
+    ]
+
+
+def _tiff_cases():
+    """TIFF files (and frame sets too large in all): directories, strips, tiles, samples."""
+    u8 = np.full((8, 10), 100, np.uint8)
+    return [
         image_case(
             "TIFF header 100000x100000, tiny data",
             tiff(100000, 100000, bytes(10)),
@@ -852,7 +874,14 @@ def _rig_cases():
 
 def all_cases() -> list[Case]:
     return (
-        _frameset_json_cases() + _paths_cases() + _images_cases() + _manifest_cases() + _rig_cases()
+        _frameset_json_cases()
+        + _frameset_document_cases()
+        + _paths_cases()
+        + _images_cases()
+        + _pgm_cases()
+        + _tiff_cases()
+        + _manifest_cases()
+        + _rig_cases()
     )
 
 
