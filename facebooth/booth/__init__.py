@@ -12,6 +12,7 @@ from facebooth.booth._booth import (
     WalkerIdentification,
     open_gallery,
 )
+from facebooth.booth._inbox import InboxWatcher
 from facebooth.booth._walker import CaptureRejected, PipelineOptions, WalkerDetails
 
 __all__ = [
@@ -19,6 +20,7 @@ __all__ = [
     "BoothCapture",
     "CaptureRejected",
     "Enrolment",
+    "InboxWatcher",
     "PipelineOptions",
     "WalkerDetails",
     "WalkerIdentification",
