@@ -1,9 +1,8 @@
 """The booth end to end through the command line: calibrate, train, enrol, identify,
-verify, watch, erase; refused captures; one transaction per enrolment."""
+verify, erase (watch: test_watch.py); refused captures; one transaction per enrolment."""
 
 import csv
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -141,40 +140,6 @@ def test_bad_input_is_refused_clearly(booth_data, capsys, tmp_path):
     save_frameset(other, tmp_path / "other")
     assert main(["identify", str(tmp_path / "other"), "--db", db]) == 1
     assert "rig" in capsys.readouterr().err
-
-
-def test_watch_processes_each_frame_set_once(booth_data, tmp_path, capsys):
-    root, db = booth_data
-    inbox = tmp_path / "inbox"
-    inbox.mkdir()
-    shutil.copytree(_walker(root, 5, 0), inbox / "walker-a")
-    shutil.copytree(_walker(root, 7, 1), inbox / "walker-b")
-    (inbox / "broken").mkdir()
-    (inbox / "broken" / "frameset.json").write_text(
-        '{"format": "facebooth-frameset", "version": 1, "frames": []}'
-    )
-    # A walker left in processing/ by a stop after its event was stored is finished, not redone.
-    (inbox / "processing").mkdir()
-    shutil.copytree(_walker(root, 6, 0), inbox / "processing" / "walker-c")
-    capsys.readouterr()
-    assert main(["watch", str(inbox), "--db", db, "--once"]) == 0
-    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    by_name = {line["frameset"]: line for line in lines}
-    assert by_name["walker-a"]["candidates"][0]["subject"] == "s0005"
-    assert (
-        by_name["walker-c"].get("resumed") is True
-    )  # its identify event exists from the test above
-    assert by_name["broken"]["status"] == "failed"
-    assert sorted(p.name for p in (inbox / "done").iterdir()) == [
-        "walker-a",
-        "walker-b",
-        "walker-c",
-    ]
-    assert (inbox / "failed" / "broken" / "reason.txt").is_file()
-    assert not any((inbox / "processing").iterdir())
-    # Nothing is processed twice on a restart.
-    assert main(["watch", str(inbox), "--db", db, "--once"]) == 0
-    assert capsys.readouterr().out == ""
 
 
 def test_erasure_removes_the_subject(booth_data, capsys):

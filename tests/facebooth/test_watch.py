@@ -170,10 +170,11 @@ def test_watch_processes_each_frame_set_once(booth_root, db, tmp_path, capsys):
     assert code == 0 and out == {}
 
 
-def test_any_exception_of_one_item_fails_that_item_only(booth_root, db, tmp_path, monkeypatch):
-    """MemoryError, RecursionError, OSError, a bug: the item goes to failed/, the next goes on."""
-    from facebooth.booth import InboxWatcher
-
+def test_any_exception_of_one_item_fails_that_item_only(
+    booth_root, db, tmp_path, capsys, monkeypatch
+):
+    """MemoryError, RecursionError, OSError, a bug: the item goes to failed/ with its
+    reason, and the next one is processed."""
     inbox = tmp_path / "inbox"
     inbox.mkdir()
     errors = {
@@ -189,11 +190,11 @@ def test_any_exception_of_one_item_fails_that_item_only(booth_root, db, tmp_path
         raise errors[path.name]
 
     monkeypatch.setattr(Booth, "identify", identify)
-    with Booth(db) as booth:
-        outcomes = list(InboxWatcher(booth, inbox).run(once=True))
-    assert [o["frameset"] for o in outcomes] == ["a", "b", "c", "d"]
-    assert all(o["status"] == "failed" for o in outcomes)
-    assert "MemoryError" in outcomes[0]["reason"] and "RecursionError" in outcomes[1]["reason"]
+    code, out, _ = _watch(inbox, db, capsys)
+    assert code == 0
+    assert sorted(out) == ["a", "b", "c", "d"]
+    assert all(line["status"] == "failed" for line in out.values())
+    assert "MemoryError" in out["a"]["reason"] and "RecursionError" in out["b"]["reason"]
     assert sorted(p.name for p in (inbox / "failed").iterdir()) == ["a", "b", "c", "d"]
 
 
