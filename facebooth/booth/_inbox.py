@@ -255,7 +255,11 @@ class InboxWatcher:
         from facebooth.booth._services import frameset_hash
 
         # With the rig: frames of another size are refused from their headers.
-        content_hash = frameset_hash(load_frameset(item, rig=self.booth.rig))
+        try:
+            content_hash = frameset_hash(load_frameset(item, rig=self.booth.rig))
+        except (ValueError, OSError) as exc:
+            message = str(exc).replace(f"{item}{os.sep}", "")
+            raise _Unreadable(f"unreadable frame set: {message}") from exc
         since = dt.datetime.fromisoformat(attempt["started_at"])
         stored = _stored_event(self.booth.gallery, content_hash, since)
         if stored is not None and stored.kind == "failed_capture":
@@ -409,11 +413,13 @@ def _readiness(folder: Path) -> tuple[bool, str]:
     """
     manifest = folder / "frameset.json"
     try:
+        if manifest.is_symlink():  # not followed here: the loader says where it leads
+            return True, ""
         if not manifest.is_file():
             return False, "no frameset.json"
         if manifest.stat().st_size > READY_MAX_MANIFEST_BYTES:
             return True, ""
-        doc = json.loads(manifest.read_bytes())
+        doc = json.loads(manifest.read_bytes().decode("utf-8"))
     except json.JSONDecodeError:
         return False, "frameset.json is not valid JSON"
     except (KeyboardInterrupt, SystemExit):
@@ -427,8 +433,10 @@ def _readiness(folder: Path) -> tuple[bool, str]:
     if isinstance(doc.get("dark"), dict):
         files.append(doc["dark"].get("file"))
     for f in files:
+        if not isinstance(f, str) or "\0" in f:  # the loader refuses it
+            return True, ""
         try:
-            if isinstance(f, str) and not (folder / f).exists():
+            if not (folder / f).exists():
                 return False, f"frame file {f[:60]!r} is missing"
         except (OSError, ValueError):  # a name no file system takes: the loader refuses it
             return True, ""
@@ -514,13 +522,14 @@ def _one_line(value, limit: int = MAX_REASON_CHARS) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def _item_reason(exc: Exception) -> str:
-    from facebooth.booth._walker import CaptureRejected
+class _Unreadable(ValueError):
+    """The frame set could not be loaded; the message says why."""
 
-    if isinstance(exc, CaptureRejected):
-        return _one_line(exc)
-    if isinstance(exc, ValueError | OSError):
-        return f"unreadable frame set: {_one_line(exc)}"
+
+def _item_reason(exc: Exception) -> str:
+    """Why an item failed: the loader's or the pipeline's message, else the exception."""
+    if isinstance(exc, ValueError) and not isinstance(exc, UnicodeError):
+        return _one_line(exc)  # CaptureRejected, _Unreadable, "no enrolled templates"...
     return _internal_reason(exc)
 
 

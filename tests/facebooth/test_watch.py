@@ -52,7 +52,7 @@ def booth_root(tmp_path_factory):
                 face = dataclasses.replace(faces[person % 2], normals=n.astype(np.float32))
                 population.append(face)
                 labels.append(f"t{person}")
-        models = _services.train_models(population, labels, holdout=0.25)
+        models = _services.train_models(population, labels, matcher="cosine", holdout=0.25)
         _services.store_models(booth.gallery, models)
     with Booth(db) as booth:
         booth.enrol("s0000", [_walker(root, 0, 0)])
