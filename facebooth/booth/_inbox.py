@@ -538,9 +538,18 @@ def _internal_reason(exc: BaseException) -> str:
 
 
 def _pause_reason(exc: BaseException) -> str:
-    if _transient(exc):
-        return f"gallery unavailable ({type(exc).__name__}: {_one_line(exc, 200)})"
-    return f"inbox not writable ({type(exc).__name__}: {_one_line(exc, 200)})"
+    """One line for a pause: the driver's message, never the SQL or its parameters."""
+    import sqlalchemy as sa
+
+    if not _transient(exc):
+        return f"inbox not writable ({type(exc).__name__}: {_one_line(exc, 200)})"
+    cause = exc
+    while cause is not None and not isinstance(cause, sa.exc.DBAPIError):
+        cause = cause.__cause__
+    if cause is None:  # the gallery's own one-line message
+        return f"gallery unavailable ({_one_line(exc, 200)})"
+    detail = str(cause.orig).strip().splitlines() if cause.orig is not None else []
+    return f"gallery unavailable ({detail[0][:200] if detail else type(cause).__name__})"
 
 
 def _free(folder: Path, name: str) -> Path:
