@@ -35,6 +35,9 @@ Guarantees:
 - **Bounded input.** Frame sets are loaded with the booth's rig, so images of another size
   are refused from their headers before decoding (see :func:`capture.load_frameset`).
 
+One watcher per inbox: a second one started on the same folder would take the first
+one's items in ``processing/`` for left-overs.
+
 Result and reason files are written atomically (a temporary file, then a rename), 0600.
 The watcher's own file names in an item (``attempt.json``, ``result.json``,
 ``reason.txt``) are replaced when the item is claimed: an item copied back from
@@ -309,10 +312,10 @@ class InboxWatcher:
             return self._claim_and_fail(item, f"cannot write into the item: {_one_line(exc)}")
         return self.process(claimed)
 
-    def _claim_and_fail(self, item: Path, reason: str) -> dict:
+    def _claim_and_fail(self, item: Path, reason: str) -> dict | None:
         claimed = _free(self.root / "processing", item.name)
         os.replace(item, claimed)
-        return self._fail(claimed, reason)
+        return self._fail_or_leave(claimed, reason)
 
     def _time_out(self, item: Path, why: str) -> dict | None:
         age = self._clock() - _newest_change(item)

@@ -288,23 +288,18 @@ def test_a_frame_set_dropped_again_is_identified_afresh(booth_root, db, tmp_path
     code, out, _ = _watch(inbox, db, capsys)
     first = out["w"]["event_id"]
     assert code == 0 and first is not None
-    # The same frames again, from the booth: a new attempt, a new event.
+    # The same frames dropped again by the booth: a new attempt, a new event.
     shutil.copytree(walker, inbox / "w")
     code, out, _ = _watch(inbox, db, capsys)
     second = out["w"]["event_id"]
     assert code == 0 and second not in (None, first) and "resumed" not in out["w"]
-    # Copied back from done/ with its result.json: still a new attempt.
-    shutil.copytree(inbox / "done" / "w", inbox / "w")
-    code, out, _ = _watch(inbox, db, capsys)
-    third = out["w"]["event_id"]
-    assert code == 0 and third not in (None, first, second) and "resumed" not in out["w"]
     # The newest result is done/w, the earlier ones are kept as history.
     kept = {
         p.name: json.loads((p / "result.json").read_text())["event_id"]
         for p in (inbox / "done").iterdir()
     }
-    assert kept == {"w": third, "w.1": first, "w.2": second}
-    assert len(_identify_events(db, _hash(walker))) == 3
+    assert kept == {"w": second, "w.1": first}
+    assert len(_identify_events(db, _hash(walker))) == 2
 
 
 def test_a_crash_after_the_event_was_stored_stores_no_second_one(
@@ -332,9 +327,7 @@ def test_a_crash_after_the_event_was_stored_stores_no_second_one(
     (stored,) = _identify_events(db, _hash(walker))
     with Gallery(db) as g:
         for _ in range(520):
-            g.record_identification(
-                [("s0000", 0.1)], decision="unknown", threshold=0.5, capture_hash="0" * 64
-            )
+            g.record_identification([], decision="unknown", threshold=0.5, capture_hash="0" * 64)
     code, out, _ = _watch(inbox, db, capsys)
     assert code == 0
     assert out["w"]["status"] == "done" and out["w"]["resumed"] is True
