@@ -3,7 +3,8 @@ hash and attempt, fresh results for frame sets dropped again, incomplete items t
 
 The booth is the synthetic one (walkers rendered, the rig calibrated from the rendered
 sphere, every walker through the real pipeline); only the training population of the
-descriptor is made from two reconstructions, so that the fixture takes seconds.
+descriptor is made from two reconstructions (one of them enrolled), so that the fixture takes
+seconds.
 """
 
 import dataclasses
@@ -33,14 +34,15 @@ def booth_root(tmp_path_factory):
     from facebooth.booth import _services
 
     root = tmp_path_factory.mktemp("watch")
-    synth = ["synth", "--subjects", "2", "--sessions", "2", "--seed", "7", "--no-motion"]
+    synth = ["synth", "--subjects", "2", "--sessions", "1", "--seed", "7", "--no-motion"]
     assert main([*synth, "--out", str(root / "data")]) == 0
     db = str(root / "gallery.sqlite")
     sphere = str(root / "data" / "calibration" / "sphere")
     calibrate = ["calibrate", sphere, "--rig", "photoface-default", "--store", "--table-size"]
     assert main([*calibrate, "1000", "--db", db]) == 0
     with Booth(db, need_models=False) as booth:
-        faces = [booth.reconstruct(_walker(root, s, 0), align=True).aligned for s in (0, 1)]
+        captures = [booth.reconstruct(_walker(root, s, 0), align=True) for s in (0, 1)]
+        faces = [c.aligned for c in captures]
         rng = np.random.default_rng(0)
         population, labels = [], []
         for person in range(8):
@@ -53,9 +55,14 @@ def booth_root(tmp_path_factory):
                 population.append(face)
                 labels.append(f"t{person}")
         models = _services.train_models(population, labels, matcher="cosine", holdout=0.25)
-        _services.store_models(booth.gallery, models)
-    with Booth(db) as booth:
-        booth.enrol("s0000", [_walker(root, 0, 0)])
+        models = _services.store_models(booth.gallery, models)
+        # s0000 enrolled from the capture reconstructed above (Booth.enrol would redo it).
+        c = captures[0]
+        vector = _services.face_vector(c.reconstruction, models, aligned=c.aligned)
+        data = _services.capture_data(
+            c.frameset, c.reconstruction, vector, models, calibration_id=booth.calibration[1]
+        )
+        booth.gallery.enroll("s0000", [data])
     return root
 
 
@@ -128,18 +135,18 @@ def test_watch_processes_each_frame_set_once(booth_root, db, tmp_path, capsys):
     _frameset_json(
         inbox / "d-empty-frames", '{"format": "facebooth-frameset", "version": 1, "frames": []}'
     )
-    doc = json.loads((_walker(booth_root, 1, 1) / "frameset.json").read_text())
-    shutil.copytree(_walker(booth_root, 1, 1), inbox / "e-outside")
+    doc = json.loads((_walker(booth_root, 1, 0) / "frameset.json").read_text())
+    shutil.copytree(_walker(booth_root, 1, 0), inbox / "e-outside")
     # Another walker's images, by a relative path out of the folder and by absolute paths.
     outside = dict(doc, frames=[dict(f, file="../z-good/" + f["file"]) for f in doc["frames"]])
     (inbox / "e-outside" / "frameset.json").write_text(json.dumps(outside))
-    shutil.copytree(_walker(booth_root, 1, 1), inbox / "g-absolute")
+    shutil.copytree(_walker(booth_root, 1, 0), inbox / "g-absolute")
     absolute = [dict(f, file=str(inbox / "z-good" / f["file"])) for f in doc["frames"]]
     (inbox / "g-absolute" / "frameset.json").write_text(json.dumps(dict(doc, frames=absolute)))
     (inbox / "h-link").symlink_to(inbox / "z-good", target_is_directory=True)
-    shutil.copytree(_walker(booth_root, 1, 1), inbox / "f-huge-image")
+    shutil.copytree(_walker(booth_root, 1, 0), inbox / "f-huge-image")
     (inbox / "f-huge-image" / doc["frames"][0]["file"]).write_bytes(_png_header(20000, 20000))
-    shutil.copytree(_walker(booth_root, 0, 1), inbox / "z-good")
+    shutil.copytree(_walker(booth_root, 0, 0), inbox / "z-good")
 
     code, out, _ = _watch(inbox, db, capsys)
     assert code == 0
@@ -184,7 +191,7 @@ def test_any_exception_of_one_item_fails_that_item_only(
         "d": AttributeError("'list' object has no attribute 'get'"),
     }
     for name in errors:
-        shutil.copytree(_walker(booth_root, 1, 1), inbox / name)
+        shutil.copytree(_walker(booth_root, 1, 0), inbox / name)
 
     def identify(self, path, *, top_k=5):
         raise errors[path.name]
@@ -203,7 +210,7 @@ def test_a_locked_gallery_pauses_and_the_same_item_succeeds(booth_root, db, tmp_
     watcher waits and retries the same walker instead of exiting."""
     inbox = tmp_path / "inbox"
     inbox.mkdir()
-    shutil.copytree(_walker(booth_root, 1, 1), inbox / "w")
+    shutil.copytree(_walker(booth_root, 1, 0), inbox / "w")
     reconstructed, locked = threading.Event(), threading.Event()
     original = Booth.reconstruct
 
@@ -237,7 +244,7 @@ def test_a_locked_gallery_pauses_and_the_same_item_succeeds(booth_root, db, tmp_
     assert out["w"]["status"] == "done" and out["w"]["event_id"] is not None
     assert (inbox / "done" / "w" / "result.json").is_file()
     assert not any((inbox / "processing").iterdir())
-    assert len(_identify_events(db, _hash(_walker(booth_root, 1, 1)))) == 1
+    assert len(_identify_events(db, _hash(_walker(booth_root, 1, 0)))) == 1
 
 
 def test_pauses_back_off_and_are_bounded(booth_root, db, tmp_path, monkeypatch):
@@ -249,7 +256,7 @@ def test_pauses_back_off_and_are_bounded(booth_root, db, tmp_path, monkeypatch):
 
     inbox = tmp_path / "inbox"
     inbox.mkdir()
-    shutil.copytree(_walker(booth_root, 1, 1), inbox / "w")
+    shutil.copytree(_walker(booth_root, 1, 0), inbox / "w")
     slept, calls = [], []
 
     class Result:
@@ -281,7 +288,7 @@ def test_pauses_back_off_and_are_bounded(booth_root, db, tmp_path, monkeypatch):
 
 
 def test_a_frame_set_dropped_again_is_identified_afresh(booth_root, db, tmp_path, capsys):
-    walker = _walker(booth_root, 0, 1)
+    walker = _walker(booth_root, 0, 0)
     inbox = tmp_path / "inbox"
     inbox.mkdir()
     shutil.copytree(walker, inbox / "w")
@@ -339,14 +346,14 @@ def test_a_crash_after_the_event_was_stored_stores_no_second_one(
 def test_items_incomplete_past_the_timeout_go_to_failed(booth_root, db, tmp_path, capsys):
     inbox = tmp_path / "inbox"
     inbox.mkdir()
-    doc = json.loads((_walker(booth_root, 1, 1) / "frameset.json").read_text())
+    doc = json.loads((_walker(booth_root, 1, 0) / "frameset.json").read_text())
     for name in ("missing-frame", "fresh"):
-        shutil.copytree(_walker(booth_root, 1, 1), inbox / name)
+        shutil.copytree(_walker(booth_root, 1, 0), inbox / name)
         (inbox / name / doc["frames"][-1]["file"]).unlink()
     (inbox / "no-manifest").mkdir()
-    shutil.copy(_walker(booth_root, 1, 1) / doc["frames"][0]["file"], inbox / "no-manifest")
+    shutil.copy(_walker(booth_root, 1, 0) / doc["frames"][0]["file"], inbox / "no-manifest")
     _frameset_json(inbox / "truncated", '{"format": "facebooth-frameset", "frames": [')
-    shutil.copytree(_walker(booth_root, 1, 1), inbox / "abandoned.part")
+    shutil.copytree(_walker(booth_root, 1, 0), inbox / "abandoned.part")
     old = time.time() - 1000
     for name in ("missing-frame", "no-manifest", "truncated", "abandoned.part"):
         for path in (inbox / name, *(inbox / name).iterdir()):
@@ -365,3 +372,34 @@ def test_items_incomplete_past_the_timeout_go_to_failed(booth_root, db, tmp_path
         os.utime(path, (time.time() - 5, time.time() - 5))
     code, out, _ = _watch(inbox, db, capsys, "--incomplete-timeout", "2")
     assert code == 0 and out["fresh"]["reason"].startswith("incomplete: frame file")
+
+
+def test_a_crash_after_a_refusal_was_stored_stores_no_second_one(
+    booth_root, db, tmp_path, capsys, monkeypatch
+):
+    """The failed-capture event of a refused walker is found again like an identify event."""
+    from facebooth.booth import CaptureRejected
+    from gallery_db import Gallery
+
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    shutil.copytree(_walker(booth_root, 1, 0), inbox / "w")
+    doc = json.loads((inbox / "w" / "frameset.json").read_text())
+    (inbox / "w" / "frameset.json").write_text(json.dumps(dict(doc, rig="another-rig")))
+    original = Booth.identify
+
+    def refuse_then_crash(self, *args, **kwargs):
+        try:
+            original(self, *args, **kwargs)
+        except CaptureRejected:
+            raise KeyboardInterrupt from None
+
+    monkeypatch.setattr(Booth, "identify", refuse_then_crash)
+    code, out, _ = _watch(inbox, db, capsys)
+    monkeypatch.undo()
+    assert code != 0 and out == {} and (inbox / "processing" / "w").is_dir()
+    code, out, _ = _watch(inbox, db, capsys)
+    assert code == 0 and out["w"]["status"] == "failed" and "another-rig" in out["w"]["reason"]
+    assert (inbox / "failed" / "w" / "reason.txt").is_file()
+    with Gallery(db) as g:
+        assert len(g.events(kind="failed_capture", limit=None)) == 1
