@@ -38,7 +38,11 @@ Guarantees:
 One watcher per inbox: a second one started on the same folder would take the first
 one's items in ``processing/`` for left-overs.
 
-Result and reason files are written atomically (a temporary file, then a rename), 0600.
+An inbox entry that is a symbolic link is refused unread (``failed/<name>`` keeps the
+link, ``failed/<name>.reason.txt`` the reason); plain files in the inbox are left alone.
+
+Attempt, result and reason files are written atomically (a temporary file, then a
+rename), 0600.
 The watcher's own file names in an item (``attempt.json``, ``result.json``,
 ``reason.txt``) are replaced when the item is claimed: an item copied back from
 ``done/`` is a new attempt.
