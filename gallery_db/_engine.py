@@ -168,6 +168,8 @@ def make_engine(
                     f"cannot create the gallery database {shown}: no folder "
                     f"{redact(str(path.parent))}"
                 )
+            if not path.exists():
+                _create_private(path)
             engine = sa.create_engine(url, connect_args={"timeout": float(busy_timeout)})
         else:
             engine = sa.create_engine(url, poolclass=StaticPool)
@@ -175,6 +177,25 @@ def make_engine(
         sa.event.listen(engine, "begin", functools.partial(_sqlite_on_begin, busy_timeout))
         return engine
     return sa.create_engine(url, pool_pre_ping=True)
+
+
+def _create_private(path: Path) -> None:
+    """Create an empty SQLite file 0600 before SQLite opens it.
+
+    SQLite gives the write-ahead log and shared-memory files the main file's mode, so
+    this keeps all three private to the owner. Another process creating it at the same
+    moment is fine (an empty file is a valid empty database).
+    """
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        return
+    except OSError as exc:
+        raise GalleryError(
+            f"cannot create the gallery database {redact(str(path))}: {exc.strerror or exc}"
+        ) from None
+    os.fchmod(fd, 0o600)  # whatever the umask
+    os.close(fd)
 
 
 def driver_message(exc: BaseException, url: URL | None = None) -> str:
@@ -307,12 +328,49 @@ def upgrade(engine: Engine, revision: str = "head") -> tuple[str | None, str | N
             f"revision must be 'head' or one of {', '.join(repr(r) for r in sorted(known))}; "
             f"got {revision!r}"
         )
-    with connection_errors(engine.url), _migration(engine) as connection:
-        try:
-            command.upgrade(_alembic_config(connection), revision)
-        except CommandError as exc:  # e.g. a target below the current revision
-            raise SchemaVersionError(f"cannot upgrade to {revision!r}: {exc}") from exc
+    config = None
+    try:
+        with connection_errors(engine.url), _migration(engine) as connection:
+            config = _alembic_config(connection)
+            try:
+                command.upgrade(config, revision)
+            except CommandError as exc:  # e.g. a target below the current revision
+                raise SchemaVersionError(f"cannot upgrade to {revision!r}: {exc}") from exc
+    except BaseException:
+        _run_hooks(config, "on_rollback")
+        raise
+    _run_hooks(config, "after_commit")
     return before, current_revision(engine)
+
+
+def _run_hooks(config, which: str) -> None:
+    """Run what a migration left to do after its transaction (see :mod:`gallery_db._encryption_pass`).
+
+    ``after_commit``: stored files sealed into new files replace the plaintext ones, and
+    each notice (a key file created) is issued as a :class:`KeyFileCreatedWarning`.
+    ``on_rollback``: those new files and any key file created are removed again.
+    """
+    if config is None or "facebooth_hooks" not in config.attributes:
+        return
+    import warnings
+
+    from gallery_db._keys import KeyFileCreatedWarning
+
+    hooks = config.attributes["facebooth_hooks"]
+    errors = []
+    for action in getattr(hooks, which):
+        try:
+            action()
+        except OSError as exc:
+            errors.append(exc)
+    if which == "after_commit":
+        for notice in hooks.warnings:
+            warnings.warn(KeyFileCreatedWarning(notice), stacklevel=3)
+        if errors:
+            raise GalleryError(
+                f"the schema is upgraded but {len(errors)} sealed stored file(s) could not "
+                f"replace their plaintext ones: {errors[0]}"
+            )
 
 
 def downgrade(engine: Engine, revision: str) -> tuple[str | None, str | None]:
@@ -320,8 +378,15 @@ def downgrade(engine: Engine, revision: str) -> tuple[str | None, str | None]:
     from alembic import command
 
     before = current_revision(engine)
-    with connection_errors(engine.url), _migration(engine) as connection:
-        command.downgrade(_alembic_config(connection), revision)
+    config = None
+    try:
+        with connection_errors(engine.url), _migration(engine) as connection:
+            config = _alembic_config(connection)
+            command.downgrade(config, revision)
+    except BaseException:
+        _run_hooks(config, "on_rollback")
+        raise
+    _run_hooks(config, "after_commit")
     return before, current_revision(engine)
 
 

@@ -54,3 +54,11 @@ class GalleryBusyError(GalleryUnavailableError):
     The whole transaction was retried with backoff and nothing of it is stored; the
     message names the gallery and the operation, not the SQL or its parameters.
     """
+
+
+class KeyUnavailableError(GalleryError):
+    """Biometric data cannot be read or written: the master key is missing, wrong or unreadable.
+
+    Also raised when a sealed value does not open (altered, moved to another row, or its
+    data key was destroyed by an erasure). The message is one line; it never shows a key.
+    """

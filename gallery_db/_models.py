@@ -16,7 +16,16 @@ The tables (Alembic revisions in :mod:`gallery_db.migrations` create them):
   kind), so that every booth of a shared gallery uses the same.
 - ``event`` and ``event_candidate``: identify, verify and failed-capture events with
   their ranked candidates.
-- ``setting``: JSON values by key (thresholds, descriptor versions).
+- ``setting``: JSON values by key (thresholds, descriptor versions, the gallery id and
+  the master key's id).
+- ``data_key``: each subject's data key (and the gallery's index key, of no subject),
+  wrapped under the master key (see :mod:`gallery_db._keys`). Erasure deletes it.
+
+Biometric and personal values are stored sealed (AES-GCM under the subject's data key):
+``template.data``, ``subject.sealed_name`` (``display_name`` stays NULL) and
+``capture.sealed`` (the content hash and source path; ``capture.content_hash`` holds a
+keyed token for look-ups, ``capture.source_path`` stays NULL). The external id stays
+plain: it is the operator's look-up key.
 
 Times are stored in UTC and come back timezone-aware.
 """
@@ -86,7 +95,8 @@ class Subject(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     external_id: Mapped[str] = mapped_column(String(128), unique=True)
-    display_name: Mapped[str | None] = mapped_column(String(256))
+    display_name: Mapped[str | None] = mapped_column(String(256))  # NULL: see sealed_name
+    sealed_name: Mapped[bytes | None] = mapped_column(LargeBinary)
     consent_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
 
@@ -111,7 +121,8 @@ class Capture(Base):
     captured_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
     quality: Mapped[dict[str, Any]] = mapped_column(JSON)
     source_path: Mapped[str | None] = mapped_column(String(4096))
-    content_hash: Mapped[str] = mapped_column(String(128), unique=True)
+    content_hash: Mapped[str] = mapped_column(String(128), unique=True)  # a keyed token
+    sealed: Mapped[bytes | None] = mapped_column(LargeBinary)  # content hash, source path
 
     subject: Mapped[Subject] = relationship(back_populates="captures")
     templates: Mapped[list[Template]] = relationship(
@@ -305,3 +316,18 @@ class Setting(Base):
     key: Mapped[str] = mapped_column(String(128), primary_key=True)
     value: Mapped[Any] = mapped_column(JSON)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+
+
+class DataKey(Base):
+    """A data key wrapped under the master key: a subject's, or the gallery's index key."""
+
+    __tablename__ = "data_key"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    subject_id: Mapped[int | None] = mapped_column(
+        ForeignKey("subject.id", ondelete="CASCADE"), unique=True
+    )
+    purpose: Mapped[str] = mapped_column(String(16))
+    master_key_id: Mapped[str] = mapped_column(String(32))
+    wrapped: Mapped[bytes] = mapped_column(LargeBinary)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())

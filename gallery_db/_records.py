@@ -477,7 +477,23 @@ class Threshold:
 
 @dataclass(frozen=True)
 class Erasure:
-    """What :meth:`Gallery.delete_subject` removed."""
+    """What :meth:`Gallery.delete_subject` destroyed, and what it leaves pending.
+
+    Attributes
+    ----------
+    data_keys_destroyed : int
+        1 when the subject's data key was destroyed (what any copy still holds of its
+        templates, name, hashes, paths and files cannot be opened any more).
+    event_paths_cleared : int
+        Events of the subject (failed captures) whose source path was cleared.
+    models_with_label : tuple of str
+        Stored models whose ``classes`` array keeps the subject's id (retrain them).
+    pending : tuple of str
+        What erasure could not do itself, one sentence each.
+    log_checkpointed : bool or None
+        SQLite: whether the write-ahead log was checkpointed and emptied (False while
+        another reader held it; the log then keeps only sealed bytes). None elsewhere.
+    """
 
     subject_id: str
     captures: int
@@ -486,6 +502,11 @@ class Erasure:
     events_unlinked: int
     files_deleted: tuple[str, ...]
     files_missing: tuple[str, ...]
+    data_keys_destroyed: int = 0
+    event_paths_cleared: int = 0
+    models_with_label: tuple[str, ...] = ()
+    pending: tuple[str, ...] = ()
+    log_checkpointed: bool | None = None
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from gallery_db._records import Threshold, check_name, check_score
 from gallery_db._store import Store, check_json, now
 
 _NO_DEFAULT = object()
+_RESERVED = "encryption:"  # the gallery id and master key id (gallery_db._keys)
 
 
 class Settings(Store):
@@ -22,6 +23,11 @@ class Settings(Store):
     def set_setting(self, key: str, value) -> None:
         """Store a JSON-serialisable setting under ``key`` (replacing any previous value)."""
         check_name("key", key, max_len=128)
+        if key.startswith(_RESERVED):
+            raise ValueError(
+                f"key must not start with {_RESERVED!r} (the gallery's encryption settings); "
+                f"got {key!r}"
+            )
         check_json(f"setting {key!r}", value)
 
         def work(s: Session) -> None:
@@ -52,9 +58,10 @@ class Settings(Store):
         return row.value
 
     def settings(self) -> dict:
-        """Every stored setting, by key."""
+        """Every stored setting, by key (not the gallery's own ``encryption:`` ones)."""
         with self._read("listing settings") as s:
-            return {r.key: r.value for r in s.scalars(select(Setting).order_by(Setting.key))}
+            rows = s.scalars(select(Setting).order_by(Setting.key))
+            return {r.key: r.value for r in rows if not r.key.startswith(_RESERVED)}
 
     def set_threshold(
         self, kind: str, version: str, value: float, *, target_fmr: float | None = None

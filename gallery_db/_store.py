@@ -22,6 +22,7 @@ import sqlalchemy as sa
 from sqlalchemy import event, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from gallery_db import _keys
 from gallery_db._engine import (
     BUSY_TIMEOUT_S,
     check_schema,
@@ -33,8 +34,13 @@ from gallery_db._engine import (
     sqlite_path,
     upgrade,
 )
-from gallery_db._errors import GalleryBusyError, GalleryUnavailableError, UnknownSubjectError
-from gallery_db._models import Subject
+from gallery_db._errors import (
+    GalleryBusyError,
+    GalleryUnavailableError,
+    KeyUnavailableError,
+    UnknownSubjectError,
+)
+from gallery_db._models import DataKey, Setting, Subject
 from gallery_db._records import check_text
 
 T = TypeVar("T")
@@ -151,6 +157,11 @@ class Store:
             raise
         self._read_sessions = sessionmaker(self.engine, class_=_ReadSession, expire_on_commit=False)
         self._write_sessions = sessionmaker(self.engine, expire_on_commit=False)
+        try:
+            self._load_master_key()
+        except BaseException:
+            self.engine.dispose()
+            raise
         if data_dir is None:
             env = os.environ.get("FACEBOOTH_GALLERY_DIR")
             path = sqlite_path(self.url)
@@ -159,6 +170,112 @@ class Store:
             elif path is not None:
                 data_dir = path.with_name(path.stem + "_files")
         self.data_dir = None if data_dir is None else Path(data_dir).expanduser().resolve()
+
+    # -- keys ------------------------------------------------------------------------------------
+
+    def _load_master_key(self) -> None:
+        """Find the gallery's id and master key (see :mod:`gallery_db._keys`); keep why not."""
+        with self._read("reading the gallery's key id") as s:
+            rows = dict(
+                s.execute(
+                    select(Setting.key, Setting.value).where(
+                        Setting.key.in_([_keys.GALLERY_ID_SETTING, _keys.MASTER_KEY_ID_SETTING])
+                    )
+                ).all()
+            )
+        self.gallery_id: str = rows[_keys.GALLERY_ID_SETTING]
+        self.master_key_id: str = rows[_keys.MASTER_KEY_ID_SETTING]
+        self._master, self._key_source = _keys.resolve_master_key(
+            self.gallery_id, self.master_key_id
+        )
+        self._index_key: bytes | None = None
+
+    @property
+    def key_source(self) -> str | None:
+        """Where the master key came from (``FACEBOOTH_MASTER_KEY`` or a key file), or None."""
+        return self._key_source if self._master is not None else None
+
+    @property
+    def key_problem(self) -> str | None:
+        """Why the master key is not available (one line), or None when it is."""
+        return None if self._master is not None else self._key_source
+
+    def _master_key(self) -> _keys.MasterKey:
+        if self._master is None:
+            raise KeyUnavailableError(
+                f"gallery {self.describe()}: its biometric data cannot be read or written "
+                f"without its master key: {self._key_source}"
+            )
+        return self._master
+
+    def _unwrap(self, wrapped: bytes, key_id: str, purpose: str, subject_pk) -> bytes:
+        master = self._master_key()
+        if key_id != master.key_id:
+            raise KeyUnavailableError(
+                f"gallery {self.describe()}: a data key is wrapped under master key {key_id}, "
+                f"not under the current one ({master.key_id}); finish `facebooth encryption rotate`"
+            )
+        return _keys.unseal(
+            master.key,
+            wrapped,
+            _keys.wrap_aad(self.gallery_id, purpose, subject_pk),
+            f"gallery {self.describe()}: a data key",
+        )
+
+    def _new_subject_key(self, s: Session, subject_pk: int) -> bytes:
+        """Create, wrap and store a data key for the subject row ``subject_pk``."""
+        master = self._master_key()
+        dek = _keys.new_data_key()
+        s.add(
+            DataKey(
+                subject_id=subject_pk,
+                purpose="subject",
+                master_key_id=master.key_id,
+                wrapped=_keys.seal(
+                    master.key, dek, _keys.wrap_aad(self.gallery_id, "subject", subject_pk)
+                ),
+                created_at=now(),
+            )
+        )
+        return dek
+
+    def _subject_key(self, s: Session, subject_pk: int) -> bytes:
+        """The data key of the subject row ``subject_pk``, unwrapped."""
+        row = s.scalars(select(DataKey).where(DataKey.subject_id == subject_pk)).one_or_none()
+        if row is None:
+            raise KeyUnavailableError(
+                f"gallery {self.describe()}: a subject has no data key (it was erased)"
+            )
+        return self._unwrap(row.wrapped, row.master_key_id, "subject", subject_pk)
+
+    def _subject_keys(self, s: Session, subject_pks) -> dict[int, bytes]:
+        """Data keys of the subject rows ``subject_pks`` (one query), unwrapped."""
+        wanted = set(subject_pks)
+        keys = {}
+        if not wanted:
+            return keys
+        rows = s.execute(
+            select(DataKey.subject_id, DataKey.wrapped, DataKey.master_key_id).where(
+                DataKey.subject_id.in_(wanted)
+            )
+        ).all()
+        for pk, wrapped, key_id in rows:
+            keys[pk] = self._unwrap(wrapped, key_id, "subject", pk)
+        if len(keys) != len(wanted):
+            raise KeyUnavailableError(
+                f"gallery {self.describe()}: {len(wanted) - len(keys)} subject(s) have no data key"
+            )
+        return keys
+
+    def _index(self, s: Session) -> bytes:
+        """The gallery's index key (keyed tokens of content hashes), unwrapped once."""
+        if self._index_key is None:
+            row = s.scalars(select(DataKey).where(DataKey.purpose == "index")).one()
+            self._index_key = self._unwrap(row.wrapped, row.master_key_id, "index", None)
+        return self._index_key
+
+    def _token(self, s: Session, content_hash: str) -> str:
+        return _keys.content_token(self._index(s), content_hash)
 
     @property
     def backend(self) -> str:

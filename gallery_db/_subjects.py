@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import datetime as dt
 import hashlib
+import json
+import os
 import re
+import secrets
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from types import MappingProxyType
@@ -17,6 +20,7 @@ from sqlalchemy import delete, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from gallery_db import _keys
 from gallery_db._errors import (
     DuplicateCaptureError,
     DuplicateSubjectError,
@@ -30,8 +34,11 @@ from gallery_db._models import (
     Calibration,
     Capture,
     CaptureFile,
+    DataKey,
     Event,
     EventCandidate,
+    Model,
+    ModelArray,
     Subject,
     Template,
 )
@@ -48,6 +55,7 @@ from gallery_db._records import (
     check_name,
     check_text,
     check_time,
+    stored_array,
     template_array,
     template_bytes,
 )
@@ -60,15 +68,59 @@ def _safe_folder(subject_id: str) -> str:
     return "s-" + hashlib.sha256(subject_id.encode()).hexdigest()[:24]
 
 
-def _subject_info(subject: Subject, n_captures, n_templates) -> SubjectInfo:
+def _subject_info(subject: Subject, name: str | None, n_captures, n_templates) -> SubjectInfo:
     return SubjectInfo(
         subject.external_id,
-        subject.display_name,
+        name,
         subject.consent_at,
         subject.created_at,
         int(n_captures),
         int(n_templates),
     )
+
+
+class _Staged:
+    """Stored files sealed into new 0600 files during a write, put in place after its commit.
+
+    Each try of the write starts afresh (a retried transaction seals again); when the
+    write fails the new files are removed and the plaintext ones stay as they were.
+    """
+
+    def __init__(self):
+        self.pending: list[tuple[Path, Path]] = []
+
+    def discard(self) -> None:
+        for tmp, _ in self.pending:
+            tmp.unlink(missing_ok=True)
+        self.pending = []
+
+    def seal(self, path: Path, dek: bytes, associated: bytes, role: str) -> None:
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise StoredFileError(
+                f"cannot read the file to keep as {role!r} ({path}): {exc.strerror or exc}"
+            ) from None
+        if data.startswith(_keys.FILE_MAGIC):
+            raise StoredFileError(f"the file to keep as {role!r} ({path}) is sealed already")
+        tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.sealing")
+        _keys.write_private(tmp, _keys.seal_file_bytes(dek, data, associated))
+        self.pending.append((tmp, path))
+
+    def run(self, store: Store, operation: str, work):
+        def each_try(s: Session):
+            self.discard()
+            return work(s)
+
+        try:
+            result = store._write(operation, each_try)
+        except BaseException:
+            self.discard()
+            raise
+        for tmp, final in self.pending:
+            os.replace(tmp, final)
+        self.pending = []
+        return result
 
 
 class Subjects(Store):
@@ -87,8 +139,61 @@ class Subjects(Store):
                 "this gallery has no data folder; pass data_dir= or set FACEBOOTH_GALLERY_DIR"
             )
         folder = self.data_dir / _safe_folder(subject_id)
-        folder.mkdir(parents=True, exist_ok=True)
+        self.data_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        folder.mkdir(mode=0o700, exist_ok=True)
         return folder / name
+
+    def read_file(self, capture_id: int, role: str) -> bytes:
+        """The content of the file kept for capture ``capture_id`` under ``role``, unsealed.
+
+        Stored files are sealed (AES-GCM under the subject's data key, bound to the
+        capture and role) when the capture is stored; this opens them.
+        """
+        check_name("role", role)
+        with self._read("reading a stored file") as s:
+            capture = s.get(Capture, capture_id)
+            if capture is None:
+                raise NotFoundError(f"no capture {capture_id} in the gallery")
+            row = s.scalars(
+                select(CaptureFile).where(
+                    CaptureFile.capture_id == capture_id, CaptureFile.role == role
+                )
+            ).one_or_none()
+            if row is None:
+                raise NotFoundError(f"capture {capture_id} keeps no file of role {role!r}")
+            dek = self._subject_key(s, capture.subject_id)
+            subject_pk = capture.subject_id
+        path = Path(row.path)
+        try:
+            blob = path.read_bytes()
+        except OSError as exc:
+            raise StoredFileError(
+                f"cannot read the stored file {path}: {exc.strerror or exc}"
+            ) from None
+        if not blob.startswith(_keys.FILE_MAGIC):
+            raise StoredFileError(
+                f"the stored file {path} is not sealed; run `facebooth db upgrade`"
+            )
+        return _keys.unseal(
+            dek,
+            blob[len(_keys.FILE_MAGIC) :],
+            _keys.file_aad(self.gallery_id, subject_pk, capture_id, role),
+            f"the stored file {path}",
+        )
+
+    def _open_name(self, subject: Subject, keys: dict) -> str | None:
+        if subject.sealed_name is None:
+            return None
+        return _keys.unseal(
+            keys[subject.id],
+            subject.sealed_name,
+            _keys.name_aad(self.gallery_id, subject.id),
+            f"the name of subject {subject.external_id!r}",
+        ).decode()
+
+    def _name_keys(self, s: Session, subjects) -> dict:
+        """Data keys of the subjects that have a (sealed) name."""
+        return self._subject_keys(s, [x.id for x in subjects if x.sealed_name is not None])
 
     # -- enrolment ---------------------------------------------------------------------------
 
@@ -142,7 +247,7 @@ class Subjects(Store):
             enrolled_at = now()
             subject = Subject(
                 external_id=subject_id,
-                display_name=name,
+                display_name=None,
                 consent_at=consent_at or enrolled_at,
                 created_at=enrolled_at,
             )
@@ -151,10 +256,17 @@ class Subjects(Store):
                 s.flush()
             except IntegrityError as exc:  # enrolled meanwhile by another booth
                 raise DuplicateSubjectError(f"subject {subject_id!r} is already enrolled") from exc
-            capture_ids, template_ids = self._insert_captures(s, subject, captures)
+            dek = self._new_subject_key(s, subject.id)
+            if name is not None:
+                subject.sealed_name = _keys.seal(
+                    dek, name.encode(), _keys.name_aad(self.gallery_id, subject.id)
+                )
+            capture_ids, template_ids = self._insert_captures(s, subject, dek, captures, staged)
             return Enrolment(subject_id, capture_ids, template_ids)
 
-        return self._write("enrolling a subject", work)
+        self._master_key()  # refuse at once, before any file is read
+        staged = _Staged()
+        return staged.run(self, "enrolling a subject", work)
 
     def add_captures(self, subject_id: str, captures: Iterable[CaptureData]) -> Enrolment:
         """Add captures (e.g. a later session) to an enrolled subject, in one transaction."""
@@ -163,10 +275,13 @@ class Subjects(Store):
 
         def work(s: Session) -> Enrolment:
             subject = self._subject_row(s, subject_id, lock=True)
-            capture_ids, template_ids = self._insert_captures(s, subject, captures)
+            dek = self._subject_key(s, subject.id)
+            capture_ids, template_ids = self._insert_captures(s, subject, dek, captures, staged)
             return Enrolment(subject_id, capture_ids, template_ids)
 
-        return self._write("adding captures to a subject", work)
+        self._master_key()
+        staged = _Staged()
+        return staged.run(self, "adding captures to a subject", work)
 
     def add_templates(self, capture_id: int, templates: Iterable[TemplateData]) -> tuple[int, ...]:
         """Add templates (e.g. of a new descriptor version) to a stored capture."""
@@ -179,7 +294,8 @@ class Subjects(Store):
             capture = s.get(Capture, capture_id, with_for_update={"read": True})
             if capture is None:
                 raise NotFoundError(f"no capture {capture_id} in the gallery")
-            return tuple(self._insert_templates(s, capture, templates))
+            dek = self._subject_key(s, capture.subject_id)
+            return tuple(self._insert_templates(s, capture, dek, templates))
 
         return self._write("adding templates to a capture", work)
 
@@ -209,7 +325,7 @@ class Subjects(Store):
             raise ValueError("captures must have distinct content hashes; two are the same")
         return captures
 
-    def _insert_captures(self, s: Session, subject: Subject, captures):
+    def _insert_captures(self, s: Session, subject: Subject, dek: bytes, captures, staged):
         capture_ids, template_ids = [], []
         for c in captures:
             if c.calibration_id is not None:
@@ -221,10 +337,11 @@ class Subjects(Store):
                         f"calibration {c.calibration_id} is for rig {cal.rig!r}, "
                         f"not for the capture's rig {c.rig!r}"
                     )
+            token = self._token(s, c.content_hash)
             owner = s.scalar(
                 select(Subject.external_id)
                 .join(Capture, Capture.subject_id == Subject.id)
-                .where(Capture.content_hash == c.content_hash)
+                .where(Capture.content_hash == token)
             )
             if owner is not None:
                 raise DuplicateCaptureError(
@@ -239,8 +356,8 @@ class Subjects(Store):
                 calibration_id=c.calibration_id,
                 captured_at=c.captured_at or now(),
                 quality=dict(c.quality),
-                source_path=c.source_path,
-                content_hash=c.content_hash,
+                source_path=None,
+                content_hash=token,
             )
             s.add(capture)
             try:
@@ -249,14 +366,19 @@ class Subjects(Store):
                 raise DuplicateCaptureError(
                     f"a capture with content hash {c.content_hash} is already stored"
                 ) from exc
+            plain = json.dumps({"content_hash": c.content_hash, "source_path": c.source_path})
+            capture.sealed = _keys.seal(
+                dek, plain.encode(), _keys.capture_aad(self.gallery_id, subject.id, capture.id)
+            )
             for role, path in c.files.items():
+                associated = _keys.file_aad(self.gallery_id, subject.id, capture.id, role)
+                staged.seal(Path(path), dek, associated, role)
                 s.add(CaptureFile(capture_id=capture.id, role=role, path=path))
             capture_ids.append(capture.id)
-            template_ids.extend(self._insert_templates(s, capture, c.templates))
+            template_ids.extend(self._insert_templates(s, capture, dek, c.templates))
         return tuple(capture_ids), tuple(template_ids)
 
-    @staticmethod
-    def _insert_templates(s: Session, capture: Capture, templates) -> list[int]:
+    def _insert_templates(self, s: Session, capture: Capture, dek: bytes, templates) -> list[int]:
         ids = []
         for t in templates:
             shape = [int(n) for n in t.data.shape]
@@ -276,9 +398,17 @@ class Subjects(Store):
                 version=t.version,
                 dims=int(t.data.size),
                 shape=shape,
-                data=template_bytes(t.data),
+                data=b"",  # sealed below, bound to the row's id
             )
             s.add(row)
+            s.flush()
+            row.data = _keys.seal(
+                dek,
+                template_bytes(t.data),
+                _keys.template_aad(
+                    self.gallery_id, capture.subject_id, row.id, t.kind, t.version, shape
+                ),
+            )
             s.flush()
             ids.append(row.id)
         return ids
@@ -318,7 +448,11 @@ class Subjects(Store):
         if limit is not None:
             query = query.limit(limit)
         with self._read("listing subjects") as s:
-            return [_subject_info(subj, nc, nt) for subj, nc, nt in s.execute(query)]
+            rows = s.execute(query).all()
+            keys = self._name_keys(s, [r[0] for r in rows])
+            return [
+                _subject_info(subj, self._open_name(subj, keys), nc, nt) for subj, nc, nt in rows
+            ]
 
     def subject(self, subject_id: str) -> SubjectInfo:
         """One enrolled subject; :class:`UnknownSubjectError` when there is none."""
@@ -331,15 +465,22 @@ class Subjects(Store):
                 .join(Capture, Template.capture_id == Capture.id)
                 .where(Capture.subject_id == subj.id)
             )
-            return _subject_info(subj, nc, nt)
+            return _subject_info(subj, self._open_name(subj, self._name_keys(s, [subj])), nc, nt)
 
     def count_subjects(self) -> int:
         """How many subjects are enrolled."""
         with self._read("counting subjects") as s:
             return int(s.scalar(select(func.count(Subject.id))))
 
-    @staticmethod
-    def _capture_info(capture: Capture, subject_id: str) -> CaptureInfo:
+    def _capture_info(self, capture: Capture, subject_id: str, dek: bytes) -> CaptureInfo:
+        plain = json.loads(
+            _keys.unseal(
+                dek,
+                capture.sealed,
+                _keys.capture_aad(self.gallery_id, capture.subject_id, capture.id),
+                f"capture {capture.id}",
+            )
+        )
         return CaptureInfo(
             id=capture.id,
             subject_id=subject_id,
@@ -349,8 +490,8 @@ class Subjects(Store):
             calibration_id=capture.calibration_id,
             captured_at=capture.captured_at,
             quality=MappingProxyType(dict(capture.quality)),
-            source_path=capture.source_path,
-            content_hash=capture.content_hash,
+            source_path=plain["source_path"],
+            content_hash=plain["content_hash"],
             files=MappingProxyType({f.role: f.path for f in capture.files}),
             templates=tuple(
                 TemplateInfo(t.id, t.kind, t.version, tuple(t.shape))
@@ -368,7 +509,8 @@ class Subjects(Store):
                 .where(Capture.subject_id == subj.id)
                 .order_by(Capture.captured_at, Capture.id)
             ).all()
-            return [self._capture_info(c, subject_id) for c in rows]
+            dek = self._subject_key(s, subj.id)
+            return [self._capture_info(c, subject_id, dek) for c in rows]
 
     def capture(self, capture_id: int) -> CaptureInfo:
         """One stored capture; :class:`NotFoundError` when there is none."""
@@ -376,14 +518,17 @@ class Subjects(Store):
             c = s.get(Capture, capture_id)
             if c is None:
                 raise NotFoundError(f"no capture {capture_id} in the gallery")
-            return self._capture_info(c, c.subject.external_id)
+            return self._capture_info(c, c.subject.external_id, self._subject_key(s, c.subject_id))
 
     def find_capture(self, content_hash: str) -> CaptureInfo | None:
         """The stored capture with ``content_hash``, or None."""
         check_text("content_hash", content_hash, max_len=128)
         with self._read("looking up a capture") as s:
-            c = s.scalars(select(Capture).where(Capture.content_hash == content_hash)).one_or_none()
-            return None if c is None else self._capture_info(c, c.subject.external_id)
+            token = self._token(s, content_hash)
+            c = s.scalars(select(Capture).where(Capture.content_hash == token)).one_or_none()
+            if c is None:
+                return None
+            return self._capture_info(c, c.subject.external_id, self._subject_key(s, c.subject_id))
 
     def template_matrix(
         self, kind: str, version: str, *, subject_ids: Sequence[str] | None = None
@@ -408,7 +553,7 @@ class Subjects(Store):
         check_name("kind", kind, max_len=32)
         check_name("version", version)
         query = (
-            select(Subject.external_id, Template.capture_id, Template.id, Template.data)
+            select(Subject.external_id, Template.capture_id, Template.id, Template.data, Subject.id)
             .join(Capture, Template.capture_id == Capture.id)
             .join(Subject, Capture.subject_id == Subject.id)
             .where(Template.kind == kind, Template.version == version)
@@ -423,6 +568,7 @@ class Subjects(Store):
             shape = (
                 s.scalar(select(Template.shape).where(Template.id == rows[0][2])) if rows else None
             )
+            keys = self._subject_keys(s, {r[4] for r in rows})
         if not rows:
             return TemplateMatrix(
                 kind,
@@ -438,7 +584,16 @@ class Subjects(Store):
                 f"templates of kind {kind!r} version {version!r} are matrices of shape {shape}; "
                 "load them with templates()"
             )
-        matrix = template_array(bytearray().join(r[3] for r in rows), (len(rows), shape[0]))
+        # Opened row by row into one float32 matrix: the same bits as were stored.
+        matrix = np.empty((len(rows), shape[0]), np.float32)
+        for i, (_, _, template_id, data, subject_pk) in enumerate(rows):
+            plain = _keys.unseal(
+                keys[subject_pk],
+                data,
+                _keys.template_aad(self.gallery_id, subject_pk, template_id, kind, version, shape),
+                f"template {template_id}",
+            )
+            matrix[i] = np.frombuffer(plain, dtype="<f4")
         return TemplateMatrix(
             kind,
             version,
@@ -458,7 +613,7 @@ class Subjects(Store):
         check_name("kind", kind, max_len=32)
         check_name("version", version)
         query = (
-            select(Template, Subject.external_id)
+            select(Template, Subject.external_id, Subject.id)
             .join(Capture, Template.capture_id == Capture.id)
             .join(Subject, Capture.subject_id == Subject.id)
             .where(Template.kind == kind, Template.version == version)
@@ -469,12 +624,22 @@ class Subjects(Store):
                 check_subject_id(subject_id)
                 subj = self._subject_row(s, subject_id)
                 query = query.where(Subject.id == subj.id)
-            return [
-                StoredTemplate(
-                    t.id, t.capture_id, ext, t.kind, t.version, template_array(t.data, t.shape)
+            rows = s.execute(query).all()
+            keys = self._subject_keys(s, {pk for _, _, pk in rows})
+            out = []
+            for t, ext, pk in rows:
+                plain = _keys.unseal(
+                    keys[pk],
+                    t.data,
+                    _keys.template_aad(self.gallery_id, pk, t.id, t.kind, t.version, t.shape),
+                    f"template {t.id}",
                 )
-                for t, ext in s.execute(query)
-            ]
+                out.append(
+                    StoredTemplate(
+                        t.id, t.capture_id, ext, t.kind, t.version, template_array(plain, t.shape)
+                    )
+                )
+            return out
 
     def template_kinds(self) -> list[tuple[str, str, tuple[int, ...], int]]:
         """``(kind, version, shape, count)`` of every stored kind and version of template."""
@@ -495,14 +660,23 @@ class Subjects(Store):
     # -- erasure -------------------------------------------------------------------------------
 
     def delete_subject(self, subject_id: str) -> Erasure:
-        """Erase a subject: captures, templates, stored files, candidate entries naming it.
+        """Erase a subject: its data key first, then captures, templates, files, candidate entries.
 
-        Verify and failed-capture events that named the subject stay as anonymous records
-        (their subject link and any capture hash of the erased captures are cleared).
-        The database transaction commits first; the files are deleted after it. On SQLite
-        the deleted rows are overwritten (``secure_delete``) and the write-ahead log is
-        checkpointed and truncated, so the bytes of the file no longer hold the subject.
-        On PostgreSQL the rows are deleted; their space is reclaimed by (auto)vacuum.
+        Crypto-shredding: the subject's data key is deleted in the same transaction as its
+        rows, so whatever still holds its sealed templates, name, capture hashes, source
+        paths and files (a free page, a write-ahead-log segment, a PostgreSQL heap page or
+        WAL segment after VACUUM, a backup, a replica, a copy of the file) can no longer be
+        opened. Verify and failed-capture events that named the subject stay as anonymous
+        records (their subject link, source path and any capture hash of the erased
+        captures are cleared). The transaction commits first; the files are deleted after
+        it. On SQLite the deleted rows are overwritten (``secure_delete``) and the
+        write-ahead log is checkpointed and truncated when no reader holds it
+        (:attr:`Erasure.log_checkpointed`).
+
+        Erasure needs no master key (destroying a key does not read it); without it, the
+        capture hashes that events may still name cannot be matched and are reported as
+        pending. A trained model whose ``classes`` array holds the subject's id is
+        reported as pending too: retrain it (``facebooth train``) to remove the label.
 
         Raises
         ------
@@ -512,8 +686,10 @@ class Subjects(Store):
             The database is erased but some stored files could not be deleted (named).
         """
         check_subject_id(subject_id)
+        pending = []
 
         def work(s: Session):
+            pending.clear()
             # FOR UPDATE on PostgreSQL: a booth adding captures or naming the subject in
             # an event (FOR SHARE) waits for the erasure, or the erasure for it.
             subj = s.scalars(
@@ -522,18 +698,31 @@ class Subjects(Store):
             if subj is None:
                 raise UnknownSubjectError(f"no subject {subject_id!r} in the gallery")
             capture_ids = select(Capture.id).where(Capture.subject_id == subj.id)
-            hashes = list(
-                s.scalars(select(Capture.content_hash).where(Capture.subject_id == subj.id))
-            )
-            n_captures = len(hashes)
+            captures = s.scalars(select(Capture).where(Capture.subject_id == subj.id)).all()
+            n_captures = len(captures)
+            hashes = []
+            if captures and self._master is not None:
+                dek = self._subject_key(s, subj.id)
+                hashes = [self._capture_info(c, subject_id, dek).content_hash for c in captures]
+            elif captures:
+                pending.append(
+                    "events naming the erased captures' hashes were not cleared (no master key "
+                    "to match them); the hashes themselves are sealed and now unreadable"
+                )
             n_templates = s.scalar(
                 select(func.count(Template.id)).where(Template.capture_id.in_(capture_ids))
             )
             paths = list(
                 s.scalars(select(CaptureFile.path).where(CaptureFile.capture_id.in_(capture_ids)))
             )
+            keys = s.execute(delete(DataKey).where(DataKey.subject_id == subj.id)).rowcount
             n_candidates = s.execute(
                 delete(EventCandidate).where(EventCandidate.subject_id == subj.id)
+            ).rowcount
+            paths_cleared = s.execute(
+                update(Event)
+                .where(Event.subject_id == subj.id, Event.source_path.is_not(None))
+                .values(source_path=None)
             ).rowcount
             unlinked = s.execute(
                 update(Event).where(Event.subject_id == subj.id).values(subject_id=None)
@@ -547,16 +736,34 @@ class Subjects(Store):
             s.execute(delete(CaptureFile).where(CaptureFile.capture_id.in_(capture_ids)))
             s.execute(delete(Capture).where(Capture.subject_id == subj.id))
             s.execute(delete(Subject).where(Subject.id == subj.id))
-            return n_captures, n_templates, paths, n_candidates, unlinked
+            models = self._models_with_label(s, subject_id)
+            for m in models:
+                pending.append(
+                    f"{m} keeps the label {subject_id!r} in its classes; retrain it "
+                    "(`facebooth train`) to remove it"
+                )
+            return (
+                n_captures,
+                n_templates,
+                paths,
+                n_candidates,
+                unlinked,
+                keys,
+                paths_cleared,
+                models,
+            )
 
-        n_captures, n_templates, paths, n_candidates, unlinked = self._write(
-            "deleting a subject", work
+        (n_captures, n_templates, paths, n_candidates, unlinked, keys, paths_cleared, models) = (
+            self._write("deleting a subject", work)
         )
+        checkpointed = None
         if self.backend == "sqlite":
-            # Move the log into the (securely deleted) file and empty it: no old page of
-            # the subject stays in the write-ahead log.
+            # Move the log into the (securely deleted) file and empty it. A reader that
+            # holds an older snapshot blocks this; what the log keeps then is sealed
+            # under the destroyed key.
             with self._read("checkpointing after an erasure") as s:
-                s.connection().exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)")
+                busy, _, _ = s.connection().exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)").one()
+            checkpointed = not busy
         deleted, missing, failed = [], [], []
         for path in paths:
             try:
@@ -570,8 +777,9 @@ class Subjects(Store):
                 self._prune_empty_parents(Path(path))
         if failed:
             raise StoredFileError(
-                f"subject {subject_id!r} is erased from the database but {len(failed)} stored "
-                f"file(s) could not be deleted: {'; '.join(failed)}"
+                f"subject {subject_id!r} is erased from the database (its data key is destroyed, "
+                f"so its files cannot be opened) but {len(failed)} stored file(s) could not be "
+                f"deleted: {'; '.join(failed)}"
             )
         return Erasure(
             subject_id,
@@ -581,7 +789,31 @@ class Subjects(Store):
             int(unlinked),
             tuple(deleted),
             tuple(missing),
+            data_keys_destroyed=int(keys),
+            event_paths_cleared=int(paths_cleared),
+            models_with_label=tuple(models),
+            pending=tuple(pending),
+            log_checkpointed=checkpointed,
         )
+
+    @staticmethod
+    def _models_with_label(s: Session, subject_id: str) -> list[str]:
+        """Stored models whose ``classes`` array names ``subject_id`` (one array at a time)."""
+        rows = s.execute(
+            select(ModelArray.model_id, ModelArray.dtype, ModelArray.shape, ModelArray.data)
+            .where(ModelArray.name == "classes")
+            .order_by(ModelArray.model_id)
+        ).all()
+        out = []
+        for model_id, dtype, shape, data in rows:
+            try:
+                classes = stored_array(dtype, shape, data)
+            except (TypeError, ValueError):
+                continue
+            if classes.dtype.kind in "US" and subject_id in classes.astype(str).tolist():
+                m = s.get(Model, model_id)
+                out.append(f"{m.kind} model {m.id} ({m.name} {m.version})")
+        return out
 
     def _prune_empty_parents(self, path: Path) -> None:
         if self.data_dir is None:

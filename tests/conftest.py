@@ -24,3 +24,10 @@ def require_dataset(root, name):
     if not path.exists():
         pytest.skip(f"data set {name!r} not found under {root}")
     return path
+
+
+@pytest.fixture(autouse=True)
+def _private_key_dir(tmp_path_factory, monkeypatch):
+    """Key files of test galleries go to a temporary folder, never the user's config folder."""
+    monkeypatch.setenv("FACEBOOTH_KEY_DIR", str(tmp_path_factory.mktemp("keys")))
+    monkeypatch.delenv("FACEBOOTH_MASTER_KEY", raising=False)

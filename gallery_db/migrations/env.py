@@ -32,11 +32,18 @@ def run_migrations_online() -> None:
     if connection is not None:
         _run(connection)
         return
+    from gallery_db._engine import _run_hooks
+
     engine = make_engine(context.config.get_main_option("sqlalchemy.url") or None)
     try:
-        with engine.connect() as connection:
-            _run(connection)
-            connection.commit()
+        try:
+            with engine.connect() as connection:
+                _run(connection)
+                connection.commit()
+        except BaseException:
+            _run_hooks(context.config, "on_rollback")
+            raise
+        _run_hooks(context.config, "after_commit")
     finally:
         engine.dispose()
 

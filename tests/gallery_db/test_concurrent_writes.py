@@ -179,9 +179,9 @@ def test_retried_enrolment_is_stored_once(gallery, monkeypatch):
     original = type(gallery)._insert_captures
     calls = []
 
-    def fail_once(self, s, subject, captures):
+    def fail_once(self, s, subject, *rest):
         calls.append(subject.external_id)
-        result = original(self, s, subject, captures)  # rows flushed, then the race is lost
+        result = original(self, s, subject, *rest)  # rows flushed, then the race is lost
         if len(calls) == 1:
             raise _lost_race(gallery)
         return result
@@ -196,7 +196,7 @@ def test_retried_enrolment_is_stored_once(gallery, monkeypatch):
 
 
 def test_a_race_lost_every_time_fails_after_every_try_in_one_line(gallery, monkeypatch):
-    def always_lose(self, s, subject, captures):
+    def always_lose(self, s, subject, *rest):
         raise _lost_race(gallery)
 
     monkeypatch.setattr(type(gallery), "_insert_captures", always_lose)
@@ -270,7 +270,9 @@ def _as_other_user(func):
     return out
 
 
-def test_read_only_gallery_file_gives_one_line():
+def test_read_only_gallery_file_gives_one_line(monkeypatch):
+    # the other user has no key file of ours: the master key comes from the environment
+    monkeypatch.setenv("FACEBOOTH_MASTER_KEY", "A" * 43 + "=")
     folder = Path(tempfile.mkdtemp(prefix="facebooth-ro-"))
     try:
         folder.chmod(0o777)  # the folder writable (the WAL index can be made), the file not

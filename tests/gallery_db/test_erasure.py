@@ -71,6 +71,7 @@ def test_erasure_leaves_nothing_of_the_subject(gallery):
     }
     assert subject_fks == {
         ("capture", "subject_id"),
+        ("data_key", "subject_id"),
         ("event", "subject_id"),
         ("event_candidate", "subject_id"),
     }
@@ -107,12 +108,16 @@ def test_erasure_leaves_nothing_of_the_subject(gallery):
 def test_erasure_reports_missing_and_undeletable_files(gallery):
     rng = np.random.default_rng(1)
     missing = gallery.file_path("m", "gone.bin")
+    missing.write_bytes(b"gone")
     folder = gallery.file_path("m", "a_folder")
-    folder.mkdir()
     present = gallery.file_path("m", "here.bin")
     present.write_bytes(b"x")
+    folder.write_bytes(b"to be a folder")
     gallery.enroll("m", [capture(rng, "m", files={"a": missing, "b": present, "c": folder})])
-    with pytest.raises(StoredFileError, match="erased from the database but 1 stored file"):
+    missing.unlink()
+    folder.unlink()
+    folder.mkdir()
+    with pytest.raises(StoredFileError, match=r"erased from the database .* but 1 stored file"):
         gallery.delete_subject("m")
     assert not gallery.has_subject("m")  # the database transaction committed first
     assert not present.exists()
@@ -121,7 +126,9 @@ def test_erasure_reports_missing_and_undeletable_files(gallery):
 def test_erasure_report_counts_missing_files(gallery):
     rng = np.random.default_rng(2)
     gone = gallery.file_path("n", "gone.bin")
+    gone.write_bytes(b"soon gone")
     gallery.enroll("n", [capture(rng, "n", files={"a": gone})])
+    gone.unlink()
     report = gallery.delete_subject("n")
     assert report.files_missing == (str(gone),) and report.files_deleted == ()
 
@@ -142,7 +149,7 @@ def test_sqlite_file_bytes_hold_nothing_of_an_erased_subject(tmp_path):
         def raw():
             return b"".join(p.read_bytes() for p in tmp_path.glob("g.sqlite*"))
 
-        assert VICTIM.encode() in raw() and template in raw()  # the check can fail
+        assert VICTIM.encode() in raw()  # the check can fail (templates are sealed: never plain)
         g.delete_subject(VICTIM)
         data = raw()
         assert VICTIM.encode() not in data

@@ -193,13 +193,13 @@ def test_enrolment_is_atomic(gallery, monkeypatch):
     calls = {"n": 0}
     original = type(gallery)._insert_templates
 
-    def failing(s, cap, templates):
+    def failing(self, s, cap, *rest):
         calls["n"] += 1
         if calls["n"] == 2:
             raise OSError("disk full (injected)")
-        return original(s, cap, templates)
+        return original(self, s, cap, *rest)
 
-    monkeypatch.setattr(type(gallery), "_insert_templates", staticmethod(failing))
+    monkeypatch.setattr(type(gallery), "_insert_templates", failing)
     with pytest.raises(OSError, match="injected"):
         gallery.enroll("victim", [good, capture(rng, "ok-1")])
     monkeypatch.undo()
