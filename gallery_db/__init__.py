@@ -10,11 +10,16 @@ SQLite by default, PostgreSQL for several booths.
 - :func:`resolve_url`, :func:`make_engine`, :func:`upgrade`, :func:`current_revision`,
   :func:`head_revision`, :func:`check_schema`: databases and schema revisions.
 - :func:`describe_url`, :func:`redact`: URLs and texts for messages, passwords hidden.
+- Encryption at rest (:mod:`gallery_db._keys`): :class:`MasterKey`,
+  :class:`EncryptionStatus`, :class:`KeyFileCreatedWarning` (a new gallery's key file:
+  where it is, back it up), :func:`key_file`, :func:`key_dir`, :func:`write_key_file`,
+  :func:`env_master_key`, :func:`read_key_file`.
 - Errors: :class:`GalleryError` and its subclasses; :class:`GalleryBusyError` (a write
   still blocked after its retries) and :class:`GalleryUnavailableError` (the database
   cannot be reached or written) carry one-line messages without SQL.
 """
 
+from gallery_db._encryption import EncryptionStatus
 from gallery_db._engine import (
     DEFAULT_DB,
     check_schema,
@@ -34,6 +39,7 @@ from gallery_db._errors import (
     GalleryBusyError,
     GalleryError,
     GalleryUnavailableError,
+    KeyUnavailableError,
     NotFoundError,
     SchemaVersionError,
     StoredFileError,
@@ -41,6 +47,15 @@ from gallery_db._errors import (
     UnknownSubjectError,
 )
 from gallery_db._events import EVENT_KINDS, IDENTIFY_DECISIONS, VERIFY_DECISIONS
+from gallery_db._keys import (
+    KeyFileCreatedWarning,
+    MasterKey,
+    env_master_key,
+    key_dir,
+    key_file,
+    read_key_file,
+    write_key_file,
+)
 from gallery_db._records import (
     CalibrationInfo,
     CaptureData,
@@ -69,6 +84,7 @@ __all__ = [
     "DuplicateCaptureError",
     "DuplicateSubjectError",
     "EVENT_KINDS",
+    "EncryptionStatus",
     "Enrolment",
     "Erasure",
     "EventRecord",
@@ -78,6 +94,9 @@ __all__ = [
     "GalleryStats",
     "GalleryUnavailableError",
     "IDENTIFY_DECISIONS",
+    "KeyFileCreatedWarning",
+    "KeyUnavailableError",
+    "MasterKey",
     "ModelInfo",
     "NotFoundError",
     "SchemaVersionError",
@@ -97,10 +116,15 @@ __all__ = [
     "current_revision",
     "describe_url",
     "downgrade",
+    "env_master_key",
     "head_revision",
+    "key_dir",
+    "key_file",
     "make_engine",
+    "read_key_file",
     "redact",
     "resolve_url",
     "revision_history",
     "upgrade",
+    "write_key_file",
 ]

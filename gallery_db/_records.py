@@ -490,6 +490,10 @@ class Erasure:
         Stored models whose ``classes`` array keeps the subject's id (retrain them).
     pending : tuple of str
         What erasure could not do itself, one sentence each.
+    master_key_replaced : bool
+        The master key (a key file) was replaced and every other data key re-wrapped, so
+        the erased subject's wrapped data key that old pages or copies may keep opens
+        under no key left (a backup of the old key file would still open it).
     log_checkpointed : bool or None
         SQLite: whether the write-ahead log was checkpointed and emptied (False while
         another reader held it; the log then keeps only sealed bytes). None elsewhere.
@@ -507,6 +511,7 @@ class Erasure:
     models_with_label: tuple[str, ...] = ()
     pending: tuple[str, ...] = ()
     log_checkpointed: bool | None = None
+    master_key_replaced: bool = False
 
 
 @dataclass(frozen=True)

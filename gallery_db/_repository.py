@@ -9,7 +9,8 @@ It is composed of one class per concept, each in its own module and each a
 (enrolment, captures, templates, erasure), :class:`~gallery_db._calibrations.Calibrations`
 and :class:`~gallery_db._trained_models.Models` (both named arrays with one active per
 key, :mod:`gallery_db._named_arrays`), :class:`~gallery_db._events.Events` and
-:class:`~gallery_db._settings.Settings`. Inheritance rather than delegation: every
+:class:`~gallery_db._settings.Settings` and :class:`~gallery_db._encryption.Encryption`
+(what is sealed, key rotation). Inheritance rather than delegation: every
 public method keeps its name, signature and docstring on :class:`Gallery` without a
 forwarding copy of each, and the parts share one engine and one session factory.
 """
@@ -21,6 +22,7 @@ from types import MappingProxyType
 from sqlalchemy import func, select
 
 from gallery_db._calibrations import Calibrations
+from gallery_db._encryption import Encryption
 from gallery_db._events import Events
 from gallery_db._models import Calibration, Capture, Event, Model, Subject
 from gallery_db._records import GalleryStats
@@ -29,7 +31,7 @@ from gallery_db._subjects import Subjects
 from gallery_db._trained_models import Models
 
 
-class Gallery(Subjects, Calibrations, Models, Events, Settings):
+class Gallery(Subjects, Calibrations, Models, Events, Settings, Encryption):
     """The gallery store: subjects, captures, templates, calibrations, models, events, settings.
 
     Parameters

@@ -208,8 +208,47 @@ class Store:
             )
         return self._master
 
+    def _rewrap_all(self, s: Session, new: _keys.MasterKey) -> int:
+        """Re-wrap every data key under ``new`` and record its id (inside a write); how many."""
+        from sqlalchemy import update
+
+        rows = s.execute(
+            select(
+                DataKey.id,
+                DataKey.subject_id,
+                DataKey.purpose,
+                DataKey.wrapped,
+                DataKey.master_key_id,
+            )
+        ).all()
+        for key_pk, subject_pk, purpose, wrapped, key_id in rows:
+            dek = self._unwrap(wrapped, key_id, purpose, subject_pk)
+            s.execute(
+                update(DataKey)
+                .where(DataKey.id == key_pk)
+                .values(
+                    master_key_id=new.key_id,
+                    wrapped=_keys.seal(
+                        new.key, dek, _keys.wrap_aad(self.gallery_id, purpose, subject_pk)
+                    ),
+                )
+            )
+        s.execute(
+            update(Setting)
+            .where(Setting.key == _keys.MASTER_KEY_ID_SETTING)
+            .values(value=new.key_id, updated_at=now())
+        )
+        return len(rows)
+
     def _unwrap(self, wrapped: bytes, key_id: str, purpose: str, subject_pk) -> bytes:
         master = self._master_key()
+        if key_id != master.key_id:
+            # another process rotated the master key (an erasure does): find the new one
+            found, source = _keys.resolve_master_key(self.gallery_id, key_id)
+            if found is not None:
+                self._master, self._key_source, self.master_key_id = found, source, key_id
+                self._index_key = None
+                master = found
         if key_id != master.key_id:
             raise KeyUnavailableError(
                 f"gallery {self.describe()}: a data key is wrapped under master key {key_id}, "

@@ -687,6 +687,16 @@ class Subjects(Store):
         """
         check_subject_id(subject_id)
         pending = []
+        # The deleted rows (wrapped data key included) may linger in log and heap pages
+        # and in copies; with a key file, the erasure also replaces the master key, so
+        # that no key left anywhere unwraps what lingers. A key from the environment
+        # cannot be replaced here: that is reported as pending.
+        new_master = pending_file = None
+        if self._master is not None and self._key_source != _keys.MASTER_KEY_ENV:
+            key_path = _keys.key_file(self.gallery_id)
+            pending_file = _keys.pending_key_file(key_path)
+            new_master = _keys.MasterKey.generate(str(key_path))
+            _keys.write_key_file(pending_file, new_master, self.gallery_id, replace=True)
 
         def work(s: Session):
             pending.clear()
@@ -736,6 +746,14 @@ class Subjects(Store):
             s.execute(delete(CaptureFile).where(CaptureFile.capture_id.in_(capture_ids)))
             s.execute(delete(Capture).where(Capture.subject_id == subj.id))
             s.execute(delete(Subject).where(Subject.id == subj.id))
+            if new_master is not None:
+                self._rewrap_all(s, new_master)
+            elif self._master is not None:
+                pending.append(
+                    f"copies and old log pages still hold the subject's data key wrapped under "
+                    f"the master key from {_keys.MASTER_KEY_ENV}: rotate it "
+                    "(`facebooth encryption rotate`) to make them unreadable"
+                )
             models = self._models_with_label(s, subject_id)
             for m in models:
                 pending.append(
@@ -753,9 +771,25 @@ class Subjects(Store):
                 models,
             )
 
-        (n_captures, n_templates, paths, n_candidates, unlinked, keys, paths_cleared, models) = (
-            self._write("deleting a subject", work)
-        )
+        try:
+            (
+                n_captures,
+                n_templates,
+                paths,
+                n_candidates,
+                unlinked,
+                keys,
+                paths_cleared,
+                models,
+            ) = self._write("deleting a subject", work)
+        except BaseException:
+            if pending_file is not None:
+                pending_file.unlink(missing_ok=True)
+            raise
+        if new_master is not None:
+            os.replace(pending_file, _keys.key_file(self.gallery_id))
+            self._master, self._key_source = new_master, new_master.source
+            self.master_key_id, self._index_key = new_master.key_id, None
         checkpointed = None
         if self.backend == "sqlite":
             # Move the log into the (securely deleted) file and empty it. A reader that
@@ -790,6 +824,7 @@ class Subjects(Store):
             tuple(deleted),
             tuple(missing),
             data_keys_destroyed=int(keys),
+            master_key_replaced=new_master is not None,
             event_paths_cleared=int(paths_cleared),
             models_with_label=tuple(models),
             pending=tuple(pending),

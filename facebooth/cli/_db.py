@@ -29,5 +29,7 @@ def add_action(subparsers, name: str, *, help: str, func, db: bool = True):
 def open_gallery(args, *, create: bool = False):
     """The gallery named by ``args.db`` (see :func:`facebooth.booth.open_gallery`)."""
     from facebooth.booth import open_gallery as open_url
+    from facebooth.cli.encryption import key_notices
 
-    return open_url(getattr(args, "db", None), create=create)
+    with key_notices():  # a new gallery's key file: where it is, back it up (one line)
+        return open_url(getattr(args, "db", None), create=create)

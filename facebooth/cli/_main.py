@@ -34,6 +34,7 @@ COMMAND_MODULES = (
     "reconstruct",
     "gallery",
     "db",
+    "encryption",
     "flatbed",
     "bench",
     "eval",

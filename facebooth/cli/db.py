@@ -1,7 +1,10 @@
 """``facebooth db upgrade | current | history``: the gallery database's schema.
 
-``upgrade`` creates the schema of a new database (a SQLite file is created) or migrates
-an older one to this version's revision, in one transaction. ``current`` says at which
+``upgrade`` creates the schema of a new database (a SQLite file is created, 0600) or
+migrates an older one to this version's revision, in one transaction. Migrating a
+gallery from before revision 0004 encrypts it: it gets a master key (from
+``FACEBOOTH_MASTER_KEY``, else a new key file, named on stderr) and every template,
+name, capture hash, source path and stored file is sealed. ``current`` says at which
 revision a database is, without changing it.
 """
 
@@ -35,11 +38,13 @@ def register(subparsers) -> None:
 
 
 def run_upgrade(args):
+    from facebooth.cli.encryption import key_notices
     from gallery_db import describe_url, make_engine, upgrade
 
     engine = make_engine(args.db)
     try:
-        before, after = upgrade(engine, args.revision)
+        with key_notices():  # a key file created for the gallery: where, back it up
+            before, after = upgrade(engine, args.revision)
     finally:
         engine.dispose()
     where = describe_url(engine.url)

@@ -4,9 +4,12 @@ What the gallery holds: subjects, counts, and the trained recognition models (de
 matcher) the booths share; ``activate-model`` switches the active model of a kind (e.g.
 back to an earlier descriptor).
 
-``delete`` erases a subject (right to erasure): its captures, templates, stored files
-and the candidate entries naming it in identify events; verify events that claimed it
-stay as anonymous records. It asks nothing, but on an interactive terminal it needs
+``delete`` erases a subject (right to erasure): it destroys the subject's data key (so
+every sealed copy of its data becomes unreadable), then deletes its captures, templates,
+stored files and the candidate entries naming it in identify events; verify and
+failed-capture events that claimed it stay as anonymous records without its paths. It
+prints an erasure report: what was destroyed, and what is pending (a trained model that
+keeps the subject's label until it is retrained). It asks nothing, but on an interactive terminal it needs
 ``--yes``.
 """
 
@@ -134,17 +137,37 @@ def run_delete(args):
         raise UsageError(f"erasing subject {args.subject!r} cannot be undone; add --yes to confirm")
     with open_gallery(args) as g:
         report = g.delete_subject(args.subject)
-    summary = (
-        f"erased subject {report.subject_id}: {report.captures} captures, {report.templates} "
-        f"templates, {len(report.files_deleted)} stored files, {report.candidate_entries} "
-        f"candidate entries; {report.events_unlinked} events unlinked"
-        + (
-            f"; {len(report.files_missing)} stored files were already missing"
-            if report.files_missing
-            else ""
+    emit(args, jsonable(report), _erasure_report(report))
+
+
+def _erasure_report(report) -> str:
+    """The erasure report: what was destroyed, then what is still pending."""
+    lines = [
+        f"erased subject {report.subject_id}:",
+        f"  destroyed its data key ({report.data_keys_destroyed}): its sealed templates, name, "
+        "capture hashes, source paths and files can no longer be opened anywhere (log pages, "
+        "backups, replicas, copies)",
+        f"  deleted {report.captures} captures, {report.templates} templates, "
+        f"{len(report.files_deleted)} stored files, {report.candidate_entries} candidate entries",
+        f"  unlinked {report.events_unlinked} events; cleared {report.event_paths_cleared} "
+        "source paths of its failed captures",
+    ]
+    if report.master_key_replaced:
+        lines.append(
+            "  replaced the master key (key file) and re-wrapped the other subjects' keys: no "
+            "key left opens what old pages or copies keep of it (back up the new key file)"
         )
-    )
-    emit(args, jsonable(report), summary)
+    if report.files_missing:
+        lines.append(f"  {len(report.files_missing)} stored files were already missing")
+    if report.log_checkpointed is False:
+        lines.append(
+            "  the write-ahead log is still held by another reader: it keeps only sealed bytes "
+            "of the subject, which its destroyed key no longer opens"
+        )
+    lines += [f"  pending: {p}" for p in report.pending]
+    if not report.pending:
+        lines.append("  pending: nothing")
+    return "\n".join(lines)
 
 
 def run_stats(args):
