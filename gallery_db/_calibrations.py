@@ -6,7 +6,6 @@ activated as :mod:`gallery_db._named_arrays` stores trained models.
 
 from __future__ import annotations
 
-import datetime as dt
 from collections.abc import Mapping
 from types import MappingProxyType
 
@@ -27,13 +26,7 @@ CALIBRATIONS = NamedArrays(
 
 def _calibration_fields(cal: Calibration) -> dict:
     """What :class:`StoredCalibration` and :class:`CalibrationInfo` both say of a calibration."""
-    return {
-        "id": cal.id,
-        "rig": cal.rig,
-        "degree": cal.degree,
-        "created_at": cal.created_at,
-        "active": bool(cal.active),
-    }
+    return CALIBRATIONS.row_fields(cal, "degree")
 
 
 def _stored_calibration(cal: Calibration) -> StoredCalibration:
@@ -52,10 +45,7 @@ class Calibrations(Store):
         rig: str,
         degree: int,
         arrays: Mapping[str, np.ndarray],
-        *,
-        meta: Mapping | None = None,
-        activate: bool = True,
-        created_at: dt.datetime | None = None,
+        **options,
     ) -> int:
         """Store a rig's calibration and (by default) make it the rig's active one.
 
@@ -73,12 +63,10 @@ class Calibrations(Store):
             ``table_normals`` (N, 3), ``table_signatures`` (N, n_lights)). The same
             dtypes as :meth:`store_model` takes, read back bit for bit with dtype and
             shape; object and structured arrays are refused.
-        meta : mapping, optional
-            JSON-serialisable metadata (light ids, fit residual figures, ...); no NaN.
-        activate : bool
-            Make it the active calibration of ``rig`` (the previous one is deactivated).
-        created_at : datetime, optional
-            Timezone-aware time it was made; default: now.
+        **options
+            ``meta`` (JSON-serialisable: light ids, fit residual figures, ...),
+            ``activate`` (default True: the rig's active calibration) and ``created_at``,
+            as for every store of named arrays (:meth:`store_model`).
 
         Returns
         -------
@@ -102,10 +90,8 @@ class Calibrations(Store):
             rig,
             arrays,
             allow_empty=False,
-            meta=meta,
-            activate=activate,
-            created_at=created_at,
-            degree=int(degree),
+            columns={"degree": int(degree)},
+            **options,
         )
 
     def activate_calibration(self, calibration_id: int) -> None:

@@ -177,11 +177,7 @@ def write_key_file(path: Path, key: MasterKey, gallery_id: str, *, replace: bool
     )
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        os.fchmod(fd, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
+        _write_synced(fd, text.encode())
         if replace:
             os.replace(tmp, path)
         else:
@@ -247,15 +243,20 @@ def is_sealed_file(path: Path) -> bool:
         return f.read(len(FILE_MAGIC)) == FILE_MAGIC
 
 
+def _write_synced(fd: int, data: bytes) -> None:
+    """Write ``data`` to the open file ``fd`` (made 0600 whatever the umask), close, fsync."""
+    os.fchmod(fd, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def write_private(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` created 0600 (exclusive: the temporary files are new)."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     try:
-        os.fchmod(fd, 0o600)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        _write_synced(fd, data)
     except BaseException:
         path.unlink(missing_ok=True)
         raise

@@ -16,6 +16,7 @@ is that concept written once, for both:
 
 from __future__ import annotations
 
+import datetime as dt
 import hashlib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -77,6 +78,13 @@ class NamedArrays:
             rows.append(self.array(name=name, dtype=dtype, shape=shape, data=data))
         return rows
 
+    def row_fields(self, row, *columns: str) -> dict:
+        """The fields every record of a stored row says: its id, key, ``columns``, time, state."""
+        fields = {"id": row.id, self.key: getattr(row, self.key)}
+        fields.update({name: getattr(row, name) for name in columns})
+        fields.update(created_at=row.created_at, active=bool(row.active))
+        return fields
+
     def store(
         self,
         store: Store,
@@ -84,16 +92,26 @@ class NamedArrays:
         arrays,
         *,
         allow_empty: bool,
-        meta,
-        activate,
-        created_at,
-        **columns,
+        columns: Mapping,
+        meta: Mapping | None = None,
+        activate: bool = True,
+        created_at: dt.datetime | None = None,
     ) -> int:
         """Check and store a row with its arrays in one transaction of ``store``; return its id.
 
-        ``columns`` are the row's other columns (checked by the caller). With
-        ``activate`` the row becomes the active one of ``key_value`` (the previous one is
-        deactivated); nothing is stored when a check fails.
+        The public stores (:meth:`Gallery.store_calibration`, :meth:`Gallery.store_model`)
+        pass their keyword options here unchanged, so they are defined once:
+
+        meta : mapping, optional
+            JSON-serialisable metadata; no NaN.
+        activate : bool
+            Make the row the active one of ``key_value`` (the previous one is
+            deactivated).
+        created_at : datetime, optional
+            Timezone-aware time it was made; default: now.
+
+        ``columns`` are the row's other columns (checked by the caller). Nothing is
+        stored when a check fails.
         """
         rows = self._array_rows(arrays, allow_empty=allow_empty)
         if isinstance(activate, np.bool_):
@@ -116,7 +134,7 @@ class NamedArrays:
                 active=activate,
                 meta=meta,
                 created_at=created_at,
-                **columns,
+                **dict(columns),
             )
             row.arrays = row_arrays
             s.add(row)

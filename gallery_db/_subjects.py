@@ -12,6 +12,7 @@ import os
 import re
 import secrets
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 
@@ -77,6 +78,20 @@ def _subject_info(subject: Subject, name: str | None, n_captures, n_templates) -
         int(n_captures),
         int(n_templates),
     )
+
+
+@dataclass(frozen=True)
+class _ErasedRows:
+    """What the erasure's transaction removed (counts, the files to delete, models named)."""
+
+    captures: int
+    templates: int
+    paths: list
+    candidates: int
+    unlinked: int
+    keys: int
+    paths_cleared: int
+    models: list
 
 
 class _Staged:
@@ -686,102 +701,13 @@ class Subjects(Store):
             The database is erased but some stored files could not be deleted (named).
         """
         check_subject_id(subject_id)
-        pending = []
-        # The deleted rows (wrapped data key included) may linger in log and heap pages
-        # and in copies; with a key file, the erasure also replaces the master key, so
-        # that no key left anywhere unwraps what lingers. A key from the environment
-        # cannot be replaced here: that is reported as pending.
-        new_master = pending_file = None
-        if self._master is not None and self._key_source != _keys.MASTER_KEY_ENV:
-            key_path = _keys.key_file(self.gallery_id)
-            pending_file = _keys.pending_key_file(key_path)
-            new_master = _keys.MasterKey.generate(str(key_path))
-            _keys.write_key_file(pending_file, new_master, self.gallery_id, replace=True)
-
-        def work(s: Session):
-            pending.clear()
-            # FOR UPDATE on PostgreSQL: a booth adding captures or naming the subject in
-            # an event (FOR SHARE) waits for the erasure, or the erasure for it.
-            subj = s.scalars(
-                select(Subject).where(Subject.external_id == subject_id).with_for_update()
-            ).one_or_none()
-            if subj is None:
-                raise UnknownSubjectError(f"no subject {subject_id!r} in the gallery")
-            capture_ids = select(Capture.id).where(Capture.subject_id == subj.id)
-            captures = s.scalars(select(Capture).where(Capture.subject_id == subj.id)).all()
-            n_captures = len(captures)
-            hashes = []
-            if captures and self._master is not None:
-                dek = self._subject_key(s, subj.id)
-                hashes = [self._capture_info(c, subject_id, dek).content_hash for c in captures]
-            elif captures:
-                pending.append(
-                    "events naming the erased captures' hashes were not cleared (no master key "
-                    "to match them); the hashes themselves are sealed and now unreadable"
-                )
-            n_templates = s.scalar(
-                select(func.count(Template.id)).where(Template.capture_id.in_(capture_ids))
-            )
-            paths = list(
-                s.scalars(select(CaptureFile.path).where(CaptureFile.capture_id.in_(capture_ids)))
-            )
-            keys = s.execute(delete(DataKey).where(DataKey.subject_id == subj.id)).rowcount
-            n_candidates = s.execute(
-                delete(EventCandidate).where(EventCandidate.subject_id == subj.id)
-            ).rowcount
-            paths_cleared = s.execute(
-                update(Event)
-                .where(Event.subject_id == subj.id, Event.source_path.is_not(None))
-                .values(source_path=None)
-            ).rowcount
-            unlinked = s.execute(
-                update(Event).where(Event.subject_id == subj.id).values(subject_id=None)
-            ).rowcount
-            if hashes:
-                s.execute(
-                    update(Event).where(Event.capture_hash.in_(hashes)).values(capture_hash=None)
-                )
-            # Explicit deletes (children first), so erasure does not rely on ON DELETE alone.
-            s.execute(delete(Template).where(Template.capture_id.in_(capture_ids)))
-            s.execute(delete(CaptureFile).where(CaptureFile.capture_id.in_(capture_ids)))
-            s.execute(delete(Capture).where(Capture.subject_id == subj.id))
-            s.execute(delete(Subject).where(Subject.id == subj.id))
-            if new_master is not None:
-                self._rewrap_all(s, new_master)
-            elif self._master is not None:
-                pending.append(
-                    f"copies and old log pages still hold the subject's data key wrapped under "
-                    f"the master key from {_keys.MASTER_KEY_ENV}: rotate it "
-                    "(`facebooth encryption rotate`) to make them unreadable"
-                )
-            models = self._models_with_label(s, subject_id)
-            for m in models:
-                pending.append(
-                    f"{m} keeps the label {subject_id!r} in its classes; retrain it "
-                    "(`facebooth train`) to remove it"
-                )
-            return (
-                n_captures,
-                n_templates,
-                paths,
-                n_candidates,
-                unlinked,
-                keys,
-                paths_cleared,
-                models,
-            )
-
+        pending: list[str] = []
+        new_master, pending_file = self._next_master_key()
         try:
-            (
-                n_captures,
-                n_templates,
-                paths,
-                n_candidates,
-                unlinked,
-                keys,
-                paths_cleared,
-                models,
-            ) = self._write("deleting a subject", work)
+            rows = self._write(
+                "deleting a subject",
+                lambda s: self._erase_rows(s, subject_id, new_master, pending),
+            )
         except BaseException:
             if pending_file is not None:
                 pending_file.unlink(missing_ok=True)
@@ -790,14 +716,129 @@ class Subjects(Store):
             os.replace(pending_file, _keys.key_file(self.gallery_id))
             self._master, self._key_source = new_master, new_master.source
             self.master_key_id, self._index_key = new_master.key_id, None
-        checkpointed = None
-        if self.backend == "sqlite":
-            # Move the log into the (securely deleted) file and empty it. A reader that
-            # holds an older snapshot blocks this; what the log keeps then is sealed
-            # under the destroyed key.
-            with self._read("checkpointing after an erasure") as s:
-                busy, _, _ = s.connection().exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)").one()
-            checkpointed = not busy
+        checkpointed = self._checkpoint_log() if self.backend == "sqlite" else None
+        deleted, missing = self._delete_stored_files(subject_id, rows.paths)
+        return Erasure(
+            subject_id,
+            rows.captures,
+            rows.templates,
+            rows.candidates,
+            rows.unlinked,
+            tuple(deleted),
+            tuple(missing),
+            data_keys_destroyed=rows.keys,
+            master_key_replaced=new_master is not None,
+            event_paths_cleared=rows.paths_cleared,
+            models_with_label=tuple(rows.models),
+            pending=tuple(pending),
+            log_checkpointed=checkpointed,
+        )
+
+    def _next_master_key(self):
+        """The master key an erasure replaces the current one with, written beside it.
+
+        The deleted rows (wrapped data key included) may linger in log and heap pages and
+        in copies; with a key file, the erasure also replaces the master key, so that no
+        key left anywhere unwraps what lingers. A key from the environment cannot be
+        replaced here (``(None, None)``): that is reported as pending.
+        """
+        if self._master is None or self._key_source == _keys.MASTER_KEY_ENV:
+            return None, None
+        key_path = _keys.key_file(self.gallery_id)
+        pending_file = _keys.pending_key_file(key_path)
+        new_master = _keys.MasterKey.generate(str(key_path))
+        _keys.write_key_file(pending_file, new_master, self.gallery_id, replace=True)
+        return new_master, pending_file
+
+    def _erase_rows(self, s: Session, subject_id, new_master, pending: list) -> _ErasedRows:
+        """The erasure's one transaction: the data key, the rows, the events' links."""
+        pending.clear()  # a retried transaction starts again
+        # FOR UPDATE on PostgreSQL: a booth adding captures or naming the subject in an
+        # event (FOR SHARE) waits for the erasure, or the erasure for it.
+        subj = s.scalars(
+            select(Subject).where(Subject.external_id == subject_id).with_for_update()
+        ).one_or_none()
+        if subj is None:
+            raise UnknownSubjectError(f"no subject {subject_id!r} in the gallery")
+        capture_ids = select(Capture.id).where(Capture.subject_id == subj.id)
+        hashes = self._erased_capture_hashes(s, subj, subject_id, pending)
+        n_templates = s.scalar(
+            select(func.count(Template.id)).where(Template.capture_id.in_(capture_ids))
+        )
+        paths = list(
+            s.scalars(select(CaptureFile.path).where(CaptureFile.capture_id.in_(capture_ids)))
+        )
+        keys = s.execute(delete(DataKey).where(DataKey.subject_id == subj.id)).rowcount
+        n_candidates = s.execute(
+            delete(EventCandidate).where(EventCandidate.subject_id == subj.id)
+        ).rowcount
+        paths_cleared = s.execute(
+            update(Event)
+            .where(Event.subject_id == subj.id, Event.source_path.is_not(None))
+            .values(source_path=None)
+        ).rowcount
+        unlinked = s.execute(
+            update(Event).where(Event.subject_id == subj.id).values(subject_id=None)
+        ).rowcount
+        if hashes:
+            s.execute(update(Event).where(Event.capture_hash.in_(hashes)).values(capture_hash=None))
+        n_captures = s.scalar(select(func.count(Capture.id)).where(Capture.subject_id == subj.id))
+        # Explicit deletes (children first), so erasure does not rely on ON DELETE alone.
+        s.execute(delete(Template).where(Template.capture_id.in_(capture_ids)))
+        s.execute(delete(CaptureFile).where(CaptureFile.capture_id.in_(capture_ids)))
+        s.execute(delete(Capture).where(Capture.subject_id == subj.id))
+        s.execute(delete(Subject).where(Subject.id == subj.id))
+        if new_master is not None:
+            self._rewrap_all(s, new_master)
+        elif self._master is not None:
+            pending.append(
+                f"copies and old log pages still hold the subject's data key wrapped under "
+                f"the master key from {_keys.MASTER_KEY_ENV}: rotate it "
+                "(`facebooth encryption rotate`) to make them unreadable"
+            )
+        models = self._models_with_label(s, subject_id)
+        pending.extend(
+            f"{m} keeps the label {subject_id!r} in its classes; retrain it "
+            "(`facebooth train`) to remove it"
+            for m in models
+        )
+        return _ErasedRows(
+            int(n_captures),
+            int(n_templates),
+            paths,
+            int(n_candidates),
+            int(unlinked),
+            int(keys),
+            int(paths_cleared),
+            models,
+        )
+
+    def _erased_capture_hashes(self, s: Session, subj, subject_id, pending: list) -> list:
+        """The content hashes of the subject's captures, to clear from events naming them."""
+        captures = s.scalars(select(Capture).where(Capture.subject_id == subj.id)).all()
+        if captures and self._master is None:
+            pending.append(
+                "events naming the erased captures' hashes were not cleared (no master key "
+                "to match them); the hashes themselves are sealed and now unreadable"
+            )
+            return []
+        if not captures:
+            return []
+        dek = self._subject_key(s, subj.id)
+        return [self._capture_info(c, subject_id, dek).content_hash for c in captures]
+
+    def _checkpoint_log(self) -> bool:
+        """Move SQLite's log into the (securely deleted) file and empty it; False if blocked.
+
+        A reader that holds an older snapshot blocks this; what the log keeps then is
+        sealed under the destroyed key.
+        """
+        with self._read("checkpointing after an erasure") as s:
+            busy, _, _ = s.connection().exec_driver_sql("PRAGMA wal_checkpoint(TRUNCATE)").one()
+        return not busy
+
+    def _delete_stored_files(self, subject_id, paths) -> tuple[list, list]:
+        """Delete an erased subject's stored files: (deleted, already missing); raise on failure."""
         deleted, missing, failed = [], [], []
         for path in paths:
             try:
@@ -815,21 +856,7 @@ class Subjects(Store):
                 f"so its files cannot be opened) but {len(failed)} stored file(s) could not be "
                 f"deleted: {'; '.join(failed)}"
             )
-        return Erasure(
-            subject_id,
-            n_captures,
-            int(n_templates),
-            int(n_candidates),
-            int(unlinked),
-            tuple(deleted),
-            tuple(missing),
-            data_keys_destroyed=int(keys),
-            master_key_replaced=new_master is not None,
-            event_paths_cleared=int(paths_cleared),
-            models_with_label=tuple(models),
-            pending=tuple(pending),
-            log_checkpointed=checkpointed,
-        )
+        return deleted, missing
 
     @staticmethod
     def _models_with_label(s: Session, subject_id: str) -> list[str]:

@@ -6,7 +6,6 @@ activated as :mod:`gallery_db._named_arrays` stores calibrations.
 
 from __future__ import annotations
 
-import datetime as dt
 from collections.abc import Mapping
 from types import MappingProxyType
 
@@ -25,15 +24,9 @@ MODELS = NamedArrays(
 
 def _model_fields(model: Model) -> dict:
     """What :class:`StoredModel` and :class:`ModelInfo` both say of a stored model."""
-    return {
-        "id": model.id,
-        "kind": model.kind,
-        "name": model.name,
-        "version": model.version,
-        "meta": MappingProxyType(dict(model.meta)),
-        "created_at": model.created_at,
-        "active": bool(model.active),
-    }
+    fields = MODELS.row_fields(model, "name", "version")
+    fields["meta"] = MappingProxyType(dict(model.meta))
+    return fields
 
 
 def _stored_model(model: Model) -> StoredModel:
@@ -49,10 +42,7 @@ class Models(Store):
         name: str,
         version: str,
         arrays: Mapping[str, np.ndarray],
-        *,
-        meta: Mapping | None = None,
-        activate: bool = True,
-        created_at: dt.datetime | None = None,
+        **options,
     ) -> int:
         """Store a trained recognition model and (by default) make it the active one of its kind.
 
@@ -75,12 +65,11 @@ class Models(Store):
             string describes (bool, int, float, complex, datetime, ``S``, ``U``, ``V``);
             read back bit for bit with dtype and shape. Object and structured arrays are
             refused.
-        meta : mapping, optional
-            JSON-serialisable metadata (parameters, groups, training figures); no NaN.
-        activate : bool
-            Make it the active model of ``kind``.
-        created_at : datetime, optional
-            Timezone-aware time it was made; default: now.
+        **options
+            ``meta`` (JSON-serialisable metadata: parameters, groups, training figures;
+            no NaN), ``activate`` (default True: make it the active model of ``kind``)
+            and ``created_at`` (timezone-aware; default now): the options every store of
+            named arrays takes, calibrations too.
 
         Returns
         -------
@@ -104,11 +93,8 @@ class Models(Store):
             kind,
             arrays,
             allow_empty=True,
-            meta=meta,
-            activate=activate,
-            created_at=created_at,
-            name=name,
-            version=version,
+            columns={"name": name, "version": version},
+            **options,
         )
 
     def activate_model(self, model_id: int) -> None:

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
+import warnings
+
 from facebooth._command import add_command, add_json_flag
 
 
@@ -28,7 +32,22 @@ def add_action(subparsers, name: str, *, help: str, func, db: bool = True):
 def open_gallery(args, *, create: bool = False):
     """The gallery named by ``args.db`` (see :func:`facebooth.booth.open_gallery`)."""
     from facebooth.booth import open_gallery as open_url
-    from facebooth.cli.encryption import key_notices
 
-    with key_notices():  # a new gallery's key file: where it is, back it up (one line)
-        return open_url(getattr(args, "db", None), create=create)
+    return open_url(getattr(args, "db", None), create=create)
+
+
+@contextlib.contextmanager
+def key_notices():
+    """Print each :class:`gallery_db.KeyFileCreatedWarning` raised inside as one line on stderr."""
+    from gallery_db import KeyFileCreatedWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", KeyFileCreatedWarning)
+        try:
+            yield
+        finally:
+            for w in caught:
+                if issubclass(w.category, KeyFileCreatedWarning):
+                    print(f"facebooth: {w.message}", file=sys.stderr)
+                else:  # not ours: show it as Python would have
+                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)

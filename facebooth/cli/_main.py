@@ -19,6 +19,7 @@ import traceback
 
 from facebooth import __version__
 from facebooth._errors import CommandError, UsageError
+from facebooth.cli._db import key_notices
 
 # Order is the order of ``facebooth --help``.
 COMMAND_MODULES = (
@@ -93,7 +94,9 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        code = args.func(args)
+        # A gallery created by any command says once, in one line, where its key file is.
+        with key_notices():
+            code = args.func(args)
     except KeyboardInterrupt:
         return _fail(args, "interrupted", "interrupted", 130)
     except Exception as exc:

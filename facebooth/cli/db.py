@@ -38,7 +38,7 @@ def register(subparsers) -> None:
 
 
 def run_upgrade(args):
-    from facebooth.cli.encryption import key_notices
+    from facebooth.cli._db import key_notices
     from gallery_db import describe_url, make_engine, upgrade
 
     engine = make_engine(args.db)

@@ -15,13 +15,11 @@ opens nothing. No command prints a key.
 
 from __future__ import annotations
 
-import contextlib
 import os
-import sys
 import warnings
 
 from facebooth._command import emit, jsonable
-from facebooth.cli._db import add_action
+from facebooth.cli._db import add_action, key_notices
 
 
 def register(subparsers) -> None:
@@ -39,23 +37,6 @@ def register(subparsers) -> None:
         sub, "status", help="which key protects the gallery and what is sealed", func=run_status
     )
     add_action(sub, "rotate", help="re-wrap every data key under a new master key", func=run_rotate)
-
-
-@contextlib.contextmanager
-def key_notices():
-    """Print each :class:`gallery_db.KeyFileCreatedWarning` raised inside as one line on stderr."""
-    from gallery_db import KeyFileCreatedWarning
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", KeyFileCreatedWarning)
-        try:
-            yield
-        finally:
-            for w in caught:
-                if issubclass(w.category, KeyFileCreatedWarning):
-                    print(f"facebooth: {w.message}", file=sys.stderr)
-                else:  # not ours: show it as Python would have
-                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
 
 
 def _open(args, *, create: bool):
@@ -150,4 +131,4 @@ def run_rotate(args):
     emit(args, payload, f"re-wrapped {n} data keys under master key {new.key_id}; {where}")
 
 
-__all__ = ["key_notices", "register"]
+__all__ = ["register"]
