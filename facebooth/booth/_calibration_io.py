@@ -8,8 +8,9 @@ Layout::
         arrays.npz         # coefficients (n_lights, n_basis), table_normals (N, 3), table_signatures (N, n_lights)
         virtual/           # virtual reference images (written by ``facebooth calibrate``)
 
-Loading checks the format, the array shapes (the ``Calibration`` validates itself) and,
-when asked, the rig and the light count of the frames it is meant for.
+Loading checks the format, the array shapes (the ``Calibration`` validates itself), that
+every figure is finite (:func:`check_figures`) and, when asked, the rig and the light count
+of the frames it is meant for.
 """
 
 from __future__ import annotations
@@ -28,11 +29,53 @@ META = "calibration.json"
 ARRAYS = "arrays.npz"
 
 
+FIGURES = ("residuals", "coefficients", "table_normals", "table_signatures")
+"""The numbers of a calibration that must all be finite."""
+
+
+def check_figures(calibration: Calibration, where: str) -> None:
+    """Refuse a calibration with a NaN or infinite figure, or a negative fit residual.
+
+    A NaN residual means a light's shading fit failed; such a calibration would give
+    normals without saying so. The message names ``where`` (the file or the gallery
+    row), the figure and the light.
+
+    Raises
+    ------
+    ValueError
+        One line naming the figure, its first bad element and what it holds.
+    """
+    lights = tuple(calibration.light_ids)
+    for name in FIGURES:
+        values = np.asarray(getattr(calibration, name), dtype=np.float64)
+        bad = ~np.isfinite(values)
+        if name == "residuals":
+            bad |= np.isfinite(values) & (values < 0)
+        if not bad.any():
+            continue
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        index = ", ".join(str(i) for i in first)
+        light = ""
+        if name in ("residuals", "coefficients") and first[0] < len(lights):
+            light = f" (light {lights[first[0]]!r})"
+        elif name == "table_signatures" and first[-1] < len(lights):
+            light = f" (light {lights[first[-1]]!r})"
+        expected = "finite and at least 0" if name == "residuals" else "finite"
+        raise ValueError(
+            f"{where}: {name}[{index}]{light} is {float(values[first])}; every value must be "
+            f"{expected} ({int(bad.sum())} of {values.size} are not): recalibrate the rig"
+        )
+
+
 def save_calibration(calibration: Calibration, path, *, overwrite: bool = False) -> Path:
-    """Write ``calibration`` to the folder ``path`` (created; refused if it holds one)."""
+    """Write ``calibration`` to the folder ``path`` (created; refused if it holds one).
+
+    A calibration with a NaN or infinite figure is refused before anything is written.
+    """
     if not isinstance(calibration, Calibration):
         raise ValueError(f"calibration must be a Calibration; got {type(calibration).__name__}")
     path = Path(path)
+    check_figures(calibration, f"calibration for {path}")
     if (path / META).exists() and not overwrite:
         raise FileExistsError(f"{path} already holds a calibration (pass overwrite=True)")
     path.mkdir(parents=True, exist_ok=True)
@@ -75,6 +118,14 @@ def load_calibration(path, *, rig=None, n_lights=None, light_ids=None) -> Calibr
         Number of lit frames they hold.
     light_ids : sequence of str, optional
         Their light identifiers, in order.
+
+    Raises
+    ------
+    FileNotFoundError
+        The folder or one of its files is missing.
+    ValueError
+        The files are malformed, a figure is NaN or infinite (:func:`check_figures`), or
+        the calibration was made for other frames.
     """
     path = Path(path)
     meta_file = path / META
@@ -102,18 +153,22 @@ def load_calibration(path, *, rig=None, n_lights=None, light_ids=None) -> Calibr
     for key in ("rig", "degree", "residuals", "created"):
         if key not in meta:
             raise ValueError(f"{meta_file} lacks {key!r}")
-    cal = Calibration(
-        rig=str(meta["rig"]),
-        degree=int(meta["degree"]),
-        coefficients=arrays["coefficients"],
-        table_normals=arrays["table_normals"],
-        table_signatures=arrays["table_signatures"],
-        residuals=np.asarray(meta["residuals"], dtype=np.float64),
-        created=str(meta["created"]),
-        light_ids=tuple(meta.get("light_ids", ())),
-        sphere=dict(meta.get("sphere", {})),
-        meta=dict(meta.get("meta", {})),
-    )
+    try:
+        cal = Calibration(
+            rig=str(meta["rig"]),
+            degree=int(meta["degree"]),
+            coefficients=arrays["coefficients"],
+            table_normals=arrays["table_normals"],
+            table_signatures=arrays["table_signatures"],
+            residuals=np.asarray(meta["residuals"], dtype=np.float64),
+            created=str(meta["created"]),
+            light_ids=tuple(meta.get("light_ids", ())),
+            sphere=dict(meta.get("sphere", {})),
+            meta=dict(meta.get("meta", {})),
+        )
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"calibration {path}: {exc}") from None
+    check_figures(cal, f"calibration {path}")
     if meta.get("n_lights") not in (None, cal.n_lights):
         raise ValueError(
             f"{meta_file} says {meta['n_lights']} lights but its arrays hold {cal.n_lights}"
