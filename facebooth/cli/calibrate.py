@@ -45,7 +45,7 @@ def run(args):
     if args.out is None and not args.store:
         raise UsageError("give --out CAL (a calibration folder) or --store (the gallery), or both")
     rig = load_rig(args.rig)
-    fs = load_frameset(args.frameset)
+    fs = load_frameset(args.frameset, rig=rig)  # images of another size: refused by header
     cal, outline, frames = calibrate_rig(
         fs,
         rig,

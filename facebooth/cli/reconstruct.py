@@ -58,19 +58,24 @@ def register(subparsers) -> None:
 
 
 def run(args):
-    from capture import load_frameset, load_rig
+    from capture import load_frameset
     from facebooth.booth._calibration_io import load_calibration
     from facebooth.booth._pipeline import run_pipeline, write_reconstruction
     from facebooth.booth._walker import CaptureRejected, PipelineOptions
 
-    fs = load_frameset(args.frameset)
-    rig_name = args.rig if args.rig is not None else fs.rig
-    if not rig_name:
-        raise UsageError("the frame set names no rig: give --rig NAME_OR_FILE")
-    try:
-        rig = load_rig(rig_name)
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"--rig {rig_name!r}: {exc}") from None
+    # With --rig the images' size is checked against it from their headers, before decoding.
+    rig = _rig(args.rig) if args.rig is not None else None
+    fs = load_frameset(args.frameset, rig=rig)
+    if rig is None:
+        if not fs.rig:
+            raise UsageError("the frame set names no rig: give --rig NAME_OR_FILE")
+        rig = _rig(fs.rig)
+        height, width = fs.frames.shape[1:]
+        if (width, height) != tuple(rig.image_size):
+            raise ValueError(
+                f"frame set {args.frameset} has images of {width}x{height} pixels; its rig "
+                f"{rig.name!r} takes {rig.image_size[0]}x{rig.image_size[1]}"
+            )
     if fs.rig and rig.name != fs.rig:
         raise UsageError(f"--rig {rig.name!r} is not the frame set's rig {fs.rig!r}")
     cal = load_calibration(
@@ -108,3 +113,12 @@ def run(args):
         + f"; outputs in {args.out}"
     )
     emit(args, report, summary)
+
+
+def _rig(name):
+    from capture import load_rig
+
+    try:
+        return load_rig(name)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"--rig {name!r}: {exc}") from None
