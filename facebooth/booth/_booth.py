@@ -8,13 +8,14 @@ store a calibration. It prints nothing and parses no arguments.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from capture import DEFAULT_RIG_NAME, FrameSet, Rig, load_frameset, load_rig
 from facebooth.booth import _services
+from facebooth.booth._outbox import ResultNotStored, keep_result
 from facebooth.booth._walker import CaptureRejected, PipelineOptions, reconstruct_walker
 from recognition import AlignedFace
 from reconstruct import Calibration, Reconstruction
@@ -169,9 +170,12 @@ class Booth:
         ------
         CaptureRejected
             After storing the failed-capture event.
+        ValueError, OSError
+            The frame set cannot be read, or its images are not of the rig's size (checked
+            from their headers, before decoding); no event is stored.
         """
         path = Path(path)
-        frameset = load_frameset(path)
+        frameset = load_frameset(path, rig=self.rig)
         if frameset.rig != self.rig.name:
             reason = (
                 f"frame set comes from rig {frameset.rig!r}, this booth's rig is "
@@ -249,19 +253,52 @@ class Booth:
             result = self.gallery.enroll(subject, captures, name=name)
         return Enrolment(subject, tuple(result.capture_ids), len(result.template_ids))
 
-    def identify(self, path, *, top_k: int = 5) -> WalkerIdentification:
-        """1:N search of one walker's frame set; the identify event is stored."""
-        capture = self.reconstruct(path)
-        return WalkerIdentification(
-            str(path),
-            self.search(capture, top_k=top_k),
-            capture.reconstruction.timings,
-            capture.details.crop.method,
-        )
+    def identify(self, path, *, top_k: int = 5, outbox=None) -> WalkerIdentification:
+        """1:N search of one walker's frame set; the identify event is stored.
 
-    def search(self, capture: BoothCapture, *, top_k: int = 5) -> _services.SearchResult:
-        """1:N search of a reconstructed capture; the identify event is stored."""
-        return _services.identify(
+        Parameters
+        ----------
+        path : path-like
+            Frame-set folder.
+        top_k : int
+            Candidates to return.
+        outbox : path-like, optional
+            Where the result is kept when the gallery cannot store its event (see
+            :mod:`facebooth.booth._outbox`).
+
+        Raises
+        ------
+        CaptureRejected
+            The pipeline refused the frame set (its failed-capture event is stored).
+        ResultNotStored
+            The gallery could not store the event; the exception carries the result and
+            the outbox file that keeps it.
+        """
+        capture = self.reconstruct(path)
+        found, event = self._identify_event(capture, top_k)
+        result = WalkerIdentification(
+            str(path), found, capture.reconstruction.timings, capture.details.crop.method
+        )
+        event_id = self._store_event(event, result.to_dict(), outbox)
+        return replace(result, search=replace(found, event_id=event_id))
+
+    def search(self, capture: BoothCapture, *, top_k: int = 5, outbox=None):
+        """1:N search of a reconstructed capture; the identify event is stored.
+
+        Returns a :class:`~facebooth.booth._services.SearchResult`; ``outbox`` and the
+        errors are those of :meth:`identify`.
+        """
+        found, event = self._identify_event(capture, top_k)
+        payload = {
+            "decision": found.decision,
+            "threshold": found.threshold,
+            "candidates": [{"subject": c.subject, "score": c.score} for c in found.candidates],
+            "event_id": None,
+        }
+        return replace(found, event_id=self._store_event(event, payload, outbox))
+
+    def _identify_event(self, capture: BoothCapture, top_k: int):
+        return _services.identify_event(
             self.gallery,
             capture.frameset,
             capture.vector,
@@ -270,11 +307,14 @@ class Booth:
             booth_id=self.booth_id,
         )
 
-    def verify(self, subject: str, path) -> dict:
-        """1:1 check of a claimed identity with one frame set; the verify event is stored."""
+    def verify(self, subject: str, path, *, outbox=None) -> dict:
+        """1:1 check of a claimed identity with one frame set; the verify event is stored.
+
+        ``outbox`` and the errors are those of :meth:`identify`.
+        """
         self.gallery.subject(subject)  # unknown subject: a clear error before any work
         capture = self.reconstruct(path, subject_id=subject)
-        return _services.verify(
+        result, event = _services.verify_event(
             self.gallery,
             subject,
             capture.frameset,
@@ -282,6 +322,35 @@ class Booth:
             self.models,
             booth_id=self.booth_id,
         )
+        result["event_id"] = self._store_event(event, result, outbox)
+        return result
+
+    def _store_event(self, event: dict, payload: dict, outbox) -> int:
+        """Store an identify or verify event; when the gallery fails, keep it in ``outbox``.
+
+        Raises
+        ------
+        ResultNotStored
+            From the gallery's busy or unavailable error, with ``payload`` and the file.
+        """
+        from gallery_db import GalleryUnavailableError
+
+        try:
+            return _services.store_event(self.gallery, event)
+        except GalleryUnavailableError as exc:
+            kept = keep_error = None
+            if outbox is not None:
+                try:
+                    kept = keep_result(
+                        outbox,
+                        event,
+                        payload,
+                        gallery=self.gallery.describe(),
+                        reason=str(exc),
+                    )
+                except OSError as keep_exc:
+                    keep_error = f"{type(keep_exc).__name__}: {keep_exc}"
+            raise ResultNotStored(exc, payload, kept, keep_error) from exc
 
     def identify_image(self, image, *, top_k: int = 5, scale_from_rig=True, method="subspace"):
         """Identify one grey photo by the gallery's cone templates (see
@@ -329,7 +398,15 @@ class Booth:
             The person of each capture trained on.
         refused : list of dict
             ``path`` and ``reason`` of each frame set the pipeline refused.
+
+        Raises
+        ------
+        ValueError
+            The population is too small (checked on ``entries`` before any
+            reconstruction, and again on the captures the pipeline accepted).
         """
+        entries = list(entries)
+        _services.check_population([e.subject for e in entries])  # before any reconstruction
         faces, labels, refused = [], [], []
         for e in progress(entries) if progress is not None else entries:
             try:

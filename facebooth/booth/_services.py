@@ -7,6 +7,7 @@ Everything here goes through :class:`gallery_db.Gallery`; the array work is done
 
 from __future__ import annotations
 
+import datetime as dt
 import hashlib
 from dataclasses import dataclass
 
@@ -14,6 +15,7 @@ import numpy as np
 
 from capture import FrameSet
 from facebooth._command import jsonable
+from facebooth.booth._calibration_io import check_figures
 from gallery_db import CaptureData, Gallery, TemplateData
 from recognition import (
     CosineMatcher,
@@ -33,11 +35,25 @@ MATCHERS = {
     "euclidean": EuclideanMatcher,
 }
 CALIBRATION_ARRAYS = ("coefficients", "table_normals", "table_signatures", "residuals")
+_EVENT_CONTEXT = (
+    "threshold",
+    "capture_hash",
+    "booth_id",
+    "rig",
+    "template_kind",
+    "template_version",
+    "occurred_at",
+)
 
 
 # -- calibrations -------------------------------------------------------------------------
 def store_calibration(gallery: Gallery, calibration: Calibration, *, activate: bool = True) -> int:
-    """Store an EBPS calibration as the rig's (active) calibration."""
+    """Store an EBPS calibration as the rig's (active) calibration.
+
+    A calibration with a NaN or infinite figure (fit residuals, coefficients, table) is
+    refused before anything is stored.
+    """
+    check_figures(calibration, f"calibration for rig {calibration.rig!r}")
     arrays = {name: np.asarray(getattr(calibration, name)) for name in CALIBRATION_ARRAYS}
     meta = {
         "created": calibration.created,
@@ -54,15 +70,20 @@ def load_calibration(gallery: Gallery, rig: str) -> tuple[Calibration, int]:
     """The rig's active calibration and its id (a clear error when there is none)."""
     stored = gallery.active_calibration(rig)
     meta = dict(stored.meta)
-    cal = Calibration(
-        rig=stored.rig,
-        degree=stored.degree,
-        **{name: stored.arrays[name] for name in CALIBRATION_ARRAYS},
-        created=meta.get("created", stored.created_at.isoformat()),
-        light_ids=tuple(meta.get("light_ids", ())),
-        sphere=meta.get("sphere", {}),
-        meta=meta.get("meta", {}),
-    )
+    where = f"calibration {stored.id} of rig {stored.rig!r} in the gallery"
+    try:
+        cal = Calibration(
+            rig=stored.rig,
+            degree=stored.degree,
+            **{name: stored.arrays[name] for name in CALIBRATION_ARRAYS},
+            created=meta.get("created", stored.created_at.isoformat()),
+            light_ids=tuple(meta.get("light_ids", ())),
+            sphere=meta.get("sphere", {}),
+            meta=meta.get("meta", {}),
+        )
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    check_figures(cal, where)
     return cal, stored.id
 
 
@@ -121,12 +142,7 @@ def train_models(
     if matcher not in MATCHERS:
         raise ValueError(f"matcher must be one of {sorted(MATCHERS)}; got {matcher!r}")
     labels = np.asarray([str(v) for v in labels])
-    people, counts = np.unique(labels, return_counts=True)
-    if people.size < 4 or np.any(counts < 2):
-        raise ValueError(
-            f"training needs at least 4 people captured at least twice each; got {people.size} "
-            f"people, {int(np.sum(counts < 2))} captured once"
-        )
+    people = check_population(labels)
     rng = np.random.default_rng(seed)
     n_hold = int(round(holdout * people.size)) if holdout > 0 else 0
     n_hold = min(max(n_hold, 2 if holdout > 0 else 0), people.size - 2)
@@ -151,6 +167,32 @@ def train_models(
     upper = np.triu(np.ones_like(same), k=1)
     op = threshold_at_fmr(scores[same & upper], scores[~same & upper], target_fmr)
     return BoothModels(descriptor, m, matcher, float(op.threshold), float(target_fmr))
+
+
+def check_population(labels) -> np.ndarray:
+    """The people of a training population; ValueError unless it is large enough.
+
+    Training needs at least 4 people captured at least twice each (the descriptor and
+    the matcher learn from some, the threshold is measured on the others).
+
+    Parameters
+    ----------
+    labels : array_like of shape (n,)
+        The person of each capture.
+
+    Returns
+    -------
+    people : ndarray of str
+        The distinct people, sorted.
+    """
+    labels = np.asarray([str(v) for v in labels])
+    people, counts = np.unique(labels, return_counts=True)
+    if people.size < 4 or np.any(counts < 2):
+        raise ValueError(
+            f"training needs at least 4 people captured at least twice each; got {people.size} "
+            f"people, {int(np.sum(counts < 2))} captured once"
+        )
+    return people
 
 
 def _make_matcher(name: str, descriptor: NormalMapDescriptor):
@@ -276,8 +318,9 @@ def search(
     )[0]
 
 
-def _event_context(frameset: FrameSet, models: BoothModels, booth_id) -> dict:
-    """What every identify and verify event records besides its result."""
+def _event_context(frameset: FrameSet, models: BoothModels, booth_id, occurred_at) -> dict:
+    """What every identify and verify event records besides its result (JSON's types)."""
+    when = occurred_at if occurred_at is not None else dt.datetime.now(dt.UTC)
     return {
         "threshold": models.threshold,
         "capture_hash": frameset_hash(frameset),
@@ -285,10 +328,11 @@ def _event_context(frameset: FrameSet, models: BoothModels, booth_id) -> dict:
         "rig": frameset.rig,
         "template_kind": TEMPLATE_KIND,
         "template_version": models.template_version,
+        "occurred_at": when.isoformat(),
     }
 
 
-def identify(
+def identify_event(
     gallery: Gallery,
     frameset: FrameSet,
     vector: np.ndarray,
@@ -296,19 +340,25 @@ def identify(
     *,
     top_k: int = 5,
     booth_id=None,
-) -> SearchResult:
-    """Search and store the identify event."""
+    occurred_at: dt.datetime | None = None,
+) -> tuple[SearchResult, dict]:
+    """Search; the result (without an event id) and the identify event to store.
+
+    The event is a dict of JSON's types (see :func:`store_event`), so that it can be kept
+    in an outbox when the gallery cannot store it.
+    """
     found = search(gallery, vector, models, top_k=top_k)
     decision = "known" if found.known else "unknown"
-    event = gallery.record_identification(
-        [(c.subject, c.score) for c in found.candidates],
-        decision=decision,
-        **_event_context(frameset, models, booth_id),
-    )
-    return SearchResult(found.candidates, decision, models.threshold, event)
+    event = {
+        "kind": "identify",
+        "candidates": [[c.subject, float(c.score)] for c in found.candidates],
+        "decision": decision,
+        **_event_context(frameset, models, booth_id, occurred_at),
+    }
+    return SearchResult(found.candidates, decision, models.threshold, None), event
 
 
-def verify(
+def verify_event(
     gallery: Gallery,
     subject_id: str,
     frameset: FrameSet,
@@ -316,23 +366,61 @@ def verify(
     models: BoothModels,
     *,
     booth_id=None,
-) -> dict:
-    """1:1: the probe's best score against the claimed subject's templates; event stored."""
+    occurred_at: dt.datetime | None = None,
+) -> tuple[dict, dict]:
+    """1:1: the probe's best score against the claimed subject's templates.
+
+    Returns the result (``event_id`` None) and the verify event to store (see
+    :func:`store_event`).
+    """
     tm = gallery.template_matrix(TEMPLATE_KIND, models.template_version, subject_ids=[subject_id])
     if tm.matrix.shape[0] == 0:
         raise ValueError(f"subject {subject_id!r} has no template for the active descriptor")
     score = float(models.matcher.score(vector[None, :], tm.matrix).max())
     decision = "accept" if score >= models.threshold else "reject"
-    event = gallery.record_verification(
-        subject_id,
-        score,
-        decision=decision,
-        **_event_context(frameset, models, booth_id),
-    )
-    return {
+    event = {
+        "kind": "verify",
+        "subject_id": subject_id,
+        "score": score,
+        "decision": decision,
+        **_event_context(frameset, models, booth_id, occurred_at),
+    }
+    result = {
         "subject": subject_id,
         "score": score,
         "decision": decision,
         "threshold": models.threshold,
-        "event_id": event,
+        "event_id": None,
     }
+    return result, event
+
+
+EVENT_FIELDS = {
+    "identify": ("kind", "candidates", "decision", *_EVENT_CONTEXT),
+    "verify": ("kind", "subject_id", "score", "decision", *_EVENT_CONTEXT),
+}
+"""The keys of an identify and of a verify event of :func:`identify_event` / :func:`verify_event`."""
+
+
+def store_event(gallery: Gallery, event: dict) -> int:
+    """Store an identify or verify event made by :func:`identify_event` / :func:`verify_event`.
+
+    Returns the event's id. The gallery checks the values; a key that does not belong to
+    the event's kind is refused.
+    """
+    kind = event.get("kind") if isinstance(event, dict) else None
+    if kind not in EVENT_FIELDS:
+        raise ValueError(f"event 'kind' must be one of {sorted(EVENT_FIELDS)}; got {kind!r}")
+    if set(event) != set(EVENT_FIELDS[kind]):
+        raise ValueError(
+            f"a {kind} event has the keys {sorted(EVENT_FIELDS[kind])}; got {sorted(event)}"
+        )
+    args = {k: v for k, v in event.items() if k != "kind"}
+    when = args.pop("occurred_at")
+    try:
+        args["occurred_at"] = dt.datetime.fromisoformat(when)
+    except (TypeError, ValueError):
+        raise ValueError(f"event 'occurred_at' must be an ISO 8601 time; got {when!r}") from None
+    if kind == "identify":
+        return gallery.record_identification(args.pop("candidates"), **args)
+    return gallery.record_verification(args.pop("subject_id"), args.pop("score"), **args)

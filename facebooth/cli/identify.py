@@ -1,13 +1,17 @@
 """``facebooth identify FRAMESET``: 1:N search of a walker against the gallery.
 
 Prints the ranked candidates with scores and the decision (known / unknown at the
-gallery's stored threshold); the event is stored.
+gallery's stored threshold); the event is stored. When the gallery cannot store it (busy,
+read-only, unreachable), the result is still printed and kept in the outbox
+(``--outbox DIR``; ``facebooth outbox replay`` stores it later), and the exit code is 1.
 """
 
 from __future__ import annotations
 
 from facebooth._command import emit, int_in
+from facebooth.booth._outbox import ResultNotStored
 from facebooth.cli._context import add_walker_command, run_on_walker
+from facebooth.cli.outbox import add_outbox_flag, report_not_stored
 
 
 def register(subparsers) -> None:
@@ -15,14 +19,26 @@ def register(subparsers) -> None:
         subparsers, "identify", help="identify a walker (1:N)", description=__doc__, func=run
     )
     p.add_argument("--top", type=int_in(1), default=5, help="candidates to list (default 5)")
+    add_outbox_flag(p)
 
 
 def run(args) -> int:
-    payload = run_on_walker(args, lambda b: b.identify(args.frameset, top_k=args.top).to_dict())
-    best = payload["candidates"][0]
+    def service(booth):
+        return booth.identify(args.frameset, top_k=args.top, outbox=args.outbox).to_dict()
+
+    try:
+        payload = run_on_walker(args, service)
+    except ResultNotStored as exc:
+        return report_not_stored(args, exc, _summary(exc.payload))
+    emit(args, payload, _summary(payload))
+    return 0
+
+
+def _summary(payload: dict) -> str:
+    if not payload["candidates"]:
+        return payload["decision"]
     lines = [f"{payload['decision']} (threshold {payload['threshold']:.4f}); candidates:"]
     lines += [
         f"  {i + 1}. {c['subject']}  {c['score']:.4f}" for i, c in enumerate(payload["candidates"])
     ]
-    emit(args, payload, "\n".join(lines) if best else payload["decision"])
-    return 0
+    return "\n".join(lines)

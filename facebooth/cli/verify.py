@@ -1,13 +1,17 @@
 """``facebooth verify --subject ID FRAMESET``: 1:1 check of a claimed identity.
 
 The score is the best match against the subject's enrolled templates; the decision uses
-the gallery's stored threshold; the event is stored.
+the gallery's stored threshold; the event is stored. When the gallery cannot store it,
+the result is still printed and kept in the outbox (``--outbox DIR``; ``facebooth outbox
+replay`` stores it later), and the exit code is 1.
 """
 
 from __future__ import annotations
 
 from facebooth._command import emit
+from facebooth.booth._outbox import ResultNotStored
 from facebooth.cli._context import add_walker_command, run_on_walker
+from facebooth.cli.outbox import add_outbox_flag, report_not_stored
 
 
 def register(subparsers) -> None:
@@ -15,13 +19,23 @@ def register(subparsers) -> None:
         subparsers, "verify", help="verify a claimed identity (1:1)", description=__doc__, func=run
     )
     p.add_argument("--subject", required=True, help="the claimed subject's id")
+    add_outbox_flag(p)
 
 
 def run(args) -> int:
-    result = run_on_walker(args, lambda b: b.verify(args.subject, args.frameset))
-    emit(
-        args,
-        result,
-        f"{result['decision']}: {args.subject} score {result['score']:.4f} (threshold {result['threshold']:.4f})",
-    )
+    def service(booth):
+        return booth.verify(args.subject, args.frameset, outbox=args.outbox)
+
+    try:
+        result = run_on_walker(args, service)
+    except ResultNotStored as exc:
+        return report_not_stored(args, exc, _summary(exc.payload))
+    emit(args, result, _summary(result))
     return 0
+
+
+def _summary(result: dict) -> str:
+    return (
+        f"{result['decision']}: {result['subject']} score {result['score']:.4f} "
+        f"(threshold {result['threshold']:.4f})"
+    )
