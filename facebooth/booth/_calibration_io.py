@@ -153,6 +153,7 @@ def load_calibration(path, *, rig=None, n_lights=None, light_ids=None) -> Calibr
     for key in ("rig", "degree", "residuals", "created"):
         if key not in meta:
             raise ValueError(f"{meta_file} lacks {key!r}")
+    residuals = _numbers(meta["residuals"], f"{meta_file}: 'residuals'")
     try:
         cal = Calibration(
             rig=str(meta["rig"]),
@@ -160,7 +161,7 @@ def load_calibration(path, *, rig=None, n_lights=None, light_ids=None) -> Calibr
             coefficients=arrays["coefficients"],
             table_normals=arrays["table_normals"],
             table_signatures=arrays["table_signatures"],
-            residuals=np.asarray(meta["residuals"], dtype=np.float64),
+            residuals=residuals,
             created=str(meta["created"]),
             light_ids=tuple(meta.get("light_ids", ())),
             sphere=dict(meta.get("sphere", {})),
@@ -175,3 +176,13 @@ def load_calibration(path, *, rig=None, n_lights=None, light_ids=None) -> Calibr
         )
     cal.check_compatible(rig=rig, n_lights=n_lights, light_ids=light_ids)
     return cal
+
+
+def _numbers(value, where: str) -> np.ndarray:
+    """A JSON list of numbers (null read as NaN) as float64; a clear error otherwise."""
+    ok = isinstance(value, list) and all(
+        v is None or (isinstance(v, int | float) and not isinstance(v, bool)) for v in value
+    )
+    if not ok:
+        raise ValueError(f"{where} must be a list of numbers; got {json.dumps(value)[:80]}")
+    return np.array([np.nan if v is None else v for v in value], dtype=np.float64)
