@@ -31,6 +31,7 @@ COMMAND_MODULES = (
     "identify-image",
     "verify",
     "watch",
+    "outbox",
     "calibrate",
     "reconstruct",
     "gallery",
