@@ -11,7 +11,6 @@ import sqlite3
 import numpy as np
 import pytest
 
-from facebooth.cli import _main
 from facebooth.cli._main import main
 
 RIG = "photoface-default"
@@ -45,12 +44,6 @@ def _write_manifest(path, rows):
         w = csv.DictWriter(f, fieldnames=["subject", "session", "path"], extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
-
-
-def _register_outbox(monkeypatch):
-    """``facebooth outbox`` registered (until its line is in COMMAND_MODULES)."""
-    if "outbox" not in _main.COMMAND_MODULES:
-        monkeypatch.setattr(_main, "COMMAND_MODULES", (*_main.COMMAND_MODULES, "outbox"))
 
 
 @pytest.fixture
@@ -98,7 +91,6 @@ def test_identify_result_is_printed_kept_and_replayed_once(
     assert kept[0].name == f"{doc['event']['capture_hash']}-{doc['attempt_id']}.json"
     locked_gallery.rollback()  # the gallery is back
 
-    _register_outbox(monkeypatch)
     assert main(["outbox", "replay", "--db", db, "--json"]) == 0
     replay = json.loads(capsys.readouterr().out)
     assert len(replay["stored"]) == 1 and not replay["refused"] and replay["error"] is None
@@ -128,7 +120,6 @@ def test_verify_result_is_printed_and_kept(booth, locked_gallery, capsys, tmp_pa
     assert json.loads(kept.read_text())["event"]["subject_id"] == "s0005"
     locked_gallery.rollback()
     before = len(_events(db, "verify"))
-    _register_outbox(monkeypatch)
     assert main(["outbox", "replay", "--db", db, "--outbox", str(box)]) == 0
     assert "stored 1 kept results" in capsys.readouterr().out
     assert len(_events(db, "verify")) == before + 1 and not list(box.glob("*.json"))
