@@ -30,6 +30,7 @@ import hmac
 import os
 import secrets
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -300,6 +301,22 @@ def resolve_master_key(gallery_id: str, expected_id: str | None) -> tuple[Master
             )
         return env, MASTER_KEY_ENV
     path = key_file(gallery_id)
+    # Another booth's erasure or rotation may be swapping the key file right now (the
+    # database already names the new key, the file is renamed a moment later): look
+    # again a few times before giving up.
+    for pause in _SWAP_PAUSES_S:
+        found, reason = _key_from_files(path, expected_id)
+        if found is not None or pause is None:
+            return found, reason
+        time.sleep(pause)
+    raise AssertionError("unreachable")  # the last pause is None
+
+
+_SWAP_PAUSES_S = (0.02, 0.05, 0.1, 0.2, 0.5, None)
+
+
+def _key_from_files(path: Path, expected_id: str | None) -> tuple[MasterKey | None, str]:
+    """The key in ``path`` or its ``.new`` file whose id is ``expected_id``, or the reason."""
     try:
         candidates = [p for p in (path, pending_key_file(path)) if p.exists()]
     except OSError as exc:  # a key folder we may not enter

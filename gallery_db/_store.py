@@ -155,7 +155,17 @@ class Store:
         except BaseException:
             self.engine.dispose()
             raise
-        self._read_sessions = sessionmaker(self.engine, class_=_ReadSession, expire_on_commit=False)
+        # A read sees one snapshot from its first statement to its last: on PostgreSQL's
+        # default READ COMMITTED each statement would see other booths' commits, e.g. a
+        # subject read by one statement and its data key erased before the next one.
+        # (SQLite's read transactions are snapshots already; a read-only transaction
+        # never fails to serialise.)
+        reader = (
+            self.engine.execution_options(isolation_level="REPEATABLE READ")
+            if self.engine.dialect.name == "postgresql"
+            else self.engine
+        )
+        self._read_sessions = sessionmaker(reader, class_=_ReadSession, expire_on_commit=False)
         self._write_sessions = sessionmaker(self.engine, expire_on_commit=False)
         try:
             self._load_master_key()

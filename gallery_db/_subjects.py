@@ -674,7 +674,7 @@ class Subjects(Store):
 
     # -- erasure -------------------------------------------------------------------------------
 
-    def delete_subject(self, subject_id: str) -> Erasure:
+    def delete_subject(self, subject_id: str, *, replace_master_key: bool = False) -> Erasure:
         """Erase a subject: its data key first, then captures, templates, files, candidate entries.
 
         Crypto-shredding: the subject's data key is deleted in the same transaction as its
@@ -693,6 +693,18 @@ class Subjects(Store):
         pending. A trained model whose ``classes`` array holds the subject's id is
         reported as pending too: retrain it (``facebooth train``) to remove the label.
 
+        Parameters
+        ----------
+        subject_id : str
+            The subject to erase.
+        replace_master_key : bool
+            Also replace the master key (a key file's; one from ``FACEBOOTH_MASTER_KEY``
+            cannot be replaced here) in the same erasure, re-wrapping every other data
+            key, so that no key left anywhere opens the deleted data key where it
+            lingers. Other booths reading the gallery at that moment may fail one read
+            (their snapshot names the old key), so by default the erasure reports the
+            rotation as pending instead (``facebooth encryption rotate``).
+
         Raises
         ------
         UnknownSubjectError
@@ -702,7 +714,7 @@ class Subjects(Store):
         """
         check_subject_id(subject_id)
         pending: list[str] = []
-        new_master, pending_file = self._next_master_key()
+        new_master, pending_file = self._next_master_key() if replace_master_key else (None, None)
         try:
             rows = self._write(
                 "deleting a subject",
@@ -791,10 +803,14 @@ class Subjects(Store):
         if new_master is not None:
             self._rewrap_all(s, new_master)
         elif self._master is not None:
+            where = (
+                f"the master key from {_keys.MASTER_KEY_ENV}"
+                if self._key_source == _keys.MASTER_KEY_ENV
+                else "the current master key"
+            )
             pending.append(
                 f"copies and old log pages still hold the subject's data key wrapped under "
-                f"the master key from {_keys.MASTER_KEY_ENV}: rotate it "
-                "(`facebooth encryption rotate`) to make them unreadable"
+                f"{where}: rotate it (`facebooth encryption rotate`) to make them unreadable"
             )
         models = self._models_with_label(s, subject_id)
         pending.extend(

@@ -26,8 +26,14 @@ def require_dataset(root, name):
     return path
 
 
-@pytest.fixture(autouse=True)
-def _private_key_dir(tmp_path_factory, monkeypatch):
-    """Key files of test galleries go to a temporary folder, never the user's config folder."""
-    monkeypatch.setenv("FACEBOOTH_KEY_DIR", str(tmp_path_factory.mktemp("keys")))
-    monkeypatch.delenv("FACEBOOTH_MASTER_KEY", raising=False)
+@pytest.fixture(autouse=True, scope="session")
+def _private_key_dir(tmp_path_factory):
+    """Key files of test galleries go to a temporary folder, never the user's config folder.
+
+    One folder for the whole session: galleries built once by module-scoped fixtures must
+    find their key files in every test that uses them.
+    """
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FACEBOOTH_KEY_DIR", str(tmp_path_factory.mktemp("keys")))
+        mp.delenv("FACEBOOTH_MASTER_KEY", raising=False)
+        yield

@@ -43,6 +43,13 @@ def register(subparsers) -> None:
     delete.add_argument(
         "--yes", action="store_true", help="confirm the erasure (needed on an interactive terminal)"
     )
+    delete.add_argument(
+        "--rotate-key",
+        action="store_true",
+        help="also replace the master key file, so that no key opens what copies and old log "
+        "pages still hold (other booths reading at that moment may fail one read; without it "
+        "the report names `facebooth encryption rotate` as pending)",
+    )
 
     add_action(sub, "stats", help="counts of subjects, captures, templates, events", func=run_stats)
 
@@ -130,7 +137,7 @@ def run_delete(args):
     if not args.yes and sys.stdin is not None and sys.stdin.isatty():
         raise UsageError(f"erasing subject {args.subject!r} cannot be undone; add --yes to confirm")
     with open_gallery(args) as g:
-        report = g.delete_subject(args.subject)
+        report = g.delete_subject(args.subject, replace_master_key=args.rotate_key)
     emit(args, jsonable(report), _erasure_report(report))
 
 

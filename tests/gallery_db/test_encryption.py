@@ -63,7 +63,7 @@ def test_sqlite_erasure_with_a_reader_open_leaves_only_unreadable_ciphertext(tmp
         copy.mkdir()
         for p in tmp_path.glob("g.sqlite*"):
             shutil.copy(p, copy / p.name)  # a backup made before the erasure
-        report = g.delete_subject(VICTIM)
+        report = g.delete_subject(VICTIM, replace_master_key=True)
         data = _raw(tmp_path, "g.sqlite")
         reader.close()
         assert report.data_keys_destroyed == 1 and report.master_key_replaced
