@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
 import traceback
 
@@ -94,6 +95,10 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
+    # What a command writes (galleries, stored captures, reconstructions, reports, key
+    # files) may hold biometric data: only its owner may read it (files 0600, folders
+    # 0700), whatever the caller's umask. Restored afterwards for callers in-process.
+    previous_umask = os.umask(0o077)
     try:
         # A gallery created by any command says once, in one line, where its key file is.
         with key_notices():
@@ -104,6 +109,8 @@ def main(argv=None) -> int:
         if args.debug:
             traceback.print_exc()
         return _fail(args, *_error_message(exc))
+    finally:
+        os.umask(previous_umask)
     return 0 if code is None else int(code)
 
 

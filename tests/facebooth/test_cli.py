@@ -1,7 +1,9 @@
 """The command line: help, version, errors and exit codes, and the README's commands."""
 
 import json
+import os
 import re
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -123,3 +125,19 @@ def test_python_dash_m_entry_point():
         [sys.executable, "-m", "facebooth", "--version"], capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == f"facebooth {__version__}"
+
+
+def test_what_a_command_writes_only_its_owner_can_read(tmp_path):
+    # Synthetic walkers with ground truth stand in for any output holding a face.
+    previous = os.umask(0o022)  # a usual umask: files 0644, folders 0755
+    try:
+        out = tmp_path / "synth"
+        assert main(["synth", "--subjects", "1", "--sessions", "1", "--out", str(out)]) == 0
+        assert os.umask(0o022) == 0o022  # the command gave the caller's umask back
+    finally:
+        os.umask(previous)
+    written = [out, *out.rglob("*")]
+    assert any(p.is_file() for p in written)
+    for p in written:
+        mode = stat.S_IMODE(p.stat().st_mode)
+        assert mode & 0o077 == 0, f"{p.relative_to(tmp_path)} is {oct(mode)}"
