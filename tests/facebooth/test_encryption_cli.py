@@ -26,7 +26,7 @@ def _gallery(tmp_path):
 
 def test_gallery_delete_prints_an_erasure_report(tmp_path, capsys):
     db, _ = _gallery(tmp_path)
-    assert main(["gallery", "delete", "ann-1", "--db", db, "--yes"]) == 0
+    assert main(["gallery", "delete", "ann-1", "--db", db, "--yes", "--rotate-key"]) == 0
     out = capsys.readouterr().out
     assert "destroyed its data key (1)" in out
     assert "replaced the master key" in out
@@ -34,6 +34,9 @@ def test_gallery_delete_prints_an_erasure_report(tmp_path, capsys):
     assert main(["gallery", "delete", "ben-1", "--db", db, "--yes", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["data_keys_destroyed"] == 1 and report["models_with_label"]
+    # without --rotate-key the master key stays, and the report says what is left to do
+    assert not report["master_key_replaced"]
+    assert any("facebooth encryption rotate" in line for line in report["pending"])
 
 
 def test_init_status_and_rotate(tmp_path, capsys):
