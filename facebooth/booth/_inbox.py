@@ -58,6 +58,8 @@ import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+from facebooth.outputs._files import write_private_text
+
 STATE_DIRS = ("processing", "done", "failed")
 ATTEMPT_FILE = "attempt.json"
 RESULT_FILE = "result.json"
@@ -252,7 +254,7 @@ class InboxWatcher:
                 return self._fail(item, _item_reason(exc))
             if payload.get("status") == "failed":  # a refusal stored before a stop
                 return self._fail(item, payload["reason"])
-            _write_atomic(result_file, json.dumps(payload, indent=2))
+            write_private_text(result_file, json.dumps(payload, indent=2))
         payload["status"] = "done"
         self._move(item, self.root / "done")
         return payload
@@ -335,9 +337,9 @@ class InboxWatcher:
         dest = _free_for_history(self.root / "failed", item.name)
         if item.is_symlink() or not item.is_dir():  # nothing is written through a link
             os.replace(item, dest)
-            _write_atomic(_beside(dest), reason + "\n")
+            write_private_text(_beside(dest), reason + "\n")
         else:
-            _write_atomic(item / REASON_FILE, reason + "\n")
+            write_private_text(item / REASON_FILE, reason + "\n")
             os.replace(item, dest)
         return {"frameset": item.name, "status": "failed", "reason": reason}
 
@@ -377,7 +379,7 @@ class InboxWatcher:
     def _inbox_writable(self) -> bool:
         probe = self.root / "processing" / f".probe-{uuid.uuid4().hex}"
         try:
-            _write_atomic(probe, "x" * 65536)  # some room too, not only an inode
+            write_private_text(probe, "x" * 65536)  # some room too, not only an inode
             probe.unlink()
             return True
         except OSError:
@@ -479,7 +481,7 @@ def _new_attempt(item: Path) -> dict:
         "attempt": uuid.uuid4().hex,
         "started_at": dt.datetime.now(dt.UTC).isoformat(),
     }
-    _write_atomic(item / ATTEMPT_FILE, json.dumps(attempt))
+    write_private_text(item / ATTEMPT_FILE, json.dumps(attempt))
     return attempt
 
 
@@ -582,18 +584,3 @@ def _free_for_history(folder: Path, name: str) -> Path:
         if _beside(dest).exists():
             os.replace(_beside(dest), _beside(old))
     return dest
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename (mode 0600)."""
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise

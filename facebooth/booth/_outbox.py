@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from facebooth._command import jsonable
+from facebooth.outputs._files import write_private_text
 
 DEFAULT_OUTBOX = "facebooth-outbox"
 """The outbox folder of the command line, relative to the working folder."""
@@ -192,17 +193,7 @@ def keep_result(folder, event: dict, result: dict, *, gallery: str = "", reason:
     }
     text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
     final = folder / f"{capture_hash}-{attempt_id}{KEPT_SUFFIX}"
-    tmp = folder / f".tmp-{attempt_id}"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, final)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_private_text(final, text)
     _sync_folder(folder)
     return final
 

@@ -48,3 +48,21 @@ def run_on_walker(args, service):
             return service(booth)
         except CaptureRejected as exc:
             raise ValueError(f"capture refused: {exc}") from None
+
+
+def run_and_report(args, service, summary) -> int:
+    """Run ``service(booth)`` (see :func:`run_on_walker`), print its result; exit code.
+
+    A result the gallery refused to store is still printed, and kept in the outbox
+    (:class:`ResultNotStored`): exit 1 with the gallery's one-line error.
+    """
+    from facebooth._command import emit
+    from facebooth.booth._outbox import ResultNotStored
+    from facebooth.cli.outbox import report_not_stored
+
+    try:
+        payload = run_on_walker(args, service)
+    except ResultNotStored as exc:
+        return report_not_stored(args, exc, summary(exc.payload))
+    emit(args, payload, summary(payload))
+    return 0

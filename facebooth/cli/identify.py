@@ -8,10 +8,9 @@ read-only, unreachable), the result is still printed and kept in the outbox
 
 from __future__ import annotations
 
-from facebooth._command import emit, int_in
-from facebooth.booth._outbox import ResultNotStored
-from facebooth.cli._context import add_walker_command, run_on_walker
-from facebooth.cli.outbox import add_outbox_flag, report_not_stored
+from facebooth._command import int_in
+from facebooth.cli._context import add_walker_command, run_and_report
+from facebooth.cli.outbox import add_outbox_flag
 
 
 def register(subparsers) -> None:
@@ -23,15 +22,11 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    def service(booth):
-        return booth.identify(args.frameset, top_k=args.top, outbox=args.outbox).to_dict()
-
-    try:
-        payload = run_on_walker(args, service)
-    except ResultNotStored as exc:
-        return report_not_stored(args, exc, _summary(exc.payload))
-    emit(args, payload, _summary(payload))
-    return 0
+    return run_and_report(
+        args,
+        lambda booth: booth.identify(args.frameset, top_k=args.top, outbox=args.outbox).to_dict(),
+        _summary,
+    )
 
 
 def _summary(payload: dict) -> str:

@@ -8,10 +8,8 @@ replay`` stores it later), and the exit code is 1.
 
 from __future__ import annotations
 
-from facebooth._command import emit
-from facebooth.booth._outbox import ResultNotStored
-from facebooth.cli._context import add_walker_command, run_on_walker
-from facebooth.cli.outbox import add_outbox_flag, report_not_stored
+from facebooth.cli._context import add_walker_command, run_and_report
+from facebooth.cli.outbox import add_outbox_flag
 
 
 def register(subparsers) -> None:
@@ -23,15 +21,9 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    def service(booth):
-        return booth.verify(args.subject, args.frameset, outbox=args.outbox)
-
-    try:
-        result = run_on_walker(args, service)
-    except ResultNotStored as exc:
-        return report_not_stored(args, exc, _summary(exc.payload))
-    emit(args, result, _summary(result))
-    return 0
+    return run_and_report(
+        args, lambda booth: booth.verify(args.subject, args.frameset, outbox=args.outbox), _summary
+    )
 
 
 def _summary(result: dict) -> str:
