@@ -224,23 +224,22 @@ def _image_set(folder: Path, first: bytes, ext: str, bit_depth: int) -> Path:
 @FUZZ
 @given(data=png_headers(), bit_depth=st.sampled_from([8, 12, 16]))
 def test_fuzz_png_headers(tmp_path_factory, memory_bound, data, bit_depth):
-    folder = _image_set(tmp_path_factory.mktemp("png") / "set", data, "png", bit_depth)
-    result = _outcome(lambda: load_frameset(folder))
-    if result is not None:
-        assert result.frames.shape[1:] == (8, 10)
-    image = _outcome(lambda: read_image(folder / "f0.png"))
-    if image is not None:
-        assert image.ndim == 2 and image.dtype == np.float32
+    _check_damaged_first_frame(tmp_path_factory, data, "png", bit_depth)
 
 
 @FUZZ
 @given(data=pgm_headers(), bit_depth=st.sampled_from([8, 12, 16]))
 def test_fuzz_pgm_headers(tmp_path_factory, memory_bound, data, bit_depth):
-    folder = _image_set(tmp_path_factory.mktemp("pgm") / "set", data, "pgm", bit_depth)
+    _check_damaged_first_frame(tmp_path_factory, data, "pgm", bit_depth)
+
+
+def _check_damaged_first_frame(tmp_path_factory, data, ext, bit_depth):
+    """A set whose first frame is ``data``: a clean refusal, or 8 x 10 frames read right."""
+    folder = _image_set(tmp_path_factory.mktemp(ext) / "set", data, ext, bit_depth)
     result = _outcome(lambda: load_frameset(folder))
     if result is not None:
         assert result.frames.shape[1:] == (8, 10)
-    image = _outcome(lambda: read_image(folder / "f0.pgm"))
+    image = _outcome(lambda: read_image(folder / f"f0.{ext}"))
     if image is not None:
         assert image.ndim == 2 and image.dtype == np.float32
 
