@@ -369,23 +369,18 @@ def _paths_cases():
         ),
         _paths_case("absolute /etc/passwd", ["/etc/passwd", "f1.png", "f2.png"], "absolute"),
         _paths_case("absolute /dev/zero", ["/dev/zero", "f1.png", "f2.png"], "absolute"),
-        _paths_case(
-            "symlink to another walker's image",
-            ["link.png", "f1.png", "f2.png"],
-            "outside",
-            setup=_link("link.png", "{tmp}/other_walker/f0.png"),
-        ),
-        _paths_case(
-            "symlink to /etc/passwd",
-            ["link.png", "f1.png", "f2.png"],
-            "outside",
-            setup=_link("link.png", "/etc/passwd"),
-        ),
-        _paths_case(
-            "symlink to /dev/zero",
-            ["link.png", "f1.png", "f2.png"],
-            "outside",
-            setup=_link("link.png", "/dev/zero"),
+        *(
+            _paths_case(
+                f"symlink to {what}",
+                ["link.png", "f1.png", "f2.png"],
+                "outside",
+                setup=_link("link.png", target),
+            )
+            for what, target in (
+                ("another walker's image", "{tmp}/other_walker/f0.png"),
+                ("/etc/passwd", "/etc/passwd"),
+                ("/dev/zero", "/dev/zero"),
+            )
         ),
         _paths_case(
             "symlink inside the folder",
