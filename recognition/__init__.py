@@ -69,6 +69,13 @@ from recognition._photometric import (
     uncalibrated_photometric_stereo,
     valid_pixels,
 )
+from recognition._score_calibration import (
+    ImpostorTailCalibration,
+    ThresholdSupport,
+    bootstrap_threshold,
+    nonmated_pairs,
+    smallest_supported_fmr,
+)
 from recognition._shadows import cast_shadows, render_point_light
 from recognition._shape_prior import (
     fill_harmonic,
@@ -97,14 +104,17 @@ __all__: list[str] = [
     "EigenfacesClassifier",
     "EuclideanMatcher",
     "Identification",
+    "ImpostorTailCalibration",
     "LinearSubspaceClassifier",
     "MATCHER_NAMES",
     "NormalMapDescriptor",
     "OperatingPoint",
     "PhotoFit",
+    "ThresholdSupport",
     "WithinScatterMatcher",
     "align_face",
     "bootstrap_ci",
+    "bootstrap_threshold",
     "build_cones",
     "cast_shadows",
     "check_disjoint_subjects",
@@ -133,6 +143,7 @@ __all__: list[str] = [
     "make_matcher",
     "mated_ranks",
     "model_height_basis",
+    "nonmated_pairs",
     "pair_scores",
     "photo_to_grid",
     "photometric_stereo",
@@ -147,6 +158,7 @@ __all__: list[str] = [
     "roc",
     "scale_tilt",
     "shape_priors",
+    "smallest_supported_fmr",
     "sphere_directions",
     "subject_surface",
     "subspace_distance",
