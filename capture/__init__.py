@@ -35,7 +35,7 @@ from capture._register import (
 )
 from capture._rig import DEFAULT_RIG_NAME, Rig, default_rig, load_rig, save_rig
 from capture._seitz import PhotometricSet, load_seitz, read_seitz_lights, read_tga
-from capture._synth import GroundTruth, SyntheticBooth
+from capture._synth import VARIATIONS, GroundTruth, SyntheticBooth, check_variation
 from capture._synth_face import PcaFaceModel
 from capture._truth_io import load_ground_truth, save_ground_truth
 from capture._yaleb import (
@@ -48,6 +48,7 @@ from capture._yaleb import (
 )
 
 __all__ = [
+    "check_variation",
     "Crop",
     "DEFAULT_RIG_NAME",
     "DiligentNormals",
@@ -62,6 +63,7 @@ __all__ = [
     "Rig",
     "SimulatedFlatbed",
     "SyntheticBooth",
+    "VARIATIONS",
     "YALEB_SUBSET_COUNTS",
     "YaleBSet",
     "apply_crop",

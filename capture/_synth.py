@@ -30,6 +30,33 @@ from capture._synth_render import (
 
 FRAME_INTERVAL_S = 0.010
 
+VARIATIONS = ("expression", "pose")
+# With variation "pose": head yaw and pitch up to these (degrees); the default passes turn
+# up to 10 degrees either way.
+POSE_YAW_DEG = 20.0
+POSE_PITCH_DEG = 10.0
+
+
+def check_variation(variation) -> frozenset:
+    """``variation`` as a set of names from ``VARIATIONS``; ValueError on anything else.
+
+    Accepts an iterable of names or one comma-separated string (``"expression,pose"``).
+    """
+    if isinstance(variation, str):
+        variation = [v.strip() for v in variation.split(",") if v.strip()]
+    try:
+        names = frozenset(variation)
+    except TypeError:
+        raise ValueError(
+            f"variation must be names from {list(VARIATIONS)}; got {variation!r}"
+        ) from None
+    unknown = sorted(str(v) for v in names - set(VARIATIONS))
+    if unknown:
+        raise ValueError(
+            f"variation must be names from {list(VARIATIONS)}; got {', '.join(unknown)}"
+        )
+    return names
+
 
 def _sample_grid(grid, gx, gy):
     """Bilinear samples of a face-grid map at (column, row) points (1 outside)."""
@@ -191,6 +218,10 @@ class SyntheticBooth:
     face_model : str or path, optional
         Folder (or file) of the Surrey Face Model; identities are then PCA coefficients
         drawn from the model's variances. Default: the built-in procedural model.
+    variation : iterable of {"expression", "pose"} or str
+        Wider variation between a person's passes: ``"pose"`` turns the head up to
+        ``POSE_YAW_DEG`` / ``POSE_PITCH_DEG``; ``"expression"`` gives stronger procedural
+        expressions and, with a face model, its expression blendshapes. Default: none.
     bit_depth : int
         Sensor bit depth (default 12).
     full_well : float
@@ -207,6 +238,7 @@ class SyntheticBooth:
         rig: Rig | None = None,
         *,
         face_model=None,
+        variation=(),
         bit_depth: int = 12,
         full_well: float = 15000.0,
         read_noise: float = 0.0015,
@@ -215,6 +247,12 @@ class SyntheticBooth:
         self.seed = int(seed)
         self.rig = rig if rig is not None else default_rig()
         self.pca = PcaFaceModel(face_model) if face_model is not None else None
+        self.variation = check_variation(variation)
+        if "expression" in self.variation and self.pca is not None and self.pca.expressions is None:
+            raise ValueError(
+                f"variation 'expression' with face_model {face_model} needs its expression "
+                "blendshapes (expression_deformations)"
+            )
         self.bit_depth = int(bit_depth)
         self.full_well = float(full_well)
         self.read_noise = float(read_noise)
@@ -259,6 +297,8 @@ class SyntheticBooth:
             "clothes_albedo": float(rng.uniform(0.15, 0.6)),
             "noise_seed": int(rng.integers(2**31)),
         }
+        if self.variation:
+            self._vary(params, subject, session)
         if motion:
             # Walking: up to ~2 px per frame across the image and ~1 % closer per frame.
             px = rng.uniform(-2.0, 2.0, size=2)
@@ -272,6 +312,41 @@ class SyntheticBooth:
             params["velocity_m_per_frame"] = [0.0, 0.0, 0.0]
         return params
 
+    def _vary(self, params: dict, subject: int, session: int) -> None:
+        """Widen a pass's pose and expression (``variation``), from a stream of its own.
+
+        The default passes are drawn first and unchanged, so a booth without variation
+        renders what it always did.
+        """
+        rng = np.random.default_rng(
+            np.random.SeedSequence([self.seed, int(subject), int(session), 2])
+        )
+        if "pose" in self.variation:
+            params["yaw"] = float(rng.uniform(-POSE_YAW_DEG, POSE_YAW_DEG))
+            params["pitch"] = float(rng.uniform(-POSE_PITCH_DEG, POSE_PITCH_DEG))
+        if "expression" in self.variation:
+            expression = {
+                "smile": float(rng.uniform(0, 1.0)),
+                "mouth_open": float(rng.uniform(0, 0.6)),
+                "brow_raise": float(rng.uniform(0, 1.0)),
+            }
+            if self.pca is not None:
+                # one dominant expression of the Surrey blendshapes, traces of the others
+                n = self.pca.expressions.shape[0]
+                weights = rng.uniform(0, 0.15, size=n)
+                weights[rng.integers(n)] = rng.uniform(0, 0.7)
+                expression["blendshapes"] = [float(w) for w in weights]
+            params["expression"] = expression
+
+    def _face(self, subject: int, p: dict):
+        identity = self.identity(subject)
+        weights = p["expression"].get("blendshapes")
+        if weights is not None:
+            if self.pca is None:
+                raise ValueError("expression blendshapes need a face_model")
+            identity = self.pca.with_expression(identity, weights)
+        return build_face(identity, p["expression"])
+
     # -- rendering ------------------------------------------------------------------------
     def render_truth(
         self, subject: int, session: int = 0, *, params: dict | None = None
@@ -281,9 +356,8 @@ class SyntheticBooth:
         The same as ``render_walker(subject, session)[1]`` at a fraction of the cost, for
         training and testing code that needs true shapes only.
         """
-        identity = self.identity(subject)
         p = params if params is not None else self.session_parameters(subject, session)
-        face = build_face(identity, p["expression"])
+        face = self._face(subject, p)
         rot = rotation_matrix(p["yaw"], p["pitch"], p["roll"])
         centre0 = np.array([p["offset_m"][0], p["offset_m"][1], -p["distance_m"]])
         scene0 = self._scene(face, rot, centre0, p["clothes_albedo"])
@@ -300,13 +374,12 @@ class SyntheticBooth:
         truth : GroundTruth
             At the instant of the first lit frame.
         """
-        identity = self.identity(subject)
         p = (
             params
             if params is not None
             else self.session_parameters(subject, session, motion=motion)
         )
-        face = build_face(identity, p["expression"])
+        face = self._face(subject, p)
         rot = rotation_matrix(p["yaw"], p["pitch"], p["roll"])
         centre0 = np.array([p["offset_m"][0], p["offset_m"][1], -p["distance_m"]])
         vel = np.asarray(p["velocity_m_per_frame"], dtype=np.float64)

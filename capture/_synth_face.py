@@ -121,11 +121,15 @@ class FaceModel:
     mesh_height : ndarray or None
         With a PCA face model: the person's face as a height field on the local grid
         (NaN outside the mesh footprint), blended into the procedural head.
+    mesh_vertices : ndarray of shape (N, 3) or None
+        With a PCA face model: the person's neutral mesh (mm), to which a session's
+        expression blendshapes are added.
     """
 
     params: dict
     texture_seed: int
     mesh_height: np.ndarray | None = None
+    mesh_vertices: np.ndarray | None = None
 
 
 def sample_identity(rng: np.random.Generator, pca_model: PcaFaceModel | None = None) -> FaceModel:
@@ -140,10 +144,13 @@ def sample_identity(rng: np.random.Generator, pca_model: PcaFaceModel | None = N
         else:
             params[key] = float(mean + rng.normal() * sd)
     params["skin_tone"] = float(np.clip(params["skin_tone"], 0.3, 0.8))
-    mesh = None
+    mesh = verts = None
     if pca_model is not None:
-        mesh = pca_model.sample_height(rng)
-    return FaceModel(params=params, texture_seed=int(rng.integers(2**31)), mesh_height=mesh)
+        verts = pca_model.sample_vertices(rng)
+        mesh = pca_model.rasterise(verts)
+    return FaceModel(
+        params=params, texture_seed=int(rng.integers(2**31)), mesh_height=mesh, mesh_vertices=verts
+    )
 
 
 def _gauss(U, V, u0, v0, su, sv, amp):
@@ -415,6 +422,12 @@ class PcaFaceModel:
             self.basis = np.asarray(data["orthonormal_basis"], dtype=np.float64)
             self.eigenvalues = np.asarray(data["eigenvalues"], dtype=np.float64)
             self.triangles = np.asarray(data["triangles"], dtype=np.int64)
+            # Expression blendshapes (E, N, 3) mm, where the file has them.
+            self.expressions = (
+                np.asarray(data["expression_deformations"], dtype=np.float64)
+                if "expression_deformations" in data
+                else None
+            )
         except (KeyError, ValueError, OSError) as exc:
             raise ValueError(f"face model {file} is not a Surrey Face Model npz: {exc}") from None
         n = self.mean.shape[0]
@@ -430,6 +443,21 @@ class PcaFaceModel:
         """Vertices (N, 3) in mm of a person with coefficients drawn from N(0, 1)."""
         coeffs = rng.normal(size=self.eigenvalues.shape[0]) * np.sqrt(self.eigenvalues)
         return self.mean + self.basis @ coeffs
+
+    def with_expression(self, identity: FaceModel, weights) -> FaceModel:
+        """``identity`` with its mesh moved by the blendshapes ``weights`` (E,) and rasterised."""
+        if self.expressions is None:
+            raise ValueError(f"face model {self.path} has no expression blendshapes")
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (self.expressions.shape[0],) or identity.mesh_vertices is None:
+            raise ValueError(
+                f"expression weights must have shape ({self.expressions.shape[0]},) for a "
+                f"person of this face model; got {w.shape}"
+            )
+        verts = identity.mesh_vertices + np.tensordot(w, self.expressions, axes=1)
+        return FaceModel(
+            identity.params, identity.texture_seed, self.rasterise(verts), identity.mesh_vertices
+        )
 
     def sample_height(self, rng: np.random.Generator) -> np.ndarray:
         """A person's face as a height field on the local grid (NaN outside the mesh)."""

@@ -473,6 +473,9 @@ class Threshold:
     value: float
     target_fmr: float | None
     updated_at: dt.datetime
+    support: dict | None = None
+    """What the threshold rests on (JSON: comparisons, bootstrap interval, score
+    calibration), where it was stored with it."""
 
 
 @dataclass(frozen=True)

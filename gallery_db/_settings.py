@@ -64,12 +64,19 @@ class Settings(Store):
             return {r.key: r.value for r in rows if not r.key.startswith(_RESERVED)}
 
     def set_threshold(
-        self, kind: str, version: str, value: float, *, target_fmr: float | None = None
+        self,
+        kind: str,
+        version: str,
+        value: float,
+        *,
+        target_fmr: float | None = None,
+        support: dict | None = None,
     ) -> None:
         """Store the decision threshold for scores of templates ``kind``/``version``.
 
         ``target_fmr`` is the false-match rate the threshold was chosen for on a labelled
-        gallery (recorded with it).
+        gallery (recorded with it); ``support`` (JSON) what it rests on: the number of
+        comparisons, its interval, the score calibration.
         """
         check_name("kind", kind, max_len=32)
         check_name("version", version)
@@ -77,7 +84,12 @@ class Settings(Store):
         target_fmr = check_score("target_fmr", target_fmr, optional=True)
         if target_fmr is not None and not 0.0 <= target_fmr <= 1.0:
             raise ValueError(f"target_fmr must be in [0, 1]; got {target_fmr}")
-        self.set_setting(f"threshold:{kind}:{version}", {"value": value, "target_fmr": target_fmr})
+        if support is not None and not isinstance(support, dict):
+            raise ValueError(f"support must be a dict; got {type(support).__name__}")
+        entry = {"value": value, "target_fmr": target_fmr}
+        if support is not None:
+            entry["support"] = support
+        self.set_setting(f"threshold:{kind}:{version}", entry)
 
     def threshold(self, kind: str, version: str) -> Threshold:
         """The stored threshold for ``kind``/``version``; :class:`NotFoundError` if none."""
@@ -91,7 +103,12 @@ class Settings(Store):
                 f"no threshold stored for templates of kind {kind!r} version {version!r}"
             )
         return Threshold(
-            kind, version, float(row.value["value"]), row.value.get("target_fmr"), row.updated_at
+            kind,
+            version,
+            float(row.value["value"]),
+            row.value.get("target_fmr"),
+            row.updated_at,
+            row.value.get("support"),
         )
 
     def set_descriptor_version(self, kind: str, version: str) -> None:

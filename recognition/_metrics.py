@@ -377,6 +377,38 @@ def threshold_at_fmr(mated_scores, nonmated_scores, fmr):
     )
 
 
+def identification_at_threshold(score_matrix, probe_ids, gallery_ids, threshold, *, rank=1):
+    """Open-set identification at a given threshold: the FPIR and FNIR it gives.
+
+    A non-mated search is a false positive when its top score is ``>= threshold``; a
+    mated search misses when its subject is not among the first ``rank`` candidates or
+    scores below the threshold (as :func:`fnir_at_fpir`).
+
+    Returns
+    -------
+    OperatingPoint
+        ``target`` is NaN (the threshold was given), ``false_rate`` the FPIR,
+        ``miss_rate`` the FNIR.
+    """
+    thr = float(threshold)
+    if not np.isfinite(thr):
+        raise ValueError(f"threshold must be finite; got {threshold!r}")
+    ranks, mscore, top = mated_ranks(score_matrix, probe_ids, gallery_ids)
+    mated = ranks > 0
+    if not mated.any() or mated.all():
+        raise ValueError("identification at a threshold needs mated and non-mated probes")
+    hit = (ranks[mated] <= rank) & (mscore[mated] >= thr)
+    return OperatingPoint(
+        target=float("nan"),
+        threshold=thr,
+        false_rate=float(np.mean(top[~mated] >= thr)),
+        miss_rate=float(1.0 - hit.mean()),
+        n_nonmated=int((~mated).sum()),
+        n_mated=int(mated.sum()),
+        resolved=True,
+    )
+
+
 def fnmr_at_fmr(mated_scores, nonmated_scores, fmr=(1e-2, 1e-3)):
     """FNMR at the thresholds of target FMRs.
 

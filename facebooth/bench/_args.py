@@ -55,6 +55,29 @@ def add_face_model(p, help: str = "Surrey Face Model folder (PCA identities)", *
     p.add_argument("--face-model", default=None, help=help, **kwargs)
 
 
+def _variation(text: str) -> frozenset:
+    import argparse
+
+    from capture import check_variation
+
+    try:
+        return check_variation(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_variation(p, default: str = "") -> None:
+    """``--variation expression,pose``: wider variation between a person's passes."""
+    p.add_argument(
+        "--variation",
+        type=_variation,
+        default=_variation(default) if default else frozenset(),
+        metavar="LIST",
+        help="wider variation between passes: comma-separated of expression, pose "
+        f"(default {default or 'none'})",
+    )
+
+
 def add_out(p, help: str, **kwargs) -> None:
     kwargs.setdefault("type", Path)
     p.add_argument("--out", default=None, help=help, **kwargs)

@@ -2,9 +2,11 @@
 
 Synthesises ``--subjects`` people with 3 sessions each (pose, expression, motion and
 ambient light vary between sessions) plus ``--strangers`` never-enrolled walkers, trains
-the descriptor and matcher on a disjoint synthetic training population, enrols session 0
-in a gallery (``--db``: a fresh SQLite file by default, or an empty PostgreSQL gallery),
-and identifies sessions 1-2 and the strangers through the gallery.
+the descriptor and matcher on a disjoint synthetic training population (``--model
+train``) or takes the model shipped with facebooth (``--model shipped``), enrols session
+0 in a gallery (``--db``: a fresh SQLite file by default, or an empty PostgreSQL gallery),
+and identifies sessions 1-2 and the strangers through the gallery. ``operating_point``
+gives the FPIR and FNIR at the models' stored threshold.
 """
 
 from __future__ import annotations
@@ -16,7 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from facebooth._command import add_count, emit
-from facebooth.bench._args import add_face_model, add_parser, add_seed, add_workers
+from facebooth.bench._args import (
+    add_face_model,
+    add_parser,
+    add_seed,
+    add_variation,
+    add_workers,
+)
 
 
 def register(subparsers) -> None:
@@ -27,6 +35,13 @@ def register(subparsers) -> None:
     add_count(p, "--sessions", 3, "sessions per person (default 3: enrol 0, probe 1..)", least=2)
     add_seed(p)
     add_face_model(p)
+    add_variation(p)
+    p.add_argument(
+        "--model",
+        choices=["train", "shipped"],
+        default="train",
+        help="train on --train-people (default), or the shipped model",
+    )
     p.add_argument(
         "--matcher", default="within_scatter", choices=["within_scatter", "cosine", "euclidean"]
     )
@@ -90,20 +105,29 @@ def _run(args) -> int:
     from facebooth.bench._population import median, split_ok, synthetic_train_test, trainable
     from facebooth.booth import _services as _booth
     from gallery_db import Gallery
-    from recognition import evaluate_scores
+    from recognition import evaluate_scores, identification_at_threshold
 
     t_start = time.perf_counter()
+    shipped = args.model == "shipped"
     booth, train, test = synthetic_train_test(
-        args, subjects=args.subjects, strangers=args.strangers
+        args, subjects=args.subjects, strangers=args.strangers, with_training=not shipped
     )
     _, train_failed = split_ok(train)
     train_ok, train_dropped = trainable(train)
-    models = _booth.train_models(
-        [r.aligned for r in train_ok],
-        [r.subject for r in train_ok],
-        matcher=args.matcher,
-        seed=args.seed,
-    )
+    if shipped:
+        from facebooth.booth._shipped import load_shipped_models
+
+        models = load_shipped_models()
+    else:
+        # research: the operating points are measured on the test population, so a
+        # threshold the training hold-out cannot support is reported, not refused
+        models = _booth.train_models(
+            [r.aligned for r in train_ok],
+            [r.subject for r in train_ok],
+            matcher=args.matcher,
+            seed=args.seed,
+            require_support=False,
+        )
 
     tmp = None
     url = args.db
@@ -116,9 +140,9 @@ def _run(args) -> int:
                 gallery, args, booth, models, test
             )
         scores = models.matcher.score(vectors_p, tm.matrix)
-        figures = evaluate_scores(
-            scores, [r.subject for r in probes], list(tm.subject_ids), fpir=(0.1, 0.01, 0.003)
-        )
+        probe_ids, gallery_ids = [r.subject for r in probes], list(tm.subject_ids)
+        figures = evaluate_scores(scores, probe_ids, gallery_ids, fpir=(0.1, 0.01, 0.003))
+        op = identification_at_threshold(scores, probe_ids, gallery_ids, models.threshold)
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -140,9 +164,20 @@ def _run(args) -> int:
             "total": time.perf_counter() - t_start,
         },
         "backend": backend,
-        "matcher": args.matcher,
+        "model": args.model,
+        "matcher": models.matcher_name,
         "threshold": models.threshold,
-        "train_people": args.train_people,
+        "threshold_supported": models.support is not None,
+        "operating_point": {
+            "threshold": models.threshold,
+            "fmr_nominal": models.target_fmr,
+            "fpir": op.false_rate,
+            "fnir": op.miss_rate,
+            "n_nonmated_searches": op.n_nonmated,
+            "n_mated_searches": op.n_mated,
+            "smallest_measurable_fpir": 1.0 / op.n_nonmated if op.n_nonmated else None,
+        },
+        "train_people": 0 if shipped else args.train_people,
         "train_people_used": len({r.subject for r in train_ok}),
         "train_failed_captures": _failed(train_failed),
         "face_model": args.face_model or "procedural",
@@ -151,7 +186,9 @@ def _run(args) -> int:
     }
     text = (
         f"rank-1 {payload['rank1']:.4f}, rank-5 {payload['rank5']:.4f}, FNIR at FPIR 0.01 "
-        f"{payload['fnir_at_fpir']['0.01']:.4f} over {len(probes)} probes ({backend}); "
+        f"{payload['fnir_at_fpir']['0.01']:.4f} over {len(probes)} probes ({backend}); at the "
+        f"{args.model} threshold {models.threshold:.4f} (FMR {models.target_fmr:g}): FPIR "
+        f"{op.false_rate:.4f}, FNIR {op.miss_rate:.4f}; "
         f"reconstruct {payload['time_s']['reconstruct_per_walker']:.3f} s/walker, identify "
         f"{payload['time_s']['identify_per_probe'] * 1000:.1f} ms/probe"
     )

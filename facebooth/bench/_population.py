@@ -32,10 +32,10 @@ class ProcessedCapture:
 _STATE = {}
 
 
-def _init(seed, face_model, calibration, motion):
+def _init(seed, face_model, calibration, motion, variation=()):
     from capture import SyntheticBooth
 
-    _STATE["booth"] = SyntheticBooth(seed=seed, face_model=face_model)
+    _STATE["booth"] = SyntheticBooth(seed=seed, face_model=face_model, variation=variation)
     _STATE["calibration"] = calibration
     _STATE["motion"] = motion
 
@@ -59,12 +59,17 @@ def _run(job) -> ProcessedCapture:
     return ProcessedCapture(label_subject, label_session, aligned, None, elapsed)
 
 
-def process_synthetic(jobs, *, seed, face_model, calibration, motion=True, workers=None, desc=None):
-    """Render, reconstruct and align every job ``(subject, session, label, session_label)``."""
+def process_synthetic(
+    jobs, *, seed, face_model, calibration, motion=True, workers=None, desc=None, variation=()
+):
+    """Render, reconstruct and align every job ``(subject, session, label, session_label)``.
+
+    ``variation`` widens the passes' pose and expression (see ``capture.SyntheticBooth``).
+    """
     jobs = list(jobs)
     workers = default_workers() if workers is None else int(workers)
     if workers <= 1:
-        _init(seed, face_model, calibration, motion)
+        _init(seed, face_model, calibration, motion, variation)
         return [_run(j) for j in progress(jobs, total=len(jobs), desc=desc)]
     import multiprocessing as mp
 
@@ -73,7 +78,7 @@ def process_synthetic(jobs, *, seed, face_model, calibration, motion=True, worke
         max_workers=workers,
         mp_context=ctx,
         initializer=_init,
-        initargs=(seed, face_model, calibration, motion),
+        initargs=(seed, face_model, calibration, motion, variation),
     ) as pool:
         return list(progress(pool.map(_run, jobs, chunksize=4), total=len(jobs), desc=desc))
 
@@ -165,14 +170,15 @@ def median(values) -> float:
     return float(np.median(values)) if values else float("nan")
 
 
-def synthetic_train_test(args, *, subjects: int, strangers: int):
+def synthetic_train_test(args, *, subjects: int, strangers: int, with_training: bool = True):
     """A disjoint synthetic training population and a test population, through the pipeline.
 
     ``args`` are the parsed options ``--seed``, ``--face-model``, ``--sessions``,
     ``--train-people`` and ``--workers`` that the identification benchmark and evaluation
     share. Returns ``(booth, train, test)``: the booth, and the processed captures of
     ``train_people`` x ``sessions`` training people and of ``subjects`` x ``sessions``
-    test people plus ``strangers`` never-enrolled walkers.
+    test people plus ``strangers`` never-enrolled walkers. With ``with_training`` False (a
+    shipped model), the training population is not made: ``train`` is an empty list.
     """
     booth, calibration = booth_calibration(args.seed, args.face_model)
     common = {
@@ -180,9 +186,10 @@ def synthetic_train_test(args, *, subjects: int, strangers: int):
         "face_model": args.face_model,
         "calibration": calibration,
         "workers": args.workers,
+        "variation": args.variation,
     }
     train_jobs = population_jobs(args.train_people, args.sessions, 0, first=TRAIN_SUBJECT_OFFSET)
-    train = process_synthetic(train_jobs, desc="training people", **common)
+    train = process_synthetic(train_jobs, desc="training people", **common) if with_training else []
     test = process_synthetic(
         population_jobs(subjects, args.sessions, strangers), desc="test walkers", **common
     )

@@ -87,13 +87,21 @@ class WalkerIdentification:
             "frameset": self.path,
             "decision": self.search.decision,
             "threshold": self.search.threshold,
-            "candidates": [
-                {"subject": c.subject, "score": c.score} for c in self.search.candidates
-            ],
+            "candidates": _candidates(self.search),
+            "margin": self.search.margin,
+            "model": self.search.model,
             "event_id": self.search.event_id,
             "timings_s": self.timings_s,
             "crop_method": self.crop_method,
         }
+
+
+def _candidates(found) -> list[dict]:
+    fmr = found.estimated_fmr or (None,) * len(found.candidates)
+    return [
+        {"subject": c.subject, "score": c.score, "estimated_fmr": f}
+        for c, f in zip(found.candidates, fmr, strict=True)
+    ]
 
 
 class Booth:
@@ -108,8 +116,14 @@ class Booth:
     booth_id : str, optional
         Name of this booth, recorded in every event.
     need_models : bool
-        Load the gallery's active descriptor, matcher and threshold (training does not
-        need them; enrolment and search do).
+        Load the gallery's active descriptor, matcher and threshold, or the shipped
+        model when the gallery has none of its own (training does not need them;
+        enrolment and search do).
+    threshold : float, optional
+        Decide at this score instead of the models' stored threshold.
+    threshold_fmr : float, optional
+        Decide at the threshold the models' score calibration gives for this false-match
+        rate (refused below what their non-mated comparisons support).
     create : bool
         Give a new database the current schema.
     options : PipelineOptions, optional
@@ -125,11 +139,19 @@ class Booth:
         need_models: bool = True,
         create: bool = False,
         options: PipelineOptions | None = None,
+        threshold: float | None = None,
+        threshold_fmr: float | None = None,
     ):
+        if threshold is not None and threshold_fmr is not None:
+            raise ValueError("give threshold or threshold_fmr, not both")
         self.gallery = open_gallery(db_url, create=create)
         try:
             self.rig = rig if isinstance(rig, Rig) else load_rig(rig)
             self.models = _services.load_models(self.gallery) if need_models else None
+            if self.models is not None and threshold is not None:
+                self.models = self.models.with_threshold(threshold)
+            elif self.models is not None and threshold_fmr is not None:
+                self.models = self.models.at_fmr(threshold_fmr)
         except BaseException:
             self.gallery.close()
             raise
@@ -292,7 +314,9 @@ class Booth:
         payload = {
             "decision": found.decision,
             "threshold": found.threshold,
-            "candidates": [{"subject": c.subject, "score": c.score} for c in found.candidates],
+            "candidates": _candidates(found),
+            "margin": found.margin,
+            "model": found.model,
             "event_id": None,
         }
         return replace(found, event_id=self._store_event(event, payload, outbox))
@@ -402,11 +426,15 @@ class Booth:
         Raises
         ------
         ValueError
-            The population is too small (checked on ``entries`` before any
-            reconstruction, and again on the captures the pipeline accepted).
+            The population is too small for the descriptor or for ``target_fmr``
+            (checked on ``entries`` before any reconstruction, and again on the captures
+            the pipeline accepted).
         """
         entries = list(entries)
-        _services.check_population([e.subject for e in entries])  # before any reconstruction
+        # before any reconstruction: people, sessions and the threshold's support
+        _services.check_training_plan(
+            [e.subject for e in entries], holdout=holdout, target_fmr=target_fmr, seed=seed
+        )
         faces, labels, refused = [], [], []
         for e in progress(entries) if progress is not None else entries:
             try:

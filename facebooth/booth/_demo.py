@@ -1,12 +1,15 @@
 """The demo: the booth's main job end to end on the synthetic booth, under one folder.
 
-1. The synthetic booth writes frame sets with ground truth: the reference sphere, a
-   training population, the people to enrol (session 0), their later passes (session 1)
-   and walkers who were never enrolled.
+1. The synthetic booth writes frame sets with ground truth: the reference sphere, the
+   people to enrol (session 0), their later passes (session 1) and walkers who were
+   never enrolled.
 2. The rig is calibrated from the sphere; the calibration goes into a fresh gallery.
-3. The descriptor, matcher and threshold are trained on the training population.
+3. No site training: the gallery identifies with the model shipped with facebooth (its
+   descriptor, matcher and threshold for a false-match rate of 1e-3), as a new
+   installation does on its first day.
 4. The people are enrolled (one transaction each).
-5. Every later walker is identified; the events are stored.
+5. Every later walker is identified; the events are stored. Each decision's margin (its
+   best score's distance from the threshold) is reported.
 6. A grey photo of one enrolled person under a random lamp is identified by the cone
    templates stored at enrolment (``identify-image``).
 Outputs: the reconstruction files of one walker, an identification summary PNG, the
@@ -29,7 +32,7 @@ from facebooth.booth._walker import CaptureRejected
 BOOTH_ID = "demo-booth"
 
 
-def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int = 0) -> dict:
+def run_demo(out: Path, *, subjects: int = 6, seed: int = 0) -> dict:
     """Run the demo under ``out``; its summary (JSON-able) and its text table.
 
     Returns
@@ -40,13 +43,10 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    booth_data, training = _write_booth_data(out, subjects, train_people, seed)
+    booth_data = _write_booth_data(out, subjects, seed)
     db_url = _calibrated_gallery(out / "gallery.sqlite", booth_data["calibration"])
-    with Booth(db_url, booth_id=BOOTH_ID, need_models=False) as booth:
-        models, _labels, refused = booth.train(read_manifest(training["manifest"]), seed=seed)
-    if refused:
-        raise CaptureRejected(refused[0]["reason"], "training")
     with Booth(db_url, booth_id=BOOTH_ID) as booth:
+        models = booth.models
         entries = read_manifest(booth_data["manifest"])
         for e in entries:
             if e.session == "0":
@@ -55,39 +55,36 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
         photo = _lamp_photo(booth, out, seed)
     files = _write_figures(out, rows, example, models.threshold)
     table = [{k: v for k, v in r.items() if k != "normals"} for r in rows]
+    margins = [abs(r["margin"]) for r in rows if "margin" in r]
     payload = {
         "subjects": subjects,
-        "train_people": train_people,
         "seed": seed,
+        "model": {
+            "source": models.source,
+            "template_version": models.template_version,
+            "target_fmr": models.target_fmr,
+        },
         "walkers": table,
         "correct": sum(r.get("correct", False) for r in rows),
         "threshold": models.threshold,
+        "smallest_margin": min(margins) if margins else None,
         "photo": photo,
         "files": {k: str(v) for k, v in files.items() if k != "report"},
     }
     head = (
         f"synthetic booth (seed {seed}): {subjects} people enrolled, {len(rows)} walkers "
-        f"identified (2 never enrolled); training population {train_people} other people"
+        f"identified (2 never enrolled); no site training: the {models.source} model "
+        f"{models.template_version}"
     )
     return {"summary": payload, "text": _summary_text(head, payload, example, files)}
 
 
-def _write_booth_data(out: Path, subjects: int, train_people: int, seed: int):
-    """The synthetic booth's frame sets: the booth's people and the training population."""
-    # People 0..subjects-1 are enrolled, the next two never are; the training population
-    # is other people again (ids from 1000).
-    booth_data = write_synthetic_booth(
+def _write_booth_data(out: Path, subjects: int, seed: int):
+    """The synthetic booth's frame sets of the booth's people (0..subjects-1 are enrolled,
+    the next two never are)."""
+    return write_synthetic_booth(
         out / "booth", subjects=subjects, sessions=2, seed=seed, strangers=2, overwrite=True
     )
-    training = write_synthetic_booth(
-        out / "training",
-        subjects=train_people,
-        sessions=2,
-        seed=seed,
-        first_subject=1000,
-        overwrite=True,
-    )
-    return booth_data, training
 
 
 def _calibrated_gallery(db_path: Path, sphere_frameset) -> str:
@@ -134,6 +131,8 @@ def _identify_walkers(booth: Booth, entries):
                 "decision": result.decision,
                 "best": best.subject,
                 "score": best.score,
+                "margin": result.margin,
+                "estimated_fmr": None if result.estimated_fmr is None else result.estimated_fmr[0],
                 "correct": bool(correct),
                 "normals": capture.reconstruction.normals,
             }
@@ -175,19 +174,25 @@ def _summary_text(head: str, payload: dict, example, files: dict) -> str:
     """The demo's table for a terminal."""
     e, capture = example
     photo = payload["photo"]
-    lines = [head, f"  {'walker':<18} {'truth':<28} {'decision':<8} {'best':<7} {'score':>7}"]
+    lines = [
+        head,
+        f"  {'walker':<18} {'truth':<28} {'decision':<8} {'best':<7} {'score':>7} {'margin':>7} {'est. FMR':>9}",
+    ]
     for r in payload["walkers"]:
         if "refused" in r:
             lines.append(f"  {r['walker']:<18} refused: {r['refused']}")
             continue
         mark = "ok" if r["correct"] else "WRONG"
+        fmr = "" if r["estimated_fmr"] is None else f"{r['estimated_fmr']:9.1e}"
         lines.append(
-            f"  {r['walker']:<18} {r['truth']:<28} {r['decision']:<8} {r['best']:<7} {r['score']:7.3f}  {mark}"
+            f"  {r['walker']:<18} {r['truth']:<28} {r['decision']:<8} {r['best']:<7} "
+            f"{r['score']:7.3f} {r['margin']:+7.3f} {fmr:>9}  {mark}"
         )
     timings = files["report"].get("timings_s", capture.reconstruction.timings)
     lines += [
         f"  {payload['correct']}/{len(payload['walkers'])} walkers handled correctly "
-        f"(threshold {payload['threshold']:.3f})",
+        f"(threshold {payload['threshold']:.3f} for FMR {payload['model']['target_fmr']:g}; "
+        f"smallest margin {payload['smallest_margin']:.3f})",
         f"reconstruction of {e.subject}/{e.session}: {files['reconstruction']} (stages "
         + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in timings.items())
         + ")",

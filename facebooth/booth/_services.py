@@ -9,21 +9,25 @@ from __future__ import annotations
 
 import datetime as dt
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from capture import FrameSet
 from facebooth._command import jsonable
 from facebooth.booth._calibration_io import check_figures
-from gallery_db import CaptureData, Gallery, TemplateData
+from gallery_db import CaptureData, Gallery, NotFoundError, TemplateData
 from recognition import (
     CosineMatcher,
     EuclideanMatcher,
     Identification,
     NormalMapDescriptor,
+    ThresholdSupport,
     WithinScatterMatcher,
     align_face,
+    bootstrap_threshold,
+    nonmated_pairs,
+    smallest_supported_fmr,
     threshold_at_fmr,
 )
 from reconstruct import Calibration, Reconstruction
@@ -88,9 +92,22 @@ def load_calibration(gallery: Gallery, rig: str) -> tuple[Calibration, int]:
 
 
 # -- models ----------------------------------------------------------------------------------
+MIN_TRAIN_PEOPLE = 10
+"""A site population smaller than this cannot give a descriptor of its own: the shipped one
+is better (it learned from a thousand people)."""
+MIN_TRAIN_SESSIONS = 2
+
+
 @dataclass
 class BoothModels:
-    """The trained descriptor, the matcher and the decision threshold of a gallery."""
+    """The trained descriptor, the matcher, the decision threshold and what it rests on.
+
+    ``source`` is ``"site"`` for models trained on the gallery's own population
+    (``facebooth train``), ``"shipped"`` for the model packaged with facebooth, used when
+    the gallery has none of its own. ``support`` (where known) holds the number of
+    non-mated comparisons behind the threshold, its bootstrap interval and the score
+    calibration that turns a score into an estimated false-match rate.
+    """
 
     descriptor: NormalMapDescriptor
     matcher: object
@@ -99,12 +116,45 @@ class BoothModels:
     target_fmr: float
     descriptor_id: int | None = None
     matcher_id: int | None = None
+    support: ThresholdSupport | None = None
+    source: str = "site"
+    shipped_name: str | None = None
 
     @property
     def template_version(self) -> str:
         """Templates are valid for this trained descriptor only (code version and model id)."""
         code = self.descriptor.version.replace("/", ":")
+        if self.source == "shipped":
+            return f"{code}+{self.shipped_name}"
         return f"{code}+m{self.descriptor_id}" if self.descriptor_id is not None else code
+
+    def estimated_fmr(self, score: float) -> float | None:
+        """The estimated false-match rate of a threshold at ``score`` (None if unknown)."""
+        if self.support is None:
+            return None
+        return float(self.support.calibration.fmr(float(score)))
+
+    def at_fmr(self, fmr: float) -> BoothModels:
+        """These models with the threshold for ``fmr`` from their score calibration.
+
+        Raises ValueError when the models carry no calibration or ``fmr`` is below what
+        their non-mated comparisons support.
+        """
+        if self.support is None:
+            raise ValueError(
+                "these models carry no score calibration: give an explicit --threshold, or "
+                "retrain them (facebooth train)"
+            )
+        threshold = self.support.calibration.threshold_at(fmr)
+        return replace(self, threshold=float(threshold), target_fmr=float(fmr))
+
+    def with_threshold(self, threshold: float) -> BoothModels:
+        """These models deciding at an explicit ``threshold``."""
+        t = float(threshold)
+        if not np.isfinite(t):
+            raise ValueError(f"threshold must be finite; got {threshold!r}")
+        fmr = self.estimated_fmr(t)
+        return replace(self, threshold=t, target_fmr=float("nan") if fmr is None else fmr)
 
 
 def align(reconstruction: Reconstruction):
@@ -118,6 +168,49 @@ def align(reconstruction: Reconstruction):
     )
 
 
+def holdout_people(people, holdout: float, seed: int) -> set:
+    """The people held out for the threshold: ``holdout`` of them (at least 2), by ``seed``."""
+    people = np.asarray(people)
+    n_hold = int(round(holdout * people.size)) if holdout > 0 else 0
+    n_hold = min(max(n_hold, 2 if holdout > 0 else 0), people.size - 2)
+    rng = np.random.default_rng(seed)
+    return set(rng.choice(people, size=n_hold, replace=False).tolist()) if n_hold else set()
+
+
+def check_training_plan(labels, *, holdout: float, target_fmr: float, seed: int = 0) -> int:
+    """Refuse, before any reconstruction, a population too small for what training must do.
+
+    The population needs ``MIN_TRAIN_PEOPLE`` people with ``MIN_TRAIN_SESSIONS`` captures
+    each, and its held-out people must give enough non-mated comparisons for
+    ``target_fmr``: at least ``3 / target_fmr`` (the rule of three).
+
+    Parameters
+    ----------
+    labels : array_like of shape (n,)
+        The person of each capture.
+
+    Returns
+    -------
+    int
+        The number of non-mated comparisons the held-out captures will give.
+    """
+    labels = np.asarray([str(v) for v in labels])
+    people = check_population(labels)
+    held = holdout_people(people, holdout, seed)
+    counts = np.array([int(np.sum(labels == p)) for p in sorted(held)])
+    n = int(counts.sum())
+    n_nonmated = (n * (n - 1) - int(np.sum(counts * (counts - 1)))) // 2
+    floor = smallest_supported_fmr(n_nonmated)
+    if target_fmr < floor:
+        need = int(np.ceil(3.0 / target_fmr))
+        raise ValueError(
+            f"target_fmr {target_fmr:g} needs at least {need} non-mated comparisons among the "
+            f"held-out people; {len(held)} held-out people ({n} captures) give {n_nonmated} "
+            f"(smallest supported FMR {floor:.2g}): capture more people, or raise --target-fmr"
+        )
+    return n_nonmated
+
+
 def train_models(
     aligned_faces,
     labels,
@@ -126,27 +219,33 @@ def train_models(
     target_fmr: float = 1e-3,
     holdout: float = 0.3,
     seed: int = 0,
+    n_boot: int = 200,
+    require_support: bool = True,
 ) -> BoothModels:
     """Learn the descriptor and the matcher from a training population; set the threshold.
 
     The people are split: the descriptor and matcher learn from ``1 - holdout`` of them,
     the threshold for ``target_fmr`` is measured on the held-out people's mated and
-    non-mated comparisons (scores on the training people themselves would be optimistic).
+    non-mated comparisons (scores on the training people themselves would be optimistic),
+    with a bootstrap interval over people and a score calibration
+    (:func:`recognition.bootstrap_threshold`).
 
     Parameters
     ----------
     aligned_faces : sequence of AlignedFace
     labels : array_like of shape (n,)
         Person of each face; each person needs at least two captures.
+    require_support : bool
+        When the held-out comparisons cannot support ``target_fmr`` (fewer than
+        ``3 / target_fmr``), raise ValueError (the default). With False (research code
+        that measures its own operating points), the threshold is the empirical one and
+        ``support`` is None.
     """
     if matcher not in MATCHERS:
         raise ValueError(f"matcher must be one of {sorted(MATCHERS)}; got {matcher!r}")
     labels = np.asarray([str(v) for v in labels])
-    people = check_population(labels)
-    rng = np.random.default_rng(seed)
-    n_hold = int(round(holdout * people.size)) if holdout > 0 else 0
-    n_hold = min(max(n_hold, 2 if holdout > 0 else 0), people.size - 2)
-    held = set(rng.choice(people, size=n_hold, replace=False).tolist()) if n_hold else set()
+    people = check_population(labels, minimum=4 if not require_support else MIN_TRAIN_PEOPLE)
+    held = holdout_people(people, holdout, seed)
     fit_idx = [i for i, y in enumerate(labels) if y not in held]
     hold_idx = [i for i, y in enumerate(labels) if y in held]
     faces = list(aligned_faces)
@@ -162,18 +261,34 @@ def train_models(
         y_hold = labels[hold_idx]
     else:
         X_hold, y_hold = X_fit, labels[fit_idx]
-    scores = m.score(X_hold, X_hold)
-    same = y_hold[:, None] == y_hold[None, :]
-    upper = np.triu(np.ones_like(same), k=1)
-    op = threshold_at_fmr(scores[same & upper], scores[~same & upper], target_fmr)
-    return BoothModels(descriptor, m, matcher, float(op.threshold), float(target_fmr))
+    return BoothModels(
+        descriptor,
+        m,
+        matcher,
+        *_threshold(m.score(X_hold, X_hold), y_hold, target_fmr, n_boot, seed, require_support),
+    )
 
 
-def check_population(labels) -> np.ndarray:
+def _threshold(scores, labels, target_fmr, n_boot, seed, require_support):
+    """``(threshold, target_fmr, None, None, support)`` positional fields of BoothModels."""
+    _mated, nonmated = nonmated_pairs(scores, labels)
+    if nonmated.size and target_fmr >= smallest_supported_fmr(nonmated.size):
+        support = bootstrap_threshold(scores, labels, target_fmr, n_boot=n_boot, seed=seed)
+        return support.threshold, float(target_fmr), None, None, support
+    if require_support:
+        # raises with the figures of what is missing
+        bootstrap_threshold(scores, labels, target_fmr, n_boot=1, seed=seed)
+    mated, nonmated = nonmated_pairs(scores, labels)
+    op = threshold_at_fmr(mated, nonmated, target_fmr)
+    return float(op.threshold), float(target_fmr), None, None, None
+
+
+def check_population(labels, *, minimum: int = MIN_TRAIN_PEOPLE) -> np.ndarray:
     """The people of a training population; ValueError unless it is large enough.
 
-    Training needs at least 4 people captured at least twice each (the descriptor and
-    the matcher learn from some, the threshold is measured on the others).
+    Training needs at least ``minimum`` people (default ``MIN_TRAIN_PEOPLE``) captured at
+    least ``MIN_TRAIN_SESSIONS`` times each (the descriptor and the matcher learn from
+    some, the threshold is measured on the others).
 
     Parameters
     ----------
@@ -187,10 +302,12 @@ def check_population(labels) -> np.ndarray:
     """
     labels = np.asarray([str(v) for v in labels])
     people, counts = np.unique(labels, return_counts=True)
-    if people.size < 4 or np.any(counts < 2):
+    few = int(np.sum(counts < MIN_TRAIN_SESSIONS))
+    if people.size < minimum or few:
         raise ValueError(
-            f"training needs at least 4 people captured at least twice each; got {people.size} "
-            f"people, {int(np.sum(counts < 2))} captured once"
+            f"training needs at least {minimum} people captured at least "
+            f"{MIN_TRAIN_SESSIONS} times each; got {people.size} people, {few} captured fewer "
+            f"times (below that, keep the shipped model)"
         )
     return people
 
@@ -203,6 +320,8 @@ def _make_matcher(name: str, descriptor: NormalMapDescriptor):
 
 def store_models(gallery: Gallery, models: BoothModels) -> BoothModels:
     """Store the models as the gallery's active ones, and the threshold with them."""
+    if models.source != "site":
+        raise ValueError("only site-trained models are stored in a gallery")
     state = models.descriptor.get_state()
     models.descriptor_id = gallery.store_model(
         "descriptor", "normal-map", state["version"], state["arrays"], meta=state["meta"]
@@ -216,15 +335,29 @@ def store_models(gallery: Gallery, models: BoothModels) -> BoothModels:
         meta={"params": mstate["params"], "descriptor_id": models.descriptor_id},
     )
     gallery.set_threshold(
-        TEMPLATE_KIND, models.template_version, models.threshold, target_fmr=models.target_fmr
+        TEMPLATE_KIND,
+        models.template_version,
+        models.threshold,
+        target_fmr=models.target_fmr,
+        support=None if models.support is None else jsonable(models.support.to_dict()),
     )
     gallery.set_descriptor_version(TEMPLATE_KIND, models.template_version)
     return models
 
 
-def load_models(gallery: Gallery) -> BoothModels:
-    """The gallery's active descriptor, matcher and threshold."""
-    d = gallery.active_model("descriptor")
+def load_models(gallery: Gallery, *, shipped: bool = True) -> BoothModels:
+    """The gallery's active descriptor, matcher and threshold; else the shipped model.
+
+    With ``shipped`` False, a gallery without models of its own raises NotFoundError.
+    """
+    try:
+        d = gallery.active_model("descriptor")
+    except NotFoundError:
+        if not shipped:
+            raise
+        from facebooth.booth._shipped import load_shipped_models
+
+        return load_shipped_models()
     m = gallery.active_model("matcher")
     descriptor = NormalMapDescriptor.from_state(d.state())
     cls = MATCHERS.get(m.name)
@@ -234,8 +367,16 @@ def load_models(gallery: Gallery) -> BoothModels:
     matcher = cls.from_state(mstate)
     version = f"{descriptor.version.replace('/', ':')}+m{d.id}"
     thr = gallery.threshold(TEMPLATE_KIND, version)
+    support = None if thr.support is None else ThresholdSupport.from_dict(thr.support)
     return BoothModels(
-        descriptor, matcher, m.name, float(thr.value), float(thr.target_fmr or 0.0), d.id, m.id
+        descriptor,
+        matcher,
+        m.name,
+        float(thr.value),
+        float(thr.target_fmr or 0.0),
+        d.id,
+        m.id,
+        support,
     )
 
 
@@ -291,13 +432,23 @@ def capture_data(
 class SearchResult:
     """A 1:N search: candidates best first, the decision at the stored threshold.
 
-    ``candidates`` is a tuple of :class:`recognition.Candidate` (subject, score, rank).
+    ``candidates`` is a tuple of :class:`recognition.Candidate` (subject, score, rank);
+    ``estimated_fmr`` the estimated false-match rate of a threshold at each candidate's
+    score (None without a score calibration); ``model`` which models decided (their
+    template version, ``site`` or ``shipped``).
     """
 
     candidates: tuple
     decision: str
     threshold: float
     event_id: int | None
+    estimated_fmr: tuple | None = None
+    model: dict | None = None
+
+    @property
+    def margin(self) -> float | None:
+        """Distance of the best score from the threshold (positive: above it)."""
+        return None if not self.candidates else float(self.candidates[0].score - self.threshold)
 
 
 def search(
@@ -355,7 +506,24 @@ def identify_event(
         "decision": decision,
         **_event_context(frameset, models, booth_id, occurred_at),
     }
-    return SearchResult(found.candidates, decision, models.threshold, None), event
+    fmr = (
+        None
+        if models.support is None
+        else tuple(models.estimated_fmr(c.score) for c in found.candidates)
+    )
+    result = SearchResult(
+        found.candidates, decision, models.threshold, None, fmr, model_info(models)
+    )
+    return result, event
+
+
+def model_info(models: BoothModels) -> dict:
+    """Which models decide: source, template version, target FMR (JSON's types)."""
+    return {
+        "source": models.source,
+        "template_version": models.template_version,
+        "target_fmr": models.target_fmr,
+    }
 
 
 def verify_event(
@@ -390,6 +558,9 @@ def verify_event(
         "score": score,
         "decision": decision,
         "threshold": models.threshold,
+        "margin": score - models.threshold,
+        "estimated_fmr": models.estimated_fmr(score),
+        "model": model_info(models),
         "event_id": None,
     }
     return result, event

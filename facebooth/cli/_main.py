@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "demo",
     "synth",
     "train",
+    "model",
     "enroll",
     "identify",
     "identify-image",

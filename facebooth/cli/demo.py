@@ -13,15 +13,14 @@ def register(subparsers) -> None:
         "demo",
         run,
         "run the main job end to end on the synthetic booth",
-        "Render a synthetic booth session (reference sphere, a training population, "
-        "people to enrol, later walkers and strangers), calibrate, train, enrol and identify; "
-        "writes everything under --out.",
+        "Render a synthetic booth session (reference sphere, people to enrol, later walkers "
+        "and strangers), calibrate, enrol and identify with the shipped model (no site "
+        "training); writes everything under --out.",
     )
     p.add_argument(
         "--out", default="facebooth-demo", help="output folder (default ./facebooth-demo)"
     )
     add_count(p, "--subjects", 6, "people to enrol (default 6)", least=2)
-    add_count(p, "--train-people", 10, "people of the training population (default 10)", least=4)
     p.add_argument("--seed", type=int, default=0, help="booth seed (default 0)")
     add_json_flag(p)
 
@@ -29,8 +28,6 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from facebooth.booth._demo import run_demo
 
-    result = run_demo(
-        Path(args.out), subjects=args.subjects, train_people=args.train_people, seed=args.seed
-    )
+    result = run_demo(Path(args.out), subjects=args.subjects, seed=args.seed)
     emit(args, result["summary"], result["text"])
     return 0

@@ -1,9 +1,14 @@
-"""``facebooth train --manifest FILE``: learn the descriptor, the matcher and the threshold.
+"""``facebooth train --manifest FILE``: adapt the models to a site's own population.
 
-The manifest lists a training population (people captured at least twice, who need not
-be enrolled). Their frame sets are reconstructed and aligned; a share of the people is
-held out to measure the decision threshold at ``--target-fmr``; the models become the
-gallery's active ones. Templates made with an earlier descriptor no longer match: re-enrol.
+A gallery without models of its own identifies with the model shipped with facebooth.
+``train`` replaces it by a descriptor, matcher and threshold learned from the site's own
+people. The manifest lists the training population (at least 10 people captured at
+least twice each, who need not be enrolled). A share of the people is held out to
+measure the decision threshold at ``--target-fmr`` with a bootstrap interval; the
+held-out captures must give at least 3/FMR non-mated comparisons (e.g. 3,000 for 1e-3,
+about 45 held-out people with two captures each): a smaller population is refused
+before any reconstruction, with the figures. The models become the gallery's active
+ones. Templates made with an earlier descriptor no longer match: re-enrol.
 """
 
 from __future__ import annotations
@@ -51,7 +56,11 @@ def run(args) -> int:
             progress=lambda items: progress(items, desc="reconstructing"),
         )
         stale = booth.gallery.count_subjects()
+    support = None if models.support is None else models.support.to_dict()
+    if support is not None:
+        support.pop("calibration")
     payload = {
+        "support": support,
         "people": len(set(labels)),
         "captures": len(labels),
         "refused": refused,
@@ -65,8 +74,14 @@ def run(args) -> int:
     }
     text = (
         f"trained on {payload['people']} people ({payload['captures']} captures, {len(refused)} refused); "
-        f"threshold {models.threshold:.4f} at FMR {models.target_fmr:g}; template version {models.template_version}"
+        f"threshold {models.threshold:.4f} at FMR {models.target_fmr:g}"
     )
+    if support is not None:
+        text += (
+            f" (95% interval {support['interval'][0]:.4f}-{support['interval'][1]:.4f}, from "
+            f"{support['n_nonmated']} non-mated comparisons of {support['n_people']} held-out people)"
+        )
+    text += f"; template version {models.template_version}"
     if stale:
         text += (
             f"\n{stale} enrolled subjects have templates of an earlier descriptor: re-enrol them"

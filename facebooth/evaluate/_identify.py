@@ -3,16 +3,18 @@
 Two ways to give the data:
 
 - ``--synthetic N``: N synthetic people x ``--sessions`` plus ``--strangers`` non-mated
-  walkers, the descriptor trained on a disjoint synthetic population of
-  ``--train-people``; session 0 is the gallery, the later sessions and the strangers the
-  probes.
+  walkers (``--variation expression,pose`` widens the passes' expressions and head
+  turns); session 0 is the gallery, the later sessions and the strangers the probes.
 - ``--manifest FILE --train-manifest FILE --calibration CAL``: labelled frame sets of
   your own; ``--gallery-sessions`` and ``--probe-sessions`` say which sessions form the
   gallery and the probes (probes of people absent from the gallery are the non-mated
   searches). The training subjects must be disjoint from the test subjects.
 
-Every matcher (Euclidean, cosine, within-person scatter) is evaluated on the same
-descriptor. Outputs in ``--out``: CMC, DET and score-histogram PNGs, a CSV of every
+``--model shipped`` (the default) evaluates the model shipped with facebooth (trained on
+other, procedural synthetic people) and reports FPIR and FNIR at its stored threshold;
+``--model train`` trains the descriptor on a disjoint population (``--train-people``
+synthetic people, or ``--train-manifest``) and evaluates every matcher (Euclidean,
+cosine, within-person scatter) on it. Outputs in ``--out``: CMC, DET and score-histogram PNGs, a CSV of every
 score, ``report.md`` and ``summary.json``; metric names follow ISO/IEC 19795-1 (FMR,
 FNMR, FTA) and NIST FRTE (FNIR, FPIR); confidence intervals by bootstrap over subjects.
 """
@@ -23,7 +25,13 @@ from pathlib import Path
 
 from facebooth._command import add_count, emit, progress
 from facebooth._errors import UsageError
-from facebooth.bench._args import add_face_model, add_parser, add_seed, add_workers
+from facebooth.bench._args import (
+    add_face_model,
+    add_parser,
+    add_seed,
+    add_variation,
+    add_workers,
+)
 
 MATCHER_NAMES = ("euclidean", "cosine", "within_scatter")
 
@@ -38,7 +46,14 @@ def register(subparsers) -> None:
         "--strangers", type=int, default=None, help="non-mated synthetic walkers (default N/2)"
     )
     add_count(p, "--train-people", 80, "synthetic training people (default 80)", least=4)
+    p.add_argument(
+        "--model",
+        choices=["shipped", "train"],
+        default="shipped",
+        help="the shipped model (default), or one trained on --train-people/--train-manifest",
+    )
     add_face_model(p)
+    add_variation(p)
     p.add_argument("--manifest", default=None, help="labelled test manifest (CSV or JSON)")
     p.add_argument(
         "--train-manifest", default=None, help="labelled training manifest (disjoint subjects)"
@@ -91,14 +106,17 @@ def _synthetic_captures(args):
     from facebooth.bench._population import synthetic_train_test
 
     strangers = args.synthetic // 2 if args.strangers is None else args.strangers
+    trained = args.model == "train"
     _booth_obj, train, test = synthetic_train_test(
-        args, subjects=args.synthetic, strangers=strangers
+        args, subjects=args.synthetic, strangers=strangers, with_training=trained
     )
+    varied = ",".join(sorted(args.variation)) or "default"
     data = (
-        f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}): {args.synthetic} subjects x "
-        f"{args.sessions} sessions + {strangers} non-mated walkers; training population {args.train_people} "
-        f"other people x {args.sessions} sessions"
+        f"synthetic booth (seed {args.seed}, faces: {args.face_model or 'procedural'}, variation "
+        f"{varied}): {args.synthetic} subjects x {args.sessions} sessions + {strangers} non-mated walkers"
     )
+    if trained:
+        data += f"; training population {args.train_people} other people x {args.sessions} sessions"
     return train, test, data
 
 
@@ -107,10 +125,12 @@ def _manifest_captures_of(args):
     from capture import load_rig, read_manifest
     from facebooth.booth._calibration_io import load_calibration
 
-    if not args.train_manifest or not args.calibration:
-        raise UsageError("--manifest needs --train-manifest and --calibration")
+    if not args.calibration or (args.model == "train" and not args.train_manifest):
+        raise UsageError(
+            "--manifest needs --calibration, and with --model train a --train-manifest"
+        )
     test_entries = read_manifest(args.manifest)
-    train_entries = read_manifest(args.train_manifest)
+    train_entries = read_manifest(args.train_manifest) if args.train_manifest else []
     shared = sorted({e.subject for e in test_entries} & {e.subject for e in train_entries})
     if shared:
         raise ValueError(
@@ -119,9 +139,15 @@ def _manifest_captures_of(args):
         )
     rig = load_rig(args.rig)
     calibration = load_calibration(args.calibration, rig=rig.name, n_lights=rig.n_lights)
-    train = _manifest_captures(train_entries, calibration, rig, "training")
+    train = (
+        _manifest_captures(train_entries, calibration, rig, "training")
+        if args.model == "train"
+        else []
+    )
     test = _manifest_captures(test_entries, calibration, rig, "test")
-    data = f"manifest {args.manifest} ({len(test_entries)} captures); training manifest {args.train_manifest}"
+    data = f"manifest {args.manifest} ({len(test_entries)} captures)"
+    if args.model == "train":
+        data += f"; training manifest {args.train_manifest}"
     return train, test, data
 
 
@@ -137,6 +163,7 @@ def _run(args) -> int:
     from facebooth.bench._population import describable, trainable
     from facebooth.booth import _services as _booth
     from facebooth.outputs._report import write_identification_evaluation
+    from recognition import identification_at_threshold
 
     synthetic = args.synthetic is not None
     if synthetic == (args.manifest is not None):
@@ -147,9 +174,17 @@ def _run(args) -> int:
     probe_sessions = set(args.probe_sessions.split(",")) if args.probe_sessions else None
     train, test, data = _synthetic_captures(args) if synthetic else _manifest_captures_of(args)
     train_ok, train_dropped = trainable(train)
-    models = _booth.train_models(
-        [r.aligned for r in train_ok], [r.subject for r in train_ok], seed=args.seed
-    )
+    if args.model == "shipped":
+        from facebooth.booth._shipped import load_shipped_models
+
+        models = load_shipped_models()
+    else:
+        models = _booth.train_models(
+            [r.aligned for r in train_ok],
+            [r.subject for r in train_ok],
+            seed=args.seed,
+            require_support=False,
+        )
     test = describable(test, models.descriptor)
     # (the few training faces the descriptor cannot describe were left out of its fit)
     train_ok = [r for r in describable(train_ok, models.descriptor) if r.aligned is not None]
@@ -167,18 +202,24 @@ def _run(args) -> int:
             f"no gallery ({len(gallery)}) or no probe ({len(probes)}) captures for the sessions given"
         )
     descriptor = models.descriptor
-    Xt = descriptor.transform([r.aligned for r in train_ok])
-    yt = [r.subject for r in train_ok]
     G = descriptor.transform([r.aligned for r in gallery])
     P = descriptor.transform([r.aligned for r in probes])
     scores = {}
-    for name in MATCHER_NAMES:
-        m = _booth._make_matcher(name, descriptor).fit(Xt, yt)
-        scores[name] = m.score(P, G)
+    if args.model == "shipped":
+        yt = []
+        scores[models.matcher_name] = models.matcher.score(P, G)
+        trained_on = f"the shipped model {models.template_version}"
+    else:
+        Xt = descriptor.transform([r.aligned for r in train_ok])
+        yt = [r.subject for r in train_ok]
+        for name in MATCHER_NAMES:
+            m = _booth._make_matcher(name, descriptor).fit(Xt, yt)
+            scores[name] = m.score(P, G)
+        trained_on = f"descriptor {descriptor.version} trained on {len(set(yt))} disjoint people"
     protocol = (
         f"gallery: sessions {sorted(gallery_sessions)} ({len(gallery)} captures); probes: "
         f"{'the other sessions' if probe_sessions is None else sorted(probe_sessions)} and non-mated walkers "
-        f"({len(probes)} captures); descriptor {descriptor.version} trained on {len(set(yt))} disjoint people"
+        f"({len(probes)} captures); {trained_on}"
     )
     result = write_identification_evaluation(
         Path(args.out),
@@ -190,12 +231,29 @@ def _run(args) -> int:
         seed=args.seed,
         fta=fta,
         n_boot=args.bootstrap,
+        fpir=(0.1, 0.01, 0.003, 0.001),
     )
     payload = {
         "subjects": args.synthetic if synthetic else len({r.subject for r in gallery}),
         **result,
     }
     payload["failed_captures"] = _failed(test)
+    payload["model"] = args.model
+    if args.model == "shipped":
+        op = identification_at_threshold(
+            scores[models.matcher_name],
+            [r.subject for r in probes],
+            [r.subject for r in gallery],
+            models.threshold,
+        )
+        payload["operating_point"] = {
+            "threshold": models.threshold,
+            "fmr_nominal": models.target_fmr,
+            "fpir": op.false_rate,
+            "fnir": op.miss_rate,
+            "n_nonmated_searches": op.n_nonmated,
+            "n_mated_searches": op.n_mated,
+        }
     payload["training"] = {
         "people_used": len(set(yt)),
         "captures_used": len(yt),

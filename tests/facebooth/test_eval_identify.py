@@ -21,6 +21,8 @@ def test_eval_identify_synthetic_writes_plots_and_report(tmp_path, capsys):
         "1",
         "--train-people",
         "4",
+        "--model",
+        "train",
     ]
     assert main([*args, "--bootstrap", "20", "--workers", "2", "--out", str(out), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
@@ -50,6 +52,8 @@ def test_eval_identify_refuses_overlapping_training_subjects(tmp_path, capsys):
             str(tmp_path / "train.csv"),
             "--calibration",
             str(tmp_path / "nowhere"),
+            "--model",
+            "train",
         ]
     )
     assert code == 1
