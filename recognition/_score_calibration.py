@@ -37,6 +37,26 @@ def smallest_supported_fmr(n_nonmated: int) -> float:
     return float("inf") if n <= 0 else RULE_OF_THREE / n
 
 
+def _pareto_pwm(exceedances: np.ndarray) -> tuple[float, float]:
+    """Shape and scale of a generalised Pareto fit by probability-weighted moments.
+
+    Hosking & Wallis (1987): with ``a0`` the mean of the exceedances and ``a1`` their
+    mean weighted by ``1 - p_i`` (plotting positions ``p_i = (i - 0.35) / n``),
+    ``k = a0 / (a0 - 2 a1) - 2`` and ``sigma = 2 a0 a1 / (a0 - 2 a1)``; SciPy's shape is
+    ``-k``. Closed form: the starting point of the maximum-likelihood fit.
+    """
+    y = np.sort(exceedances)
+    n = y.size
+    p = (np.arange(1, n + 1) - 0.35) / n
+    a0 = float(y.mean())
+    a1 = float(np.mean((1.0 - p) * y))
+    denom = a0 - 2.0 * a1
+    if not denom > 0:
+        raise ValueError("the non-mated scores' tail cannot be fitted (degenerate exceedances)")
+    k = a0 / denom - 2.0
+    return -k, 2.0 * a0 * a1 / denom
+
+
 def _check_scores(name, scores) -> np.ndarray:
     s = np.asarray(scores, dtype=np.float64).ravel()
     if not np.all(np.isfinite(s)):
@@ -114,7 +134,9 @@ class ImpostorTailCalibration(BaseEstimator):
                 f"the non-mated scores' upper tail has {exceed.size} distinct values above "
                 f"{u:.6g}; too few to fit (are the scores quantised?)"
             )
-        shape, _loc, scale = stats.genpareto.fit(exceed, floc=0.0)
+        # maximum likelihood, started from the closed-form moments fit
+        shape0, scale0 = _pareto_pwm(exceed)
+        shape, _loc, scale = stats.genpareto.fit(exceed, shape0, floc=0.0, scale=scale0)
         self.n_nonmated_ = int(n)
         self.tail_start_ = u
         self.tail_rate_ = float(exceed.size / n)
