@@ -21,13 +21,14 @@ PROTECTED = (
     "subject names",
     "capture content hashes and source paths",
     "stored files (reconstructions, images)",
+    "failed-capture reasons and source paths (under the subject's or the events key)",
 )
 """What is sealed under each subject's data key."""
 
 NOT_PROTECTED = (
     "subject external ids (the operator's look-up key)",
     "capture times, sessions, booths, rigs and quality figures",
-    "events (their probe hashes, scores, reasons and failed-capture paths)",
+    "events' probe hashes, scores, decisions and failure stages",
     "calibrations and trained models (a descriptor model's classes name its training labels)",
 )
 """What stays plain in the database."""

@@ -19,6 +19,10 @@ gallery and must be backed up apart from it: without it, nothing biometric can b
 
 Content hashes are looked up (duplicate captures) by a keyed token, HMAC-SHA256 under
 the gallery's index key (a data key of no subject), not by the hash itself.
+
+A failed-capture event's reason and source path are sealed too: under the data key of
+the subject it is linked to (so that erasing the subject shreds them), else under the
+gallery's events key (another data key of no subject, purpose ``"events"``).
 """
 
 from __future__ import annotations
@@ -280,6 +284,15 @@ def capture_aad(gallery_id: str, subject_pk, capture_id) -> bytes:
 
 def file_aad(gallery_id: str, subject_pk, capture_id, role) -> bytes:
     return aad("file", gallery_id, subject_pk, capture_id, role)
+
+
+EVENTS_PURPOSE = "events"
+"""The ``data_key.purpose`` of the gallery's events key (a data key of no subject)."""
+
+
+def event_aad(gallery_id: str, owner, event_id) -> bytes:
+    """Associated data of an event's sealed fields; ``owner`` is a subject row id or ``"events"``."""
+    return aad("event", gallery_id, owner, event_id)
 
 
 def resolve_master_key(gallery_id: str, expected_id: str | None) -> tuple[MasterKey | None, str]:

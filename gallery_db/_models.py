@@ -24,7 +24,10 @@ The tables (Alembic revisions in :mod:`gallery_db.migrations` create them):
 Biometric and personal values are stored sealed (AES-GCM under the subject's data key):
 ``template.data``, ``subject.sealed_name`` (``display_name`` stays NULL) and
 ``capture.sealed`` (the content hash and source path; ``capture.content_hash`` holds a
-keyed token for look-ups, ``capture.source_path`` stays NULL). The external id stays
+keyed token for look-ups, ``capture.source_path`` stays NULL) and ``event.sealed`` (a
+failed capture's reason and source path, under the linked subject's data key or the
+gallery's events key, as ``event.sealed_under`` says; ``"erased"`` once that subject was
+erased; ``event.reason`` and ``event.source_path`` stay NULL). The external id stays
 plain: it is the operator's look-up key.
 
 Times are stored in UTC and come back timezone-aware.
@@ -284,8 +287,10 @@ class Event(Base):
         ForeignKey("subject.id", ondelete="SET NULL"), index=True
     )
     stage: Mapped[str | None] = mapped_column(String(32))
-    reason: Mapped[str | None] = mapped_column(Text)
-    source_path: Mapped[str | None] = mapped_column(String(4096))
+    reason: Mapped[str | None] = mapped_column(Text)  # NULL: see sealed
+    source_path: Mapped[str | None] = mapped_column(String(4096))  # NULL: see sealed
+    sealed: Mapped[bytes | None] = mapped_column(LargeBinary)  # reason, source path
+    sealed_under: Mapped[str | None] = mapped_column(String(16))  # subject, events, erased
 
     candidates: Mapped[list[EventCandidate]] = relationship(
         back_populates="event",

@@ -443,7 +443,9 @@ class EventRecord:
     """A stored identify, verify or failed-capture event.
 
     ``subject_id`` is the claimed subject of a verify event (or the subject a failed
-    capture was for); None when there is none or the subject was erased.
+    capture was for); None when there is none or the subject was erased. ``erased``: the
+    failed capture was linked to a subject since erased, whose data key sealed its
+    ``reason`` and ``source_path`` (both None now).
     """
 
     id: int
@@ -462,6 +464,7 @@ class EventRecord:
     reason: str | None
     source_path: str | None
     candidates: tuple[Candidate, ...]  # recognition.Candidate, best first (rank 1)
+    erased: bool = False
 
 
 @dataclass(frozen=True)
@@ -485,7 +488,8 @@ class Erasure:
         1 when the subject's data key was destroyed (what any copy still holds of its
         templates, name, hashes, paths and files cannot be opened any more).
     event_paths_cleared : int
-        Events of the subject (failed captures) whose source path was cleared.
+        Failed captures of the subject whose sealed reason and source path were
+        destroyed (they read back as ``erased``).
     models_with_label : tuple of str
         Stored models whose ``classes`` array keeps the subject's id (retrain them).
     pending : tuple of str

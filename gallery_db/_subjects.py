@@ -682,8 +682,9 @@ class Subjects(Store):
         paths and files (a free page, a write-ahead-log segment, a PostgreSQL heap page or
         WAL segment after VACUUM, a backup, a replica, a copy of the file) can no longer be
         opened. Verify and failed-capture events that named the subject stay as anonymous
-        records (their subject link, source path and any capture hash of the erased
-        captures are cleared). The transaction commits first; the files are deleted after
+        records (their subject link, any capture hash of the erased captures and a failed
+        capture's sealed reason and source path are cleared; such an event reads back as
+        ``erased``). The transaction commits first; the files are deleted after
         it. On SQLite the deleted rows are overwritten (``secure_delete``) and the
         write-ahead log is checkpointed and truncated when no reader holds it
         (:attr:`Erasure.log_checkpointed`).
@@ -784,10 +785,12 @@ class Subjects(Store):
         n_candidates = s.execute(
             delete(EventCandidate).where(EventCandidate.subject_id == subj.id)
         ).rowcount
+        # Its failed captures' reasons and paths were sealed under the data key just
+        # deleted: the ciphertext goes too, and the events say they were erased.
         paths_cleared = s.execute(
             update(Event)
-            .where(Event.subject_id == subj.id, Event.source_path.is_not(None))
-            .values(source_path=None)
+            .where(Event.subject_id == subj.id, Event.sealed_under == "subject")
+            .values(sealed=None, sealed_under="erased")
         ).rowcount
         unlinked = s.execute(
             update(Event).where(Event.subject_id == subj.id).values(subject_id=None)

@@ -211,7 +211,7 @@ def test_rotate_keeps_everything_readable_and_the_old_key_opens_nothing(gallery)
     before = gallery.template_matrix(KIND, VERSION).matrix.copy()
     old = gallery._master_key()
     new = MasterKey.generate("test")
-    assert gallery.rotate_master_key(new) == 3  # two subjects and the index key
+    assert gallery.rotate_master_key(new) == 4  # two subjects, the index and the events key
     assert np.array_equal(gallery.template_matrix(KIND, VERSION).matrix, before)
     assert gallery.subject("a-1").name == "Ann"
     with gallery.engine.connect() as c:
