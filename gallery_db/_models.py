@@ -270,7 +270,11 @@ class ModelArray(_NamedArray, Base):
 
 class Event(Base):
     __tablename__ = "event"
-    __table_args__ = (Index("ix_event_kind_occurred_at", "kind", "occurred_at"),)
+    __table_args__ = (
+        Index("ix_event_kind_occurred_at", "kind", "occurred_at"),
+        # a frame set's events since a time, newest first (see migration 0006)
+        Index("ix_event_capture_hash_occurred_at", "capture_hash", "occurred_at"),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     kind: Mapped[str] = mapped_column(String(16))
@@ -282,7 +286,7 @@ class Event(Base):
     decision: Mapped[str] = mapped_column(String(16))
     threshold: Mapped[float | None] = mapped_column(Double)
     score: Mapped[float | None] = mapped_column(Double)
-    capture_hash: Mapped[str | None] = mapped_column(String(128), index=True)
+    capture_hash: Mapped[str | None] = mapped_column(String(128))
     subject_id: Mapped[int | None] = mapped_column(
         ForeignKey("subject.id", ondelete="SET NULL"), index=True
     )

@@ -486,21 +486,16 @@ def _new_attempt(item: Path) -> dict:
 
 
 def _stored_event(gallery, content_hash: str, since: dt.datetime):
-    """The identify or failed-capture event stored for ``content_hash`` at or after ``since``.
+    """The newest identify or failed-capture event stored for ``content_hash`` at or after
+    ``since``, or None.
 
-    Reads the events newest first, in growing pages, until one older than ``since``.
+    One query on the gallery's index of capture hashes, however many other events there
+    are (with the event's candidates and the keys it needs: a fixed few more).
     """
-    limit = 64
-    while True:
-        events = gallery.events(limit=limit)
-        for e in events:
-            if e.occurred_at < since:
-                return None
-            if e.capture_hash == content_hash and e.kind in ("identify", "failed_capture"):
-                return e
-        if len(events) < limit:
-            return None
-        limit *= 4
+    found = gallery.events(
+        kind=("identify", "failed_capture"), capture_hash=content_hash, since=since, limit=1
+    )
+    return found[0] if found else None
 
 
 def _transient(exc: BaseException) -> bool:

@@ -51,7 +51,6 @@ KEPT_SUFFIX = ".json"
 CLAIMED_SUFFIX = ".storing"
 LOCK_FILE = ".replay.lock"
 _NAME = re.compile(r"[0-9a-f]{1,128}-[0-9a-f]{32}")
-_FIRST_PAGE = 256
 
 
 class ResultNotStored(RuntimeError):
@@ -330,23 +329,16 @@ def _read_entry(path: Path, *, claimed: bool) -> KeptResult:
 def _stored_event(gallery, entry: KeptResult) -> int | None:
     """The id of ``entry``'s event if the gallery holds it (same kind, hash and time).
 
-    Reads the events of its kind newest first, in growing pages, back to its time: only
-    for a file a replay claimed and did not finish.
+    One look-up by capture hash (indexed): only for a file a replay claimed and did not
+    finish.
     """
-    limit = _FIRST_PAGE
-    while True:
-        events = gallery.events(kind=entry.kind, limit=limit)
-        for e in events:
-            when = e.occurred_at if e.occurred_at.tzinfo else e.occurred_at.replace(tzinfo=dt.UTC)
-            if e.capture_hash == entry.capture_hash and when == entry.occurred_at:
-                return e.id
-        if len(events) < limit:
-            return None
-        oldest = events[-1].occurred_at
-        oldest = oldest if oldest.tzinfo else oldest.replace(tzinfo=dt.UTC)
-        if oldest < entry.occurred_at:
-            return None
-        limit *= 2
+    events = gallery.events(
+        kind=entry.kind, capture_hash=entry.capture_hash, since=entry.occurred_at, limit=None
+    )
+    for e in events:
+        if e.occurred_at == entry.occurred_at:
+            return e.id
+    return None
 
 
 @contextlib.contextmanager

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 import sqlalchemy as sa
 
-from gallery_db import Gallery, KeyUnavailableError, _keys, downgrade, make_engine, upgrade
+from gallery_db import (
+    Gallery,
+    KeyUnavailableError,
+    _keys,
+    downgrade,
+    head_revision,
+    make_engine,
+    upgrade,
+)
 from tests.gallery_db._helpers import capture
 
 ALICE = "alice-5c1e"
@@ -154,7 +162,7 @@ def test_upgrade_seals_the_plain_events_of_revision_0004(db_url, tmp_path):
         erased_later = g.record_failed_capture("x", subject_id=ALICE, source_path="p")
     engine = make_engine(db_url)
     try:
-        assert downgrade(engine, "0004") == ("0005", "0004")
+        assert downgrade(engine, "0004") == (head_revision(), "0004")
         with engine.connect() as c:
             rows = dict(
                 (r[0], tuple(r[1:]))
@@ -166,7 +174,7 @@ def test_upgrade_seals_the_plain_events_of_revision_0004(db_url, tmp_path):
         assert purposes == ["index", "subject"]
         if db_url.startswith("sqlite"):
             assert LINKED_PATH.encode() in _sqlite_bytes(Path(engine.url.database))
-        assert upgrade(engine) == ("0004", "0005")
+        assert upgrade(engine) == ("0004", head_revision())
     finally:
         engine.dispose()
     with Gallery(db_url, data_dir=tmp_path / "files") as g:
