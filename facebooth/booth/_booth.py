@@ -154,7 +154,9 @@ class Booth:
         self.close()
 
     # -- the capture pipeline ------------------------------------------------------------
-    def reconstruct(self, path, *, subject_id=None, align: bool = False) -> BoothCapture:
+    def reconstruct(
+        self, path, *, subject_id=None, align: bool = False, outbox=None
+    ) -> BoothCapture:
         """Load and reconstruct one frame set; a refused capture is stored as an event.
 
         Parameters
@@ -165,11 +167,18 @@ class Booth:
             The subject the capture is for (recorded with a failure when enrolled).
         align : bool
             Also return the aligned face (aligned once for it and the descriptor).
+        outbox : path-like, optional
+            Where the failed-capture event is kept when the gallery cannot store it (see
+            :mod:`facebooth.booth._outbox`).
 
         Raises
         ------
         CaptureRejected
-            After storing the failed-capture event.
+            After storing the failed-capture event, or keeping it in ``outbox`` (its
+            ``kept`` attribute names the file) when the gallery is busy or unavailable.
+        GalleryUnavailableError
+            The gallery could not store the failed-capture event and no ``outbox`` was
+            given (or writing to it failed; the error says so).
         ValueError, OSError
             The frame set cannot be read, or its images are not of the rig's size (checked
             from their headers, before decoding); no event is stored.
@@ -181,8 +190,9 @@ class Booth:
                 f"frame set comes from rig {frameset.rig!r}, this booth's rig is "
                 f"{self.rig.name!r} (use --rig)"
             )
-            self._failed(reason, "calibration", frameset, path, subject_id)
-            raise CaptureRejected(reason, "calibration")
+            rejected = CaptureRejected(reason, "calibration")
+            rejected.kept = self._failed(reason, "calibration", frameset, path, subject_id, outbox)
+            raise rejected
         calibration, _ = self.calibration
         try:
             recon, details = reconstruct_walker(frameset, calibration, self.rig, self.options)
@@ -193,23 +203,48 @@ class Booth:
                 else None
             )
         except CaptureRejected as exc:
-            self._failed(exc.reason, exc.stage, frameset, path, subject_id)
+            exc.kept = self._failed(exc.reason, exc.stage, frameset, path, subject_id, outbox)
             raise
         except ValueError as exc:  # alignment: "no face found" and the like
-            self._failed(str(exc), "align", frameset, path, subject_id)
-            raise CaptureRejected(str(exc), "align") from None
+            rejected = CaptureRejected(str(exc), "align")
+            rejected.kept = self._failed(str(exc), "align", frameset, path, subject_id, outbox)
+            raise rejected from None
         return BoothCapture(frameset, recon, details, vector, aligned)
 
-    def _failed(self, reason, stage, frameset, path, subject_id) -> None:
-        self.gallery.record_failed_capture(
-            reason,
-            stage=stage,
-            capture_hash=_services.frameset_hash(frameset),
-            source_path=str(path),
-            booth_id=self.booth_id,
-            rig=frameset.rig,
-            subject_id=subject_id if subject_id and self.gallery.has_subject(subject_id) else None,
+    def _failed(self, reason, stage, frameset, path, subject_id, outbox=None) -> Path | None:
+        """Store the failed-capture event; when the gallery fails, keep it in ``outbox``.
+
+        Returns the outbox file that keeps it, or None when it was stored. The gallery
+        links ``subject_id`` only when that subject is enrolled (no look-up here: it
+        would fail first on a gallery that is down).
+
+        Raises
+        ------
+        GalleryUnavailableError
+            The gallery's busy or unavailable error, when there is no ``outbox`` or the
+            event could not be written to it either (the message says why).
+        """
+        from gallery_db import GalleryUnavailableError
+
+        event = _services.failed_capture_event(
+            reason, stage, frameset, path, subject_id=subject_id or None, booth_id=self.booth_id
         )
+        try:
+            _services.store_event(self.gallery, event)
+            return None
+        except GalleryUnavailableError as exc:
+            if outbox is None:
+                raise
+            result = {"frameset": str(path), "status": "refused", "stage": stage, "reason": reason}
+            try:
+                return keep_result(
+                    outbox, event, result, gallery=self.gallery.describe(), reason=str(exc)
+                )
+            except OSError as keep_exc:
+                raise type(exc)(
+                    f"{exc}; the failed-capture event could not be kept in the outbox either: "
+                    f"{type(keep_exc).__name__}: {keep_exc}"
+                ) from exc
 
     # -- the services ----------------------------------------------------------------------
     def enrol(self, subject: str, paths, *, name=None, sessions=None, add=False) -> Enrolment:
@@ -269,12 +304,13 @@ class Booth:
         Raises
         ------
         CaptureRejected
-            The pipeline refused the frame set (its failed-capture event is stored).
+            The pipeline refused the frame set (its failed-capture event is stored, or
+            kept in ``outbox``: see :meth:`reconstruct`).
         ResultNotStored
             The gallery could not store the event; the exception carries the result and
             the outbox file that keeps it.
         """
-        capture = self.reconstruct(path)
+        capture = self.reconstruct(path, outbox=outbox)
         found, event = self._identify_event(capture, top_k)
         result = WalkerIdentification(
             str(path), found, capture.reconstruction.timings, capture.details.crop.method
@@ -313,7 +349,7 @@ class Booth:
         ``outbox`` and the errors are those of :meth:`identify`.
         """
         self.gallery.subject(subject)  # unknown subject: a clear error before any work
-        capture = self.reconstruct(path, subject_id=subject)
+        capture = self.reconstruct(path, subject_id=subject, outbox=outbox)
         result, event = _services.verify_event(
             self.gallery,
             subject,

@@ -395,15 +395,59 @@ def verify_event(
     return result, event
 
 
+def failed_capture_event(
+    reason: str,
+    stage: str,
+    frameset: FrameSet,
+    path,
+    *,
+    subject_id=None,
+    booth_id=None,
+    occurred_at: dt.datetime | None = None,
+) -> dict:
+    """The failed-capture event of a refused frame set (see :func:`store_event`).
+
+    ``subject_id`` is the subject the capture was for; the gallery links it only when
+    that subject is enrolled.
+    """
+    when = occurred_at if occurred_at is not None else dt.datetime.now(dt.UTC)
+    return {
+        "kind": "failed_capture",
+        "decision": "refused",
+        "reason": reason,
+        "stage": stage,
+        "capture_hash": frameset_hash(frameset),
+        "source_path": str(path),
+        "booth_id": booth_id,
+        "rig": frameset.rig,
+        "subject_id": subject_id,
+        "occurred_at": when.isoformat(),
+    }
+
+
 EVENT_FIELDS = {
     "identify": ("kind", "candidates", "decision", *_EVENT_CONTEXT),
     "verify": ("kind", "subject_id", "score", "decision", *_EVENT_CONTEXT),
+    "failed_capture": (
+        "kind",
+        "decision",
+        "reason",
+        "stage",
+        "capture_hash",
+        "source_path",
+        "booth_id",
+        "rig",
+        "subject_id",
+        "occurred_at",
+    ),
 }
-"""The keys of an identify and of a verify event of :func:`identify_event` / :func:`verify_event`."""
+"""The keys of the events of :func:`identify_event`, :func:`verify_event` and
+:func:`failed_capture_event`."""
 
 
 def store_event(gallery: Gallery, event: dict) -> int:
-    """Store an identify or verify event made by :func:`identify_event` / :func:`verify_event`.
+    """Store an event made by :func:`identify_event`, :func:`verify_event` or
+    :func:`failed_capture_event`.
 
     Returns the event's id. The gallery checks the values; a key that does not belong to
     the event's kind is refused.
@@ -423,4 +467,10 @@ def store_event(gallery: Gallery, event: dict) -> int:
         raise ValueError(f"event 'occurred_at' must be an ISO 8601 time; got {when!r}") from None
     if kind == "identify":
         return gallery.record_identification(args.pop("candidates"), **args)
+    if kind == "failed_capture":
+        if args.pop("decision") != "refused":
+            raise ValueError(
+                f"a failed_capture event's 'decision' must be 'refused'; got {event['decision']!r}"
+            )
+        return gallery.record_failed_capture(args.pop("reason"), **args)
     return gallery.record_verification(args.pop("subject_id"), args.pop("score"), **args)

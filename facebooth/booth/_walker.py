@@ -43,7 +43,13 @@ PROJECTIONS = ("perspective", "orthographic")
 
 
 class CaptureRejected(ValueError):
-    """A frame set that cannot be reconstructed (too dark, no face, wrong calibration)."""
+    """A frame set that cannot be reconstructed (too dark, no face, wrong calibration).
+
+    ``kept``: the outbox file that keeps its failed-capture event when the gallery could
+    not store it (see :meth:`facebooth.booth.Booth.reconstruct`), else None.
+    """
+
+    kept = None
 
     def __init__(self, reason: str, stage: str):
         super().__init__(f"{stage}: {reason}")

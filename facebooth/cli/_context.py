@@ -47,7 +47,15 @@ def run_on_walker(args, service):
         try:
             return service(booth)
         except CaptureRejected as exc:
-            raise ValueError(f"capture refused: {exc}") from None
+            kept = (
+                ""
+                if exc.kept is None
+                else (
+                    f" (the gallery could not store the refusal: kept in {exc.kept}, store it "
+                    "later with 'facebooth outbox replay')"
+                )
+            )
+            raise ValueError(f"capture refused: {exc}{kept}") from None
 
 
 def run_and_report(args, service, summary) -> int:
