@@ -48,6 +48,9 @@ T = TypeVar("T")
 WRITE_TRIES = 5
 """How many times a write transaction is tried when the database stays busy."""
 
+REWRAP_BATCH = 500
+"""Data keys re-wrapped per batch by a master-key rotation (see :meth:`Store._rewrap_all`)."""
+
 _FIRST_BACKOFF_S = 0.05
 _MAX_BACKOFF_S = 2.0
 
@@ -219,36 +222,53 @@ class Store:
         return self._master
 
     def _rewrap_all(self, s: Session, new: _keys.MasterKey) -> int:
-        """Re-wrap every data key under ``new`` and record its id (inside a write); how many."""
-        from sqlalchemy import update
+        """Re-wrap every data key under ``new`` and record its id (inside a write); how many.
 
-        rows = s.execute(
-            select(
-                DataKey.id,
-                DataKey.subject_id,
-                DataKey.purpose,
-                DataKey.wrapped,
-                DataKey.master_key_id,
-            )
-        ).all()
-        for key_pk, subject_pk, purpose, wrapped, key_id in rows:
-            dek = self._unwrap(wrapped, key_id, purpose, subject_pk)
-            s.execute(
-                update(DataKey)
-                .where(DataKey.id == key_pk)
-                .values(
-                    master_key_id=new.key_id,
-                    wrapped=_keys.seal(
-                        new.key, dek, _keys.wrap_aad(self.gallery_id, purpose, subject_pk)
-                    ),
+        In batches of :data:`REWRAP_BATCH` keys by id (bounded memory, whatever the number
+        of subjects), each stored by one executemany: the statement is built once, not
+        once per key (an ORM update per key cost about 3 ms, so 10,000 subjects held the
+        gallery's write lock for ~30 s, as long as other booths wait before giving up).
+        Still one transaction: it commits whole or not at all.
+        """
+        table = DataKey.__table__
+        rewrap = (
+            sa.update(table)
+            .where(table.c.id == sa.bindparam("key_pk"))
+            .values(master_key_id=new.key_id, wrapped=sa.bindparam("new_wrapped"))
+        )
+        connection = s.connection()
+        n, last = 0, 0
+        while True:
+            rows = connection.execute(
+                select(
+                    table.c.id,
+                    table.c.subject_id,
+                    table.c.purpose,
+                    table.c.wrapped,
+                    table.c.master_key_id,
                 )
-            )
+                .where(table.c.id > last)
+                .order_by(table.c.id)
+                .limit(REWRAP_BATCH)
+            ).all()
+            if not rows:
+                break
+            params = []
+            for key_pk, subject_pk, purpose, wrapped, key_id in rows:
+                dek = self._unwrap(wrapped, key_id, purpose, subject_pk)
+                associated = _keys.wrap_aad(self.gallery_id, purpose, subject_pk)
+                params.append(
+                    {"key_pk": key_pk, "new_wrapped": _keys.seal(new.key, dek, associated)}
+                )
+            connection.execute(rewrap, params)
+            n += len(rows)
+            last = rows[-1][0]
         s.execute(
-            update(Setting)
+            sa.update(Setting)
             .where(Setting.key == _keys.MASTER_KEY_ID_SETTING)
             .values(value=new.key_id, updated_at=now())
         )
-        return len(rows)
+        return n
 
     def _unwrap(self, wrapped: bytes, key_id: str, purpose: str, subject_pk) -> bytes:
         master = self._master_key()

@@ -51,7 +51,7 @@ def test_init_status_and_rotate(tmp_path, capsys):
     assert status["key_source"] == str(path)
     assert main(["encryption", "rotate", "--db", db]) == 0
     out = capsys.readouterr().out
-    assert "re-wrapped 1 data keys" in out and secret not in out
+    assert "re-wrapped 2 data keys" in out and secret not in out  # the index and events keys
     assert path.read_text().splitlines()[-1] != secret
 
 
