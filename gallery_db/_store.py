@@ -226,8 +226,10 @@ class Store:
 
         In batches of :data:`REWRAP_BATCH` keys by id (bounded memory, whatever the number
         of subjects), each stored by one executemany: the statement is built once, not
-        once per key (an ORM update per key cost about 3 ms, so 10,000 subjects held the
-        gallery's write lock for ~30 s, as long as other booths wait before giving up).
+        once per key. Measured on SQLite, 10,000 subjects: 0.3 s of CPU (0.8 s wall, on a
+        loaded machine) and 0.7 MiB peak Python memory, 100,000: 2.5 s and the same 0.7
+        MiB; an ORM update per key took 2.9 s of CPU and 4.5 MiB at 10,000 (growing with
+        the subjects), all the while holding the gallery's write lock.
         Still one transaction: it commits whole or not at all.
         """
         table = DataKey.__table__
