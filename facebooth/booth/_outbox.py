@@ -1,10 +1,15 @@
-"""The outbox: identify and verify results kept when the gallery could not store them.
+"""The outbox: identify, verify and failed-capture events kept when the gallery could not
+store them.
 
 When the gallery's write of an identify or verify event finally fails (busy, read-only,
 unreachable), the result is not lost: :class:`~facebooth.booth.Booth` writes it to an
 outbox folder, one JSON file per result, and raises :class:`ResultNotStored` (which
-carries the result, so that the caller can still show it). :func:`replay_outbox` stores
-the kept results once the gallery is back.
+carries the result, so that the caller can still show it). A refused frame set's
+failed-capture event goes there the same way, and the refusal is still raised
+(:class:`~facebooth.booth.CaptureRejected`, whose ``kept`` names the file). Files hold
+what the event would have held in plaintext (candidates, a failed capture's source path
+and reason): they are the owner's only. :func:`replay_outbox` stores the kept events once
+the gallery is back.
 
 Each file is named ``CAPTURE_HASH-ATTEMPT_ID.json`` (the frame set's content hash and a
 random id of the attempt), written atomically (a temporary file renamed into place) and
@@ -15,7 +20,8 @@ holds::
      "kept_at": ..., "gallery": ..., "reason": ..., "event": {...}, "result": {...}}
 
 ``event`` is what would have been stored (the arguments of the gallery's
-``record_identification`` / ``record_verification``, with the attempt's time);
+``record_identification`` / ``record_verification`` / ``record_failed_capture``, with the
+attempt's time);
 ``result`` is what the command printed.
 
 A replay claims each file by renaming it to ``*.storing`` before the write and removes it
@@ -92,7 +98,7 @@ class KeptResult:
         Its file.
     attempt_id : str
         The random id of the attempt (32 hex digits).
-    kind : {"identify", "verify"}
+    kind : {"identify", "verify", "failed_capture"}
     capture_hash : str
         Content hash of the probe frame set.
     occurred_at : datetime.datetime
@@ -301,7 +307,7 @@ def _read_entry(path: Path, *, claimed: bool) -> KeptResult:
     event = doc.get("event")
     kind = event.get("kind") if isinstance(event, dict) else None
     if kind not in EVENT_FIELDS or set(event) != set(EVENT_FIELDS[kind]):
-        raise ValueError("its 'event' is not an identify or verify event")
+        raise ValueError("its 'event' is not an identify, verify or failed-capture event")
     capture_hash, attempt_id = stem.split("-")
     if event.get("capture_hash") != capture_hash or doc.get("attempt_id") != attempt_id:
         raise ValueError("its name does not match its capture hash and attempt id")
