@@ -8,7 +8,9 @@ SQLite by default, PostgreSQL for several booths.
 - :class:`CaptureData`, :class:`TemplateData`: what enrolment stores; the other
   dataclasses are what the repository returns.
 - :func:`resolve_url`, :func:`make_engine`, :func:`upgrade`, :func:`current_revision`,
-  :func:`head_revision`, :func:`check_schema`: databases and schema revisions.
+  :func:`head_revision`, :func:`check_schema`, :func:`open_schema` (and
+  :class:`SchemaUpgradedWarning`, a gallery upgraded on opening): databases and schema
+  revisions.
 - :func:`describe_url`, :func:`redact`: URLs and texts for messages, passwords hidden.
 - Encryption at rest (:mod:`gallery_db._keys`): :class:`MasterKey`,
   :class:`EncryptionStatus`, :class:`KeyFileCreatedWarning` (a new gallery's key file:
@@ -22,12 +24,14 @@ SQLite by default, PostgreSQL for several booths.
 from gallery_db._encryption import EncryptionStatus
 from gallery_db._engine import (
     DEFAULT_DB,
+    SchemaUpgradedWarning,
     check_schema,
     current_revision,
     describe_url,
     downgrade,
     head_revision,
     make_engine,
+    open_schema,
     redact,
     resolve_url,
     revision_history,
@@ -99,6 +103,7 @@ __all__ = [
     "MasterKey",
     "ModelInfo",
     "NotFoundError",
+    "SchemaUpgradedWarning",
     "SchemaVersionError",
     "StoredCalibration",
     "StoredFileError",
@@ -121,6 +126,7 @@ __all__ = [
     "key_dir",
     "key_file",
     "make_engine",
+    "open_schema",
     "read_key_file",
     "redact",
     "resolve_url",

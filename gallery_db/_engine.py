@@ -313,6 +313,7 @@ def upgrade(engine: Engine, revision: str = "head") -> tuple[str | None, str | N
     have transactional DDL), so a failed migration leaves the database as it was.
     """
     from alembic import command
+    from alembic.runtime.migration import MigrationContext
 
     before = current_revision(engine)
     known = {r for r, _ in revision_history()}
@@ -331,6 +332,8 @@ def upgrade(engine: Engine, revision: str = "head") -> tuple[str | None, str | N
     config = None
     try:
         with connection_errors(engine.url), _migration(engine) as connection:
+            # read again under the lock: another process may have upgraded meanwhile
+            before = MigrationContext.configure(connection).get_current_revision()
             config = _alembic_config(connection)
             try:
                 command.upgrade(config, revision)
@@ -418,3 +421,84 @@ def check_schema(engine: Engine) -> str:
         f"the database at {where} is at schema revision {current!r}, which this version of "
         f"facebooth (schema {head!r}) does not know (is it newer?)"
     )
+
+
+class SchemaUpgradedWarning(UserWarning):
+    """A gallery's schema was upgraded when it was opened (see :func:`open_schema`).
+
+    Library code does not print: the command line shows this warning's message as one
+    line on stderr; other callers see it as a normal Python warning.
+    """
+
+
+def open_schema(engine: Engine, *, create: bool = False, migrate: bool = False) -> str:
+    """Bring the database to the code's schema where that is allowed; return its revision.
+
+    Parameters
+    ----------
+    engine : Engine
+    create : bool
+        Give an empty database the current schema.
+    migrate : bool
+        Upgrade a SQLite gallery at an older revision to the code's, under the database's write lock, and warn
+        (:class:`SchemaUpgradedWarning`) once it is done. A read-only SQLite file and a
+        PostgreSQL gallery are refused instead, with the command that upgrades them.
+
+    Raises
+    ------
+    SchemaVersionError
+        The database is not at the code's revision and may not be brought there: one
+        line naming ``facebooth db upgrade --db URL`` (and why it was not done here).
+    """
+    current = current_revision(engine)
+    head = head_revision()
+    if current == head:
+        return current
+    if current is None:
+        if create and is_empty(engine):
+            upgrade(engine)
+        return check_schema(engine)
+    if migrate and current in {r for r, _ in revision_history()}:
+        refusal = _why_not_migrated(engine)
+        if refusal is not None:
+            try:
+                check_schema(engine)
+            except SchemaVersionError as exc:
+                raise SchemaVersionError(f"{exc} ({refusal})") from None
+        before, after = upgrade(engine)
+        if before != after:
+            import warnings
+
+            warnings.warn(
+                SchemaUpgradedWarning(
+                    f"gallery {describe_url(engine.url)}: schema upgraded from revision "
+                    f"{before} to {after} (as `facebooth db upgrade` does)"
+                ),
+                stacklevel=2,
+            )
+    return check_schema(engine)
+
+
+def _why_not_migrated(engine: Engine) -> str | None:
+    """Why an older schema is not upgraded on opening (one clause), or None when it may be.
+
+    A SQLite gallery lives on one machine (SQLite's locks and write-ahead log do not work
+    over a network share), so the booths that use it run this facebooth and take turns at
+    its write lock: upgrading it on first use, under that lock, is what its operator would
+    do by hand, and the notice says it was done. A PostgreSQL gallery is shared by booths
+    on several machines, which may still run the facebooth that wrote it: an unattended
+    booth upgrading it behind their backs would lock them all out (an older facebooth
+    refuses a newer schema) in the middle of the day. Its operator upgrades it, once,
+    after updating the booths.
+    """
+    if engine.dialect.name != "sqlite":
+        return (
+            "a PostgreSQL gallery is shared by several booths and is never upgraded "
+            "automatically: update every booth's facebooth, then upgrade it once"
+        )
+    path = sqlite_path(engine.url)
+    if engine.url.query.get("mode") == "ro":
+        return "it is opened read-only"
+    if path is not None and not (os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)):
+        return f"{redact(str(path))} or its folder is read-only for this user"
+    return None

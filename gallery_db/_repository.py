@@ -41,8 +41,13 @@ class Gallery(Subjects, Calibrations, Models, Events, Settings, Encryption):
         else ``./facebooth.sqlite``) or ``postgresql+psycopg://user@host:port/db``.
     create : bool
         Give an empty database (or a SQLite file that does not exist yet) the current
-        schema. A database at an older schema revision is never migrated here: that
-        raises :class:`SchemaVersionError` telling to run ``facebooth db upgrade``.
+        schema.
+    migrate : bool
+        Upgrade a SQLite gallery at an older schema revision to the code's, under its
+        write lock, with a :class:`SchemaUpgradedWarning` (see
+        :func:`gallery_db.open_schema`). Without it, or for a PostgreSQL gallery or a
+        read-only file, an older schema raises :class:`SchemaVersionError` telling to run
+        ``facebooth db upgrade``.
     data_dir : str or Path, optional
         Folder for files the gallery keeps (reconstructions, images). Default
         ``FACEBOOTH_GALLERY_DIR``, else, for a SQLite file ``X.sqlite``, the folder

@@ -25,14 +25,12 @@ from sqlalchemy.orm import Session, sessionmaker
 from gallery_db import _keys
 from gallery_db._engine import (
     BUSY_TIMEOUT_S,
-    check_schema,
     describe_url,
     driver_message,
-    is_empty,
     make_engine,
+    open_schema,
     resolve_url,
     sqlite_path,
-    upgrade,
 )
 from gallery_db._errors import (
     GalleryBusyError,
@@ -138,6 +136,7 @@ class Store:
         url=None,
         *,
         create: bool = False,
+        migrate: bool = False,
         data_dir=None,
         busy_timeout: float = BUSY_TIMEOUT_S,
         write_tries: int = WRITE_TRIES,
@@ -149,9 +148,7 @@ class Store:
         self.busy_timeout = busy_timeout
         self.engine = make_engine(self.url, must_exist=not create, busy_timeout=busy_timeout)
         try:
-            if create and is_empty(self.engine):
-                upgrade(self.engine)
-            self.schema_revision = check_schema(self.engine)
+            self.schema_revision = open_schema(self.engine, create=create, migrate=migrate)
         except BaseException:
             self.engine.dispose()
             raise

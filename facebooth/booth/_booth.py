@@ -21,16 +21,18 @@ from recognition import AlignedFace
 from reconstruct import Calibration, Reconstruction
 
 
-def open_gallery(db_url: str | None = None, *, create: bool = False):
+def open_gallery(db_url: str | None = None, *, create: bool = False, migrate: bool = False):
     """Open the gallery at ``db_url`` (a SQLite file or a SQLAlchemy URL).
 
     ``None`` means ``$FACEBOOTH_DB``, else ``./facebooth.sqlite``. ``create=True`` gives a
-    new (empty) database the current schema; a database at an older schema is refused
-    with a message to run ``facebooth db upgrade``.
+    new (empty) database the current schema. A database at an older schema is refused
+    with a message to run ``facebooth db upgrade``, unless ``migrate=True`` and it is a
+    writable SQLite file: then it is upgraded, with a
+    :class:`gallery_db.SchemaUpgradedWarning` (see :func:`gallery_db.open_schema`).
     """
     from gallery_db import Gallery
 
-    return Gallery(db_url, create=create)
+    return Gallery(db_url, create=create, migrate=migrate)
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,8 @@ class Booth:
         need them; enrolment and search do).
     create : bool
         Give a new database the current schema.
+    migrate : bool
+        Upgrade an older SQLite gallery's schema (see :func:`open_gallery`).
     options : PipelineOptions, optional
         Options of the capture pipeline (default: the booth's).
     """
@@ -124,9 +128,10 @@ class Booth:
         booth_id: str | None = None,
         need_models: bool = True,
         create: bool = False,
+        migrate: bool = False,
         options: PipelineOptions | None = None,
     ):
-        self.gallery = open_gallery(db_url, create=create)
+        self.gallery = open_gallery(db_url, create=create, migrate=migrate)
         try:
             self.rig = rig if isinstance(rig, Rig) else load_rig(rig)
             self.models = _services.load_models(self.gallery) if need_models else None

@@ -29,25 +29,34 @@ def add_action(subparsers, name: str, *, help: str, func, db: bool = True):
     return p
 
 
-def open_gallery(args, *, create: bool = False):
-    """The gallery named by ``args.db`` (see :func:`facebooth.booth.open_gallery`)."""
+def open_gallery(args, *, create: bool = False, migrate: bool = False):
+    """The gallery named by ``args.db`` (see :func:`facebooth.booth.open_gallery`).
+
+    ``migrate``: the command writes, and may upgrade an older SQLite gallery first.
+    """
     from facebooth.booth import open_gallery as open_url
 
-    return open_url(getattr(args, "db", None), create=create)
+    return open_url(getattr(args, "db", None), create=create, migrate=migrate)
 
 
 @contextlib.contextmanager
 def key_notices():
-    """Print each :class:`gallery_db.KeyFileCreatedWarning` raised inside as one line on stderr."""
-    from gallery_db import KeyFileCreatedWarning
+    """Print each notice of the gallery raised inside as one line on stderr.
 
+    The notices are :class:`gallery_db.KeyFileCreatedWarning` (where a new key file is)
+    and :class:`gallery_db.SchemaUpgradedWarning` (a gallery upgraded on first use).
+    """
+    from gallery_db import KeyFileCreatedWarning, SchemaUpgradedWarning
+
+    notices = (KeyFileCreatedWarning, SchemaUpgradedWarning)
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", KeyFileCreatedWarning)
+        for notice in notices:
+            warnings.simplefilter("always", notice)
         try:
             yield
         finally:
             for w in caught:
-                if issubclass(w.category, KeyFileCreatedWarning):
+                if issubclass(w.category, notices):
                     print(f"facebooth: {w.message}", file=sys.stderr)
                 else:  # not ours: show it as Python would have
                     warnings.showwarning(w.message, w.category, w.filename, w.lineno)

@@ -57,7 +57,7 @@ def run(args):
     )
     stored_id = None
     if args.store:
-        with Booth(args.db, rig=rig, need_models=False, create=True) as booth:
+        with Booth(args.db, rig=rig, need_models=False, create=True, migrate=True) as booth:
             stored_id = booth.store_calibration(cal)
     residuals = dict(zip(fs.light_ids, cal.residuals.tolist(), strict=True))
     if args.out is None:

@@ -136,7 +136,7 @@ def _event_json(event) -> dict:
 def run_delete(args):
     if not args.yes and sys.stdin is not None and sys.stdin.isatty():
         raise UsageError(f"erasing subject {args.subject!r} cannot be undone; add --yes to confirm")
-    with open_gallery(args) as g:
+    with open_gallery(args, migrate=True) as g:
         report = g.delete_subject(args.subject, replace_master_key=args.rotate_key)
     emit(args, jsonable(report), _erasure_report(report))
 
@@ -219,7 +219,7 @@ def run_models(args):
 
 
 def run_activate_model(args):
-    with open_gallery(args) as g:
+    with open_gallery(args, migrate=True) as g:
         g.activate_model(args.model_id)
         model = next(m for m in g.models() if m.id == args.model_id)
     emit(

@@ -82,7 +82,7 @@ def run_list(args) -> int:
 def run_replay(args) -> int:
     from facebooth.booth._outbox import replay_outbox
 
-    with open_gallery(args) as gallery:
+    with open_gallery(args, migrate=True) as gallery:
         report = replay_outbox(gallery, args.outbox)
     payload = {"outbox": str(args.outbox), **report.to_dict()}
     text = f"stored {len(report.stored)} kept results in the gallery"

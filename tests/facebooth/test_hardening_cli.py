@@ -53,7 +53,9 @@ def locked_gallery(booth, monkeypatch):
     from gallery_db import Gallery
 
     monkeypatch.setattr(
-        booth_module, "open_gallery", lambda url=None, create=False: Gallery(url, busy_timeout=0.3)
+        booth_module,
+        "open_gallery",
+        lambda url=None, create=False, migrate=False: Gallery(url, busy_timeout=0.3),
     )
     other = sqlite3.connect(booth[2], isolation_level=None)
     other.execute("BEGIN IMMEDIATE")

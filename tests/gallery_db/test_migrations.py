@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import sqlalchemy as sa
@@ -164,3 +166,71 @@ def test_unreachable_database_and_bad_revision(tmp_path):
             upgrade(engine, "nonsense")
     finally:
         engine.dispose()
+
+
+def _old_gallery(db_url) -> str:
+    """The gallery at the revision before the head, with one subject; that revision."""
+    previous = revision_history()[-2][0]
+    engine = make_engine(db_url)
+    try:
+        upgrade(engine, previous)
+        with engine.begin() as connection:
+            connection.execute(
+                sa.text(
+                    "INSERT INTO subject (external_id, consent_at, created_at) "
+                    "VALUES ('old-timer', :t, :t)"
+                ),
+                {"t": "2026-01-01 00:00:00"},
+            )
+    finally:
+        engine.dispose()
+    return previous
+
+
+def _revision(db_url):
+    engine = make_engine(db_url)
+    try:
+        return current_revision(engine)
+    finally:
+        engine.dispose()
+
+
+def test_an_older_sqlite_gallery_is_upgraded_on_first_use_with_a_notice(tmp_path):
+    import warnings
+
+    from gallery_db import SchemaUpgradedWarning
+
+    url = f"sqlite:///{tmp_path / 'old.sqlite'}"
+    previous = _old_gallery(url)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with Gallery(url, migrate=True, data_dir=tmp_path / "files") as g:
+            assert g.schema_revision == head_revision()
+            assert g.has_subject("old-timer")
+    notices = [w for w in caught if issubclass(w.category, SchemaUpgradedWarning)]
+    assert len(notices) == 1
+    text = str(notices[0].message)
+    assert f"from revision {previous} to {head_revision()}" in text and "\n" not in text
+    with warnings.catch_warnings(record=True) as caught:  # once only: now it is current
+        warnings.simplefilter("always")
+        Gallery(url, migrate=True).close()
+    assert not [w for w in caught if issubclass(w.category, SchemaUpgradedWarning)]
+
+
+def test_an_older_gallery_is_not_upgraded_when_read_only_or_shared(db_url, monkeypatch):
+    previous = _old_gallery(db_url)
+    if db_url.startswith("sqlite"):
+        path = str(resolve_url(db_url).database)
+        real_access = os.access
+        monkeypatch.setattr(
+            os, "access", lambda p, mode: False if str(p) == path else real_access(p, mode)
+        )
+        why = "read-only for this user"
+    else:
+        why = "PostgreSQL gallery is shared by several booths and is never upgraded"
+    with pytest.raises(SchemaVersionError) as refused:
+        Gallery(db_url, migrate=True)
+    message = str(refused.value)
+    assert "\n" not in message and why in message
+    assert "run `facebooth db upgrade --db " in message
+    assert _revision(db_url) == previous  # untouched
