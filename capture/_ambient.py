@@ -77,8 +77,7 @@ def subtract_ambient(
     if dark is None and not allow_missing_dark:
         raise ValueError(
             "frameset has no dark frame, so the ambient light cannot be removed; capture a "
-            "dark frame (all booth lights off) or pass allow_missing_dark=True to keep the "
-            "ambient light in the frames"
+            "dark frame (all booth lights off) with every frame set"
         )
 
     saturated = frames >= level

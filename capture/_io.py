@@ -206,7 +206,7 @@ def save_frameset(frameset: FrameSet, path, *, overwrite: bool = False) -> Path:
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(
-            f"frame set folder already exists: {path} (pass overwrite=True to replace it)"
+            f"frame set folder already exists: {path} (not replaced: remove it or choose another)"
         )
     path.parent.mkdir(parents=True, exist_ok=True)
     suffix = ".tif" if frameset.bit_depth is None else ".png"

@@ -135,7 +135,7 @@ def _allowed(base: Path, value, roots, where: str) -> Path:
         allowed = " or ".join(str(r) for r in roots)
         raise ValueError(
             f"{where} {value!r:.80} resolves to {resolved}, outside {allowed} "
-            "(pass allow_outside=DIR to read rows from DIR)"
+            "(only `facebooth enroll --allow-outside DIR` reads rows from another folder)"
         )
     return resolved
 

@@ -111,7 +111,7 @@ class Calibrations(Store):
             if cal is None:
                 raise NotFoundError(
                     f"rig {rig!r} has no active calibration; run `facebooth calibrate "
-                    f"SPHERE_FRAMESET --rig {rig}`"
+                    f"SPHERE_FRAMESET --rig {rig} --store --db {self.describe()}`"
                 )
             return _stored_calibration(cal)
 

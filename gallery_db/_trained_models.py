@@ -141,7 +141,7 @@ class Models(Store):
             model = MODELS.active(s, kind)
             if model is None:
                 stored = MODELS.count(s, kind)
-                todo = "run `facebooth train` or enrol with --train"
+                todo = "run `facebooth train --manifest FILE`"
                 if stored:
                     todo = (
                         f"activate one of the {stored} stored (`facebooth gallery models`, "

@@ -77,7 +77,7 @@ def save_calibration(calibration: Calibration, path, *, overwrite: bool = False)
     path = Path(path)
     check_figures(calibration, f"calibration for {path}")
     if (path / META).exists() and not overwrite:
-        raise FileExistsError(f"{path} already holds a calibration (pass overwrite=True)")
+        raise FileExistsError(f"{path} already holds a calibration (not replaced)")
     path.mkdir(parents=True, exist_ok=True)
     meta = {
         "format": FORMAT,

@@ -44,6 +44,15 @@ def run(args):
 
     if args.out is None and not args.store:
         raise UsageError("give --out CAL (a calibration folder) or --store (the gallery), or both")
+    if args.out is not None and not args.overwrite:  # before the work, and before --store
+        from pathlib import Path
+
+        from facebooth.booth._calibration_io import META
+
+        if (Path(args.out) / META).exists():
+            raise FileExistsError(
+                f"--out {args.out} already holds a calibration: use --overwrite to replace it"
+            )
     rig = load_rig(args.rig)
     fs = load_frameset(args.frameset, rig=rig)  # images of another size: refused by header
     cal, outline, frames = calibrate_rig(

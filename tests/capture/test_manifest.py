@@ -33,7 +33,7 @@ def test_rows_outside_the_folder_are_refused(tmp_path, row):
     (data / "link").symlink_to(shared / "w2")
     path = data / "m.csv"
     path.write_text(f"subject,session,path\ns1,0,{row.format(shared=shared)}\n")
-    with pytest.raises(ValueError, match=r"entry 0 path .* outside .*allow_outside"):
+    with pytest.raises(ValueError, match=r"entry 0 path .* outside .*--allow-outside DIR"):
         read_manifest(path)
 
 

@@ -190,8 +190,7 @@ def test_newest_first_and_delete(gallery):
 def test_not_found_errors(gallery):
     with pytest.raises(
         NotFoundError,
-        match=r"^no active descriptor model in the gallery: run `facebooth train` or enrol "
-        r"with --train$",
+        match=r"^no active descriptor model in the gallery: run `facebooth train --manifest FILE`$",
     ):
         gallery.active_model("descriptor")
     gallery.store_model("descriptor", "d", "1", {}, activate=False)
