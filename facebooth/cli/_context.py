@@ -22,19 +22,27 @@ def add_booth_flags(parser, *, rig: bool = True) -> None:
 
 
 def booth_from_args(args, *, need_models: bool = True, create: bool = False) -> Booth:
-    """The :class:`~facebooth.booth.Booth` that the options of :func:`add_booth_flags` name."""
+    """The :class:`~facebooth.booth.Booth` that the options of :func:`add_booth_flags` name.
+
+    Every booth command writes (events at least), so an older SQLite gallery is upgraded
+    on first use (see :func:`gallery_db.open_schema` for why a PostgreSQL one is not).
+    """
     return Booth(
         getattr(args, "db", None),
         rig=getattr(args, "rig", DEFAULT_RIG_NAME),
         booth_id=getattr(args, "booth_id", None),
         need_models=need_models,
         create=create,
+        migrate=True,
     )
 
 
-def add_walker_command(subparsers, name: str, *, help: str, description: str, func):
+def add_walker_command(
+    subparsers, name: str, *, help: str, description: str, func, epilog: str | None = None
+):
     """A command on one walker's frame set (``FRAMESET``) with the booth's options and ``--json``."""
     p = add_command(subparsers, name, func, help, description)
+    p.epilog = epilog
     p.add_argument("frameset", metavar="FRAMESET", help="frame-set folder of the walker")
     add_booth_flags(p)
     add_json_flag(p)
@@ -42,21 +50,44 @@ def add_walker_command(subparsers, name: str, *, help: str, description: str, fu
 
 
 def run_on_walker(args, service):
-    """``service(booth)`` on the booth the options name; a refused capture is an error."""
+    """``service(booth)`` on the booth the options name.
+
+    Raises
+    ------
+    CaptureRejected
+        The pipeline refused the walker's capture (a failure to acquire).
+    ValueError
+        The frame set is not of this booth's rig or calibration: the booth is set up
+        wrongly, and another pass of the walker would not help.
+    """
     with booth_from_args(args) as booth:
         try:
             return service(booth)
         except CaptureRejected as exc:
-            raise ValueError(f"capture refused: {exc}") from None
+            if exc.stage == "calibration":
+                raise ValueError(f"capture refused: {exc}") from None
+            raise
 
 
 def run_and_report(args, service, summary) -> int:
-    """Run ``service(booth)`` (see :func:`run_on_walker`), print its result; exit code.
+    """Run ``service(booth)`` (see :func:`run_on_walker`), print its result; the exit code.
 
-    A result the gallery refused to store is still printed, and kept in the outbox
-    (:class:`ResultNotStored`): exit 1 with the gallery's one-line error.
+    The exit code is the decision's (:data:`facebooth._errors.DECISION_EXIT_CODES`), also
+    in the JSON object as ``exit_code``. A refused capture prints its reason (with
+    ``--json``: ``decision`` ``"failure_to_acquire"``, ``stage``, ``reason``) and exits
+    :data:`~facebooth._errors.EXIT_FAILURE_TO_ACQUIRE`. A result the gallery refused to
+    store is still printed, and kept in the outbox (:class:`ResultNotStored`): exit 1
+    with the gallery's one-line error, as for any failure, since the booth's record of the
+    decision is missing.
     """
+    import sys
+
     from facebooth._command import emit
+    from facebooth._errors import (
+        DECISION_EXIT_CODES,
+        EXIT_FAILURE_TO_ACQUIRE,
+        FAILURE_TO_ACQUIRE,
+    )
     from facebooth.booth._outbox import ResultNotStored
     from facebooth.cli.outbox import report_not_stored
 
@@ -64,5 +95,20 @@ def run_and_report(args, service, summary) -> int:
         payload = run_on_walker(args, service)
     except ResultNotStored as exc:
         return report_not_stored(args, exc, summary(exc.payload))
-    emit(args, payload, summary(payload))
-    return 0
+    except CaptureRejected as exc:
+        line = f"capture refused: {exc}"
+        payload = {
+            "frameset": str(args.frameset),
+            "decision": FAILURE_TO_ACQUIRE,
+            "stage": exc.stage,
+            "reason": exc.reason,
+            "error": line,
+            "exit_code": EXIT_FAILURE_TO_ACQUIRE,
+        }
+        if getattr(args, "json", False):
+            emit(args, payload)
+        print(f"facebooth {args.command}: {line}", file=sys.stderr)
+        return EXIT_FAILURE_TO_ACQUIRE
+    code = DECISION_EXIT_CODES[payload["decision"]]
+    emit(args, {**payload, "exit_code": code}, summary(payload))
+    return code

@@ -37,6 +37,7 @@ COMMAND_MODULES = (
     "reconstruct",
     "gallery",
     "db",
+    "doctor",
     "encryption",
     "flatbed",
     "bench",
