@@ -4,7 +4,8 @@ Each booth subcommand is a module of :mod:`facebooth.cli` (the research commands
 :mod:`facebooth.bench` and :mod:`facebooth.evaluate`), each with ``register(subparsers)``,
 which adds its parser and sets ``func`` (called with the parsed namespace, returns an
 exit code or ``None``). Errors become one line on stderr: exit 2 for bad usage, 1 for
-failures; ``--debug`` shows the traceback. With ``--json`` the error is also printed on
+failures; ``--debug`` shows the traceback. ``identify`` and ``verify`` also exit with
+their decision (3 no match, 4 failure to acquire: :mod:`facebooth._errors`). With ``--json`` the error is also printed on
 stdout as one JSON object ``{"error": MESSAGE, "exit_code": N}``, so that a caller
 reading JSON always gets JSON.
 """

@@ -138,7 +138,7 @@ def test_every_hint_names_a_real_command_and_option(parser):
     "planted",
     [
         "run `facebooth train --manifest FILE --train` first",  # no such option of train
-        "run `facebooth gallery activate-model 3`",  # no such action of gallery
+        "run `facebooth gallery forget 3`",  # no such action of gallery
         "run 'facebooth calibrat SPHERE --store'",  # no such command
         "enrol with --train",  # no command has --train
         "facebooth train --manifest FILE --train",  # a hint built apart from its sentence
@@ -159,3 +159,17 @@ def test_a_planted_bad_hint_is_caught(parser, planted):
 )
 def test_real_hints_pass(parser, good):
     assert bad_hints(parser, [("good.py:1", good)]) == []
+
+
+def test_the_readme_shell_commands_are_real(parser):
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```sh\n(.*?)```", readme, flags=re.S)
+    lines = [
+        line.split(";")[0].strip()
+        for block in blocks
+        for line in block.splitlines()
+        if line.strip().startswith("facebooth ")
+    ]
+    assert len(lines) >= 8  # the workflow's commands were found
+    problems = [why for line in lines if (why := check_command(parser, line[len("facebooth ") :]))]
+    assert problems == []
