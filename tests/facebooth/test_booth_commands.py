@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from facebooth._errors import DECISION_EXIT_CODES
 from facebooth.cli._main import main
 
 
@@ -82,9 +83,10 @@ def test_identify_and_verify_store_events(booth_data, capsys):
     capsys.readouterr()
     # The enrolled capture itself as the probe: its own subject must come first, whatever the
     # (tiny) training population taught the descriptor.
-    assert main(["identify", _walker(root, 6, 0), "--db", db, "--top", "3", "--json"]) == 0
+    code = main(["identify", _walker(root, 6, 0), "--db", db, "--top", "3", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert out["decision"] in ("known", "unknown") and len(out["candidates"]) == 3
+    assert code == DECISION_EXIT_CODES[out["decision"]]
     assert out["candidates"][0]["subject"] == "s0006"
     scores = [c["score"] for c in out["candidates"]]
     assert scores == sorted(scores, reverse=True)
@@ -146,6 +148,7 @@ def test_erasure_removes_the_subject(booth_data, capsys):
     root, db = booth_data
     assert main(["gallery", "delete", "s0007", "--db", db, "--yes"]) == 0
     capsys.readouterr()
-    assert main(["identify", _walker(root, 7, 0), "--db", db, "--json"]) == 0
+    code = main(["identify", _walker(root, 7, 0), "--db", db, "--json"])
     out = json.loads(capsys.readouterr().out)
+    assert code == DECISION_EXIT_CODES[out["decision"]]  # a decision, not a failure
     assert out["candidates"] and all(c["subject"] != "s0007" for c in out["candidates"])
