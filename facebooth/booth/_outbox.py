@@ -1,10 +1,15 @@
-"""The outbox: identify and verify results kept when the gallery could not store them.
+"""The outbox: identify, verify and failed-capture events kept when the gallery could not
+store them.
 
 When the gallery's write of an identify or verify event finally fails (busy, read-only,
 unreachable), the result is not lost: :class:`~facebooth.booth.Booth` writes it to an
 outbox folder, one JSON file per result, and raises :class:`ResultNotStored` (which
-carries the result, so that the caller can still show it). :func:`replay_outbox` stores
-the kept results once the gallery is back.
+carries the result, so that the caller can still show it). A refused frame set's
+failed-capture event goes there the same way, and the refusal is still raised
+(:class:`~facebooth.booth.CaptureRejected`, whose ``kept`` names the file). Files hold
+what the event would have held in plaintext (candidates, a failed capture's source path
+and reason): they are the owner's only. :func:`replay_outbox` stores the kept events once
+the gallery is back.
 
 Each file is named ``CAPTURE_HASH-ATTEMPT_ID.json`` (the frame set's content hash and a
 random id of the attempt), written atomically (a temporary file renamed into place) and
@@ -15,7 +20,8 @@ holds::
      "kept_at": ..., "gallery": ..., "reason": ..., "event": {...}, "result": {...}}
 
 ``event`` is what would have been stored (the arguments of the gallery's
-``record_identification`` / ``record_verification``, with the attempt's time);
+``record_identification`` / ``record_verification`` / ``record_failed_capture``, with the
+attempt's time);
 ``result`` is what the command printed.
 
 A replay claims each file by renaming it to ``*.storing`` before the write and removes it
@@ -51,7 +57,6 @@ KEPT_SUFFIX = ".json"
 CLAIMED_SUFFIX = ".storing"
 LOCK_FILE = ".replay.lock"
 _NAME = re.compile(r"[0-9a-f]{1,128}-[0-9a-f]{32}")
-_FIRST_PAGE = 256
 
 
 class ResultNotStored(RuntimeError):
@@ -93,7 +98,7 @@ class KeptResult:
         Its file.
     attempt_id : str
         The random id of the attempt (32 hex digits).
-    kind : {"identify", "verify"}
+    kind : {"identify", "verify", "failed_capture"}
     capture_hash : str
         Content hash of the probe frame set.
     occurred_at : datetime.datetime
@@ -302,7 +307,7 @@ def _read_entry(path: Path, *, claimed: bool) -> KeptResult:
     event = doc.get("event")
     kind = event.get("kind") if isinstance(event, dict) else None
     if kind not in EVENT_FIELDS or set(event) != set(EVENT_FIELDS[kind]):
-        raise ValueError("its 'event' is not an identify or verify event")
+        raise ValueError("its 'event' is not an identify, verify or failed-capture event")
     capture_hash, attempt_id = stem.split("-")
     if event.get("capture_hash") != capture_hash or doc.get("attempt_id") != attempt_id:
         raise ValueError("its name does not match its capture hash and attempt id")
@@ -330,23 +335,16 @@ def _read_entry(path: Path, *, claimed: bool) -> KeptResult:
 def _stored_event(gallery, entry: KeptResult) -> int | None:
     """The id of ``entry``'s event if the gallery holds it (same kind, hash and time).
 
-    Reads the events of its kind newest first, in growing pages, back to its time: only
-    for a file a replay claimed and did not finish.
+    One look-up by capture hash (indexed): only for a file a replay claimed and did not
+    finish.
     """
-    limit = _FIRST_PAGE
-    while True:
-        events = gallery.events(kind=entry.kind, limit=limit)
-        for e in events:
-            when = e.occurred_at if e.occurred_at.tzinfo else e.occurred_at.replace(tzinfo=dt.UTC)
-            if e.capture_hash == entry.capture_hash and when == entry.occurred_at:
-                return e.id
-        if len(events) < limit:
-            return None
-        oldest = events[-1].occurred_at
-        oldest = oldest if oldest.tzinfo else oldest.replace(tzinfo=dt.UTC)
-        if oldest < entry.occurred_at:
-            return None
-        limit *= 2
+    events = gallery.events(
+        kind=entry.kind, capture_hash=entry.capture_hash, since=entry.occurred_at, limit=None
+    )
+    for e in events:
+        if e.occurred_at == entry.occurred_at:
+            return e.id
+    return None
 
 
 @contextlib.contextmanager
