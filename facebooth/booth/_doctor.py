@@ -17,8 +17,6 @@ WARN = "WARN"
 
 # The keys under which a stored threshold may keep its support (training writes them
 # beside ``value`` and ``target_fmr`` when it measured them).
-NONMATED_KEYS = ("n_nonmated", "nonmated_comparisons")
-INTERVAL_KEYS = ("interval", "bootstrap_interval")
 
 
 @dataclass(frozen=True)
@@ -227,13 +225,17 @@ def model_report(gallery) -> dict:
     Returns
     -------
     dict
-        ``source`` (``"gallery"``, or None when there are none), ``template_version``
-        (what templates and the threshold are keyed by; None without a descriptor) and,
-        for ``"descriptor"`` and ``"matcher"``, None or a dict with ``id``, ``name``,
-        ``version``, ``created_at`` and ``people`` (how many people it was fitted on,
-        when stored).
+        ``source`` (``"gallery"``; ``"shipped"`` when the gallery has none of its own
+        and the booth identifies with the model shipped with facebooth; None when that
+        is missing too), ``template_version`` (what templates and the threshold are
+        keyed by) and, for ``"descriptor"`` and ``"matcher"``, None or a dict with
+        ``id``, ``name``, ``version``, ``created_at`` and ``people`` (how many people it
+        was fitted on, when stored). A shipped model adds ``shipped`` (its header's
+        threshold, target FMR and support).
     """
     active = {m.kind: m for m in gallery.models() if m.active}
+    if not active:
+        return _shipped_report()
 
     def describe(info):
         if info is None:
@@ -259,7 +261,58 @@ def model_report(gallery) -> dict:
     }
 
 
+def _shipped_report() -> dict:
+    from facebooth.booth._shipped import load_shipped_models, shipped_model_header
+
+    try:
+        models = load_shipped_models()
+        header = shipped_model_header()
+    except ValueError:
+        return {"source": None, "template_version": None, "descriptor": None, "matcher": None}
+    made = header["provenance"].get("synthetic_booth", {})
+
+    def describe(kind, name, version):
+        return {
+            "id": None,
+            "name": name,
+            "version": version,
+            "created_at": None,
+            "people": made.get("people"),
+        }
+
+    support = {k: v for k, v in header["support"].items() if k != "calibration"}
+    return {
+        "source": "shipped",
+        "template_version": models.template_version,
+        "descriptor": describe("descriptor", "normal-map", header["descriptor"]["version"]),
+        "matcher": describe("matcher", header["matcher"]["name"], header["matcher"]["kind"]),
+        "shipped": {
+            "name": header["name"],
+            "threshold": header["threshold"],
+            "target_fmr": header["target_fmr"],
+            "support": support,
+        },
+    }
+
+
 def _model_checks(models: dict, db: str) -> list[Check]:
+    if models["source"] == "shipped":
+        info = models["descriptor"]
+        text = (
+            f"none of the gallery's own: the shipped model {models['shipped']['name']} "
+            f"(trained on {info['people']} synthetic people); facebooth train adapts it to "
+            "your own population"
+        )
+        return [
+            Check("descriptor", OK, text, None, {"descriptor": info}),
+            Check(
+                "matcher",
+                OK,
+                f"{models['matcher']['name']} of the shipped model",
+                None,
+                {"matcher": models["matcher"]},
+            ),
+        ]
     checks = []
     for kind in ("descriptor", "matcher"):
         info = models[kind]
@@ -287,6 +340,11 @@ def _threshold_check(gallery, models: dict, db: str) -> Check:
     from gallery_db import NotFoundError
 
     version = models["template_version"]
+    if models["source"] == "shipped":
+        shipped = models["shipped"]
+        return _support_check(
+            shipped["threshold"], shipped["target_fmr"], shipped["support"], db, "shipped"
+        )
     if version is None:
         return Check(
             "threshold",
@@ -303,11 +361,24 @@ def _threshold_check(gallery, models: dict, db: str) -> Check:
             f"no threshold for templates {version}",
             f"facebooth train --manifest FILE {db}",
         )
-    value, fmr = stored.get("value"), stored.get("target_fmr")
-    nonmated = next((stored[k] for k in NONMATED_KEYS if stored.get(k) is not None), None)
-    interval = next((stored[k] for k in INTERVAL_KEYS if stored.get(k) is not None), None)
-    data = {"threshold": value, "target_fmr": fmr, "n_nonmated": nonmated, "interval": interval}
+    return _support_check(
+        stored.get("value"), stored.get("target_fmr"), stored.get("support"), db, "gallery"
+    )
+
+
+def _support_check(value, fmr, support, db: str, source: str) -> Check:
+    support = support or {}
+    nonmated, interval = support.get("n_nonmated"), support.get("interval")
+    data = {
+        "threshold": value,
+        "target_fmr": fmr,
+        "n_nonmated": nonmated,
+        "interval": interval,
+        "source": source,
+    }
     text = f"{value:.4f}" + (f" at FMR {fmr:g}" if fmr is not None else "")
+    if source == "shipped":
+        text += " (the shipped model's)"
     if nonmated is None or interval is None:
         return Check(
             "threshold",

@@ -244,6 +244,8 @@ def train_models(
     if matcher not in MATCHERS:
         raise ValueError(f"matcher must be one of {sorted(MATCHERS)}; got {matcher!r}")
     labels = np.asarray([str(v) for v in labels])
+    if require_support:  # refuse before the work what the held-out people cannot support
+        check_training_plan(labels, holdout=holdout, target_fmr=target_fmr, seed=seed)
     people = check_population(labels, minimum=4 if not require_support else MIN_TRAIN_PEOPLE)
     held = holdout_people(people, holdout, seed)
     fit_idx = [i for i, y in enumerate(labels) if y not in held]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from capture import DEFAULT_RIG_NAME
-from facebooth._command import add_command, add_json_flag
+from facebooth._command import add_command, add_json_flag, float_in
 from facebooth.booth._booth import Booth
 from facebooth.booth._walker import CaptureRejected
 from facebooth.cli._db import add_db_flag
@@ -34,6 +34,28 @@ def booth_from_args(args, *, need_models: bool = True, create: bool = False) -> 
         need_models=need_models,
         create=create,
         migrate=True,
+        threshold=getattr(args, "threshold", None),
+        threshold_fmr=getattr(args, "threshold_fmr", None),
+    )
+
+
+def add_threshold_flags(parser) -> None:
+    """``--threshold-fmr RATE`` or ``--threshold SCORE``: decide at another operating point."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--threshold-fmr",
+        type=float_in(0, 1, lo_open=True, hi_open=True),
+        default=None,
+        metavar="RATE",
+        help="decide at the threshold for this false-match rate, from the models' score "
+        "calibration (refused below what their non-mated comparisons support)",
+    )
+    group.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        metavar="SCORE",
+        help="decide at this score (default: the models' stored threshold)",
     )
 
 
@@ -45,6 +67,7 @@ def add_walker_command(
     p.epilog = epilog
     p.add_argument("frameset", metavar="FRAMESET", help="frame-set folder of the walker")
     add_booth_flags(p)
+    add_threshold_flags(p)
     add_json_flag(p)
     return p
 

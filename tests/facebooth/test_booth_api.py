@@ -12,7 +12,7 @@ from facebooth.booth._synthesis import write_synthetic_booth
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """A gallery with the rig's calibration and models trained on s0000..s0004."""
+    """A gallery with the rig's calibration only: the shipped model identifies."""
     root = tmp_path_factory.mktemp("api")
     data = write_synthetic_booth(root / "data", subjects=7, sessions=2, seed=7)
     entries = read_manifest(data["manifest"])
@@ -21,10 +21,6 @@ def trained(tmp_path_factory):
     calibration, _, _ = calibrate_rig(load_frameset(data["calibration"]), rig, table_size=4000)
     with Booth(db, rig=rig, need_models=False, create=True) as booth:
         booth.store_calibration(calibration)
-        train = [e for e in entries if int(e.subject[1:]) < 5]
-        models, labels, refused = booth.train(train, holdout=0.4, progress=list)
-    assert refused == [] and sorted(set(labels)) == [f"s{i:04d}" for i in range(5)]
-    assert models.descriptor_id is not None and models.matcher_id is not None
     walkers = {(e.subject, e.session): e.path for e in entries}
     return db, walkers
 
@@ -56,13 +52,49 @@ def test_enrol_then_identify_and_verify(trained):
         assert event.id == found.search.event_id and event.booth_id == "api-booth"
         assert [c.subject for c in event.candidates] == ["s0005", "s0006"]
         payload = found.to_dict()
-        assert payload["candidates"][0] == {"subject": "s0005", "score": best.score}
+        assert payload["candidates"][0]["subject"] == "s0005"
+        assert payload["candidates"][0]["score"] == best.score
+        # the estimated false-match rate of a threshold at the score, from the calibration
+        fmr = payload["candidates"][0]["estimated_fmr"]
+        assert fmr == pytest.approx(booth.models.estimated_fmr(best.score))
+        assert payload["model"]["source"] == "shipped"
+        assert payload["margin"] == pytest.approx(best.score - found.search.threshold)
         assert payload["crop_method"] in ("haar", "bright")
 
         claim = booth.verify("s0006", walkers["s0006", "0"])  # the enrolled capture itself
         other = booth.verify("s0006", walkers["s0005", "1"])
     assert claim["score"] > other["score"]
     assert claim["decision"] == ("accept" if claim["score"] >= claim["threshold"] else "reject")
+
+
+def test_training_too_few_people_is_refused_before_reconstruction(trained, monkeypatch):
+    db, walkers = trained
+    from capture import ManifestEntry
+
+    entries = [
+        ManifestEntry(f"s{p:04d}", str(k), walkers[f"s{p:04d}", str(k)])
+        for p in range(5)
+        for k in "01"
+    ]
+
+    def no_reconstruction(*args, **kwargs):
+        raise AssertionError("a frame set was reconstructed")
+
+    monkeypatch.setattr(Booth, "reconstruct", no_reconstruction)
+    with Booth(db, need_models=False) as booth:
+        with pytest.raises(ValueError, match="at least 10 people .* got 5 people"):
+            booth.train(entries)
+
+
+def test_decisions_at_a_chosen_false_match_rate(trained):
+    db, walkers = trained
+    with Booth(db) as stored, Booth(db, threshold_fmr=1e-2) as looser:
+        assert looser.models.threshold < stored.models.threshold
+        assert looser.models.target_fmr == 1e-2
+    with pytest.raises(ValueError, match="non-mated comparisons support"):
+        Booth(db, threshold_fmr=1e-9)
+    with pytest.raises(ValueError, match="threshold or threshold_fmr, not both"):
+        Booth(db, threshold=0.5, threshold_fmr=1e-3)
 
 
 def test_a_frame_set_of_another_rig_is_refused_and_recorded(trained, tmp_path):

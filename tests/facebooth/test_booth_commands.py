@@ -56,20 +56,10 @@ def booth_data(tmp_path_factory):
         )
         == 0
     )
-    assert (
-        main(
-            [
-                "train",
-                "--manifest",
-                str(root / "data" / "train.csv"),
-                "--db",
-                db,
-                "--holdout",
-                "0.4",
-            ]
-        )
-        == 0
-    )
+    # No site training: a calibration is all a new booth needs; the shipped model identifies.
+    # Training on these 5 people is refused before any reconstruction (too few people).
+    train = ["train", "--manifest", str(root / "data" / "train.csv"), "--db", db]
+    assert main([*train, "--holdout", "0.4"]) == 1
     assert main(["enroll", "--manifest", str(root / "data" / "enrol.csv"), "--db", db]) == 0
     return root, db
 
@@ -81,8 +71,7 @@ def _walker(root, subject, session):
 def test_identify_and_verify_store_events(booth_data, capsys):
     root, db = booth_data
     capsys.readouterr()
-    # The enrolled capture itself as the probe: its own subject must come first, whatever the
-    # (tiny) training population taught the descriptor.
+    # The enrolled capture itself as the probe: its own subject must come first.
     code = main(["identify", _walker(root, 6, 0), "--db", db, "--top", "3", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert out["decision"] in ("known", "unknown") and len(out["candidates"]) == 3

@@ -18,7 +18,7 @@ RIG = "photoface-default"
 
 @pytest.fixture(scope="module")
 def booth(tmp_path_factory):
-    """6 synthetic people x 2 sessions; trained on s0000-s0004; s0005 enrolled (session 0)."""
+    """6 synthetic people x 2 sessions; the shipped model; s0005 enrolled (session 0)."""
     root = tmp_path_factory.mktemp("hardening")
     data = root / "data"
     synth = ["synth", "--subjects", "6", "--sessions", "2", "--seed", "3", "--out", str(data)]
@@ -29,8 +29,6 @@ def booth(tmp_path_factory):
     sphere = str(data / "calibration" / "sphere")
     calibrate = ["calibrate", sphere, "--rig", RIG, "--store", "--db", db, "--table-size", "4000"]
     assert main([*calibrate, "--out", str(root / "cal")]) == 0
-    train = ["train", "--manifest", str(data / "train.csv"), "--db", db, "--holdout", "0.4"]
-    assert main(train) == 0
     assert main(["enroll", "--subject", "s0005", _walker(data, 5, 0), "--db", db]) == 0
     return root, data, db
 
@@ -304,4 +302,4 @@ def test_train_checks_its_population_before_reconstructing(booth, capsys, monkey
     capsys.readouterr()
     assert main(["train", "--manifest", str(manifest), "--db", db]) == 1
     err = capsys.readouterr().err
-    assert "at least 4 people" in err and "got 3 people" in err
+    assert "at least 10 people" in err and "got 3 people" in err

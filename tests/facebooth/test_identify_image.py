@@ -100,9 +100,7 @@ def enrolled(tmp_path_factory):
     sphere = str(data / "calibration" / "sphere")
     cal = ["calibrate", sphere, "--rig", "photoface-default", "--store", "--db", db]
     assert main([*cal, "--table-size", "4000"]) == 0
-    manifest = data / "manifest.csv"
-    assert main(["train", "--manifest", str(manifest), "--db", db, "--holdout", "0"]) == 0
-    for s in range(3):  # s0000..s0002 are enrolled; s0003 trained the models but is not
+    for s in range(3):  # s0000..s0002 are enrolled (the shipped model); s0003 is not
         walker = data / "walkers" / f"s{s:04d}" / "session0"
         assert main(["enroll", "--subject", f"s{s:04d}", str(walker), "--db", db]) == 0
     return root, db

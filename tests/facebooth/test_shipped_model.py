@@ -54,7 +54,8 @@ def population(people, sessions, seed=0, noise=0.15):
         for _ in range(sessions):
             h = base + identity + np.tensordot(rng.normal(0, noise, 24), modes, axes=1)
             h = h + rng.normal(0, 0.05, (G, G))  # sensor noise: no face is exactly low-rank
-            faces.append(_face(h, 0.5 + 0.02 * identity))
+            albedo = 0.5 + 0.02 * identity + rng.normal(0, 0.01, (G, G))
+            faces.append(_face(h, albedo))
             labels.append(f"p{p:03d}")
     return faces, labels
 
@@ -98,7 +99,7 @@ def test_training_plans_are_checked_before_any_work():
 
 def test_research_training_without_support_says_so():
     faces, labels = population(12, 2, seed=1)
-    with pytest.raises(ValueError, match="non-mated comparisons support"):
+    with pytest.raises(ValueError, match="needs at least 3000 non-mated comparisons"):
         _services.train_models(faces, labels, target_fmr=1e-3, n_boot=5)
     models = _services.train_models(faces, labels, target_fmr=1e-3, require_support=False)
     assert models.support is None and models.estimated_fmr(0.5) is None

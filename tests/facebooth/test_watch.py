@@ -54,7 +54,9 @@ def booth_root(tmp_path_factory):
                 face = dataclasses.replace(faces[person % 2], normals=n.astype(np.float32))
                 population.append(face)
                 labels.append(f"t{person}")
-        models = _services.train_models(population, labels, matcher="cosine", holdout=0.25)
+        models = _services.train_models(
+            population, labels, matcher="cosine", holdout=0.25, require_support=False
+        )
         models = _services.store_models(booth.gallery, models)
         # s0000 enrolled from the capture reconstructed above (Booth.enrol would redo it).
         c = captures[0]

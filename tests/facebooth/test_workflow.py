@@ -62,7 +62,9 @@ def booth_root(tmp_path_factory):
                 n = n / np.linalg.norm(n, axis=-1, keepdims=True)
                 population.append(dataclasses.replace(faces[person % 2], normals=n))
                 labels.append(f"t{person}")
-        models = _services.train_models(population, labels, matcher="cosine", holdout=0.25)
+        models = _services.train_models(
+            population, labels, matcher="cosine", holdout=0.25, require_support=False
+        )
         models = _services.store_models(booth.gallery, models)
         vectors = [
             _services.face_vector(c.reconstruction, models, aligned=c.aligned) for c in captures
@@ -177,7 +179,10 @@ def test_doctor_on_a_fresh_gallery_names_calibrate_store(tmp_path, capsys):
     assert calibration["status"] == "MISSING"
     assert calibration["todo"].startswith(f"facebooth calibrate SPHERE_FRAMESET --rig {RIG} ")
     assert "--store" in calibration["todo"] and db in calibration["todo"]
-    assert checks["descriptor"]["status"] == "MISSING"
+    # no models of its own: the shipped one, with the support of its threshold
+    assert checks["descriptor"]["status"] == "OK" and "shipped" in checks["descriptor"]["detail"]
+    assert checks["threshold"]["status"] == "OK" and checks["threshold"]["source"] == "shipped"
+    assert checks["threshold"]["n_nonmated"] * checks["threshold"]["target_fmr"] >= 3
     # the text: one line per check, the next command in the MISSING ones
     code, out, _ = _run(capsys, ["doctor", "--db", db])
     lines = out.splitlines()
@@ -196,8 +201,8 @@ def test_doctor_on_a_calibrated_gallery(booth_root, tmp_path, capsys):
     code, _, checks = _doctor(capsys, only_calibrated)
     assert checks["calibration"]["status"] == "OK"
     assert len(checks["calibration"]["fit_residuals"]) == 4
-    assert code == 1 and checks["descriptor"]["status"] == "MISSING"
-    assert checks["descriptor"]["todo"].startswith("facebooth train --manifest FILE")
+    # a calibration is all a booth needs on its first day: the shipped model identifies
+    assert code == 0 and checks["descriptor"]["status"] == "OK"
     db = _copy(booth_root / "gallery.sqlite", tmp_path / "gallery.sqlite")
     code, report, checks = _doctor(capsys, db, "--outbox", str(tmp_path / "outbox"))
     assert code == 0 and report["can_identify"]
