@@ -14,11 +14,15 @@ SQLite by default, PostgreSQL for several booths.
   :class:`EncryptionStatus`, :class:`KeyFileCreatedWarning` (a new gallery's key file:
   where it is, back it up), :func:`key_file`, :func:`key_dir`, :func:`write_key_file`,
   :func:`env_master_key`, :func:`read_key_file`.
+- The service's API keys and audit log: :data:`API_ROLES`, :class:`ApiKeyInfo`,
+  :class:`CreatedApiKey`, :class:`AuditRecord`, :class:`ApiKeyError` (a key refused).
 - Errors: :class:`GalleryError` and its subclasses; :class:`GalleryBusyError` (a write
   still blocked after its retries) and :class:`GalleryUnavailableError` (the database
   cannot be reached or written) carry one-line messages without SQL.
 """
 
+from gallery_db._api_keys import API_ROLES, ApiKeyError, ApiKeyInfo, CreatedApiKey
+from gallery_db._audit import AuditRecord
 from gallery_db._encryption import EncryptionStatus
 from gallery_db._engine import (
     DEFAULT_DB,
@@ -77,9 +81,14 @@ from gallery_db._records import (
 from gallery_db._repository import Gallery
 
 __all__ = [
+    "API_ROLES",
+    "ApiKeyError",
+    "ApiKeyInfo",
+    "AuditRecord",
     "CalibrationInfo",
     "CaptureData",
     "CaptureInfo",
+    "CreatedApiKey",
     "DEFAULT_DB",
     "DuplicateCaptureError",
     "DuplicateSubjectError",

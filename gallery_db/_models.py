@@ -20,6 +20,10 @@ The tables (Alembic revisions in :mod:`gallery_db.migrations` create them):
   the master key's id).
 - ``data_key``: each subject's data key (and the gallery's index key, of no subject),
   wrapped under the master key (see :mod:`gallery_db._keys`). Erasure deletes it.
+- ``api_key``: the service's API keys (:mod:`gallery_db._api_keys`): a public key id for
+  look-up, the argon2id hash of the secret, a role, a name, revocation.
+- ``audit``: who read which biometric data (or erased whom), when (:mod:`gallery_db._audit`);
+  the subject by its external id, so that the record outlives an erasure.
 
 Biometric and personal values are stored sealed (AES-GCM under the subject's data key):
 ``template.data``, ``subject.sealed_name`` (``display_name`` stays NULL) and
@@ -331,3 +335,31 @@ class DataKey(Base):
     master_key_id: Mapped[str] = mapped_column(String(32))
     wrapped: Mapped[bytes] = mapped_column(LargeBinary)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+
+
+class ApiKey(Base):
+    """An API key of the service: the secret only as its argon2id hash."""
+
+    __tablename__ = "api_key"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    key_id: Mapped[str] = mapped_column(String(32), unique=True)
+    name: Mapped[str] = mapped_column(String(64))
+    role: Mapped[str] = mapped_column(String(16))
+    secret_hash: Mapped[str] = mapped_column(String(256))
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+    revoked_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+
+
+class AuditEntry(Base):
+    """One read of biometric data (or one erasure) by an API key."""
+
+    __tablename__ = "audit"
+    __table_args__ = (Index("ix_audit_occurred_at", "occurred_at"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    occurred_at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+    key_id: Mapped[str | None] = mapped_column(String(32), index=True)
+    subject_id: Mapped[str | None] = mapped_column(String(128), index=True)
+    capture_id: Mapped[int | None] = mapped_column(Integer)
+    what: Mapped[str] = mapped_column(String(64))

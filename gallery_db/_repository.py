@@ -10,7 +10,8 @@ It is composed of one class per concept, each in its own module and each a
 and :class:`~gallery_db._trained_models.Models` (both named arrays with one active per
 key, :mod:`gallery_db._named_arrays`), :class:`~gallery_db._events.Events` and
 :class:`~gallery_db._settings.Settings` and :class:`~gallery_db._encryption.Encryption`
-(what is sealed, key rotation). Inheritance rather than delegation: every
+(what is sealed, key rotation), :class:`~gallery_db._api_keys.ApiKeys` and
+:class:`~gallery_db._audit.Audit` (the service's keys and audit log). Inheritance rather than delegation: every
 public method keeps its name, signature and docstring on :class:`Gallery` without a
 forwarding copy of each, and the parts share one engine and one session factory.
 """
@@ -21,6 +22,8 @@ from types import MappingProxyType
 
 from sqlalchemy import func, select
 
+from gallery_db._api_keys import ApiKeys
+from gallery_db._audit import Audit
 from gallery_db._calibrations import Calibrations
 from gallery_db._encryption import Encryption
 from gallery_db._events import Events
@@ -31,7 +34,7 @@ from gallery_db._subjects import Subjects
 from gallery_db._trained_models import Models
 
 
-class Gallery(Subjects, Calibrations, Models, Events, Settings, Encryption):
+class Gallery(Subjects, Calibrations, Models, Events, Settings, Encryption, ApiKeys, Audit):
     """The gallery store: subjects, captures, templates, calibrations, models, events, settings.
 
     Parameters
