@@ -38,6 +38,8 @@ COMMAND_MODULES = (
     "gallery",
     "db",
     "encryption",
+    "serve",
+    "keys",
     "flatbed",
     "bench",
     "eval",
