@@ -67,18 +67,29 @@ class BodyLimit:
                 return await _answer(
                     send, ApiError(400, "bad_request", "Content-Length is not a number", "body")
                 )
-        seen = 0
+        seen, exceeded, answered = 0, False, False
 
         async def limited():
-            nonlocal seen
+            nonlocal seen, exceeded
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
+                    exceeded = True
                     raise too_large
             return message
 
-        return await self.app(scope, limited, send)
+        async def sending(message):
+            # A parser that met the limit may turn the error into its own (FastAPI's form
+            # parser answers 400): once the limit was passed, the answer is this 413.
+            nonlocal answered
+            if not exceeded:
+                return await send(message)
+            if not answered:
+                answered = True
+                await _answer(send, too_large)
+
+        return await self.app(scope, limited, sending)
 
 
 async def _answer(send, error: ApiError) -> None:

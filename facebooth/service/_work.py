@@ -18,6 +18,7 @@ import copy
 import io
 import multiprocessing
 import os
+import secrets
 import tempfile
 import time
 from pathlib import Path
@@ -128,7 +129,8 @@ class Engine:
                     booth_id=booth_id,
                     extra_templates=(cone_template_data(capture.aligned),),
                 )
-                path = gallery.file_path(subject, f"reconstruction-{data.content_hash[:24]}.npz")
+                # a random name: a duplicate capture must not collide with the stored file
+                path = gallery.file_path(subject, f"reconstruction-{secrets.token_hex(12)}.npz")
                 _write_reconstruction(path, capture.reconstruction)
                 written.append(path)
                 captures.append(_with_file(data, path))
