@@ -69,12 +69,16 @@ def _service(request: Request):
     return request.app.state.service
 
 
-def _check_subject(value: str, field: str = "subject") -> str:
+def _check_subject(value: str, field: str = "subject", *, lookup: bool = False) -> str:
+    """A subject id checked as the gallery does: 422 when it is an argument, 404 when it is
+    looked up (``lookup``: an id the gallery would refuse names no subject)."""
     from gallery_db._store import check_subject_id
 
     try:
         return check_subject_id(value)
     except ValueError as exc:
+        if lookup:
+            raise ApiError(404, "unknown_subject", f"no subject {value!r} in the gallery") from None
         raise ApiError(422, "invalid", str(exc), field) from None
 
 
@@ -167,7 +171,7 @@ async def post_verify(
 async def post_identify_image(
     request: Request,
     who: Annotated[Caller, _roles("POST", "/v1/identify-image")],
-    image: Annotated[UploadFile | None, File(description="grey PNG, PGM or TIFF")] = None,
+    image: Annotated[UploadFile, File(description="grey PNG, PGM or TIFF")],
     top: Top = 5,
     encoding: Annotated[Literal["linear", "srgb"], Query()] = "linear",
 ):
@@ -263,7 +267,7 @@ def get_subject(
     who: Annotated[Caller, _roles("GET", "/v1/subjects/{subject_id}")],
 ):
     gallery = _service(request).gallery
-    _check_subject(subject_id, "subject_id")
+    _check_subject(subject_id, "subject_id", lookup=True)
     info = gallery.subject(subject_id)
     captures = [
         {
@@ -294,7 +298,7 @@ def delete_subject(
     from facebooth._command import jsonable
 
     gallery = _service(request).gallery
-    _check_subject(subject_id, "subject_id")
+    _check_subject(subject_id, "subject_id", lookup=True)
     report = gallery.delete_subject(subject_id)
     gallery.record_audit("erase", key_id=who.key_id, subject_id=subject_id)
     return jsonable(report)
@@ -316,7 +320,7 @@ async def get_rendering(
     ],
 ):
     service = _service(request)
-    _check_subject(subject_id, "subject_id")
+    _check_subject(subject_id, "subject_id", lookup=True)
     gallery = service.gallery
     loop = asyncio.get_running_loop()
     info = await loop.run_in_executor(None, gallery.capture, capture_id)
@@ -474,7 +478,7 @@ def list_audit(
     limit: Limit = 50,
 ):
     if subject is not None:
-        _check_subject(subject)
+        _check_subject(subject, lookup=True)
     rows = _service(request).gallery.audit_log(
         subject_id=subject, key_id=key, since=_aware(since), offset=offset, limit=limit
     )
