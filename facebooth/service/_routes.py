@@ -406,7 +406,9 @@ def list_events(
     limit: Limit = 50,
 ):
     booth = _booth_filter(who, booth)
-    found = _events(_service(request).gallery, kind, booth, _aware(since))
+    # without a booth or time filter the page is the newest offset + limit of the kind
+    enough = offset + limit if booth is None and since is None else None
+    found = _events(_service(request).gallery, kind, booth, _aware(since), limit=enough)
     return {
         "offset": offset,
         "limit": limit,

@@ -87,7 +87,10 @@ class Engine:
         booth = self._booth(booth_id)
         capture = booth.reconstruct(folder)
         started = time.perf_counter()
-        found = booth.search(capture, top_k=top_k)
+        try:
+            found = booth.search(capture, top_k=top_k)
+        except ValueError as exc:  # nobody enrolled for the active descriptor yet
+            raise ApiError(409, "no_templates", str(exc)) from None
         timings = dict(capture.reconstruction.timings)
         timings["search"] = time.perf_counter() - started
         return {
