@@ -89,6 +89,12 @@ def create_app(
         except BaseException:
             gallery.close()
             raise
+        try:
+            await pool.start()
+        except BaseException:
+            pool.close()
+            gallery.close()
+            raise
         pools.append(pool)
         metrics.workers.set(pool.size)
         app.state.service = Service(gallery, rig, pool, metrics)

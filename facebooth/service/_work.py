@@ -82,6 +82,10 @@ class Engine:
         return booth
 
     # -- jobs ------------------------------------------------------------------------------
+    def ready(self) -> str:
+        """``"ready"``, or why the booth's jobs are refused."""
+        return "ready" if self.booth is not None else self.problem
+
     def identify(self, folder, booth_id, top_k) -> dict:
         """Reconstruct the frame set in ``folder`` and search the gallery (event stored)."""
         booth = self._booth(booth_id)
@@ -321,6 +325,14 @@ class Workers:
             return await loop.run_in_executor(self._pool, *call)
         finally:
             self.pending -= 1
+
+    async def start(self) -> list[str]:
+        """Start every worker now and load its booth (a process pool starts its processes
+        on demand: without this the first walkers would wait for the loading); what each
+        worker's :meth:`Engine.ready` says."""
+        if self.kind == "thread":
+            return [self.engine.ready()]
+        return list(await asyncio.gather(*(self.run("ready") for _ in range(self.size))))
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
