@@ -40,6 +40,8 @@ COMMAND_MODULES = (
     "db",
     "doctor",
     "encryption",
+    "serve",
+    "keys",
     "flatbed",
     "bench",
     "eval",
