@@ -1,17 +1,17 @@
 """The service's API keys (argon2id hashes, roles, revocation) and its audit log.
 
-Two new tables and nothing else, so that this revision does not depend on what other
-revisions change (see :mod:`gallery_db._api_keys` and :mod:`gallery_db._audit`).
+Two new tables and nothing else (see :mod:`gallery_db._api_keys` and
+:mod:`gallery_db._audit`).
 
-Revision ID: 0006
-Revises: 0004
+Revision ID: 0007
+Revises: 0006
 """
 
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0006"
-down_revision = "0004"
+revision = "0007"
+down_revision = "0006"
 branch_labels = None
 depends_on = None
 
