@@ -36,7 +36,7 @@ def locked(tmp_path, monkeypatch):
     monkeypatch.setattr(
         booth_module,
         "open_gallery",
-        lambda url=None, create=False: Gallery(url, busy_timeout=0.2, write_tries=2),
+        lambda url=None, create=False, migrate=False: Gallery(url, busy_timeout=0.2, write_tries=2),
     )
     other = sqlite3.connect(db, isolation_level=None)
     other.execute("BEGIN IMMEDIATE")
