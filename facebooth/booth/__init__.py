@@ -5,24 +5,15 @@ verification, identification from a photo, the demo and synthesis. No argparse, 
 active models, and the booth's services as methods.
 """
 
-from facebooth.booth._booth import (
-    Booth,
-    BoothCapture,
-    Enrolment,
-    WalkerIdentification,
-    open_gallery,
-)
-from facebooth.booth._inbox import InboxWatcher
-from facebooth.booth._walker import CaptureRejected, PipelineOptions, WalkerDetails
+from _checks._lazy import lazy_exports
 
-__all__ = [
-    "Booth",
-    "BoothCapture",
-    "CaptureRejected",
-    "Enrolment",
-    "InboxWatcher",
-    "PipelineOptions",
-    "WalkerDetails",
-    "WalkerIdentification",
-    "open_gallery",
-]
+# Each private module is imported on the first use of one of its names (see _checks._lazy):
+# a command pays for the modules it uses only.
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "._booth": ("Booth", "BoothCapture", "Enrolment", "WalkerIdentification", "open_gallery"),
+        "._inbox": ("InboxWatcher",),
+        "._walker": ("CaptureRejected", "PipelineOptions", "WalkerDetails"),
+    },
+)

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from capture import DEFAULT_RIG_NAME
 from facebooth._command import add_command, add_json_flag
-from facebooth.booth._booth import Booth
-from facebooth.booth._walker import CaptureRejected
 from facebooth.cli._db import add_db_flag
+
+if TYPE_CHECKING:  # the booth loads the whole pipeline: imported when a command runs
+    from facebooth.booth._booth import Booth
 
 
 def add_booth_flags(parser, *, rig: bool = True) -> None:
@@ -23,6 +26,8 @@ def add_booth_flags(parser, *, rig: bool = True) -> None:
 
 def booth_from_args(args, *, need_models: bool = True, create: bool = False) -> Booth:
     """The :class:`~facebooth.booth.Booth` that the options of :func:`add_booth_flags` name."""
+    from facebooth.booth._booth import Booth
+
     return Booth(
         getattr(args, "db", None),
         rig=getattr(args, "rig", DEFAULT_RIG_NAME),
@@ -43,6 +48,8 @@ def add_walker_command(subparsers, name: str, *, help: str, description: str, fu
 
 def run_on_walker(args, service):
     """``service(booth)`` on the booth the options name; a refused capture is an error."""
+    from facebooth.booth._walker import CaptureRejected
+
     with booth_from_args(args) as booth:
         try:
             return service(booth)

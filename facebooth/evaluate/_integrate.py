@@ -21,7 +21,6 @@ from facebooth._errors import CommandError, UsageError
 from facebooth.bench._args import add_data, add_out, add_parser, add_repeats
 from facebooth.bench._environment import benchmark_environment, describe_environment, median_time
 from facebooth.evaluate._data import dataset_dir, diligent_objects
-from facebooth.outputs._images import false_colour, scalar_to_gray, write_png
 
 # BiNI: MADE (mm) as published; seconds as measured on this machine (issue 4)
 BINI_MADE_MM = {"bear": 0.334, "cat": 0.074, "cow": 0.058, "pot1": 0.635, "pot2": 0.220}
@@ -104,6 +103,8 @@ def _adaptive_row(name, made, t, cpu, info) -> dict:
 
 def _write_maps(out, name, obj, scaled, plain, info) -> None:
     """Depth-error maps (adaptive, plain), the edge weights and the scaled depth."""
+    from facebooth.outputs._images import false_colour, scalar_to_gray, write_png
+
     err = np.abs(scaled - obj.depth_mm)
     write_png(out / f"{name}_error.png", false_colour(err, lo=0.0, hi=1.0))
     write_png(

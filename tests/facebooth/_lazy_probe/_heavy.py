@@ -1,0 +1,7 @@
+"""The module that the probe package loads on first use."""
+
+CONSTANT = 1
+
+
+def function() -> str:
+    return "heavy"

@@ -1,0 +1,107 @@
+"""Cold starts: what ``facebooth --help`` imports, the packages' lazy surfaces, ``bench startup``.
+
+The import tests are structural (which modules load), not timed: timings are the bench's.
+"""
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from _checks._lazy import lazy_exports
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# Each takes a tenth of a second or more to import (seconds together); none is needed to
+# parse a command line.
+HEAVY = ("sklearn", "scipy", "numba", "cv2", "sqlalchemy", "alembic", "matplotlib", "cryptography")
+
+LAZY_PACKAGES = ("capture", "reconstruct", "recognition", "gallery_db", "facebooth.booth")
+
+
+def _imported_in_fresh_python(code: str) -> set[str]:
+    """The modules loaded after running ``code`` in a fresh interpreter.
+
+    Read from ``sys.modules`` rather than ``-X importtime``'s report, which leaves out
+    what ``importlib.import_module`` loads (how the commands are registered).
+    """
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
+    code += "\nimport json, sys\nprint(json.dumps(sorted(sys.modules)))"
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env, cwd=ROOT
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    return set(json.loads(done.stdout.splitlines()[-1]))
+
+
+def _top_level(modules: set[str]) -> set[str]:
+    return {m.split(".")[0] for m in modules}
+
+
+def test_parsing_the_command_line_imports_nothing_heavy():
+    modules = _imported_in_fresh_python(
+        "import facebooth.cli._main as m; p = m.build_parser(); "
+        "p.parse_args(['identify', 'FRAMESET', '--db', 'x.sqlite'])"
+    )
+    assert "facebooth.cli.identify" in modules  # the report was read: the commands registered
+    assert "facebooth.bench._normals" in modules and "facebooth.evaluate._yaleb" in modules
+    assert _top_level(modules) & set(HEAVY) == set()
+    # nor the pipeline's own packages (capture gives the default rig's name only)
+    assert not {m for m in modules if m.startswith(("reconstruct", "recognition", "gallery_db"))}
+    assert {m for m in modules if m.startswith("capture.")} <= {
+        "capture._rig",
+        "capture._untrusted",
+    }
+    assert not {"facebooth.booth._booth", "facebooth.booth._walker"} & modules
+
+
+def test_help_of_every_command_exits_0_without_heavy_imports():
+    # --help exits inside argparse; the subprocess's report is complete up to there
+    code = (
+        "import sys, facebooth.cli._main as m\n"
+        "for argv in (['--help'], ['identify', '--help'], ['bench', 'normals', '--help']):\n"
+        "    try:\n"
+        "        m.main(argv)\n"
+        "    except SystemExit as exc:\n"
+        "        assert exc.code == 0, argv\n"
+    )
+    assert _top_level(_imported_in_fresh_python(code)) & set(HEAVY) == set()
+
+
+@pytest.mark.parametrize("name", LAZY_PACKAGES)
+def test_every_public_name_of_a_lazy_package_resolves(name):
+    package = importlib.import_module(name)
+    assert package.__all__ == sorted(package.__all__) and package.__all__
+    assert set(package.__all__) <= set(dir(package))
+    for attr in package.__all__:
+        value = getattr(package, attr)
+        # a public class or function is defined in one of the package's own modules
+        home = getattr(value, "__module__", None)
+        if home is not None and (isinstance(value, type) or callable(value)):
+            assert home.startswith(name + "."), (attr, home)
+    with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
+        package.no_such_name  # noqa: B018
+
+
+def test_lazy_exports_import_a_module_on_first_use_only():
+    package = "tests.facebooth._lazy_probe"
+    sys.modules.pop(package, None)
+    sys.modules.pop(package + "._heavy", None)
+    probe = importlib.import_module(package)
+    assert package + "._heavy" not in sys.modules
+    assert probe.__all__ == ["CONSTANT", "function"]
+    assert probe.function() == "heavy"
+    assert package + "._heavy" in sys.modules
+    assert "function" in vars(probe)  # kept: the next use does not go through __getattr__
+
+
+def test_lazy_exports_refuse_a_name_exported_twice():
+    with pytest.raises(ValueError, match="'f' expected once; got it from ._a and ._b"):
+        lazy_exports("pkg", {"._a": ("f",), "._b": ("g", "f")})
