@@ -20,10 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
-from sklearn.base import BaseEstimator
-from sklearn.utils.validation import check_is_fitted
 
 from _checks import check_option
+from recognition._estimator import Estimator, check_fitted
 
 DESCRIPTOR_VERSION = "facebooth.normal-map-pca-lda/1"
 
@@ -161,7 +160,7 @@ def _n_keep(S, N, n_components):
     return max(1, min(k, S.size, N - 1 if N > 1 else 1))
 
 
-class NormalMapDescriptor(BaseEstimator):
+class NormalMapDescriptor(Estimator):
     """Descriptor vectors of aligned faces: per-group PCA, optionally followed by LDA.
 
     Parameters
@@ -320,7 +319,7 @@ class NormalMapDescriptor(BaseEstimator):
         ndarray of shape (n_faces, n_features_out_), float32
             Columns grouped as in ``feature_groups_``.
         """
-        check_is_fitted(self, "pca_")
+        check_fitted(self, "pca_")
         nrm, alb, valid, shape, nc = self._features(faces)
         cover = self._coverage(valid)
         bad = np.flatnonzero(cover < float(self.min_valid))
@@ -353,7 +352,7 @@ class NormalMapDescriptor(BaseEstimator):
         -------
         ndarray of shape (n_faces,)
         """
-        check_is_fitted(self, "pca_")
+        check_fitted(self, "pca_")
         return self._coverage(self._features(faces)[2])
 
     def _coverage(self, valid):
@@ -370,7 +369,7 @@ class NormalMapDescriptor(BaseEstimator):
         ``meta`` is JSON-able (parameters, groups, grid shape); ``arrays`` maps names to
         ndarrays. :meth:`from_state` rebuilds an identical descriptor.
         """
-        check_is_fitted(self, "pca_")
+        check_fitted(self, "pca_")
         arrays = {"support": self.support_, "classes": self.classes_.astype(str)}
         if self.derotate:
             arrays["mean_normals"] = self.mean_normals_

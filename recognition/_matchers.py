@@ -12,10 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.base import BaseEstimator
-from sklearn.utils.validation import check_is_fitted
 
 from _checks import check_array, check_option
+from recognition._estimator import Estimator, check_fitted
 
 DEFAULT_GROUP_WEIGHTS = {"normals": 0.7, "albedo": 0.3}
 
@@ -63,7 +62,7 @@ def _check_X(name, X, n_features=None) -> np.ndarray:
     return arr
 
 
-class _Matcher(BaseEstimator):
+class _Matcher(Estimator):
     """Shared identify/verify logic; subclasses implement ``fit`` and ``_score``."""
 
     def score(self, probe_X, gallery_X):
@@ -79,7 +78,7 @@ class _Matcher(BaseEstimator):
         ndarray of shape (n_probes, n_gallery)
             Higher means more alike.
         """
-        check_is_fitted(self)
+        check_fitted(self)
         p = _check_X("probe_X", probe_X, self.n_features_in_)
         g = _check_X("gallery_X", gallery_X, self.n_features_in_)
         return self._score(p, g)
@@ -166,7 +165,7 @@ class _Matcher(BaseEstimator):
     # -------------------------------------------------------------- persistence
     def get_state(self) -> dict:
         """The fitted matcher as ``{"kind", "params", "arrays"}`` (JSON-able + ndarrays)."""
-        check_is_fitted(self)
+        check_fitted(self)
         params = {k: _jsonable(v) for k, v in self.get_params().items()}
         arrays = {k: np.asarray(getattr(self, k)) for k in self._state_arrays}
         return {"kind": type(self).__name__, "params": params, "arrays": arrays}

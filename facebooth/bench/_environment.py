@@ -13,6 +13,7 @@ import contextlib
 import os
 import platform
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -48,6 +49,32 @@ def describe_environment(blas_threads: int = 1) -> dict:
         "numpy": np.__version__,
         "cpu_count": os.cpu_count(),
         "python": platform.python_version(),
+        "cpu": describe_cpu(),
+    }
+
+
+# The vector extensions kernels dispatch on (LLVM's names, x86 and ARM).
+_VECTOR_FEATURES = (
+    "sse4.2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512vnni", "neon", "sve",
+)  # fmt: skip
+
+
+def describe_cpu() -> dict:
+    """The processor: its model name, LLVM's name for it (what numba compiles for) and
+    which of the vector extensions kernels dispatch on it has."""
+    from llvmlite import binding  # numba's compiler: its view of the CPU is the kernels'
+
+    model = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):  # Linux names the model; other systems may not
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    features = binding.get_host_cpu_features()
+    return {
+        "model": model,
+        "llvm_name": binding.get_host_cpu_name(),
+        "vector_extensions": [f for f in _VECTOR_FEATURES if features.get(f)],
     }
 
 

@@ -23,7 +23,6 @@ import numpy as np
 
 from facebooth._command import add_count, emit, float_in, progress
 from facebooth.bench._args import add_out, add_parser, add_seed, add_workers
-from facebooth.bench._population import median
 
 
 def register(subparsers) -> None:
@@ -138,6 +137,8 @@ def _identify_photos(args, booth, gallery, n_enrolled, photos):
 
 def _rates(rows) -> dict:
     """Rank-1/5 rates, the EER of known/unknown decisions, rank-1 by lamp angle, crops."""
+    from facebooth.bench._population import median
+
     mated = [r for r in rows if r["enrolled"] and r["rank"] is not None]
     n_mated_photos = sum(r["enrolled"] for r in rows)
     known = np.array([r["best_distance"] for r in mated if r["rank"] == 1])
@@ -175,7 +176,12 @@ def _rates(rows) -> dict:
 
 def _run(args) -> int:
     from facebooth.bench._environment import describe_environment
-    from facebooth.bench._population import booth_calibration, process_synthetic, split_ok
+    from facebooth.bench._population import (
+        booth_calibration,
+        median,
+        process_synthetic,
+        split_ok,
+    )
     from gallery_db import Gallery
 
     t_start = time.perf_counter()

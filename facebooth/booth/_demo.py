@@ -39,18 +39,10 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
         written; ``text``: the same as a table for a terminal.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    booth_data, training = _write_booth_data(out, subjects, train_people, seed)
-    db_url = _calibrated_gallery(out / "gallery.sqlite", booth_data["calibration"])
-    with Booth(db_url, booth_id=BOOTH_ID, need_models=False) as booth:
-        models, _labels, refused = booth.train(read_manifest(training["manifest"]), seed=seed)
-    if refused:
-        raise CaptureRejected(refused[0]["reason"], "training")
+    db_url, entries, models = build_demo_gallery(
+        out, subjects=subjects, train_people=train_people, seed=seed
+    )
     with Booth(db_url, booth_id=BOOTH_ID) as booth:
-        entries = read_manifest(booth_data["manifest"])
-        for e in entries:
-            if e.session == "0":
-                booth.enrol(e.subject, [e.path], sessions=["0"])
         rows, example = _identify_walkers(booth, [e for e in entries if e.session != "0"])
         photo = _lamp_photo(booth, out, seed)
     files = _write_figures(out, rows, example, models.threshold)
@@ -70,6 +62,35 @@ def run_demo(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int 
         f"identified (2 never enrolled); training population {train_people} other people"
     )
     return {"summary": payload, "text": _summary_text(head, payload, example, files)}
+
+
+def build_demo_gallery(out: Path, *, subjects: int = 6, train_people: int = 10, seed: int = 0):
+    """Steps 1-4 of the demo under ``out``: frame sets, calibration, training, enrolment.
+
+    Returns
+    -------
+    db_url : str
+        The gallery (``out / "gallery.sqlite"``).
+    entries : list of ManifestEntry
+        The booth's frame sets: session ``"0"`` enrolled, ``"1"`` later passes of the same
+        people, ``"stranger"`` people never enrolled.
+    models : BoothModels
+        What the training stored.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    booth_data, training = _write_booth_data(out, subjects, train_people, seed)
+    db_url = _calibrated_gallery(out / "gallery.sqlite", booth_data["calibration"])
+    with Booth(db_url, booth_id=BOOTH_ID, need_models=False) as booth:
+        models, _labels, refused = booth.train(read_manifest(training["manifest"]), seed=seed)
+    if refused:
+        raise CaptureRejected(refused[0]["reason"], "training")
+    entries = read_manifest(booth_data["manifest"])
+    with Booth(db_url, booth_id=BOOTH_ID) as booth:
+        for e in entries:
+            if e.session == "0":
+                booth.enrol(e.subject, [e.path], sessions=["0"])
+    return db_url, entries, models
 
 
 def _write_booth_data(out: Path, subjects: int, train_people: int, seed: int):

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from _checks._lazy import lazy_exports
+from facebooth.cli._main import main
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -75,6 +76,14 @@ def test_help_of_every_command_exits_0_without_heavy_imports():
     assert _top_level(_imported_in_fresh_python(code)) & set(HEAVY) == set()
 
 
+def test_the_booths_modules_import_no_plotting_no_scikit_learn_no_renderer():
+    # identify needs the pipeline, the descriptor, the matcher and the gallery; not these
+    modules = _imported_in_fresh_python("import facebooth.booth._booth, facebooth.cli.identify")
+    assert {"facebooth.booth._booth", "recognition._descriptors", "gallery_db._store"} <= modules
+    assert _top_level(modules) & {"sklearn", "matplotlib"} == set()
+    assert not {m for m in modules if m.startswith(("capture._synth", "recognition._cones"))}
+
+
 @pytest.mark.parametrize("name", LAZY_PACKAGES)
 def test_every_public_name_of_a_lazy_package_resolves(name):
     package = importlib.import_module(name)
@@ -105,3 +114,26 @@ def test_lazy_exports_import_a_module_on_first_use_only():
 def test_lazy_exports_refuse_a_name_exported_twice():
     with pytest.raises(ValueError, match="'f' expected once; got it from ._a and ._b"):
         lazy_exports("pkg", {"._a": ("f",), "._b": ("g", "f")})
+
+
+def test_bench_startup_times_fresh_processes(capsys):
+    assert main(["bench", "startup", "--commands", "help", "--repeats", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["commands"]) == {"help"}
+    r = out["commands"]["help"]
+    assert r["argv"] == ["facebooth", "--help"]
+    assert len(r["runs_s"]) == 1 and r["median_s"] == r["min_s"] == r["runs_s"][0]
+    # a fresh interpreter takes some time, and a process uses no more CPU than it has
+    assert 0 < r["cold_s"] and 0 < r["cpu_median_s"] <= r["median_s"] * os.cpu_count()
+    assert r["meets_target"] == (r["median_s"] <= r["target_s"])
+    cpu = out["environment"]["cpu"]
+    assert cpu["model"] and cpu["llvm_name"] and isinstance(cpu["vector_extensions"], list)
+
+
+def test_bench_startup_refuses_a_failing_command(tmp_path, capsys):
+    argv = ["bench", "startup", "--commands", "identify", "--repeats", "1"]
+    assert main([*argv, "--db", str(tmp_path / "none.sqlite"), "--frameset", str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "`facebooth identify" in err[0] and "exited with 1" in err[0]
+    assert main([*argv, "--db", str(tmp_path / "none.sqlite")]) == 2
+    assert "--db and --frameset go together" in capsys.readouterr().err
