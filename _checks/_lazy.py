@@ -1,11 +1,11 @@
 """Lazy public surfaces for the packages' ``__init__`` files (PEP 562, Scientific Python SPEC 1).
 
 A package names, per private module, the names it makes public; each module is imported
-the first time one of its names is used. Importing ``capture``, ``reconstruct`` or
-``recognition`` whole loads numba, SciPy's statistics and spatial packages, OpenCV and
-scikit-learn (seconds of a command's start): a command that needs one function pays for
-that function's module only, and ``facebooth --help`` for none. It lives in the bottom
-package because every package above uses it.
+the first time one of its names is used. The command line parses its options with a
+name or two of ``capture`` (the default rig) and ``facebooth.booth`` (the outbox folder);
+importing either whole loads OpenCV, SciPy, numba and the whole pipeline, seconds that
+``facebooth --help`` need not pay. It lives in the bottom package so that every package
+can use it.
 """
 
 from __future__ import annotations

@@ -5,52 +5,90 @@ everywhere: x to the image's right, y up, z toward the camera; the row index gro
 downward, so y = -row.
 """
 
-from _checks._lazy import lazy_exports
-
-# Each private module is imported on the first use of one of its names (see _checks._lazy):
-# a command pays for the modules it uses only.
-__getattr__, __dir__, __all__ = lazy_exports(
-    __name__,
-    {
-        "._accuracy": (
-            "align_height",
-            "angular_error",
-            "angular_error_stats",
-            "height_error_map",
-            "height_error_stats",
-        ),
-        "._baselines": ("photoface_normals", "sphere_light_directions", "woodham_normals"),
-        "._booth_normals": ("BoothNormals", "BoothNormalsError", "booth_normals"),
-        "._depth": ("DistanceEstimate", "estimate_distance"),
-        "._ebps": (
-            "Calibration",
-            "EBPSResult",
-            "calibrate_sphere",
-            "default_dark_threshold",
-            "ebps_normals",
-        ),
-        "._flatbed": (
-            "FlatbedNormals",
-            "estimate_light_azimuth",
-            "flatbed_lights",
-            "flatbed_normals",
-            "integrability",
-            "mean_curvature",
-        ),
-        "._integrate": ("frankot_chellappa", "integrate"),
-        "._mask": ("WeightMask", "weight_mask"),
-        "._mesh": ("Mesh", "height_to_mesh"),
-        "._nearlight": ("NearLights",),
-        "._photoface2010": ("photoface2010",),
-        "._reconstruction": ("Reconstruction",),
-        "._shading": (
-            "evaluate_shading",
-            "fit_shading",
-            "monomial_basis",
-            "monomial_exponents",
-            "render_virtual_sphere",
-        ),
-        "._signature": ("SignatureTable", "fibonacci_hemisphere"),
-        "._sphere": ("SphereOutline", "find_sphere", "sphere_normals", "sphere_sample_mask"),
-    },
+from reconstruct._accuracy import (
+    align_height,
+    angular_error,
+    angular_error_stats,
+    height_error_map,
+    height_error_stats,
 )
+from reconstruct._baselines import photoface_normals, sphere_light_directions, woodham_normals
+from reconstruct._booth_normals import BoothNormals, BoothNormalsError, booth_normals
+from reconstruct._depth import DistanceEstimate, estimate_distance
+from reconstruct._ebps import (
+    Calibration,
+    EBPSResult,
+    calibrate_sphere,
+    default_dark_threshold,
+    ebps_normals,
+)
+from reconstruct._flatbed import (
+    FlatbedNormals,
+    estimate_light_azimuth,
+    flatbed_lights,
+    flatbed_normals,
+    integrability,
+    mean_curvature,
+)
+from reconstruct._integrate import frankot_chellappa, integrate
+from reconstruct._mask import WeightMask, weight_mask
+from reconstruct._mesh import Mesh, height_to_mesh
+from reconstruct._nearlight import NearLights
+from reconstruct._photoface2010 import photoface2010
+from reconstruct._reconstruction import Reconstruction
+from reconstruct._shading import (
+    evaluate_shading,
+    fit_shading,
+    monomial_basis,
+    monomial_exponents,
+    render_virtual_sphere,
+)
+from reconstruct._signature import SignatureTable, fibonacci_hemisphere
+from reconstruct._sphere import SphereOutline, find_sphere, sphere_normals, sphere_sample_mask
+
+__all__: list[str] = [
+    "BoothNormals",
+    "BoothNormalsError",
+    "Calibration",
+    "DistanceEstimate",
+    "EBPSResult",
+    "FlatbedNormals",
+    "Mesh",
+    "NearLights",
+    "Reconstruction",
+    "SignatureTable",
+    "SphereOutline",
+    "WeightMask",
+    "align_height",
+    "angular_error",
+    "angular_error_stats",
+    "booth_normals",
+    "calibrate_sphere",
+    "default_dark_threshold",
+    "ebps_normals",
+    "estimate_distance",
+    "estimate_light_azimuth",
+    "evaluate_shading",
+    "fibonacci_hemisphere",
+    "find_sphere",
+    "fit_shading",
+    "flatbed_lights",
+    "flatbed_normals",
+    "frankot_chellappa",
+    "height_error_map",
+    "height_error_stats",
+    "height_to_mesh",
+    "integrability",
+    "integrate",
+    "mean_curvature",
+    "monomial_basis",
+    "monomial_exponents",
+    "photoface2010",
+    "photoface_normals",
+    "render_virtual_sphere",
+    "sphere_light_directions",
+    "sphere_normals",
+    "sphere_sample_mask",
+    "weight_mask",
+    "woodham_normals",
+]

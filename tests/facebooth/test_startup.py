@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # parse a command line.
 HEAVY = ("sklearn", "scipy", "numba", "cv2", "sqlalchemy", "alembic", "matplotlib", "cryptography")
 
-LAZY_PACKAGES = ("capture", "reconstruct", "recognition", "gallery_db", "facebooth.booth")
+LAZY_PACKAGES = ("capture", "facebooth.booth")
 
 
 def _imported_in_fresh_python(code: str) -> set[str]:
@@ -81,7 +81,7 @@ def test_the_booths_modules_import_no_plotting_no_scikit_learn_no_renderer():
     modules = _imported_in_fresh_python("import facebooth.booth._booth, facebooth.cli.identify")
     assert {"facebooth.booth._booth", "recognition._descriptors", "gallery_db._store"} <= modules
     assert _top_level(modules) & {"sklearn", "matplotlib"} == set()
-    assert not {m for m in modules if m.startswith(("capture._synth", "recognition._cones"))}
+    assert not {m for m in modules if m.startswith("capture._synth")}
 
 
 @pytest.mark.parametrize("name", LAZY_PACKAGES)
