@@ -127,6 +127,19 @@ class Calibration:
             self._table = t
         return self._table
 
+    def use_table(self, table: SignatureTable) -> None:
+        """Look up in ``table`` instead of building the table on first use.
+
+        For a table of this calibration's model kept in a cache (see
+        :meth:`SignatureTable.lookup_state`); refuses a table of another model.
+        """
+        if table.degree != self.degree or not np.array_equal(table.coefficients, self.coefficients):
+            raise ValueError(
+                "table must tabulate this calibration's shading model; got a table of "
+                f"another model (degree {table.degree}, {table.coefficients.shape[0]} lights)"
+            )
+        self._table = table
+
     def check_compatible(self, *, rig=None, n_lights=None, light_ids=None) -> None:
         """Refuse frames from another rig or with another light count, clearly."""
         if n_lights is not None and int(n_lights) != self.n_lights:

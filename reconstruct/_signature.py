@@ -62,6 +62,13 @@ AMBIGUITY_RADIUS = 2.0  # ... within this many coarse cells in the chart ...
 AMBIGUITY_SPACINGS = 6.0  # ... whose normals differ from the seed's by more (table spacings)
 NORMAL_GRID_FRACTION = 0.5  # cell of the normal grid, in table spacings
 
+# What SignatureTable.lookup_state holds: the table, its per-entry derivatives and the
+# grid's arrays; the grid's numbers and shapes, restored to the types the kernels expect.
+_TABLE_ARRAYS = ("coefficients", "normals", "signatures", "norms")
+_AUX_ARRAYS = ("jt", "jl", "e1", "e2", "pinv", "gnorm")
+_GRID_NUMBERS = {"cell": float, "f_cell": float, "n_cells": int}
+_GRID_SHAPES = ("shape", "f_shape")
+
 
 def _working_dtype(frames_dtype):
     """The compiled kernels' working precision for frames of ``frames_dtype``.
@@ -241,7 +248,8 @@ class SignatureTable:
     """Table of normals and signatures of a fitted shading model, with its look-up.
 
     Build it with :meth:`from_model`; the look-up structures (chart, grid, per-entry
-    Jacobians) are derived data, rebuilt from the model, never stored.
+    Jacobians) are derived data, rebuilt from the model, never stored with a calibration
+    (a cache may keep them: :meth:`lookup_state`).
 
     Attributes
     ----------
@@ -375,6 +383,63 @@ class SignatureTable:
         if rec.shape[1] != record_offsets(m)["size"]:
             raise AssertionError("the record layout disagrees with the kernel's")
         return rec
+
+    def lookup_state(self) -> dict:
+        """The table and its look-up structures (built now if need be) as named arrays.
+
+        Building the structures takes a few tenths of a second: an application that
+        starts a process per walker keeps this in a cache, keyed by what the table is
+        made from, and restores the table with :meth:`from_lookup_state`.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``table.*`` (the table), ``aux.*`` (per-entry derivatives), ``grid.*`` (the
+            chart grid, seeds, neighbour graph and per-entry records).
+        """
+        grid = self._ensure_grid()
+        state = {f"table.{k}": getattr(self, k) for k in _TABLE_ARRAYS}
+        state["table.degree"] = np.array(self.degree)
+        state.update({f"aux.{k}": self._aux[k] for k in _AUX_ARRAYS})
+        state["aux.max_step"] = np.array(self._aux["max_step"])
+        # the string keys only: (name, dtype) keys are working copies made on use
+        state.update({f"grid.{k}": np.asarray(v) for k, v in grid.items() if isinstance(k, str)})
+        return state
+
+    @classmethod
+    def from_lookup_state(cls, state: dict):
+        """The table that :meth:`lookup_state` gave ``state``, look-up structures included.
+
+        Its look-ups are those of the table the state was taken from, bit for bit (the
+        arrays are the same). Raises ``ValueError`` when ``state`` lacks one of them.
+        """
+        want = [f"table.{k}" for k in (*_TABLE_ARRAYS, "degree")]
+        want += [f"aux.{k}" for k in (*_AUX_ARRAYS, "max_step")]
+        missing = [k for k in want if k not in state]
+        if missing or not any(k.startswith("grid.") for k in state):
+            raise ValueError(
+                "state must hold a signature table's look-up state (SignatureTable."
+                f"lookup_state); got one without {(missing or ['grid.*'])[0]!r}"
+            )
+        table = cls(
+            degree=int(state["table.degree"]),
+            **{k: np.asarray(state[f"table.{k}"]) for k in _TABLE_ARRAYS},
+        )
+        table._aux.update({k: np.asarray(state[f"aux.{k}"]) for k in _AUX_ARRAYS})
+        table._aux["max_step"] = float(state["aux.max_step"])
+        grid = {}
+        for key, value in state.items():
+            if not key.startswith("grid."):
+                continue
+            name = key[len("grid.") :]
+            if name in _GRID_NUMBERS:
+                grid[name] = _GRID_NUMBERS[name](value)
+            elif name in _GRID_SHAPES:
+                grid[name] = tuple(int(v) for v in value)
+            else:
+                grid[name] = np.asarray(value)
+        table._aux["grid"] = grid
+        return table
 
     def prepare(self, method="grid"):
         """Build the look-up structures now (otherwise done on the first look-up)."""

@@ -37,3 +37,11 @@ def _private_key_dir(tmp_path_factory):
         mp.setenv("FACEBOOTH_KEY_DIR", str(tmp_path_factory.mktemp("keys")))
         mp.delenv("FACEBOOTH_MASTER_KEY", raising=False)
         yield
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _private_cache_dir(tmp_path_factory):
+    """The booth's caches (calibration look-up tables) go to a temporary folder too."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FACEBOOTH_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
+        yield

@@ -16,6 +16,7 @@ import numpy as np
 from capture import DEFAULT_RIG_NAME, FrameSet, Rig, load_frameset, load_rig
 from facebooth.booth import _services
 from facebooth.booth._outbox import ResultNotStored, keep_result
+from facebooth.booth._table_cache import use_cached_table
 from facebooth.booth._walker import CaptureRejected, PipelineOptions, reconstruct_walker
 from recognition import AlignedFace
 from reconstruct import Calibration, Reconstruction
@@ -142,6 +143,7 @@ class Booth:
         """The rig's active calibration and its id (loaded once)."""
         if self._calibration is None:
             self._calibration = _services.load_calibration(self.gallery, self.rig.name)
+            use_cached_table(self._calibration[0])  # a process per walker: not rebuilt each
         return self._calibration
 
     def close(self) -> None:

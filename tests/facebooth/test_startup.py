@@ -6,10 +6,12 @@ The import tests are structural (which modules load), not timed: timings are the
 import importlib
 import json
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from _checks._lazy import lazy_exports
@@ -137,3 +139,68 @@ def test_bench_startup_refuses_a_failing_command(tmp_path, capsys):
     assert len(err) == 1 and "`facebooth identify" in err[0] and "exited with 1" in err[0]
     assert main([*argv, "--db", str(tmp_path / "none.sqlite")]) == 2
     assert "--db and --frameset go together" in capsys.readouterr().err
+
+
+def _lambertian_calibration(scale: float = 1.0):
+    """A 4-light calibration whose shading is Lambertian plus a constant (degree 1)."""
+    from reconstruct import Calibration, evaluate_shading, fibonacci_hemisphere
+
+    lights = np.array([[0.5, 0.5, 0.7], [-0.5, 0.5, 0.7], [-0.5, -0.5, 0.7], [0.5, -0.5, 0.7]])
+    lights /= np.linalg.norm(lights, axis=1, keepdims=True)
+    # monomials of degree 1: [1, x, y, z] in the order of monomial_exponents(1)
+    from reconstruct import monomial_exponents
+
+    order = [tuple(e) for e in monomial_exponents(1)]
+    coefficients = np.zeros((4, 4))
+    coefficients[:, order.index((0, 0, 0))] = 0.2
+    for axis in range(3):
+        e = [0, 0, 0]
+        e[axis] = 1
+        coefficients[:, order.index(tuple(e))] = scale * lights[:, axis]
+    normals = fibonacci_hemisphere(1500)
+    shading = evaluate_shading(coefficients, normals, 1)
+    return Calibration(
+        rig="test-rig",
+        degree=1,
+        coefficients=coefficients,
+        table_normals=normals,
+        table_signatures=shading / np.linalg.norm(shading, axis=1, keepdims=True),
+        residuals=np.zeros(4),
+        created="2026-12-24T00:00:00",
+    )
+
+
+def test_the_table_cache_stores_then_serves_the_same_table(tmp_path):
+    from facebooth.booth._table_cache import table_key, use_cached_table
+
+    first = _lambertian_calibration()
+    assert use_cached_table(first, tmp_path) == "stored"
+    (path,) = (tmp_path / "tables").iterdir()
+    assert path.name == f"{table_key(first)}.npz" and stat.S_IMODE(path.stat().st_mode) == 0o600
+    again = _lambertian_calibration()
+    assert use_cached_table(again, tmp_path) == "hit"
+    intensities = np.array([[0.9, 0.5, 0.3, 0.6], [0.4, 0.4, 0.4, 0.4]])
+    got, want = again.table.lookup(intensities), first.table.lookup(intensities)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    # another model is another file
+    other = _lambertian_calibration(scale=0.8)
+    assert table_key(other) != table_key(first)
+    assert use_cached_table(other, tmp_path) == "stored"
+    assert len(list((tmp_path / "tables").iterdir())) == 2
+
+
+def test_a_damaged_cache_file_is_rebuilt_and_an_unwritable_folder_warned(tmp_path):
+    from facebooth.booth._table_cache import use_cached_table
+
+    assert use_cached_table(_lambertian_calibration(), tmp_path) == "stored"
+    (path,) = (tmp_path / "tables").iterdir()
+    path.write_bytes(path.read_bytes()[:1000])  # cut short
+    assert use_cached_table(_lambertian_calibration(), tmp_path) == "stored"
+    assert use_cached_table(_lambertian_calibration(), tmp_path) == "hit"
+    blocked = tmp_path / "a-file"
+    blocked.write_text("not a folder")
+    cal = _lambertian_calibration()
+    with pytest.warns(RuntimeWarning, match="cannot be cached in .*a-file"):
+        assert use_cached_table(cal, blocked) == "unwritable"
+    assert cal.table.lookup(np.array([[0.9, 0.5, 0.3, 0.6]]))[0].shape == (1, 3)

@@ -1,3 +1,5 @@
+import io
+
 import numpy as np
 import pytest
 
@@ -147,3 +149,58 @@ def test_table_from_model_is_deterministic(glossy_calibration):
     assert (t.signatures >= 0).all()
     t2 = SignatureTable.from_model(cal.coefficients, cal.degree, 500)
     np.testing.assert_array_equal(t.signatures, t2.signatures)
+
+
+def _round_trip(state: dict) -> dict:
+    """``state`` through an npz file in memory, as a cache on disk keeps it."""
+    buf = io.BytesIO()
+    np.savez(buf, **state)
+    buf.seek(0)
+    with np.load(buf, allow_pickle=False) as f:
+        return {k: f[k] for k in f.files}
+
+
+def test_a_table_restored_from_its_lookup_state_looks_up_bit_for_bit(
+    glossy_calibration, monkeypatch
+):
+    cal = glossy_calibration
+    built = SignatureTable.from_model(cal.coefficients, cal.degree, 3000)
+    state = _round_trip(built.lookup_state())
+
+    def no_build(*args, **kwargs):
+        raise AssertionError("a restored table must not rebuild its grid")
+
+    monkeypatch.setattr("reconstruct._signature.cKDTree", no_build)
+    restored = SignatureTable.from_lookup_state(state)
+    rng = np.random.default_rng(5)
+    normals = _test_normals(rng, 400, 0.05)
+    intensities = 0.6 * evaluate_shading(cal.coefficients, normals, cal.degree)
+    lit = np.linalg.norm(intensities, axis=1) > 0
+    got = restored.lookup(intensities[lit])
+    want = built.lookup(intensities[lit])
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+    # and it is a real look-up: the refinement leaves a small part of the table's spacing
+    spacing_deg = np.degrees(np.sqrt(2 * np.pi / 3000))
+    assert np.median(angles_deg(got[0], normals[lit])) < 0.1 * spacing_deg
+
+
+def test_a_lookup_state_without_its_structures_is_refused(glossy_calibration):
+    cal = glossy_calibration
+    state = SignatureTable.from_model(cal.coefficients, cal.degree, 500).lookup_state()
+    del state["aux.pinv"]
+    with pytest.raises(ValueError, match="without 'aux.pinv'"):
+        SignatureTable.from_lookup_state(state)
+    grid_free = {k: v for k, v in state.items() if not k.startswith("grid.")}
+    with pytest.raises(ValueError, match="lookup_state"):
+        SignatureTable.from_lookup_state(grid_free)
+
+
+def test_a_calibration_uses_a_table_of_its_own_model_only(glossy_calibration):
+    cal = glossy_calibration
+    own = SignatureTable.from_model(cal.coefficients, cal.degree, 500)
+    other = SignatureTable.from_model(cal.coefficients * 1.5, cal.degree, 500)
+    with pytest.raises(ValueError, match="table must tabulate this calibration's shading model"):
+        cal.use_table(other)
+    cal.use_table(own)
+    assert cal.table is own
