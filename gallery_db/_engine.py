@@ -8,6 +8,7 @@ not the revision it was written for, and says to run ``facebooth db upgrade``.
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import functools
 import math
@@ -396,8 +397,47 @@ def is_empty(engine: Engine) -> bool:
         return not sa.inspect(engine).get_table_names()
 
 
+def _scripts_head() -> str | None:
+    """The head revision named by the migration scripts, read without importing alembic.
+
+    Alembic takes a script's ``revision`` and ``down_revision`` from its module; these
+    are literal assignments in ours, read here from the source. Importing alembic costs
+    every command that opens a gallery a tenth of a second or more; a gallery at the
+    code's head (the usual case) needs none of it. None when the scripts do not name
+    exactly one head (alembic then says what is wrong).
+    """
+    revisions, parents = set(), set()
+    for path in (_MIGRATIONS / "versions").glob("*.py"):
+        found = {}
+        for node in ast.parse(path.read_text(encoding="utf-8")).body:
+            target = (
+                node.targets[0] if isinstance(node, ast.Assign) else getattr(node, "target", None)
+            )
+            if isinstance(target, ast.Name) and target.id in ("revision", "down_revision"):
+                found[target.id] = ast.literal_eval(node.value)
+        if not isinstance(found.get("revision"), str):
+            return None
+        revisions.add(found["revision"])
+        down = found.get("down_revision")
+        parents.update(down if isinstance(down, tuple | list) else [down])
+    heads = revisions - parents
+    return heads.pop() if len(heads) == 1 else None
+
+
+def _stored_revision(engine: Engine) -> str | None:
+    """The revision in alembic's version table, by one query (None: no single one)."""
+    with connection_errors(engine.url), engine.connect() as connection:
+        if not sa.inspect(connection).has_table("alembic_version"):
+            return None
+        rows = connection.execute(sa.text("SELECT version_num FROM alembic_version")).all()
+    return rows[0][0] if len(rows) == 1 else None
+
+
 def check_schema(engine: Engine) -> str:
     """Return the database's revision when it is the code's; raise :class:`SchemaVersionError` otherwise."""
+    head = _scripts_head()
+    if head is not None and _stored_revision(engine) == head:
+        return head
     current = current_revision(engine)
     head = head_revision()
     where = describe_url(engine.url)

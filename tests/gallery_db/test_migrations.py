@@ -47,6 +47,22 @@ def test_history_is_linear():
     assert len({r for r, _ in history}) == len(history) >= 2
 
 
+def test_the_scripts_head_read_without_alembic_is_alembics(tmp_path, monkeypatch):
+    from gallery_db import _engine
+
+    assert _engine._scripts_head() == head_revision()
+    # two scripts on one parent are two heads: not read as one
+    versions = tmp_path / "versions"
+    versions.mkdir()
+    for name, rev in (("a.py", "0001"), ("b.py", "0002"), ("c.py", "0003")):
+        parent = "None" if rev == "0001" else '"0001"'
+        (versions / name).write_text(f'revision: str = "{rev}"\ndown_revision = {parent}\n')
+    monkeypatch.setattr(_engine, "_MIGRATIONS", tmp_path)
+    assert _engine._scripts_head() is None
+    (versions / "c.py").write_text('revision = "0003"\ndown_revision = "0002"\n')
+    assert _engine._scripts_head() == "0003"
+
+
 def test_old_schema_is_refused_then_upgraded_keeping_data(db_url, tmp_path):
     engine = make_engine(db_url)
     first = revision_history()[0][0]
