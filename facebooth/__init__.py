@@ -5,11 +5,19 @@ Layers: :mod:`facebooth.booth` (the booth as a Python API), :mod:`facebooth.outp
 command), :mod:`facebooth.bench` and :mod:`facebooth.evaluate` (the research commands).
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("facebooth")
-except PackageNotFoundError:  # running from a source tree that was never installed
-    __version__ = "0.0.0+unknown"
-
 __all__ = ["__version__"]
+
+
+def __getattr__(name: str):
+    # The installed version, read when asked: importlib.metadata costs every start of the
+    # command a few hundredths of a second, and only --version needs it.
+    if name != "__version__":
+        raise AttributeError(f"module 'facebooth' has no attribute {name!r}")
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        value = version("facebooth")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        value = "0.0.0+unknown"
+    globals()["__version__"] = value
+    return value

@@ -18,7 +18,6 @@ import os
 import sys
 import traceback
 
-from facebooth import __version__
 from facebooth._errors import CommandError, UsageError
 from facebooth.cli._db import key_notices
 
@@ -63,12 +62,25 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageExit(line)
 
 
+class _Version(argparse.Action):
+    """``--version``: the installed version, looked up only when asked (see facebooth.__getattr__)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, **kwargs):
+        super().__init__(option_strings, dest=dest, default=argparse.SUPPRESS, nargs=0, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from facebooth import __version__
+
+        print(f"facebooth {__version__}")
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="facebooth",
         description="3-D face capture by example-based photometric stereo, and recognition.",
     )
-    parser.add_argument("--version", action="version", version=f"facebooth {__version__}")
+    parser.add_argument("--version", action=_Version, help="show the version and exit")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMAND_MODULES:

@@ -75,7 +75,9 @@ def test_help_of_every_command_exits_0_without_heavy_imports():
         "    except SystemExit as exc:\n"
         "        assert exc.code == 0, argv\n"
     )
-    assert _top_level(_imported_in_fresh_python(code)) & set(HEAVY) == set()
+    modules = _imported_in_fresh_python(code)
+    assert _top_level(modules) & set(HEAVY) == set()
+    assert "importlib.metadata" not in modules  # the version is looked up for --version only
 
 
 def test_the_booths_modules_import_no_plotting_no_scikit_learn_no_renderer():
