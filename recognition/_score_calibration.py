@@ -16,8 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.base import BaseEstimator
 
+from recognition._estimator import Estimator, check_fitted
 from recognition._metrics import ConfidenceInterval
 
 __all__ = [
@@ -71,7 +71,28 @@ def _check_fmr(fmr) -> float:
     return f
 
 
-class ImpostorTailCalibration(BaseEstimator):
+def _pareto_sf(x, shape: float, scale: float):
+    """Survival function of the generalised Pareto distribution (SciPy's parametrisation).
+
+    Written out so that a booth's identify need not import ``scipy.stats`` (a second).
+    """
+    z = np.maximum(np.asarray(x, dtype=np.float64), 0.0) / scale
+    if abs(shape) < 1e-12:
+        return np.exp(-z)
+    base = 1.0 + shape * z
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(base > 0, np.power(np.maximum(base, 1e-300), -1.0 / shape), 0.0)
+    return out
+
+
+def _pareto_isf(q: float, shape: float, scale: float) -> float:
+    """Inverse of :func:`_pareto_sf` for ``q`` in (0, 1]."""
+    if abs(shape) < 1e-12:
+        return float(-scale * np.log(q))
+    return float(scale / shape * (q ** (-shape) - 1.0))
+
+
+class ImpostorTailCalibration(Estimator):
     """Estimated FMR of a score from the non-mated score distribution (higher: more alike).
 
     ``fmr(s)`` estimates P(non-mated score >= s). Below the tail's start ``u`` (the
@@ -149,20 +170,17 @@ class ImpostorTailCalibration(BaseEstimator):
         return self
 
     def _fitted(self):
-        if not hasattr(self, "shape_"):
-            raise ValueError("this ImpostorTailCalibration is not fitted yet; call fit first")
+        check_fitted(self, "shape_")
 
     def fmr(self, scores) -> np.ndarray:
         """Estimated FMR of a threshold at each score, shape of ``scores``."""
-        from scipy import stats
-
         self._fitted()
         s = np.asarray(scores, dtype=np.float64)
         body = np.interp(
             s, self.quantile_scores_, self.quantile_survival_, left=1.0, right=self.tail_rate_
         )
         excess = np.maximum(s - self.tail_start_, 0.0)
-        tail = self.tail_rate_ * stats.genpareto.sf(excess, self.shape_, scale=self.scale_)
+        tail = self.tail_rate_ * _pareto_sf(excess, self.shape_, self.scale_)
         return np.where(s > self.tail_start_, tail, body)
 
     @property
@@ -173,8 +191,6 @@ class ImpostorTailCalibration(BaseEstimator):
 
     def threshold_at(self, fmr: float) -> float:
         """The score whose estimated FMR is ``fmr``; ValueError below what the data support."""
-        from scipy import stats
-
         self._fitted()
         f = _check_fmr(fmr)
         floor = self.smallest_supported_fmr_
@@ -189,10 +205,7 @@ class ImpostorTailCalibration(BaseEstimator):
             return float(
                 np.interp(-np.log(f), -np.log(self.quantile_survival_), self.quantile_scores_)
             )
-        return float(
-            self.tail_start_
-            + stats.genpareto.isf(f / self.tail_rate_, self.shape_, scale=self.scale_)
-        )
+        return self.tail_start_ + _pareto_isf(f / self.tail_rate_, self.shape_, self.scale_)
 
     def get_state(self) -> dict:
         """JSON-able state (see :meth:`from_state`)."""

@@ -42,15 +42,8 @@ def run_demo(out: Path, *, subjects: int = 6, seed: int = 0) -> dict:
         written; ``text``: the same as a table for a terminal.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    booth_data = _write_booth_data(out, subjects, seed)
-    db_url = _calibrated_gallery(out / "gallery.sqlite", booth_data["calibration"])
+    db_url, entries, models = build_demo_gallery(out, subjects=subjects, seed=seed)
     with Booth(db_url, booth_id=BOOTH_ID) as booth:
-        models = booth.models
-        entries = read_manifest(booth_data["manifest"])
-        for e in entries:
-            if e.session == "0":
-                booth.enrol(e.subject, [e.path], sessions=["0"])
         rows, example = _identify_walkers(booth, [e for e in entries if e.session != "0"])
         photo = _lamp_photo(booth, out, seed)
     files = _write_figures(out, rows, example, models.threshold)
@@ -77,6 +70,32 @@ def run_demo(out: Path, *, subjects: int = 6, seed: int = 0) -> dict:
         f"{models.template_version}"
     )
     return {"summary": payload, "text": _summary_text(head, payload, example, files)}
+
+
+def build_demo_gallery(out: Path, *, subjects: int = 6, seed: int = 0):
+    """Steps 1-4 of the demo under ``out``: frame sets, calibration, enrolment (no training).
+
+    Returns
+    -------
+    db_url : str
+        The gallery (``out / "gallery.sqlite"``).
+    entries : list of ManifestEntry
+        The booth's frame sets: session ``"0"`` enrolled, ``"1"`` later passes of the same
+        people, ``"stranger"`` people never enrolled.
+    models : BoothModels
+        The models the booth identifies with (the shipped ones).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    booth_data = _write_booth_data(out, subjects, seed)
+    db_url = _calibrated_gallery(out / "gallery.sqlite", booth_data["calibration"])
+    entries = read_manifest(booth_data["manifest"])
+    with Booth(db_url, booth_id=BOOTH_ID) as booth:
+        models = booth.models
+        for e in entries:
+            if e.session == "0":
+                booth.enrol(e.subject, [e.path], sessions=["0"])
+    return db_url, entries, models
 
 
 def _write_booth_data(out: Path, subjects: int, seed: int):

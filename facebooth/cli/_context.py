@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from capture import DEFAULT_RIG_NAME
 from facebooth._command import add_command, add_json_flag, float_in
-from facebooth.booth._booth import Booth
-from facebooth.booth._walker import CaptureRejected
 from facebooth.cli._db import add_db_flag
+
+if TYPE_CHECKING:  # the booth loads the whole pipeline: imported when a command runs
+    from facebooth.booth._booth import Booth
+    from facebooth.booth._walker import CaptureRejected
 
 
 def add_booth_flags(parser, *, rig: bool = True) -> None:
@@ -27,6 +31,8 @@ def booth_from_args(args, *, need_models: bool = True, create: bool = False) -> 
     Every booth command writes (events at least), so an older SQLite gallery is upgraded
     on first use (see :func:`gallery_db.open_schema` for why a PostgreSQL one is not).
     """
+    from facebooth.booth._booth import Booth
+
     return Booth(
         getattr(args, "db", None),
         rig=getattr(args, "rig", DEFAULT_RIG_NAME),
@@ -83,6 +89,8 @@ def run_on_walker(args, service):
         The frame set is not of this booth's rig or calibration: the booth is set up
         wrongly, and another pass of the walker would not help.
     """
+    from facebooth.booth._walker import CaptureRejected
+
     with booth_from_args(args) as booth:
         try:
             return service(booth)
@@ -122,6 +130,7 @@ def run_and_report(args, service, summary) -> int:
         FAILURE_TO_ACQUIRE,
     )
     from facebooth.booth._outbox import ResultNotStored
+    from facebooth.booth._walker import CaptureRejected
     from facebooth.cli.outbox import report_not_stored
 
     try:

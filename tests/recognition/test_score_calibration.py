@@ -124,3 +124,17 @@ def test_bootstrap_refuses_a_target_the_pairs_cannot_support():
     s, labels = _people_scores(10, 2, rng)  # 180 non-mated pairs
     with pytest.raises(ValueError, match="180 non-mated comparisons"):
         bootstrap_threshold(s, labels, 1e-3, n_boot=5)
+
+
+def test_the_written_out_pareto_functions_are_scipys():
+    from recognition._score_calibration import _pareto_isf, _pareto_sf
+
+    x = np.linspace(0, 3, 31)
+    for shape in (-0.4, -1e-13, 0.0, 0.3):
+        np.testing.assert_allclose(
+            _pareto_sf(x, shape, 0.7), stats.genpareto.sf(x, shape, scale=0.7), atol=1e-12
+        )
+        for q in (0.5, 1e-3):
+            assert _pareto_isf(q, shape, 0.7) == pytest.approx(
+                stats.genpareto.isf(q, shape, scale=0.7)
+            )
