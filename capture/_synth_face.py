@@ -428,6 +428,11 @@ class PcaFaceModel:
                 if "expression_deformations" in data
                 else None
             )
+            self.expression_names = (
+                tuple(str(v) for v in data["expression_names"])
+                if "expression_names" in data
+                else ()
+            )
         except (KeyError, ValueError, OSError) as exc:
             raise ValueError(f"face model {file} is not a Surrey Face Model npz: {exc}") from None
         n = self.mean.shape[0]

@@ -124,8 +124,12 @@ def test_reconstruct_returns_the_typed_capture(trained):
     ]  # fmt: skip
 
 
-def test_booth_without_models_is_refused_where_models_are_needed(tmp_path):
-    from gallery_db import NotFoundError
+def test_a_booth_without_models_of_its_own_uses_the_shipped_ones(tmp_path, monkeypatch):
+    with Booth(f"sqlite:///{tmp_path / 'empty.sqlite'}", create=True) as booth:
+        assert booth.models.source == "shipped"
+    # without the shipped file either, a booth cannot decide: one line saying so
+    from facebooth.booth import _shipped
 
-    with pytest.raises(NotFoundError):
-        Booth(f"sqlite:///{tmp_path / 'empty.sqlite'}", create=True)
+    monkeypatch.setattr(_shipped, "shipped_model_path", lambda: tmp_path / "absent.npz")
+    with pytest.raises(ValueError, match="shipped model .*absent.npz is missing"):
+        Booth(f"sqlite:///{tmp_path / 'empty.sqlite'}")

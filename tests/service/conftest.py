@@ -1,4 +1,4 @@
-"""Fixtures of the service tests: a calibrated, trained gallery of synthetic walkers, the
+"""Fixtures of the service tests: a calibrated gallery (the shipped model) of synthetic walkers, the
 app on it (thread pool, so one booth is loaded once for the module), and keys per role."""
 
 from __future__ import annotations
@@ -18,16 +18,14 @@ ROLES = ("booth", "operator", "auditor")
 
 
 def _trained_gallery(root: Path, db: str) -> dict:
-    """Calibrate the default rig and train the models on s0000..s0004; the walkers by
-    (subject, session). s0005 and s0006 are left for enrolment through the API."""
+    """Calibrate the default rig (the shipped model identifies: no training); the walkers
+    by (subject, session). s0005 and s0006 are left for enrolment through the API."""
     data = write_synthetic_booth(root / "data", subjects=7, sessions=2, seed=11, motion=False)
     entries = read_manifest(data["manifest"])
     rig = load_rig("photoface-default")
     calibration, _, _ = calibrate_rig(load_frameset(data["calibration"]), rig, table_size=4000)
     with Booth(db, rig=rig, need_models=False, create=True) as booth:
         booth.store_calibration(calibration)
-        train = [e for e in entries if int(e.subject[1:]) < 5]
-        booth.train(train, holdout=0.4, progress=list)
     return {(e.subject, e.session): Path(e.path) for e in entries}
 
 
