@@ -14,6 +14,12 @@ from reconstruct._accuracy import (
 )
 from reconstruct._baselines import photoface_normals, sphere_light_directions, woodham_normals
 from reconstruct._booth_normals import BoothNormals, BoothNormalsError, booth_normals
+from reconstruct._calibration_check import (
+    CalibrationFigures,
+    calibration_figures,
+    checkerboard,
+    circle_in_frame,
+)
 from reconstruct._depth import DistanceEstimate, estimate_distance
 from reconstruct._ebps import (
     Calibration,
@@ -50,6 +56,7 @@ __all__: list[str] = [
     "BoothNormals",
     "BoothNormalsError",
     "Calibration",
+    "CalibrationFigures",
     "DistanceEstimate",
     "EBPSResult",
     "FlatbedNormals",
@@ -64,6 +71,9 @@ __all__: list[str] = [
     "angular_error_stats",
     "booth_normals",
     "calibrate_sphere",
+    "calibration_figures",
+    "checkerboard",
+    "circle_in_frame",
     "default_dark_threshold",
     "ebps_normals",
     "estimate_distance",

@@ -4,6 +4,14 @@ Finds the reference sphere's outline, fits each light's shading function on the 
 basis (degree ``--degree``), tabulates the signatures (``--table-size`` normals), writes
 the calibration folder and, under ``CAL/virtual``, the real and the virtual reference
 image of each light side by side with their difference (the check of §5.7).
+
+The calibration is checked before anything is written or stored: the sphere's outline
+residual, each light's level and shading-fit residual, the virtual reference sphere
+against the real frames and a half-sphere self-test (calibrated on one colour of a
+checkerboard of the sphere's pixels, the other colour's normals looked up). A
+calibration failing one is refused in one line naming the check, its figure and its
+limit (exit 1); the figures of a passing one are printed, stored in its metadata and
+given under ``checks`` with ``--json``.
 """
 
 from __future__ import annotations
@@ -69,14 +77,21 @@ def run(args):
         with Booth(args.db, rig=rig, need_models=False, create=True, migrate=True) as booth:
             stored_id = booth.store_calibration(cal)
     residuals = dict(zip(fs.light_ids, cal.residuals.tolist(), strict=True))
+    checks = cal.meta["checks"]
     if args.out is None:
         payload = {
             "calibration_id": stored_id,
             "rig": cal.rig,
             "degree": cal.degree,
             "residuals": residuals,
+            "checks": checks,
         }
-        emit(args, payload, f"stored calibration {stored_id} for rig {cal.rig!r} in the gallery")
+        emit(
+            args,
+            payload,
+            f"stored calibration {stored_id} for rig {cal.rig!r} in the gallery\n"
+            + _checks_line(checks),
+        )
         return 0
     path = save_calibration(cal, args.out, overwrite=args.overwrite)
     check = _write_virtual_sphere(cal, outline, frames, rig, fs.light_ids, path, args.albedo)
@@ -96,13 +111,28 @@ def run(args):
         "virtual_mean_relative_error": dict(
             zip(fs.light_ids, check.mean_relative_error.tolist(), strict=True)
         ),
+        "checks": checks,
     }
     summary = (
         f"calibration {path}: sphere at ({outline.center[0]:.2f}, {outline.center[1]:.2f}) "
         f"r={outline.radius:.2f} px; fit residuals "
         + ", ".join(f"{k} {v:.4f}" for k, v in payload["residuals"].items())
     )
-    emit(args, payload, summary)
+    emit(args, payload, summary + "\n" + _checks_line(checks))
+
+
+def _checks_line(checks: dict) -> str:
+    """The passed checks' worst figures against their limits, in one line."""
+    f, lim = checks["figures"], checks["limits"]
+    return (
+        f"checks passed: outline residual {f['outline_rms_px']:.2f} px "
+        f"({100 * f['outline_rms_relative']:.2f}% of r, limit {100 * lim['outline_rms_relative']:g}%), "
+        f"weakest light {min(f['light_level_relative'].values()):.2f} of the median "
+        f"(at least {lim['light_level_relative']:g}), "
+        f"fit residual {max(f['fit_residual_relative'].values()):.4f} (limit {lim['fit_residual_relative']:g}), "
+        f"virtual sphere {max(f['virtual_rms_relative'].values()):.4f} (limit {lim['virtual_rms_relative']:g}), "
+        f"half-sphere {f['half_sphere_deg']:.2f} deg (limit {lim['half_sphere_deg']:g} deg)"
+    )
 
 
 def _write_virtual_sphere(cal, outline, frames, rig, light_ids, path, albedo):
