@@ -69,6 +69,13 @@ from recognition._photometric import (
     uncalibrated_photometric_stereo,
     valid_pixels,
 )
+from recognition._quality import (
+    CaptureQuality,
+    FaceRegion,
+    QualityLimits,
+    capture_quality,
+    mirror_asymmetry_deg,
+)
 from recognition._shadows import cast_shadows, render_point_light
 from recognition._shape_prior import (
     fill_harmonic,
@@ -88,6 +95,7 @@ from recognition._yaleb_cones import (
 __all__: list[str] = [
     "AlignedFace",
     "Candidate",
+    "CaptureQuality",
     "ConeMatcher",
     "ConeTemplate",
     "ConfidenceInterval",
@@ -96,16 +104,19 @@ __all__: list[str] = [
     "DESCRIPTOR_VERSION",
     "EigenfacesClassifier",
     "EuclideanMatcher",
+    "FaceRegion",
     "Identification",
     "LinearSubspaceClassifier",
     "MATCHER_NAMES",
     "NormalMapDescriptor",
     "OperatingPoint",
     "PhotoFit",
+    "QualityLimits",
     "WithinScatterMatcher",
     "align_face",
     "bootstrap_ci",
     "build_cones",
+    "capture_quality",
     "cast_shadows",
     "check_disjoint_subjects",
     "cmc",
@@ -132,6 +143,7 @@ __all__: list[str] = [
     "lit_frames",
     "make_matcher",
     "mated_ranks",
+    "mirror_asymmetry_deg",
     "model_height_basis",
     "pair_scores",
     "photo_to_grid",

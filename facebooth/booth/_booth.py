@@ -16,8 +16,14 @@ import numpy as np
 from capture import DEFAULT_RIG_NAME, FrameSet, Rig, load_frameset, load_rig
 from facebooth.booth import _services
 from facebooth.booth._outbox import ResultNotStored, keep_result
-from facebooth.booth._walker import CaptureRejected, PipelineOptions, reconstruct_walker
-from recognition import AlignedFace
+from facebooth.booth._walker import (
+    CaptureRejected,
+    PipelineOptions,
+    check_enrolment_quality,
+    reconstruct_walker,
+    walker_quality,
+)
+from recognition import AlignedFace, CaptureQuality
 from reconstruct import Calibration, Reconstruction
 
 
@@ -50,6 +56,8 @@ class BoothCapture:
         The descriptor of the active models (None when the booth has none loaded).
     aligned : recognition.AlignedFace or None
         The face on the canonical grid, when asked for.
+    quality : recognition.CaptureQuality or None
+        The capture's quality, with the aligned face.
     """
 
     frameset: FrameSet
@@ -57,6 +65,7 @@ class BoothCapture:
     details: object
     vector: np.ndarray | None
     aligned: AlignedFace | None = None
+    quality: CaptureQuality | None = None
 
 
 @dataclass(frozen=True)
@@ -83,6 +92,7 @@ class WalkerIdentification:
     search: _services.SearchResult
     timings_s: dict
     crop_method: str
+    quality: CaptureQuality | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -95,6 +105,7 @@ class WalkerIdentification:
             "event_id": self.search.event_id,
             "timings_s": self.timings_s,
             "crop_method": self.crop_method,
+            "quality": self.quality.to_dict() if self.quality is not None else None,
         }
 
 
@@ -202,6 +213,7 @@ class Booth:
         try:
             recon, details = reconstruct_walker(frameset, calibration, self.rig, self.options)
             aligned = _services.align(recon) if align else None
+            quality = walker_quality(recon, aligned) if aligned is not None else None
             vector = (
                 _services.face_vector(recon, self.models, aligned=aligned)
                 if self.models is not None
@@ -214,7 +226,7 @@ class Booth:
             rejected = CaptureRejected(str(exc), "align")
             rejected.kept = self._failed(str(exc), "align", frameset, path, subject_id, outbox)
             raise rejected from None
-        return BoothCapture(frameset, recon, details, vector, aligned)
+        return BoothCapture(frameset, recon, details, vector, aligned, quality)
 
     def _failed(self, reason, stage, frameset, path, subject_id, outbox=None) -> Path | None:
         """Store the failed-capture event; when the gallery fails, keep it in ``outbox``.
@@ -256,13 +268,15 @@ class Booth:
         """Enrol one subject from frame-set folders, in one transaction.
 
         Each capture gets the active descriptor's template and a cone template (for
-        :meth:`identify_image`). A frame set the pipeline refuses refuses the whole
-        enrolment (its failure is stored as an event; nothing is enrolled).
+        :meth:`identify_image`). A frame set the pipeline refuses, or whose capture quality
+        is below the gate (:func:`~facebooth.booth._walker.check_enrolment_quality`),
+        refuses the whole enrolment (its failure is stored as an event; nothing is
+        enrolled).
 
         Raises
         ------
         CaptureRejected
-            When a frame set cannot be reconstructed.
+            When a frame set cannot be reconstructed or its quality is too low.
         ValueError
             When the subject is enrolled already and ``add`` is not set.
         """
@@ -274,6 +288,11 @@ class Booth:
         captures = []
         for i, path in enumerate(paths):
             capture = self.reconstruct(path, subject_id=subject, align=True)
+            try:
+                check_enrolment_quality(capture.quality)
+            except CaptureRejected as exc:
+                self._failed(exc.reason, exc.stage, capture.frameset, path, subject)
+                raise
             captures.append(
                 _services.capture_data(
                     capture.frameset,
@@ -315,10 +334,14 @@ class Booth:
             The gallery could not store the event; the exception carries the result and
             the outbox file that keeps it.
         """
-        capture = self.reconstruct(path, outbox=outbox)
+        capture = self.reconstruct(path, align=True, outbox=outbox)
         found, event = self._identify_event(capture, top_k)
         result = WalkerIdentification(
-            str(path), found, capture.reconstruction.timings, capture.details.crop.method
+            str(path),
+            found,
+            capture.reconstruction.timings,
+            capture.details.crop.method,
+            capture.quality,
         )
         event_id = self._store_event(event, result.to_dict(), outbox)
         return replace(result, search=replace(found, event_id=event_id))

@@ -20,6 +20,7 @@ from capture import Crop, FrameSet, Rig
 from capture._ambient import subtract_ambient
 from capture._crop import apply_crop, crop_face
 from capture._register import Registration, apply_registration, register_frames
+from recognition import AlignedFace, CaptureQuality, QualityLimits, capture_quality
 from reconstruct import (
     BoothNormalsError,
     Calibration,
@@ -322,6 +323,32 @@ def reconstruct_walker(
     )
     distance = _distance_figures(stage.estimate, width_distance)
     return recon, WalkerDetails(crop, reg, distance, scale, frames)
+
+
+def walker_quality(
+    reconstruction: Reconstruction, aligned: AlignedFace, limits: QualityLimits | None = None
+) -> CaptureQuality:
+    """The capture quality of a walker's reconstruction and its aligned face.
+
+    See :func:`recognition.capture_quality` (coverage of the canonical face region, mask
+    fraction, mirror asymmetry, photometric residual) for the figures and the limits.
+    """
+    return capture_quality(aligned, reconstruction.mask, reconstruction.residual, limits=limits)
+
+
+def check_enrolment_quality(quality: CaptureQuality) -> None:
+    """Refuse a capture below the quality gate, naming its worst figure.
+
+    Raises
+    ------
+    CaptureRejected
+        Stage ``"quality"``: "capture quality too low for enrolment: coverage 62% (at
+        least 80%); pass again".
+    """
+    if not quality.passed:
+        raise CaptureRejected(
+            f"capture quality too low for enrolment: {quality.failed[0]}; pass again", "quality"
+        )
 
 
 def _subtract_ambient(registered):

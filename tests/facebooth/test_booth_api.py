@@ -46,6 +46,9 @@ def test_enrol_then_identify_and_verify(trained):
 
         found = booth.identify(walkers["s0005", "1"], top_k=2)
         assert isinstance(found, WalkerIdentification)
+        # a good walker's quality is reported with the decision
+        assert found.to_dict()["quality"] == found.quality.to_dict()
+        assert found.quality.passed and 0 < found.quality.score <= 1
         best = found.search.candidates[0]
         assert (best.subject, best.rank) == ("s0005", 1)
         assert found.search.decision == (
