@@ -39,12 +39,6 @@ def register(subparsers) -> None:
     p.add_argument("--block", type=int, default=8, help="checkerboard block in pixels")
 
 
-def checkerboard(shape, block: int = 8) -> np.ndarray:
-    """Boolean (H, W) checkerboard of ``block`` x ``block`` squares (True on one colour)."""
-    rows, cols = np.mgrid[0 : shape[0], 0 : shape[1]]
-    return ((rows // block + cols // block) % 2) == 0
-
-
 def angles_deg(a, b) -> np.ndarray:
     """Angles in degrees between normals of shape (..., 3) (:func:`reconstruct.angular_error`)."""
     from reconstruct import angular_error
@@ -58,7 +52,13 @@ def half_sphere_test(frames, mask, truth=None, *, block=8, rim=0.04, **calib):
     Returns (errors in degrees on the test pixels, test mask, EBPS result); ``truth``
     defaults to the normals of the sphere fitted to ``mask``.
     """
-    from reconstruct import calibrate_sphere, ebps_normals, find_sphere, sphere_normals
+    from reconstruct import (
+        calibrate_sphere,
+        checkerboard,
+        ebps_normals,
+        find_sphere,
+        sphere_normals,
+    )
 
     outline = find_sphere(frames, mask=mask)
     h, w = mask.shape
