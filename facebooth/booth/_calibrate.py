@@ -86,14 +86,18 @@ def calibration_limits() -> dict:
 
 
 def outline_failures(rms_px: float, radius_px: float, in_frame: bool) -> list[str]:
-    """The messages of the outline's failed checks (the circle in the frames, its residual)."""
+    """The messages of the outline's failed checks: its residual, then the circle in the
+    frames (to a pixel; a sphere cut by the frame's edge has no limb there to fit)."""
     out = []
-    if not in_frame:
-        out.append(f"sphere outline of radius {radius_px:.1f} px does not lie in the frames")
     if not rms_px / radius_px <= OUTLINE_LIMIT:
         out.append(
             f"sphere outline residual {rms_px:.2f} px "
             f"(limit {OUTLINE_LIMIT * radius_px:.2f} px, {100 * OUTLINE_LIMIT:g}% of the radius)"
+        )
+    if not in_frame:
+        out.append(
+            f"sphere outline of radius {radius_px:.1f} px reaches past the frames' edge "
+            "(it must lie within them)"
         )
     return out
 
