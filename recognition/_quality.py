@@ -42,7 +42,8 @@ class QualityLimits:
     midline, one flash at 70 % of its power, the forehead and eyes covered, a coarse
     dark mesh over 40 % of the face, a tenth and a twentieth of the exposure). Each
     limit is set by a principle, with the measured ranges beside it; the typical value
-    (the good captures' median) anchors the score's 1.
+    (the good captures' median) anchors the score's 1. The figures come from
+    ``docs/quality_gates/measure_capture.py``.
 
     Not every degraded capture is refused: five to eight times the walking motion is
     registered away (figures as good captures'), twelve to twenty times is refused by the

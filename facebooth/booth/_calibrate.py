@@ -24,7 +24,9 @@ from reconstruct import (
 # measured on good spheres (synthetic booth spheres seeds 0-7 and five variants: matte, r 45/80 mm,
 # 1.8 m, ambient 0.08; Seitz's gray sphere and the DiLiGenT ball with their masks) against
 # bad inputs (a face frame set, a light that did not fire, one light's frame shifted by
-# 1-10 px or blurred, the sphere stretched into an ellipse).
+# 1-10 px or blurred, the sphere stretched into an ellipse): the figures come from
+# docs/quality_gates/measure_calibration.py. A frame blurred by up to sigma = 4 px passes
+# every check, and its figures are those of a good sphere.
 #
 # Outline residual over the radius. Good: synthetic 0.20-0.38 % (0.20-0.23 px), Seitz gray
 # 0.15 %, DiLiGenT ball 0.25 %. Bad: a face 22-34 % (37-59 px), an ellipse stretched by
@@ -32,7 +34,7 @@ from reconstruct import (
 # tilts the rim's normals by about 8 degrees (d(nz)/dr at 0.96 r), several times the
 # look-up's own error: 1 %, 2.6x the worst good sphere.
 OUTLINE_LIMIT = 0.01
-# Each light's level on the sphere over the median light's. Good: 0.94-1.08 (synthetic,
+# Each light's level on the sphere over the median light's. Good: 0.93-1.09 (synthetic,
 # Seitz, DiLiGenT). A light that did not fire: 0.005 (its frame is noise). Half the
 # median level costs a light one bit of its signal; 0.2 costs more than two, and a
 # flash that weak has failed.
