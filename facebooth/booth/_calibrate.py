@@ -21,8 +21,8 @@ from reconstruct import (
 
 # The limits a calibration must meet before it is stored (checked in this order; the
 # first that fails is named), chosen from the figures of reconstruct.calibration_figures
-# measured on good spheres (synthetic booth spheres seeds 0-7 and five variants: matte, r 45/80 mm,
-# 1.8 m, ambient 0.08; Seitz's gray sphere and the DiLiGenT ball with their masks) against
+# measured on good spheres (synthetic booth spheres seeds 0-7 and five variants: matte,
+# r 45/80 mm, 1.8 m, ambient 0.08; Seitz's gray sphere and the DiLiGenT ball with their masks) against
 # bad inputs (a face frame set, a light that did not fire, one light's frame shifted by
 # 1-10 px or blurred, the sphere stretched into an ellipse): the figures come from
 # docs/quality_gates/measure_calibration.py. A frame blurred by up to sigma = 4 px passes
@@ -30,9 +30,9 @@ from reconstruct import (
 #
 # Outline residual over the radius. Good: synthetic 0.20-0.38 % (0.20-0.23 px), Seitz gray
 # 0.15 %, DiLiGenT ball 0.25 %. Bad: a face 22-34 % (37-59 px), an ellipse stretched by
-# 5 % 1.7 %, one frame shifted by 5 px 1.16 % (10 px: 2.1 %). A 1 % error of the outline
-# tilts the rim's normals by about 8 degrees (d(nz)/dr at 0.96 r), several times the
-# look-up's own error: 1 %, 2.6x the worst good sphere.
+# 5 % 1.7 %, one frame shifted by 5 px 1.16 % (10 px: 2.1 %). An outline off by 1 % of
+# the radius turns the normals at the fitted rim (0.96 r) by about 2 degrees, as much as
+# the look-up's own error there: 1 %, 2.6x the worst good sphere.
 OUTLINE_LIMIT = 0.01
 # Each light's level on the sphere over the median light's. Good: 0.93-1.09 (synthetic,
 # Seitz, DiLiGenT). A light that did not fire: 0.005 (its frame is noise). Half the
@@ -53,8 +53,7 @@ VIRTUAL_LIMIT = 0.08
 # Half-sphere self-test (checkerboard of 8 px squares): mean angular error in degrees.
 # Good: synthetic 0.92-1.22, Seitz gray 0.74, DiLiGenT ball 1.41 (median 0.16). Bad: a
 # face 40-51, an ellipse x1.3 5.0, one frame shifted by 10 px 2.8. 3 degrees: 2x the
-# worst good sphere, and what the booth's near-light correction and alignment could not
-# absorb.
+# worst good sphere, 2.5x the booth's own (synthetic) sphere.
 HALF_SPHERE_LIMIT_DEG = 3.0
 
 
