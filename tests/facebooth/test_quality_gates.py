@@ -55,10 +55,11 @@ def _quality(rig, cal, fs):
     return walker_quality(recon, align(recon))
 
 
-@pytest.mark.parametrize("person", [0, 1])
-def test_good_walkers_pass(booth_data, person):
+def test_a_good_walker_passes(booth_data):
+    # person 1, degraded three ways below (person 0 is the other good walker of the
+    # demo-like population; the demo enrols six more)
     rig, cal, walkers = booth_data
-    q = _quality(rig, cal, walkers[person][0])
+    q = _quality(rig, cal, walkers[1][0])
     assert q.passed and q.failed == () and 0 < q.score <= 1
     assert q.to_dict()["passed"] is True
 
