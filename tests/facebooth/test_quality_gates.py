@@ -56,8 +56,7 @@ def _quality(rig, cal, fs):
 
 
 def test_a_good_walker_passes(booth_data):
-    # person 1, degraded three ways below (person 0 is the other good walker of the
-    # demo-like population; the demo enrols six more)
+    # person 1 is degraded three ways below: its good pass is their control
     rig, cal, walkers = booth_data
     q = _quality(rig, cal, walkers[1][0])
     assert q.passed and q.failed == () and 0 < q.score <= 1
