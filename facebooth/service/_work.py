@@ -116,6 +116,7 @@ class Engine:
         capture keeping its reconstruction (sealed) for the renderings."""
         from facebooth.booth import _services
         from facebooth.booth._cones import cone_template_data
+        from facebooth.booth._walker import CaptureRejected, check_enrolment_quality
         from gallery_db import DuplicateSubjectError
 
         booth = self._booth(booth_id)
@@ -127,6 +128,11 @@ class Engine:
         try:
             for folder in folders:
                 capture = booth.reconstruct(folder, subject_id=subject, align=True)
+                try:  # the booth's enrolment gate (Booth.enrol does the same)
+                    check_enrolment_quality(capture.quality)
+                except CaptureRejected as exc:
+                    booth._failed(exc.reason, exc.stage, capture.frameset, folder, subject)
+                    raise
                 data = _services.capture_data(
                     capture.frameset,
                     capture.reconstruction,
