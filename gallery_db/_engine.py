@@ -33,10 +33,12 @@ def resolve_url(url: str | os.PathLike | URL | None = None) -> URL:
     A string without ``://`` is taken as the path of a SQLite file; ``postgresql://`` and
     ``postgres://`` URLs without a driver use psycopg (version 3).
     """
-    if url is None or (isinstance(url, str) and not url.strip()):
+    if url is None:
         url = os.environ.get("FACEBOOTH_DB") or DEFAULT_DB
     if isinstance(url, os.PathLike):
         url = os.fspath(url)
+    if isinstance(url, str):
+        _check_url_text(url)
     if isinstance(url, URL):
         parsed = url
     elif not isinstance(url, str):
@@ -64,6 +66,41 @@ def resolve_url(url: str | os.PathLike | URL | None = None) -> URL:
             f"got {describe_url(parsed)!r}"
         )
     return parsed
+
+
+MAX_URL_LENGTH = 4096
+"""Longest database URL or path read: Linux's PATH_MAX (a longer SQLite path cannot be
+opened), far more than any PostgreSQL URL needs; a longer one is refused before it is
+parsed, resolved or echoed."""
+
+
+def _check_url_text(url: str) -> None:
+    """Refuse a given URL that is empty, holds a NUL or is too long, in one line.
+
+    An empty ``--db ""`` (an unset shell variable) is not taken as "the default": that
+    would create ``./facebooth.sqlite`` wherever the command runs.
+    """
+    if not url.strip():
+        raise ValueError(
+            f"db must be a SQLite file path or a database URL; got {url!r} (leave it out to "
+            f"use $FACEBOOTH_DB, else ./{DEFAULT_DB})"
+        )
+    if "\x00" in url:
+        raise ValueError(
+            "db must be a SQLite file path or a database URL; it holds a NUL character"
+        )
+    if len(url) > MAX_URL_LENGTH:
+        raise ValueError(
+            f"db must be at most {MAX_URL_LENGTH} characters; got {len(url)} "
+            f"(starting {redact(url[:40])!r})"
+        )
+
+
+CONNECT_TIMEOUT_S = 3
+"""PostgreSQL: seconds to establish a connection unless the URL sets ``connect_timeout``.
+A server on the booth's network answers in milliseconds; without a bound, libpq waits for
+a server that accepted the connection but never answers for ever. (libpq advises no
+less than 2 s.)"""
 
 
 # ``user:password@`` wherever it stands in a text (a URL, a mistyped URL taken as a SQLite
@@ -176,7 +213,8 @@ def make_engine(
         sa.event.listen(engine, "connect", _sqlite_on_connect)
         sa.event.listen(engine, "begin", functools.partial(_sqlite_on_begin, busy_timeout))
         return engine
-    return sa.create_engine(url, pool_pre_ping=True)
+    connect_args = {} if "connect_timeout" in url.query else {"connect_timeout": CONNECT_TIMEOUT_S}
+    return sa.create_engine(url, pool_pre_ping=True, connect_args=connect_args)
 
 
 def _create_private(path: Path) -> None:

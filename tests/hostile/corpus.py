@@ -1,4 +1,9 @@
-"""A corpus of hostile inputs for the capture loaders: frame sets, images, manifests, rigs.
+"""A corpus of hostile inputs for the loaders: frame sets, paths, images, manifests, rigs,
+calibrations and database URLs (252 cases).
+
+Groups: ``frameset.json``, ``paths``, ``images``, ``manifests``, ``rigs`` (the capture
+loaders), ``calibration`` (calibration folders, ``tests/hostile/corpus_calibration.py``)
+and ``urls`` (``--db`` URLs, ``tests/hostile/corpus_urls.py``).
 
 Every case is built in a temporary folder (no binaries in the repository) and run by
 ``tests/hostile/test_hostile.py``: it must end with a one-line ``ValueError`` / ``OSError``
@@ -6,8 +11,9 @@ or, for the few well-formed cases, with a correct result, within a memory and a 
 bound. ``python -m tests.hostile.corpus OUT`` writes the corpus to ``OUT`` (one folder per
 case) to feed it to the command line by hand.
 
-The corpus uses only the public ``capture`` API, so that it runs on older code as well
-(to tell what each case gave before).
+The corpus uses only the public ``capture`` and ``facebooth.booth`` APIs, so that it runs
+on older code as well (to tell what each case gave before); the calibration group calls
+the loader the commands import, which no public API exposes.
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ class Case:
     expect: str = REFUSED
     match: str = ""
     check: Callable[[object], bool] | None = None
+    errors: tuple[type[BaseException], ...] = ()
+    """Error types refused with besides ValueError/OSError (the gallery's own errors)."""
 
 
 # --------------------------------------------------------------------------- builders
@@ -877,7 +885,21 @@ def all_cases() -> list[Case]:
         + _tiff_cases()
         + _manifest_cases()
         + _rig_cases()
+        + calibration_cases()
+        + url_cases()
     )
+
+
+def calibration_cases() -> list[Case]:
+    from tests.hostile.corpus_calibration import calibration_cases as cases
+
+    return cases()
+
+
+def url_cases() -> list[Case]:
+    from tests.hostile.corpus_urls import url_cases as cases
+
+    return cases()
 
 
 def main(argv=None) -> int:

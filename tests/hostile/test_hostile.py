@@ -64,7 +64,7 @@ def test_hostile_case(case, tmp_path):
         try:
             result = run()
             error = None
-        except (ValueError, OSError) as exc:
+        except (ValueError, OSError, *case.errors) as exc:
             error = exc
     except _Hang:
         pytest.fail(f"{case.name}: still running after {TIME_BOUND_S * 4:.0f} s")
@@ -84,3 +84,23 @@ def test_hostile_case(case, tmp_path):
     assert message and "\n" not in message, f"{case.name}: not a one-line message: {message!r}"
     assert len(message) < 600, f"{case.name}: message of {len(message)} characters"
     assert re.search(case.match, message), f"{case.name}: {message!r} !~ {case.match!r}"
+
+
+URL_CASES = [c for c in CASES if c.group == "urls" and c.expect != ACCEPTED]
+
+
+@pytest.mark.parametrize("case", URL_CASES, ids=[c.name for c in URL_CASES])
+def test_hostile_url_on_the_command_line(case, tmp_path, capsys, monkeypatch):
+    """``facebooth gallery list --db URL``: exit 1 or 2, one stderr line, no password."""
+    from facebooth.cli._main import main
+    from tests.hostile.corpus_urls import SECRET, url_of
+
+    url = url_of(case, tmp_path)
+    monkeypatch.chdir(tmp_path)
+    before = sorted(tmp_path.rglob("*"))
+    code = main(["gallery", "list", "--db", url])
+    err = capsys.readouterr().err
+    assert code in (1, 2), f"{case.name}: exit {code}"
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert SECRET not in err
+    assert sorted(tmp_path.rglob("*")) == before
