@@ -70,6 +70,13 @@ from recognition._photometric import (
     uncalibrated_photometric_stereo,
     valid_pixels,
 )
+from recognition._quality import (
+    CaptureQuality,
+    FaceRegion,
+    QualityLimits,
+    capture_quality,
+    mirror_asymmetry_deg,
+)
 from recognition._score_calibration import (
     ImpostorTailCalibration,
     ThresholdSupport,
@@ -96,6 +103,7 @@ from recognition._yaleb_cones import (
 __all__: list[str] = [
     "AlignedFace",
     "Candidate",
+    "CaptureQuality",
     "ConeMatcher",
     "ConeTemplate",
     "ConfidenceInterval",
@@ -104,6 +112,7 @@ __all__: list[str] = [
     "DESCRIPTOR_VERSION",
     "EigenfacesClassifier",
     "EuclideanMatcher",
+    "FaceRegion",
     "Identification",
     "ImpostorTailCalibration",
     "LinearSubspaceClassifier",
@@ -111,12 +120,14 @@ __all__: list[str] = [
     "NormalMapDescriptor",
     "OperatingPoint",
     "PhotoFit",
+    "QualityLimits",
     "ThresholdSupport",
     "WithinScatterMatcher",
     "align_face",
     "bootstrap_ci",
     "bootstrap_threshold",
     "build_cones",
+    "capture_quality",
     "cast_shadows",
     "check_disjoint_subjects",
     "cmc",
@@ -144,6 +155,7 @@ __all__: list[str] = [
     "lit_frames",
     "make_matcher",
     "mated_ranks",
+    "mirror_asymmetry_deg",
     "model_height_basis",
     "nonmated_pairs",
     "pair_scores",
