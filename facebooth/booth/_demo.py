@@ -56,6 +56,9 @@ def run_demo(out: Path, *, subjects: int = 6, seed: int = 0) -> dict:
             "source": models.source,
             "template_version": models.template_version,
             "target_fmr": models.target_fmr,
+            "smallest_supported_fmr": (
+                None if models.support is None else models.support.smallest_supported_fmr
+            ),
         },
         "walkers": table,
         "correct": sum(r.get("correct", False) for r in rows),
@@ -197,12 +200,15 @@ def _summary_text(head: str, payload: dict, example, files: dict) -> str:
         head,
         f"  {'walker':<18} {'truth':<28} {'decision':<8} {'best':<7} {'score':>7} {'margin':>7} {'est. FMR':>9}",
     ]
+    floor = payload["model"]["smallest_supported_fmr"] or 0.0
     for r in payload["walkers"]:
         if "refused" in r:
             lines.append(f"  {r['walker']:<18} refused: {r['refused']}")
             continue
         mark = "ok" if r["correct"] else "WRONG"
-        fmr = "" if r["estimated_fmr"] is None else f"{r['estimated_fmr']:9.1e}"
+        fmr = "" if r["estimated_fmr"] is None else f"{r['estimated_fmr']:.1e}"
+        if r["estimated_fmr"] is not None and r["estimated_fmr"] <= floor:
+            fmr = f"<={fmr}"  # at the floor the comparisons support: a bound, not a figure
         lines.append(
             f"  {r['walker']:<18} {r['truth']:<28} {r['decision']:<8} {r['best']:<7} "
             f"{r['score']:7.3f} {r['margin']:+7.3f} {fmr:>9}  {mark}"

@@ -129,10 +129,16 @@ class BoothModels:
         return f"{code}+m{self.descriptor_id}" if self.descriptor_id is not None else code
 
     def estimated_fmr(self, score: float) -> float | None:
-        """The estimated false-match rate of a threshold at ``score`` (None if unknown)."""
+        """The estimated false-match rate of a threshold at ``score`` (None if unknown).
+
+        Never below ``support.smallest_supported_fmr`` (3 / the non-mated comparisons):
+        a lower figure would be the tail model's extrapolation, which the comparisons
+        cannot back; at that floor the rate is only known to be at most that.
+        """
         if self.support is None:
             return None
-        return float(self.support.calibration.fmr(float(score)))
+        fmr = float(self.support.calibration.fmr(float(score)))
+        return max(fmr, float(self.support.smallest_supported_fmr))
 
     def at_fmr(self, fmr: float) -> BoothModels:
         """These models with the threshold for ``fmr`` from their score calibration.

@@ -75,6 +75,10 @@ def test_the_threshold_rests_on_the_held_out_comparisons(trained):
     # the estimated FMR at the threshold is the target, and grows below it
     assert trained.estimated_fmr(trained.threshold) == pytest.approx(0.01, rel=0.05)
     assert trained.estimated_fmr(trained.threshold - 0.2) > 0.01
+    # far above the threshold the tail model would extrapolate: the estimate stops at 3/n
+    far = trained.threshold + 10.0
+    assert trained.support.calibration.fmr(far) < s.smallest_supported_fmr
+    assert trained.estimated_fmr(far) == s.smallest_supported_fmr
 
 
 def test_decisions_at_a_rate_or_an_explicit_threshold(trained):
