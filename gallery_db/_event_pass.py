@@ -24,20 +24,10 @@ import json
 import sqlalchemy as sa
 
 from gallery_db import _keys
-from gallery_db._encryption_pass import Hooks, tighten_sqlite_modes
+from gallery_db._encryption_pass import Hooks, _data_key, tighten_sqlite_modes
 from gallery_db._errors import KeyUnavailableError
-from gallery_db._models import UTCDateTime
 
 _setting = sa.table("setting", sa.column("key", sa.String), sa.column("value", sa.JSON))
-_data_key = sa.table(
-    "data_key",
-    sa.column("id", sa.Integer),
-    sa.column("subject_id", sa.Integer),
-    sa.column("purpose", sa.String),
-    sa.column("master_key_id", sa.String),
-    sa.column("wrapped", sa.LargeBinary),
-    sa.column("created_at", UTCDateTime()),
-)
 _event = sa.table(
     "event",
     sa.column("id", sa.Integer),

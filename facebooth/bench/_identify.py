@@ -72,7 +72,8 @@ def _gallery_run(gallery, args, booth, models, test):
         raise ValueError(
             f"bench identify needs an empty gallery; {gallery.describe()} has subjects"
         )
-    _booth.store_models(gallery, models)
+    if models.source == "site":  # the shipped model is not stored: a gallery falls back to it
+        _booth.store_models(gallery, models)
     test = describable(test, models.descriptor)
     ok, failed = split_ok(test)
     gallery_caps = [r for r in ok if r.session == "0" and r.subject.startswith("s")]
@@ -102,10 +103,16 @@ def _failed(captures) -> list[dict]:
 
 def _run(args) -> int:
     from facebooth.bench._environment import describe_environment
-    from facebooth.bench._population import median, split_ok, synthetic_train_test, trainable
+    from facebooth.bench._population import (
+        median,
+        operating_point,
+        split_ok,
+        synthetic_train_test,
+        trainable,
+    )
     from facebooth.booth import _services as _booth
     from gallery_db import Gallery
-    from recognition import evaluate_scores, identification_at_threshold
+    from recognition import evaluate_scores
 
     t_start = time.perf_counter()
     shipped = args.model == "shipped"
@@ -142,7 +149,7 @@ def _run(args) -> int:
         scores = models.matcher.score(vectors_p, tm.matrix)
         probe_ids, gallery_ids = [r.subject for r in probes], list(tm.subject_ids)
         figures = evaluate_scores(scores, probe_ids, gallery_ids, fpir=(0.1, 0.01, 0.003))
-        op = identification_at_threshold(scores, probe_ids, gallery_ids, models.threshold)
+        op = operating_point(scores, probe_ids, gallery_ids, models)
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -168,15 +175,7 @@ def _run(args) -> int:
         "matcher": models.matcher_name,
         "threshold": models.threshold,
         "threshold_supported": models.support is not None,
-        "operating_point": {
-            "threshold": models.threshold,
-            "fmr_nominal": models.target_fmr,
-            "fpir": op.false_rate,
-            "fnir": op.miss_rate,
-            "n_nonmated_searches": op.n_nonmated,
-            "n_mated_searches": op.n_mated,
-            "smallest_measurable_fpir": 1.0 / op.n_nonmated if op.n_nonmated else None,
-        },
+        "operating_point": op,
         "train_people": 0 if shipped else args.train_people,
         "train_people_used": len({r.subject for r in train_ok}),
         "train_failed_captures": _failed(train_failed),
@@ -188,7 +187,7 @@ def _run(args) -> int:
         f"rank-1 {payload['rank1']:.4f}, rank-5 {payload['rank5']:.4f}, FNIR at FPIR 0.01 "
         f"{payload['fnir_at_fpir']['0.01']:.4f} over {len(probes)} probes ({backend}); at the "
         f"{args.model} threshold {models.threshold:.4f} (FMR {models.target_fmr:g}): FPIR "
-        f"{op.false_rate:.4f}, FNIR {op.miss_rate:.4f}; "
+        f"{op['fpir']:.4f}, FNIR {op['fnir']:.4f}; "
         f"reconstruct {payload['time_s']['reconstruct_per_walker']:.3f} s/walker, identify "
         f"{payload['time_s']['identify_per_probe'] * 1000:.1f} ms/probe"
     )

@@ -194,3 +194,26 @@ def synthetic_train_test(args, *, subjects: int, strangers: int, with_training: 
         population_jobs(subjects, args.sessions, strangers), desc="test walkers", **common
     )
     return booth, train, test
+
+
+def operating_point(scores, probe_ids, gallery_ids, models) -> dict:
+    """FPIR and FNIR of a 1:N search at the models' stored threshold (JSON-able).
+
+    Parameters
+    ----------
+    scores : ndarray of shape (n_probes, n_gallery)
+    probe_ids, gallery_ids : sequence of str
+    models : facebooth.booth._services.BoothModels
+    """
+    from recognition import identification_at_threshold
+
+    op = identification_at_threshold(scores, probe_ids, gallery_ids, models.threshold)
+    return {
+        "threshold": models.threshold,
+        "fmr_nominal": models.target_fmr,
+        "fpir": op.false_rate,
+        "fnir": op.miss_rate,
+        "n_nonmated_searches": op.n_nonmated,
+        "n_mated_searches": op.n_mated,
+        "smallest_measurable_fpir": 1.0 / op.n_nonmated if op.n_nonmated else None,
+    }

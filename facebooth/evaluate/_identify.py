@@ -160,10 +160,9 @@ def _failed(captures) -> list[dict]:
 
 
 def _run(args) -> int:
-    from facebooth.bench._population import describable, trainable
+    from facebooth.bench._population import describable, operating_point, trainable
     from facebooth.booth import _services as _booth
     from facebooth.outputs._report import write_identification_evaluation
-    from recognition import identification_at_threshold
 
     synthetic = args.synthetic is not None
     if synthetic == (args.manifest is not None):
@@ -240,20 +239,12 @@ def _run(args) -> int:
     payload["failed_captures"] = _failed(test)
     payload["model"] = args.model
     if args.model == "shipped":
-        op = identification_at_threshold(
+        payload["operating_point"] = operating_point(
             scores[models.matcher_name],
             [r.subject for r in probes],
             [r.subject for r in gallery],
-            models.threshold,
+            models,
         )
-        payload["operating_point"] = {
-            "threshold": models.threshold,
-            "fmr_nominal": models.target_fmr,
-            "fpir": op.false_rate,
-            "fnir": op.miss_rate,
-            "n_nonmated_searches": op.n_nonmated,
-            "n_mated_searches": op.n_mated,
-        }
     payload["training"] = {
         "people_used": len(set(yt)),
         "captures_used": len(yt),

@@ -128,3 +128,22 @@ def test_a_face_the_descriptor_cannot_describe_is_a_failed_capture():
     assert out[1].reason == (
         "descriptor: the face covers 47% of the descriptor's support (at least 50% needed)"
     )
+
+
+def test_bench_identify_with_the_shipped_model_reports_its_operating_point(capsys):
+    from facebooth.booth._shipped import load_shipped_models
+
+    args = ["bench", "identify", "--subjects", "3", "--strangers", "2", "--sessions", "2"]
+    assert main([*args, "--model", "shipped", "--workers", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    shipped = load_shipped_models()
+    op = result["operating_point"]
+    assert result["train_people"] == 0 and result["threshold_supported"]
+    assert op["threshold"] == shipped.threshold and op["fmr_nominal"] == shipped.target_fmr
+    assert op["n_mated_searches"] + op["n_nonmated_searches"] == result["probes"]
+    # rates are counts over searches: FPIR a multiple of one over the non-mated searches
+    assert op["smallest_measurable_fpir"] == 1.0 / op["n_nonmated_searches"]
+    assert np.isclose(
+        op["fpir"] * op["n_nonmated_searches"], round(op["fpir"] * op["n_nonmated_searches"])
+    )
+    assert 0.0 <= op["fnir"] <= 1.0
