@@ -1,4 +1,5 @@
-"""Geometry to identity: alignment, descriptors, illumination cones, matchers, metrics.
+"""Geometry to identity: alignment, descriptors, illumination cones, matchers, search indexes,
+metrics.
 
 Pure array-in/array-out code: no file or database access, no printing.
 """
@@ -69,6 +70,12 @@ from recognition._photometric import (
     uncalibrated_photometric_stereo,
     valid_pixels,
 )
+from recognition._search import (
+    BruteForceIndex,
+    HNSWIndex,
+    SearchSpace,
+    search_space,
+)
 from recognition._shadows import cast_shadows, render_point_light
 from recognition._shape_prior import (
     fill_harmonic,
@@ -87,6 +94,7 @@ from recognition._yaleb_cones import (
 
 __all__: list[str] = [
     "AlignedFace",
+    "BruteForceIndex",
     "Candidate",
     "ConeMatcher",
     "ConeTemplate",
@@ -96,12 +104,14 @@ __all__: list[str] = [
     "DESCRIPTOR_VERSION",
     "EigenfacesClassifier",
     "EuclideanMatcher",
+    "HNSWIndex",
     "Identification",
     "LinearSubspaceClassifier",
     "MATCHER_NAMES",
     "NormalMapDescriptor",
     "OperatingPoint",
     "PhotoFit",
+    "SearchSpace",
     "WithinScatterMatcher",
     "align_face",
     "bootstrap_ci",
@@ -146,6 +156,7 @@ __all__: list[str] = [
     "robust_cone_distance",
     "roc",
     "scale_tilt",
+    "search_space",
     "shape_priors",
     "sphere_directions",
     "subject_surface",

@@ -17,6 +17,7 @@ BENCH_TARGETS: tuple[str, ...] = (
     "pipeline",
     "register",
     "render",
+    "search",
 )
 
 
