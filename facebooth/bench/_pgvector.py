@@ -169,6 +169,7 @@ class PgVectorSearch:
         self.rerank = int(rerank)
         self.build_workers = int(build_workers)
         self._conn = None
+        self._ef_set = None
 
     def fit(self, X, ids, *, log=None):
         """Load ``X`` (n, d) float32 with ``ids`` into a fresh table and build the index.
@@ -221,7 +222,10 @@ class PgVectorSearch:
     def search(self, q, k):
         """Top ``k`` ids and exact scores of one query ``q`` (d,)."""
         short = min(self.rerank * k, self.ids.size)
-        self._conn.execute(f"SET hnsw.ef_search = {max(self.ef_search, short)}")
+        ef = max(self.ef_search, short)
+        if ef != self._ef_set:  # one round trip per change, not per query
+            self._conn.execute(f"SET hnsw.ef_search = {ef}")
+            self._ef_set = ef
         op = "<#>" if self.metric == "ip" else "<->"
         text = "[" + ",".join(repr(float(v)) for v in q) + "]"
         rows = self._conn.execute(

@@ -41,9 +41,9 @@ def _sizes(text: str) -> tuple[int, ...]:
     try:
         sizes = tuple(parse(t.strip()) for t in text.split(",") if t.strip())
     except argparse.ArgumentTypeError as exc:
-        raise argparse.ArgumentTypeError(f"sizes must be whole numbers >= 2: {exc}") from None
+        raise argparse.ArgumentTypeError(f"expected whole numbers >= 2: {exc}") from None
     if not sizes:
-        raise argparse.ArgumentTypeError(f"expected comma-separated sizes; got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers; got {text!r}")
     return tuple(sorted(set(sizes)))
 
 
@@ -71,10 +71,23 @@ def register(subparsers) -> None:
     )
     add_count(p, "--hnsw-m", 32, "FAISS HNSW degree M (default 32)")
     add_count(p, "--ef-construction", 100, "HNSW ef_construction (default 100)")
-    add_count(p, "--ef-search", 128, "HNSW ef_search (default 128; at least the shortlist)")
+    p.add_argument(
+        "--ef-search",
+        type=_sizes,
+        default=(100, 200, 400),
+        metavar="EF,EF,...",
+        help="FAISS ef_search values to measure (default 100,200,400; raised to k')",
+    )
     add_count(p, "--rerank", 10, "shortlist k' as a multiple of k=10 (default 10)")
     add_count(p, "--pg-m", 16, "pgvector HNSW m (default 16)")
     add_count(p, "--pg-ef-construction", 64, "pgvector ef_construction (default 64)")
+    p.add_argument(
+        "--pg-ef-search",
+        type=_sizes,
+        default=(100, 200, 400),
+        metavar="EF,EF,...",
+        help="pgvector hnsw.ef_search values to measure (default 100,200,400; raised to k')",
+    )
     add_count(p, "--build-threads", 1, "threads for index builds (default 1)")
     p.add_argument(
         "--pgvector",
@@ -254,6 +267,11 @@ def _per_query(search, Q):
     return float(np.median(times)), top1
 
 
+def _efs(values, k_prime):
+    """The distinct ef_search values to measure, each raised to the shortlist length."""
+    return sorted({max(int(v), k_prime) for v in values})
+
+
 def _top1(index):
     """The top-1 id of one query by an index's top-k search."""
     return lambda q: index.search(q, TOP_K)[0][0]
@@ -306,7 +324,6 @@ def _measure_size(n, args, space, identities, draw, seed, *, pg_url):
         space.metric,
         M=args.hnsw_m,
         ef_construction=args.ef_construction,
-        ef_search=args.ef_search,
         rerank=args.rerank,
     )
     _log(f"{n} templates: building FAISS HNSW (M {args.hnsw_m}, "
@@ -316,21 +333,25 @@ def _measure_size(n, args, space, identities, draw, seed, *, pg_url):
         hnsw.fit(G, ids)
     build = time.perf_counter() - t0
     _log(f"{n} templates: FAISS HNSW built in {build:.1f} s; searching")
-    q_s, top1 = _per_query(_top1(hnsw), Qm)
-    out["methods"]["faiss_hnsw_rerank"] = {
-        "query_s": q_s,
-        "recall_at_1": float(np.mean(top1 == truth)),
-        "build_s": build,
-        "memory_mb": hnsw.memory_bytes() / 2**20,
-        "params": {
-            "M": args.hnsw_m,
-            "ef_construction": args.ef_construction,
-            "ef_search": max(args.ef_search, args.rerank * TOP_K),
-            "k": TOP_K,
-            "k_prime": args.rerank * TOP_K,
-            "build_threads": args.build_threads,
-        },
-    }
+    k_prime = args.rerank * TOP_K
+    # one graph, searched at each ef_search: the speed/recall trade-off of one build
+    for ef in _efs(args.ef_search, k_prime):
+        hnsw.ef_search = ef
+        q_s, top1 = _per_query(_top1(hnsw), Qm)
+        out["methods"][f"faiss_hnsw_rerank_ef{ef}"] = {
+            "query_s": q_s,
+            "recall_at_1": float(np.mean(top1 == truth)),
+            "build_s": build,
+            "memory_mb": hnsw.memory_bytes() / 2**20,
+            "params": {
+                "M": args.hnsw_m,
+                "ef_construction": args.ef_construction,
+                "ef_search": ef,
+                "k": TOP_K,
+                "k_prime": k_prime,
+                "build_threads": args.build_threads,
+            },
+        }
     del hnsw
 
     if pg_url is not None:
@@ -341,7 +362,6 @@ def _measure_size(n, args, space, identities, draw, seed, *, pg_url):
             space.metric,
             m=args.pg_m,
             ef_construction=args.pg_ef_construction,
-            ef_search=args.rerank * TOP_K,
             rerank=args.rerank,
             build_workers=args.build_threads - 1,
         )
@@ -349,22 +369,25 @@ def _measure_size(n, args, space, identities, draw, seed, *, pg_url):
             _log(f"{n} templates: loading pgvector")
             load_s, index_s = pg.fit(G, ids, log=_log)
             _log(f"{n} templates: pgvector built in {index_s:.1f} s; searching")
-            q_s, top1 = _per_query(lambda q: pg.search(q, TOP_K)[0], Qm)
-            out["methods"]["pgvector_hnsw_rerank"] = {
-                "query_s": q_s,
-                "recall_at_1": float(np.mean(top1 == truth)),
-                "build_s": index_s,
-                "load_s": load_s,
-                "memory_mb": pg.memory_bytes() / 2**20,
-                "params": {
-                    "m": args.pg_m,
-                    "ef_construction": args.pg_ef_construction,
-                    "ef_search": args.rerank * TOP_K,
-                    "k": TOP_K,
-                    "k_prime": args.rerank * TOP_K,
-                    "build_workers": args.build_threads - 1,
-                },
-            }
+            memory = pg.memory_bytes() / 2**20
+            for ef in _efs(args.pg_ef_search, k_prime):
+                pg.ef_search = ef
+                q_s, top1 = _per_query(lambda q: pg.search(q, TOP_K)[0], Qm)
+                out["methods"][f"pgvector_hnsw_rerank_ef{ef}"] = {
+                    "query_s": q_s,
+                    "recall_at_1": float(np.mean(top1 == truth)),
+                    "build_s": index_s,
+                    "load_s": load_s,
+                    "memory_mb": memory,
+                    "params": {
+                        "m": args.pg_m,
+                        "ef_construction": args.pg_ef_construction,
+                        "ef_search": ef,
+                        "k": TOP_K,
+                        "k_prime": k_prime,
+                        "build_workers": args.build_threads - 1,
+                    },
+                }
         finally:
             pg.close()
     out["queries"] = int(Qm.shape[0])
