@@ -370,8 +370,9 @@ class HNSWIndex:
     they are re-scored exactly (float64) and the best ``k`` returned, so a result's score
     is always exact and only a true neighbour missing from the shortlist is lost.
 
-    FAISS cannot delete graph nodes: ``remove`` overwrites the removed vectors with zeros
-    in the graph's own storage (the data is gone), excludes them from every search, and
+    FAISS cannot delete graph nodes: ``remove`` overwrites the removed vectors in the
+    graph's own storage (zeros for ``"ip"``, a far-away point for ``"l2"``: the data is
+    gone), excludes them from every search, and
     rebuilds the graph from the live vectors once more than ``max_removed`` of its nodes
     are removed ones (dead nodes still route searches, but too many of them lengthen
     the walk).
