@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from facebooth._command import add_count, emit, int_in
+from facebooth._command import add_count, emit, int_in, jsonable
 from facebooth._errors import UsageError
 from facebooth.bench._args import add_face_model, add_parser, add_seed, add_workers
 
@@ -394,6 +394,15 @@ def _measure_size(n, args, space, identities, draw, seed, *, pg_url):
     return out
 
 
+def _summary_line(size: dict) -> str:
+    """One size's figures as one line of JSON."""
+    import json
+
+    keys = ("query_s", "recall_at_1", "build_s", "memory_mb")
+    methods = {k: {f: m[f] for f in keys} for k, m in size["methods"].items()}
+    return json.dumps(jsonable({"brute_s": size["brute_s"], "methods": methods}))
+
+
 def _best(largest: dict):
     """The fastest method meeting both targets at the largest size, or None and why."""
     brute = largest["brute_s"]
@@ -457,6 +466,8 @@ def _run(args, sizes) -> int:
             results[str(n)] = _measure_size(
                 n, args, space, identities, draw, args.seed, pg_url=pg_url
             )
+            # a long run's figures so far survive an interrupted run
+            _log(f"{n} templates: {_summary_line(results[str(n)])}")
     finally:
         if stack is not None:
             stack.close()
