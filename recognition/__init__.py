@@ -1,4 +1,5 @@
-"""Geometry to identity: alignment, descriptors, illumination cones, matchers, metrics.
+"""Geometry to identity: alignment, descriptors, illumination cones, matchers, search indexes,
+metrics.
 
 Pure array-in/array-out code: no file or database access, no printing.
 """
@@ -83,6 +84,11 @@ from recognition._score_calibration import (
     bootstrap_threshold,
     nonmated_pairs,
     smallest_supported_fmr,
+from recognition._search import (
+    BruteForceIndex,
+    HNSWIndex,
+    SearchSpace,
+    search_space,
 )
 from recognition._shadows import cast_shadows, render_point_light
 from recognition._shape_prior import (
@@ -102,6 +108,7 @@ from recognition._yaleb_cones import (
 
 __all__: list[str] = [
     "AlignedFace",
+    "BruteForceIndex",
     "Candidate",
     "CaptureQuality",
     "ConeMatcher",
@@ -113,6 +120,7 @@ __all__: list[str] = [
     "EigenfacesClassifier",
     "EuclideanMatcher",
     "FaceRegion",
+    "HNSWIndex",
     "Identification",
     "ImpostorTailCalibration",
     "LinearSubspaceClassifier",
@@ -122,6 +130,7 @@ __all__: list[str] = [
     "PhotoFit",
     "QualityLimits",
     "ThresholdSupport",
+    "SearchSpace",
     "WithinScatterMatcher",
     "align_face",
     "bootstrap_ci",
@@ -171,6 +180,7 @@ __all__: list[str] = [
     "robust_cone_distance",
     "roc",
     "scale_tilt",
+    "search_space",
     "shape_priors",
     "smallest_supported_fmr",
     "sphere_directions",

@@ -18,6 +18,7 @@ BENCH_TARGETS: tuple[str, ...] = (
     "register",
     "render",
     "startup",
+    "search",
 )
 
 
