@@ -84,6 +84,7 @@ from recognition._score_calibration import (
     bootstrap_threshold,
     nonmated_pairs,
     smallest_supported_fmr,
+)
 from recognition._search import (
     BruteForceIndex,
     HNSWIndex,
