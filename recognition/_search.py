@@ -99,8 +99,7 @@ def search_space(matcher) -> SearchSpace:
         Brute-force search over ``space.transform(gallery_X)`` with ``space.metric``
         ranks the gallery as ``matcher.score`` does, and its scores are the matcher's.
     """
-    from sklearn.utils.validation import check_is_fitted
-
+    from recognition._estimator import check_fitted
     from recognition._matchers import CosineMatcher, EuclideanMatcher, WithinScatterMatcher
 
     if not isinstance(matcher, EuclideanMatcher | CosineMatcher | WithinScatterMatcher):
@@ -108,7 +107,7 @@ def search_space(matcher) -> SearchSpace:
             "matcher must be a EuclideanMatcher, CosineMatcher or WithinScatterMatcher; "
             f"got {type(matcher).__name__}"
         )
-    check_is_fitted(matcher)
+    check_fitted(matcher)
     d = matcher.n_features_in_
     if isinstance(matcher, EuclideanMatcher):
         return SearchSpace("l2", np.zeros(d))
