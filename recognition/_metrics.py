@@ -229,6 +229,19 @@ def fnir_at_fpir(score_matrix, probe_ids, gallery_ids, fpir=(0.1, 0.01, 0.003), 
         Keyed by each target FPIR; ``false_rate`` is the achieved FPIR, ``miss_rate``
         the FNIR.
     """
+    searches = _open_set_searches(score_matrix, probe_ids, gallery_ids)
+    nonmated_top = searches[2][~searches[3]]
+    targets = np.atleast_1d(np.asarray(fpir, dtype=np.float64))
+    out = {}
+    for t in targets:
+        t = _check_rate("fpir", t)
+        thr = _threshold_for_rate(nonmated_top, t)
+        out[t] = _open_set_point(searches, thr, rank, t, bool(t * nonmated_top.size >= 1))
+    return out
+
+
+def _open_set_searches(score_matrix, probe_ids, gallery_ids):
+    """``(ranks, mated_score, top_score, mated)`` of each search; both kinds required."""
     ranks, mscore, top = mated_ranks(score_matrix, probe_ids, gallery_ids)
     mated = ranks > 0
     if not mated.any():
@@ -238,23 +251,23 @@ def fnir_at_fpir(score_matrix, probe_ids, gallery_ids, fpir=(0.1, 0.01, 0.003), 
             "probe_ids holds no non-mated probe; FPIR needs searches of subjects absent "
             "from the gallery"
         )
-    nonmated_top = top[~mated]
-    targets = np.atleast_1d(np.asarray(fpir, dtype=np.float64))
-    out = {}
-    for t in targets:
-        t = _check_rate("fpir", t)
-        thr = _threshold_for_rate(nonmated_top, t)
-        hit = (ranks[mated] <= rank) & (mscore[mated] >= thr)
-        out[t] = OperatingPoint(
-            target=t,
-            threshold=thr,
-            false_rate=float(np.mean(nonmated_top >= thr)),
-            miss_rate=float(1.0 - hit.mean()),
-            n_nonmated=int(nonmated_top.size),
-            n_mated=int(mated.sum()),
-            resolved=bool(t * nonmated_top.size >= 1),
-        )
-    return out
+    return ranks, mscore, top, mated
+
+
+def _open_set_point(searches, thr, rank, target, resolved) -> OperatingPoint:
+    """FPIR (non-mated top score ``>= thr``) and FNIR (mate not in the first ``rank`` or
+    below ``thr``) of the searches at ``thr``."""
+    ranks, mscore, top, mated = searches
+    hit = (ranks[mated] <= rank) & (mscore[mated] >= thr)
+    return OperatingPoint(
+        target=target,
+        threshold=thr,
+        false_rate=float(np.mean(top[~mated] >= thr)),
+        miss_rate=float(1.0 - hit.mean()),
+        n_nonmated=int((~mated).sum()),
+        n_mated=int(mated.sum()),
+        resolved=resolved,
+    )
 
 
 # -------------------------------------------------------------------- verification
@@ -393,20 +406,8 @@ def identification_at_threshold(score_matrix, probe_ids, gallery_ids, threshold,
     thr = float(threshold)
     if not np.isfinite(thr):
         raise ValueError(f"threshold must be finite; got {threshold!r}")
-    ranks, mscore, top = mated_ranks(score_matrix, probe_ids, gallery_ids)
-    mated = ranks > 0
-    if not mated.any() or mated.all():
-        raise ValueError("identification at a threshold needs mated and non-mated probes")
-    hit = (ranks[mated] <= rank) & (mscore[mated] >= thr)
-    return OperatingPoint(
-        target=float("nan"),
-        threshold=thr,
-        false_rate=float(np.mean(top[~mated] >= thr)),
-        miss_rate=float(1.0 - hit.mean()),
-        n_nonmated=int((~mated).sum()),
-        n_mated=int(mated.sum()),
-        resolved=True,
-    )
+    searches = _open_set_searches(score_matrix, probe_ids, gallery_ids)
+    return _open_set_point(searches, thr, rank, float("nan"), True)
 
 
 def fnmr_at_fmr(mated_scores, nonmated_scores, fmr=(1e-2, 1e-3)):
