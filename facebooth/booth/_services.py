@@ -269,26 +269,25 @@ def train_models(
         y_hold = labels[hold_idx]
     else:
         X_hold, y_hold = X_fit, labels[fit_idx]
-    return BoothModels(
-        descriptor,
-        m,
-        matcher,
-        *_threshold(m.score(X_hold, X_hold), y_hold, target_fmr, n_boot, seed, require_support),
+    threshold, support = _threshold(
+        m.score(X_hold, X_hold), y_hold, target_fmr, n_boot, seed, require_support
     )
+    return BoothModels(descriptor, m, matcher, threshold, float(target_fmr), support=support)
 
 
 def _threshold(scores, labels, target_fmr, n_boot, seed, require_support):
-    """``(threshold, target_fmr, None, None, support)`` positional fields of BoothModels."""
-    _mated, nonmated = nonmated_pairs(scores, labels)
-    if nonmated.size and target_fmr >= smallest_supported_fmr(nonmated.size):
-        support = bootstrap_threshold(scores, labels, target_fmr, n_boot=n_boot, seed=seed)
-        return support.threshold, float(target_fmr), None, None, support
-    if require_support:
-        # raises with the figures of what is missing
-        bootstrap_threshold(scores, labels, target_fmr, n_boot=1, seed=seed)
+    """``(threshold, support)`` for ``target_fmr`` on held-out all-against-all ``scores``.
+
+    ``support`` is None where the comparisons cannot support the target and
+    ``require_support`` is False (the threshold is then the empirical one).
+    """
     mated, nonmated = nonmated_pairs(scores, labels)
-    op = threshold_at_fmr(mated, nonmated, target_fmr)
-    return float(op.threshold), float(target_fmr), None, None, None
+    supported = nonmated.size and target_fmr >= smallest_supported_fmr(nonmated.size)
+    if supported or require_support:
+        # unsupported, this raises with the figures of what is missing
+        support = bootstrap_threshold(scores, labels, target_fmr, n_boot=n_boot, seed=seed)
+        return support.threshold, support
+    return float(threshold_at_fmr(mated, nonmated, target_fmr).threshold), None
 
 
 def check_population(labels, *, minimum: int = MIN_TRAIN_PEOPLE) -> np.ndarray:
