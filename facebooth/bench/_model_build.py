@@ -51,13 +51,14 @@ def build_model(
     from capture import check_variation
     from facebooth.bench._population import (
         booth_calibration,
+        describable,
         population_jobs,
         process_synthetic,
         trainable,
     )
-    from facebooth.booth._services import check_training_plan, train_models
+    from facebooth.booth._services import check_training_plan, holdout_people, train_models
     from facebooth.booth._shipped import SHIPPED_NAME, read_model_file, write_model_file
-    from recognition import bootstrap_threshold
+    from recognition import ImpostorTailCalibration, nonmated_pairs
 
     variation = sorted(check_variation(variation))
     jobs = population_jobs(people, sessions, 0, first=SHIPPED_SUBJECT_OFFSET)
@@ -103,17 +104,13 @@ def build_model(
     sha = write_model_file(out, models, provenance)
     # the figures of the file as written (float32): rescore the held-out people with it
     loaded, _header = read_model_file(out)
-    from facebooth.booth._services import holdout_people
-
     held = holdout_people(np.unique(labels), holdout, seed)
-    hold = [r for r in kept if r.subject in held]
+    # (the faces the descriptor cannot describe are left out, as training left them out)
+    hold = describable([r for r in kept if r.subject in held], loaded.descriptor)
+    hold = [r for r in hold if r.aligned is not None]
     X = loaded.descriptor.transform([r.aligned for r in hold])
-    covered = loaded.descriptor.support_coverage([r.aligned for r in hold]) >= float(
-        loaded.descriptor.min_valid
-    )
-    y = np.asarray([r.subject for r in hold])[covered]
-    scores = loaded.matcher.score(X[covered], X[covered])
-    check = bootstrap_threshold(scores, y, target_fmr, n_boot=1, seed=seed)
+    _mated, nonmated = nonmated_pairs(loaded.matcher.score(X, X), [r.subject for r in hold])
+    reloaded = ImpostorTailCalibration().fit(nonmated).threshold_at(target_fmr)
     return {
         "file": str(out),
         "sha256": sha,
@@ -122,6 +119,6 @@ def build_model(
         "threshold": loaded.threshold,
         "target_fmr": loaded.target_fmr,
         "support": {k: v for k, v in loaded.support.to_dict().items() if k != "calibration"},
-        "reloaded_threshold": check.threshold,
+        "reloaded_threshold": reloaded,
         "template_dim": int(X.shape[1]),
     }

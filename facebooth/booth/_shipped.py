@@ -34,8 +34,8 @@ def shipped_model_path() -> Path:
 
 
 def _compact(array: np.ndarray) -> np.ndarray:
-    # float64 model arrays are stored as float32: the model is evaluated after this
-    # rounding (the build reloads what it wrote), so nothing depends on the lost bits.
+    # float64 model arrays are stored as float32 to halve the file; the build reloads what
+    # it wrote and measures the threshold again with it (it moved by 3e-9 for shipped-v1).
     a = np.asarray(array)
     return a.astype(np.float32) if a.dtype == np.float64 else a
 
