@@ -464,11 +464,6 @@ class PcaFaceModel:
             identity.params, identity.texture_seed, self.rasterise(verts), identity.mesh_vertices
         )
 
-    def sample_height(self, rng: np.random.Generator) -> np.ndarray:
-        """A person's face as a height field on the local grid (NaN outside the mesh)."""
-        verts = self.sample_vertices(rng)
-        return self.rasterise(verts)
-
     def rasterise(self, verts: np.ndarray) -> np.ndarray:
         # Model coordinates: x right, y up, z toward the viewer (mm); the nose tip is near
         # z = 0. Place the mesh on the procedural head: its eye line at the head's socket

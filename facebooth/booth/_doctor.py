@@ -271,7 +271,7 @@ def _shipped_report() -> dict:
         return {"source": None, "template_version": None, "descriptor": None, "matcher": None}
     made = header["provenance"].get("synthetic_booth", {})
 
-    def describe(kind, name, version):
+    def describe(name, version):
         return {
             "id": None,
             "name": name,
@@ -284,8 +284,8 @@ def _shipped_report() -> dict:
     return {
         "source": "shipped",
         "template_version": models.template_version,
-        "descriptor": describe("descriptor", "normal-map", header["descriptor"]["version"]),
-        "matcher": describe("matcher", header["matcher"]["name"], header["matcher"]["kind"]),
+        "descriptor": describe("normal-map", header["descriptor"]["version"]),
+        "matcher": describe(header["matcher"]["name"], header["matcher"]["kind"]),
         "shipped": {
             "name": header["name"],
             "threshold": header["threshold"],
